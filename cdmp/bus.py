@@ -1,0 +1,462 @@
+"""Bus helpers: Zenoh sessions, publishers, latest-value subscriptions, queryables, liveliness.
+
+The rules (see ``shared/reference/zenoh.md`` for the measurements behind them):
+
+- Sessions come from a JSON5 profile under ``deploy/zenoh/``; in the local profile each
+  long-running process listens on ``base + ROLE_PORT_OFFSET[role]`` on loopback and connects to
+  the others, multicast scouting off. The base port is ``CDMP_BUS_PORT`` (default 7447).
+- Subscription callbacks only store the latest payload; hot loops read it on their own clock
+  (:class:`Latest`). No Zenoh call and no decoding happens inside a callback.
+- Queryables are served from one thread each, never from the Zenoh callback thread
+  (:class:`Service`); what mutates a hot loop's state is handed to that loop
+  (:class:`RequestQueue`).
+- Every session is closed in a ``finally``; SIGINT and SIGTERM set a stop event.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from cdmp.errors import BusError, CdmpError, ProtocolError
+from cdmp.protocol import Keys, Reply, decode, encode
+
+__all__ = [
+    "ROLE_PORT_OFFSET",
+    "DEFAULT_PORT",
+    "profile_path",
+    "make_config",
+    "Bus",
+    "Latest",
+    "Service",
+    "RequestQueue",
+    "install_stop_signals",
+    "tune_gil",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORT = 7447
+ROLE_PORT_OFFSET = {"driver": 0, "generator": 1, "supervisor": 2, "library": 3, "router": 4}
+"""Listening port of each long-running role, relative to the base port."""
+_REPO_DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
+
+
+def profile_path(profile: str = "local") -> Path:
+    """Path of a Zenoh profile (``local``, ``router-client``...) under ``deploy/zenoh``."""
+    path = _REPO_DEPLOY / f"{profile}.json5"
+    if not path.is_file():
+        have = sorted(p.stem for p in _REPO_DEPLOY.glob("*.json5"))
+        raise BusError(f"no Zenoh profile {profile!r} in {_REPO_DEPLOY}", value=profile,
+                       allowed=have)
+    return path
+
+
+def base_port() -> int:
+    raw = os.environ.get("CDMP_BUS_PORT", str(DEFAULT_PORT))
+    try:
+        port = int(raw)
+    except ValueError:
+        raise BusError(f"CDMP_BUS_PORT={raw!r} is not a port number", value=raw) from None
+    if not 1024 <= port <= 65535 - 8:
+        raise BusError(f"CDMP_BUS_PORT={port} out of range [1024, 65527]", value=port)
+    return port
+
+
+def make_config(role: str | None, *, config: str | Path | None = None) -> zenoh.Config:
+    """A Zenoh config for one process.
+
+    Args:
+        role: ``driver``, ``generator``, ``supervisor``, ``library`` (these listen on their
+            own port) or ``None`` for tools and tests (connect only).
+        config: a JSON5 file to use instead of the local profile (``CDMP_ZENOH_CONFIG`` too).
+            A file that sets its own endpoints (router, TLS profiles) is used as it is.
+    """
+    path = config or os.environ.get("CDMP_ZENOH_CONFIG") or profile_path("local")
+    try:
+        cfg = zenoh.Config.from_file(str(path))
+    except Exception as e:
+        raise BusError(f"cannot load Zenoh config {str(path)!r}: {e}", value=str(path)) from None
+    if _empty(cfg, "listen/endpoints") and _empty(cfg, "connect/endpoints"):
+        # the local profile leaves endpoints empty: fill them in for this role
+        port = base_port()
+        all_eps = [f"tcp/127.0.0.1:{port + off}" for r, off in ROLE_PORT_OFFSET.items()
+                   if r != "router"]
+        if role is not None and role not in ROLE_PORT_OFFSET:
+            raise BusError(f"unknown role {role!r}", value=role, allowed=sorted(ROLE_PORT_OFFSET))
+        mine = f"tcp/127.0.0.1:{port + ROLE_PORT_OFFSET[role]}" if role else None
+        cfg.insert_json5("listen/endpoints", json.dumps([mine] if mine else []))
+        cfg.insert_json5("connect/endpoints", json.dumps([e for e in all_eps if e != mine]))
+    return cfg
+
+
+def _empty(cfg: zenoh.Config, key: str) -> bool:
+    try:
+        value = json.loads(cfg.get_json(key))
+    except Exception:
+        return False
+    return value in ([], {}, None) or (isinstance(value, dict) and not any(value.values()))
+
+
+def tune_gil(interval_s: float = 0.0002) -> None:
+    """Short GIL switch interval for compute-heavy processes (zenoh.md: GIL pitfall)."""
+    sys.setswitchinterval(interval_s)
+
+
+def install_stop_signals(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (main thread only); a second signal exits at once."""
+
+    def handler(signum, _frame):
+        if stop.is_set():
+            raise SystemExit(128 + signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+class Latest:
+    """A latest-value subscription: the callback only stores the newest payload.
+
+    ``take()`` returns the newest payload once (``None`` when nothing new arrived);
+    ``peek()`` returns it without consuming. Counters: ``received``.
+    """
+
+    __slots__ = ("_sub", "_payload", "_stamp", "_count", "_taken", "_lock", "_event")
+
+    def __init__(self) -> None:
+        self._payload: bytes | None = None
+        self._stamp = 0.0
+        self._count = 0
+        self._taken = 0
+        self._lock = threading.Lock()
+        self._event = threading.Event()
+        self._sub = None
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        with self._lock:
+            self._payload = payload
+            self._stamp = time.monotonic()
+            self._count += 1
+        self._event.set()
+
+    @property
+    def received(self) -> int:
+        return self._count
+
+    @property
+    def age(self) -> float:
+        """Seconds since the last sample arrived (inf if none) [s]."""
+        return time.monotonic() - self._stamp if self._count else float("inf")
+
+    def take(self) -> bytes | None:
+        with self._lock:
+            if self._taken == self._count:
+                return None
+            self._taken = self._count
+            return self._payload
+
+    def peek(self) -> bytes | None:
+        return self._payload
+
+    def wait(self, timeout: float) -> bool:
+        """Block until a sample newer than the last ``take()`` arrives, or timeout."""
+        if self._taken != self._count:
+            return True
+        self._event.clear()
+        if self._taken != self._count:
+            return True
+        return self._event.wait(timeout)
+
+
+class RequestQueue:
+    """Hands requests from a service thread to a hot loop and their results back.
+
+    The service thread calls :meth:`submit` (blocks until the loop answered, or timeout);
+    the loop calls :meth:`drain` once a tick with a handler.
+    """
+
+    def __init__(self) -> None:
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+
+    def submit(self, request: Any, timeout: float = 2.0) -> Any:
+        done = threading.Event()
+        box: list[Any] = []
+        self._q.put((request, done, box))
+        if not done.wait(timeout):
+            raise BusError(f"the loop did not answer within {timeout} s", value=request)
+        result = box[0]
+        if isinstance(result, BaseException):
+            raise result
+        return result
+
+    def drain(self, handler: Callable[[Any], Any], limit: int = 4) -> int:
+        n = 0
+        while n < limit:
+            try:
+                request, done, box = self._q.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                box.append(handler(request))
+            except Exception as e:  # the error goes back to the requester
+                box.append(e)
+            done.set()
+            n += 1
+        return n
+
+
+class Service:
+    """A queryable served from its own thread (never from the Zenoh callback thread).
+
+    The handler gets the decoded request and returns the ``data`` dict of a successful
+    :class:`~cdmp.protocol.Reply`; a :class:`CdmpError` becomes a failed Reply with its
+    message; anything else is logged and answered as an internal error. Bad requests are
+    counted in ``counters``.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        request_type: type,
+        handler: Callable[[Any], dict | None],
+        counters: dict[str, int],
+        *,
+        name: str | None = None,
+    ) -> None:
+        self.key = key
+        self._type = request_type
+        self._handler = handler
+        self._counters = counters
+        self._queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(64))
+        self._thread = threading.Thread(target=self._serve, name=name or f"svc:{key}",
+                                        daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                query = self._queryable.recv()
+            except Exception:  # channel closed: the session is going away
+                return
+            try:
+                self._answer(query)
+            except Exception:  # never let one query kill the service
+                log.exception("serving %s failed", self.key)
+
+    def _answer(self, query: zenoh.Query) -> None:
+        payload = query.payload
+        try:
+            if payload is None:
+                raise ProtocolError(f"request to {self.key} has no payload")
+            request = decode(payload, self._type)
+        except ProtocolError as e:
+            self._counters["bad_requests"] = self._counters.get("bad_requests", 0) + 1
+            query.reply(query.key_expr, encode(Reply(ok=False, error=str(e), stamp=time.time())))
+            return
+        try:
+            data = self._handler(request)
+            reply = Reply(ok=True, stamp=time.time(), data=data)
+        except CdmpError as e:
+            self._counters["refused_requests"] = self._counters.get("refused_requests", 0) + 1
+            reply = Reply(ok=False, error=str(e), stamp=time.time())
+        except Exception as e:
+            log.exception("handler for %s failed", self.key)
+            self._counters["internal_errors"] = self._counters.get("internal_errors", 0) + 1
+            reply = Reply(ok=False, error=f"internal error: {type(e).__name__}: {e}",
+                          stamp=time.time())
+        try:
+            body = encode(reply)
+        except ProtocolError as e:  # the handler returned data that cannot go on the bus
+            body = encode(Reply(ok=False, error=f"reply not encodable: {e}", stamp=time.time()))
+        query.reply(query.key_expr, body)
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._queryable.undeclare()
+
+
+@dataclass
+class _Pub:
+    publisher: Any
+    key: str
+    sent: int = 0
+
+
+class Bus:
+    """One process's Zenoh session with the project's publishing and subscribing rules.
+
+    Use as a context manager; ``close()`` undeclares everything and closes the session.
+
+    Args:
+        role: the process role (see :data:`ROLE_PORT_OFFSET`), or ``None`` for a tool.
+        ns: robot namespace.
+        config: optional Zenoh JSON5 file (overrides the local profile).
+    """
+
+    def __init__(self, role: str | None, *, ns: str = "iiwa", config: str | Path | None = None):
+        self.role = role
+        self.keys = Keys(ns)
+        self._config = config
+        self.session: zenoh.Session | None = None
+        self._closers: list[Callable[[], None]] = []
+
+    def open(self) -> Bus:
+        cfg = make_config(self.role, config=self._config)
+        try:
+            self.session = zenoh.open(cfg)
+        except Exception as e:
+            raise BusError(f"cannot open Zenoh session: {e}") from None
+        return self
+
+    def __enter__(self) -> Bus:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for closer in reversed(self._closers):
+            with contextlib.suppress(Exception):
+                closer()
+        self._closers.clear()
+        if self.session is not None:
+            with contextlib.suppress(Exception):
+                self.session.close()
+            self.session = None
+
+    def _s(self) -> zenoh.Session:
+        if self.session is None:
+            raise BusError("bus is not open")
+        return self.session
+
+    # publishing
+    def control_publisher(self, key: str):
+        """Low-latency publisher for the control path: express, real-time priority.
+
+        Congestion control is DROP: a hot loop must never block on a stalled peer (a frozen
+        subscriber would otherwise stop the driver's cycle until the link lease expires).
+        Losses are counted by the receiver through ``seq``.
+        """
+        pub = self._s().declare_publisher(
+            key,
+            express=True,
+            priority=zenoh.Priority.REAL_TIME,
+            congestion_control=zenoh.CongestionControl.DROP,
+        )
+        self._closers.append(pub.undeclare)
+        return pub
+
+    def telemetry_publisher(self, key: str):
+        """Publisher that may drop under congestion, at data priority."""
+        pub = self._s().declare_publisher(
+            key,
+            express=False,
+            priority=zenoh.Priority.DATA_LOW,
+            congestion_control=zenoh.CongestionControl.DROP,
+        )
+        self._closers.append(pub.undeclare)
+        return pub
+
+    def event_publisher(self, key: str):
+        """Publisher for events and status: reliable (BLOCK) but not on the hot loop."""
+        pub = self._s().declare_publisher(
+            key,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        self._closers.append(pub.undeclare)
+        return pub
+
+    # subscribing
+    def latest(self, key: str) -> Latest:
+        """Subscribe to ``key`` keeping only the newest payload."""
+        latest = Latest()
+        sub = self._s().declare_subscriber(key, latest._on_sample)
+        latest._sub = sub
+        self._closers.append(sub.undeclare)
+        return latest
+
+    def subscribe(self, key: str, callback: Callable[[zenoh.Sample], None]):
+        """Plain callback subscription; the callback must only store or enqueue."""
+        sub = self._s().declare_subscriber(key, callback)
+        self._closers.append(sub.undeclare)
+        return sub
+
+    # queryables and queries
+    def serve(self, key: str, request_type: type, handler, counters: dict[str, int]) -> Service:
+        svc = Service(self._s(), key, request_type, handler, counters)
+        self._closers.append(svc.close)
+        return svc
+
+    def request(self, key: str, message: Any, *, timeout: float = 3.0) -> Reply:
+        """Send a request to a queryable and return its decoded Reply.
+
+        Raises:
+            BusError: nobody answers ``key`` within ``timeout`` or the reply is unreadable.
+        """
+        replies = self._s().get(key, payload=encode(message), timeout=timeout)
+        for r in replies:
+            if r.ok is not None:
+                try:
+                    return decode(r.ok.payload, Reply)
+                except ProtocolError as e:
+                    raise BusError(f"unreadable reply from {key}: {e}") from None
+            err = r.err.payload.to_string() if r.err is not None else "?"
+            raise BusError(f"{key} answered with an error: {err}", value=err)
+        raise BusError(f"no answer from {key} within {timeout} s (is the process running?)",
+                       value=key)
+
+    # liveliness
+    def declare_alive(self, process: str):
+        """Declare this process's liveliness token ``<ns>/alive/<process>``."""
+        token = self._s().liveliness().declare_token(self.keys.alive(process))
+        self._closers.append(token.undeclare)
+        return token
+
+    def alive_processes(self, timeout: float = 1.0) -> set[str]:
+        """Names of the processes whose liveliness token is present now."""
+        names = set()
+        for r in self._s().liveliness().get(self.keys.alive_all, timeout=timeout):
+            if r.ok is not None:
+                names.add(self.keys.process_of_alive_key(str(r.ok.key_expr)))
+        return names
+
+    def watch_alive(self, callback: Callable[[str, bool], None]):
+        """Call ``callback(process, alive)`` on every token change (history included)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            name = self.keys.process_of_alive_key(str(sample.key_expr))
+            callback(name, sample.kind == zenoh.SampleKind.PUT)
+
+        sub = self._s().liveliness().declare_subscriber(
+            self.keys.alive_all, on_sample, history=True
+        )
+        self._closers.append(sub.undeclare)
+        return sub
+
+
+@contextlib.contextmanager
+def running(role: str | None, *, ns: str = "iiwa", config=None) -> Iterator[Bus]:
+    """``with running("driver") as bus:`` — a Bus that is closed on every way out."""
+    bus = Bus(role, ns=ns, config=config)
+    try:
+        bus.open()
+        yield bus
+    finally:
+        bus.close()

@@ -1,0 +1,107 @@
+"""``cdmp``: the command line of compliant-dmp.
+
+Every subcommand has ``--help``; errors exit non-zero with one line saying what was wrong.
+Subcommands import their module only when they run, so ``cdmp --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from cdmp.errors import CdmpError
+
+__all__ = ["main"]
+
+# name -> (module, one-line help). Each module has ``main(argv) -> int``.
+_COMMANDS: dict[str, tuple[str, str]] = {
+    "driver": ("drivers.cli", "run a driver process (sim: MuJoCo iiwa; fri: Sunrise FRI stub)"),
+    "generator": ("generator.process", "run the fixed-rate DMP generator process"),
+    "supervisor": ("controller.process", "run the supervisor process"),
+    "library": ("library.service", "run the library service, or manage the library"),
+    "launch": ("cdmp.launch", "start driver, generator, supervisor and library together"),
+    "mode": ("controller.client", "set the supervisor mode"),
+    "teach": ("controller.client", "start or stop recording a hand-guided demonstration"),
+    "learn": ("controller.client", "learn a stored demonstration into a labelled primitive"),
+    "run": ("controller.client", "run a task file (or one primitive) in autonomous mode"),
+    "stop": ("controller.client", "stop motion and hold"),
+    "status": ("controller.client", "print the status of every process"),
+    "telemetry": ("cdmp.telemetry", "show live telemetry; --record FILE writes MCAP"),
+    "plot": ("cdmp.plot", "draw the standard figures from a recorded MCAP file"),
+    "demo": ("cdmp.demo", "headless end-to-end demo: teach, learn, run, collide, report"),
+    "experiments": ("cdmp.experiments", "reproduce the thesis's chapter-5 experiments"),
+    "router": ("cdmp.router", "a Zenoh router session for hosts without zenohd"),
+}
+_BENCHES: dict[str, tuple[str, str]] = {
+    "bus": ("cdmp.bench_bus", "round trip between two processes, ours vs raw Zenoh"),
+    "dmp": ("generator.bench_dmp", "DMP learning and stepping vs movement_primitives"),
+    "loop": ("cdmp.bench_loop", "the 1 kHz driver-generator loop: latency, jitter, memory"),
+    "soak": ("cdmp.bench_soak", "long real-time run with tasks and collisions"),
+}
+
+
+def _available(table: dict[str, tuple[str, str]]) -> dict[str, tuple[str, str]]:
+    """Only the commands whose module exists in this checkout."""
+    out = {}
+    for name, (module, text) in table.items():
+        try:
+            spec = importlib.util.find_spec(module)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is not None:
+            out[name] = (module, text)
+    return out
+
+
+def _parser(commands, benches) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="cdmp",
+        description="compliant-dmp: teach, learn and run compliant DMP tasks on a KUKA iiwa.",
+    )
+    ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, text) in commands.items():
+        sub.add_parser(name, help=text, add_help=False)
+    bench = sub.add_parser("bench", help="benchmarks that print figures (assert nothing)")
+    bsub = bench.add_subparsers(dest="bench", metavar="BENCH")
+    for name, (_, text) in benches.items():
+        bsub.add_parser(name, help=text, add_help=False)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    commands, benches = _available(_COMMANDS), _available(_BENCHES)
+    ap = _parser(commands, benches)
+    args, rest = ap.parse_known_args(argv[:2] if argv[:1] == ["bench"] else argv[:1])
+    verbose = sum(a in ("-v", "--verbose") for a in argv)
+    logging.basicConfig(
+        level=logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    argv = [a for a in argv if a not in ("-v", "--verbose")]
+    if args.command is None:
+        ap.print_help()
+        return 2
+    if args.command == "bench":
+        if args.bench is None:
+            ap.parse_args(["bench", "--help"])
+        module, rest_argv = benches[args.bench][0], argv[2:]
+    else:
+        module, rest_argv = commands[args.command][0], argv[1:]
+        if module == "controller.client":
+            rest_argv = [args.command, *rest_argv]
+    try:
+        mod = importlib.import_module(module)
+        return int(mod.main(rest_argv) or 0)
+    except CdmpError as e:
+        print(f"cdmp {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
