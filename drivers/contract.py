@@ -1,0 +1,361 @@
+"""The driver contract, as a pure logic core shared by every driver (sim and FRI).
+
+:class:`DriverCore` takes command payloads and measured states, and returns the setpoint to
+apply this cycle and the :class:`~cdmp.protocol.DriverState` to publish. It owns:
+
+- the **command guard**: a payload that does not decode, a NaN, a position outside the joint
+  limits minus a margin, a step beyond max joint velocity x elapsed time, stiffness or damping
+  out of range, a stale or out-of-order ``seq`` — each is refused, counted by reason, reported
+  in the state's ``reason`` and as an event, and the robot keeps its current setpoint;
+- the **watchdog**: no valid command for ``command_timeout`` -> HOLD at the measured position
+  with the current impedance; leaving HOLD needs a command close to the held pose;
+- the status (IDLE before the first command, COMMANDING, HOLD, FAULT) and counters.
+
+No I/O here: the process shells (``drivers.runtime``) wire it to the bus and a backend.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cdmp.errors import CommandRejected, ProtocolError
+from cdmp.protocol import (
+    N_JOINTS,
+    ClockMode,
+    DriverState,
+    DriverStatus,
+    JointCommand,
+    decode,
+)
+
+__all__ = [
+    "RejectReason",
+    "GuardLimits",
+    "Measured",
+    "Setpoint",
+    "DriverCore",
+    "IIWA14_LIMITS",
+    "HOLD_STIFFNESS",
+    "HOLD_DAMPING",
+]
+
+
+class RejectReason(enum.Enum):
+    BAD_PAYLOAD = "bad_payload"  # undecodable, wrong type or version, NaN, out of schema range
+    JOINT_LIMIT = "joint_limit"
+    STEP = "step"  # beyond max joint velocity x elapsed time
+    STIFFNESS = "stiffness"
+    DAMPING = "damping"
+    TORQUE = "torque"
+    STALE = "stale"  # seq not newer than the last accepted one, or too old
+    FAR_FROM_HOLD = "far_from_hold"  # resume from HOLD not close to the held pose
+    FAULT = "fault"  # the driver is in FAULT and accepts nothing
+
+
+@dataclass(frozen=True)
+class GuardLimits:
+    """What the command guard accepts. Angles [rad], velocities [rad/s], torques [N m]."""
+
+    q_min: np.ndarray
+    q_max: np.ndarray
+    qd_max: np.ndarray
+    tau_max: np.ndarray
+    margin: float = math.radians(1.0)  # distance kept from the hard joint limits [rad]
+    stiffness_max: float = 5000.0  # [N m / rad], the Sunrise joint-impedance maximum
+    damping_min: float = 0.1  # Lehr's damping, as Sunrise accepts it
+    damping_max: float = 1.0
+    step_slack: float = 1.5  # allowed step = slack * qd_max * max(dt, elapsed)
+    resume_tolerance: float = 0.01  # leaving HOLD: |q_des - q_hold| max [rad]
+    max_age: float = 0.25  # a command stamped longer ago than this is stale [s]
+
+    def __post_init__(self) -> None:
+        for name in ("q_min", "q_max", "qd_max", "tau_max"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != (N_JOINTS,):
+                raise ValueError(f"GuardLimits.{name} must have shape ({N_JOINTS},)")
+            object.__setattr__(self, name, a)
+
+
+def _deg(*v: float) -> np.ndarray:
+    return np.radians(np.array(v, dtype=float))
+
+
+IIWA14_LIMITS = GuardLimits(
+    q_min=-_deg(170, 120, 170, 120, 170, 120, 175),
+    q_max=_deg(170, 120, 170, 120, 170, 120, 175),
+    qd_max=_deg(85, 85, 100, 75, 130, 135, 135),
+    tau_max=np.array([320, 320, 176, 176, 110, 40, 40], dtype=float),
+)
+"""The iiwa 14 R820 figures of ``shared/reference/iiwa14.md``."""
+
+HOLD_STIFFNESS = np.array([300.0, 300.0, 150.0, 150.0, 150.0, 100.0, 100.0])
+"""Impedance used before the first command (the thesis's autonomous figures) [N m / rad]."""
+HOLD_DAMPING = np.full(N_JOINTS, 0.9)
+
+
+@dataclass
+class Measured:
+    """What a backend measured this cycle (arrays are the backend's own buffers)."""
+
+    robot_time: float
+    q: np.ndarray
+    qd: np.ndarray
+    tau_measured: np.ndarray
+    tau_ext: np.ndarray
+    wrench_tcp: np.ndarray
+    tcp_pose: np.ndarray
+    gripper: float = 0.0
+    grasped: bool = False
+
+
+@dataclass
+class Setpoint:
+    """What the backend applies this cycle."""
+
+    q_des: np.ndarray
+    stiffness: np.ndarray
+    damping_ratio: np.ndarray
+    tau_ff: np.ndarray | None = None
+
+
+@dataclass
+class _Counters:
+    values: dict[str, int] = field(default_factory=dict)
+
+    def bump(self, key: str) -> None:
+        self.values[key] = self.values.get(key, 0) + 1
+
+
+class DriverCore:
+    """The driver contract's state machine. Not thread-safe: call it from the driver cycle.
+
+    Args:
+        limits: what the guard accepts.
+        dt: the robot cycle [s].
+        command_timeout: watchdog timeout [s] (measured on the robot clock in lockstep
+            clocks and on the monotonic clock otherwise, see ``clock``).
+        driver: ``"sim"`` or ``"fri"``, published in the state.
+        clock: REALTIME or LOCKSTEP.
+    """
+
+    def __init__(
+        self,
+        limits: GuardLimits = IIWA14_LIMITS,
+        *,
+        dt: float = 0.001,
+        command_timeout: float = 0.02,
+        driver: str = "sim",
+        clock: ClockMode = ClockMode.REALTIME,
+    ) -> None:
+        self.limits = limits
+        self.dt = dt
+        self.command_timeout = command_timeout
+        self.driver = driver
+        self.clock = clock
+        self.status = DriverStatus.IDLE
+        self.reason = ""
+        self.counters = _Counters()
+        self._seq = 0
+        self._last_cmd_seq = -1
+        self._last_cmd_time = -math.inf  # clock of the last accepted command [s]
+        self._q_cmd = np.zeros(N_JOINTS)
+        self._stiffness = HOLD_STIFFNESS.copy()
+        self._damping = HOLD_DAMPING.copy()
+        self._tau_ff: np.ndarray | None = None
+        self._q_hold = np.zeros(N_JOINTS)
+        self._started = False
+        self._fault = ""
+        self._lo = limits.q_min + limits.margin
+        self._hi = limits.q_max - limits.margin
+        self.rejections: list[tuple[RejectReason, str]] = []  # since the last drain
+
+    # ---------------------------------------------------------------- life cycle
+    def start(self, measured: Measured) -> None:
+        """Adopt the measured pose as the setpoint: a driver start never jumps."""
+        self._q_cmd[:] = measured.q
+        self._q_hold[:] = measured.q
+        self._started = True
+        self.status = DriverStatus.IDLE
+        self.reason = "waiting for the first command"
+
+    def fault(self, reason: str) -> None:
+        """Enter FAULT (e.g. FRI session lost). Commands are refused until :meth:`clear_fault`."""
+        if self.status is not DriverStatus.FAULT:
+            self.counters.bump("faults")
+        self.status = DriverStatus.FAULT
+        self._fault = reason
+        self.reason = reason
+
+    def clear_fault(self, measured: Measured) -> None:
+        """Leave FAULT into HOLD at the measured pose."""
+        self._fault = ""
+        self._enter_hold(measured.q, "fault cleared: holding")
+
+    @property
+    def setpoint(self) -> Setpoint:
+        return Setpoint(self._q_cmd, self._stiffness, self._damping, self._tau_ff)
+
+    @property
+    def last_command_seq(self) -> int:
+        return self._last_cmd_seq
+
+    # ---------------------------------------------------------------- commands
+    def offer(self, payload: bytes, now: float, measured: Measured) -> bool:
+        """Decode and guard one command payload. Returns True if it was accepted.
+
+        Args:
+            payload: the raw bytes from the bus.
+            now: the watchdog clock [s] (monotonic, or robot time in lockstep).
+            measured: this cycle's measurement.
+        """
+        try:
+            cmd = decode(payload, JointCommand)
+        except ProtocolError as e:
+            self._reject(RejectReason.BAD_PAYLOAD, str(e))
+            return False
+        try:
+            self._guard(cmd, now)
+        except CommandRejected as e:
+            self._reject(RejectReason(e.reason), str(e))
+            return False
+        self._accept(cmd, now)
+        return True
+
+    def _guard(self, cmd: JointCommand, now: float) -> None:
+        lim = self.limits
+        if self.status is DriverStatus.FAULT:
+            raise CommandRejected(f"driver in FAULT: {self._fault}", reason="fault")
+        if cmd.seq <= self._last_cmd_seq:
+            raise CommandRejected(
+                f"seq {cmd.seq} not newer than last accepted {self._last_cmd_seq}",
+                reason="stale", value=cmd.seq,
+            )
+        if self.clock is ClockMode.REALTIME and time.time() - cmd.stamp > lim.max_age:
+            raise CommandRejected(
+                f"command {cmd.seq} is {time.time() - cmd.stamp:.3f} s old (max {lim.max_age})",
+                reason="stale", value=cmd.stamp,
+            )
+        q = cmd.q_des
+        bad = (q < self._lo) | (q > self._hi)
+        if bad.any():
+            j = int(np.argmax(bad))
+            raise CommandRejected(
+                f"A{j + 1} = {q[j]:.4f} rad outside [{self._lo[j]:.4f}, {self._hi[j]:.4f}] "
+                f"(joint limits minus {lim.margin:.4f} rad margin)",
+                reason="joint_limit", value=float(q[j]), allowed=(self._lo[j], self._hi[j]),
+            )
+        k = cmd.stiffness
+        if k.max() > lim.stiffness_max:
+            raise CommandRejected(
+                f"stiffness {k.max():.1f} N m/rad above {lim.stiffness_max}",
+                reason="stiffness", value=float(k.max()), allowed=(0.0, lim.stiffness_max),
+            )
+        d = cmd.damping_ratio
+        if d.min() < lim.damping_min or d.max() > lim.damping_max:
+            raise CommandRejected(
+                f"damping ratio [{d.min():.3f}, {d.max():.3f}] outside "
+                f"[{lim.damping_min}, {lim.damping_max}]",
+                reason="damping", value=(float(d.min()), float(d.max())),
+                allowed=(lim.damping_min, lim.damping_max),
+            )
+        if cmd.tau_ff is not None and (np.abs(cmd.tau_ff) > lim.tau_max).any():
+            raise CommandRejected("feed-forward torque above the joint torque limits",
+                                  reason="torque", allowed=lim.tau_max.tolist())
+        ref = self._q_hold if self.status is DriverStatus.HOLD else self._q_cmd
+        step = np.abs(q - ref)
+        if self.status is DriverStatus.HOLD:
+            if step.max() > lim.resume_tolerance:
+                j = int(np.argmax(step))
+                raise CommandRejected(
+                    f"resume from HOLD needs a command within {lim.resume_tolerance} rad of the "
+                    f"held pose; A{j + 1} is {step[j]:.4f} rad away",
+                    reason="far_from_hold", value=float(step[j]),
+                    allowed=lim.resume_tolerance,
+                )
+            return
+        elapsed = min(max(now - self._last_cmd_time, self.dt), self.command_timeout)
+        allowed = lim.step_slack * lim.qd_max * elapsed
+        over = step > allowed
+        if over.any():
+            j = int(np.argmax(step / allowed))
+            raise CommandRejected(
+                f"A{j + 1} steps {step[j]:.4f} rad in {elapsed * 1e3:.1f} ms, above "
+                f"{allowed[j]:.4f} rad ({lim.qd_max[j]:.3f} rad/s max)",
+                reason="step", value=float(step[j]), allowed=float(allowed[j]),
+            )
+
+    def _accept(self, cmd: JointCommand, now: float) -> None:
+        self._q_cmd[:] = cmd.q_des
+        self._stiffness[:] = cmd.stiffness
+        self._damping[:] = cmd.damping_ratio
+        self._tau_ff = None if cmd.tau_ff is None else np.array(cmd.tau_ff)
+        self._last_cmd_seq = cmd.seq
+        self._last_cmd_time = now
+        if self.status is not DriverStatus.COMMANDING:
+            self.status = DriverStatus.COMMANDING
+            self.reason = ""
+        self.counters.bump("accepted")
+
+    def _reject(self, reason: RejectReason, message: str) -> None:
+        self.counters.bump("rejected")
+        self.counters.bump(f"rejected_{reason.value}")
+        self.reason = f"rejected ({reason.value}): {message}"
+        if len(self.rejections) < 64:
+            self.rejections.append((reason, message))
+
+    def drain_rejections(self) -> list[tuple[RejectReason, str]]:
+        """Rejections since the last call (for events); the counters keep the totals."""
+        out, self.rejections = self.rejections, []
+        return out
+
+    # ---------------------------------------------------------------- each cycle
+    def _enter_hold(self, q: np.ndarray, reason: str) -> None:
+        self._q_hold[:] = q
+        self._q_cmd[:] = q
+        self._tau_ff = None
+        self.status = DriverStatus.HOLD
+        self.reason = reason
+
+    def update(self, now: float, measured: Measured) -> Setpoint:
+        """Run the watchdog and return the setpoint for this cycle."""
+        if not self._started:
+            self.start(measured)
+        if (
+            self.status is DriverStatus.COMMANDING
+            and now - self._last_cmd_time > self.command_timeout
+        ):
+            self.counters.bump("watchdog_trips")
+            self._enter_hold(
+                measured.q,
+                f"watchdog: no valid command for {(now - self._last_cmd_time) * 1e3:.1f} ms",
+            )
+        return self.setpoint
+
+    def state(self, measured: Measured, *, stamp: float | None = None) -> DriverState:
+        """The DriverState to publish for this cycle."""
+        self._seq += 1
+        return DriverState(
+            seq=self._seq,
+            stamp=time.time() if stamp is None else stamp,
+            robot_time=measured.robot_time,
+            q=measured.q,
+            qd=measured.qd,
+            tau_measured=measured.tau_measured,
+            tau_ext=measured.tau_ext,
+            wrench_tcp=measured.wrench_tcp,
+            tcp_pose=measured.tcp_pose,
+            q_cmd=self._q_cmd,
+            last_command_seq=self._last_cmd_seq,
+            status=self.status,
+            clock=self.clock,
+            driver=self.driver,
+            gripper=measured.gripper,
+            grasped=measured.grasped,
+            counters=self.counters.values,
+            reason=self.reason[:256],
+        )

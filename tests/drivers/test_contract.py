@@ -1,0 +1,156 @@
+"""The driver contract core: guard, watchdog, status, counters."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from cdmp.protocol import ClockMode, DriverState, DriverStatus, JointCommand, decode, encode
+from drivers.contract import IIWA14_LIMITS, DriverCore, Measured
+
+HOME = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, 0.0, 0.0])
+
+
+def _measured(q=HOME, t=0.0):
+    z = np.zeros(7)
+    return Measured(robot_time=t, q=np.array(q, float), qd=z, tau_measured=z, tau_ext=z,
+                    wrench_tcp=np.zeros(6), tcp_pose=np.array([0.5, 0, 0.6, 1, 0, 0, 0.0]))
+
+
+def _cmd(seq, q, *, stamp=None, k=300.0, d=0.9, tau_ff=None):
+    return encode(JointCommand(seq=seq, stamp=time.time() if stamp is None else stamp,
+                               q_des=np.asarray(q, float), stiffness=np.full(7, k),
+                               damping_ratio=np.full(7, d), tau_ff=tau_ff))
+
+
+@pytest.fixture
+def core():
+    c = DriverCore(dt=0.001, command_timeout=0.02)
+    c.start(_measured())
+    return c
+
+
+def test_start_adopts_measured_pose_and_is_idle(core):
+    assert core.status is DriverStatus.IDLE
+    assert np.array_equal(core.setpoint.q_des, HOME)
+
+
+def test_small_step_is_accepted_and_commands(core):
+    m = _measured()
+    assert core.offer(_cmd(1, HOME + 0.001), 0.001, m)
+    sp = core.update(0.001, m)
+    assert core.status is DriverStatus.COMMANDING
+    assert np.allclose(sp.q_des, HOME + 0.001)
+    assert core.last_command_seq == 1
+
+
+@pytest.mark.parametrize(
+    "make,reason",
+    [
+        (lambda: b"\x93garbage", "bad_payload"),
+        (lambda: msgpack.packb({"_t": "JointCommand", "_v": 1, "seq": 1}), "bad_payload"),
+        (lambda: _nan_payload(), "bad_payload"),
+        (lambda: _cmd(1, np.r_[HOME[:6], math.radians(175)]), "joint_limit"),
+        (lambda: _cmd(1, np.r_[3.0, HOME[1:]]), "joint_limit"),
+        (lambda: _cmd(1, HOME + 0.05), "step"),
+        (lambda: _raw(stiffness=np.full(7, 6000.0)), "bad_payload"),  # beyond the schema range
+        (lambda: _cmd(1, HOME, d=0.05), "damping"),
+        (lambda: _cmd(1, HOME, stamp=time.time() - 5.0), "stale"),
+        (lambda: _cmd(1, HOME, tau_ff=np.full(7, 100.0)), "torque"),
+    ],
+)
+def test_guard_rejects_counts_and_keeps_setpoint(core, make, reason):
+    m = _measured()
+    assert not core.offer(make(), 0.001, m)
+    assert core.counters.values[f"rejected_{reason}"] == 1
+    assert core.counters.values["rejected"] == 1
+    assert reason in core.reason
+    assert np.array_equal(core.update(0.001, m).q_des, HOME)
+    assert core.status is DriverStatus.IDLE
+    assert [r.value for r, _ in core.drain_rejections()] == [reason]
+
+
+def _raw(**arrays):
+    """A command payload with arrays written past the encoder's validation."""
+    obj = msgpack.unpackb(_cmd(1, HOME), raw=False)
+    for k, v in arrays.items():
+        obj[k] = [[7], np.asarray(v, "<f8").tobytes()]
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def _nan_payload():
+    return _raw(q_des=np.r_[np.nan, HOME[1:]])
+
+
+def test_stiffness_above_sunrise_maximum_is_refused():
+    c = DriverCore(IIWA14_LIMITS.__class__(**{**IIWA14_LIMITS.__dict__, "stiffness_max": 1000}))
+    c.start(_measured())
+    assert not c.offer(_cmd(1, HOME, k=2000.0), 0.001, _measured())
+    assert c.counters.values["rejected_stiffness"] == 1
+
+
+def test_out_of_order_and_duplicate_seq_are_stale(core):
+    m = _measured()
+    assert core.offer(_cmd(5, HOME), 0.001, m)
+    assert not core.offer(_cmd(5, HOME), 0.002, m)
+    assert not core.offer(_cmd(4, HOME), 0.002, m)
+    assert core.counters.values["rejected_stale"] == 2
+    assert core.offer(_cmd(6, HOME), 0.002, m)
+
+
+def test_step_allowance_grows_with_elapsed_time_up_to_the_timeout(core):
+    m = _measured()
+    assert core.offer(_cmd(1, HOME), 0.0, m)
+    v = IIWA14_LIMITS.qd_max[0]
+    # 10 ms later a step of 1.2 x v x 10 ms is legal (slack 1.5)
+    assert core.offer(_cmd(2, np.r_[1.2 * v * 0.01, HOME[1:]]), 0.01, m)
+
+
+def test_watchdog_holds_measured_pose_after_timeout(core):
+    m = _measured()
+    assert core.offer(_cmd(1, HOME + 0.001), 0.0, m)
+    core.update(0.019, m)
+    assert core.status is DriverStatus.COMMANDING
+    drifted = _measured(HOME + 0.003)
+    sp = core.update(0.0211, drifted)
+    assert core.status is DriverStatus.HOLD
+    assert np.allclose(sp.q_des, HOME + 0.003)  # holds where the robot is, no jump back
+    assert core.counters.values["watchdog_trips"] == 1
+    assert "watchdog" in core.reason
+    assert sp.stiffness[0] == 300.0  # with its current impedance
+
+
+def test_resume_from_hold_only_close_to_held_pose(core):
+    m = _measured()
+    core.offer(_cmd(1, HOME), 0.0, m)
+    core.update(0.05, m)
+    assert core.status is DriverStatus.HOLD
+    assert not core.offer(_cmd(2, HOME + 0.02), 0.06, m)
+    assert core.counters.values["rejected_far_from_hold"] == 1
+    assert core.status is DriverStatus.HOLD
+    assert core.offer(_cmd(3, HOME + 0.005), 0.07, m)
+    assert core.status is DriverStatus.COMMANDING
+
+
+def test_fault_refuses_everything_until_cleared(core):
+    m = _measured()
+    core.fault("FRI session left COMMANDING_ACTIVE")
+    assert not core.offer(_cmd(1, HOME), 0.0, m)
+    assert core.status is DriverStatus.FAULT
+    core.clear_fault(m)
+    assert core.status is DriverStatus.HOLD
+    assert core.offer(_cmd(2, HOME), 0.001, m)
+
+
+def test_state_message_carries_contract_fields(core):
+    m = _measured()
+    core.offer(b"junk", 0.0, m)
+    s = decode(encode(core.state(m)), DriverState)
+    assert s.status is DriverStatus.IDLE and s.clock is ClockMode.REALTIME
+    assert s.counters["rejected"] == 1
+    assert s.seq == 1 and s.last_command_seq == -1
+    assert np.array_equal(s.q_cmd, HOME)
