@@ -115,10 +115,11 @@ class Keys:
         """JointCommand, published every generator tick."""
         return f"{self.ns}/driver/command"
 
-    @property
-    def driver_gripper(self) -> str:
-        """Queryable: gripper action (open / close / grasp)."""
-        return f"{self.ns}/driver/gripper"
+    def driver(self, op: str) -> str:
+        """Driver queryable (``gripper``: open / close / grasp; ``clear_fault``)."""
+        if op in ("state", "command"):
+            raise ProtocolError(f"{op!r} is a topic, not a driver operation", value=op)
+        return f"{self.ns}/driver/{_segment(op)}"
 
     # generator
     @property

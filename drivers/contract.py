@@ -314,6 +314,10 @@ class DriverCore:
         return out
 
     # ---------------------------------------------------------------- each cycle
+    def hold(self, q: np.ndarray, reason: str) -> None:
+        """Hold ``q`` (the measured pose) with the current impedance."""
+        self._enter_hold(q, reason)
+
     def _enter_hold(self, q: np.ndarray, reason: str) -> None:
         self._q_hold[:] = q
         self._q_cmd[:] = q

@@ -1,0 +1,214 @@
+"""The driver process shell: wires a robot backend and :class:`DriverCore` to the bus.
+
+One loop, on the robot clock:
+
+- real time (sim): a :class:`~cdmp.rate.Rate` at the robot cycle paces physics to wall time;
+- robot-paced (FRI): the backend's ``cycle`` blocks on the robot's own message;
+- lockstep (sim): one cycle per received command; with no command for ``heartbeat`` the last
+  state is published again (so a lost message never deadlocks the pair).
+
+Each cycle: take the freshest command payload (the subscription callback only stores it),
+offer it to the guard, run the watchdog, apply the setpoint, publish the DriverState.
+Control-surface requests (sim queryables, gripper) are served from a service thread and
+applied inside the loop between cycles, never concurrently with physics.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import resource
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from cdmp.bus import Bus, RequestQueue
+from cdmp.errors import CdmpError, SimError
+from cdmp.protocol import (
+    ClockMode,
+    Event,
+    ProcessStats,
+    Severity,
+    SimRequest,
+    encode,
+)
+from cdmp.rate import Rate
+from drivers.contract import DriverCore, Measured, Setpoint
+
+__all__ = ["Backend", "DriverRuntime"]
+
+log = logging.getLogger(__name__)
+
+
+class Backend(Protocol):
+    """What a robot backend gives the driver runtime."""
+
+    name: str  # "sim" or "fri"
+    dt: float  # robot cycle [s]
+    paced_by_robot: bool  # True: cycle() blocks on the robot's clock (FRI)
+
+    def open(self) -> Measured: ...
+
+    def cycle(self, setpoint: Setpoint) -> Measured:
+        """Apply ``setpoint`` for one robot cycle and return the new measurement."""
+        ...
+
+    def fault(self) -> str:
+        """Non-empty while the backend cannot command the robot (reason)."""
+        ...
+
+    def handle(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
+        """Control-surface request (``gripper`` for all; ``wrench``, ``obstacle``... for sim)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class DriverRuntime:
+    """Run a backend as the ``driver`` process on the bus until ``stop`` is set.
+
+    Args:
+        backend: the robot (sim or FRI).
+        bus: an open :class:`~cdmp.bus.Bus` with role ``driver``.
+        lockstep: one cycle per received command (sim only).
+        command_timeout: watchdog timeout [s].
+        sim_ops: the control-surface operations served under ``<ns>/sim/<op>``.
+    """
+
+    def __init__(
+        self,
+        backend: Backend,
+        bus: Bus,
+        *,
+        lockstep: bool = False,
+        command_timeout: float = 0.02,
+        sim_ops: tuple[str, ...] = (),
+        heartbeat: float = 0.05,
+        on_cycle: Callable[[Measured], None] | None = None,
+    ) -> None:
+        if lockstep and backend.paced_by_robot:
+            raise CdmpError(f"the {backend.name} driver cannot run in lockstep")
+        self.backend = backend
+        self.bus = bus
+        self.lockstep = lockstep
+        self.core = DriverCore(
+            dt=backend.dt,
+            command_timeout=command_timeout,
+            driver=backend.name,
+            clock=ClockMode.LOCKSTEP if lockstep else ClockMode.REALTIME,
+        )
+        self._sim_ops = sim_ops
+        self._heartbeat = heartbeat
+        self._on_cycle = on_cycle
+        self._requests = RequestQueue()
+        self._svc_counters: dict[str, int] = {}
+        self._event_seq = 0
+        self._events_sent_at = 0.0
+        self._events_budget = 20  # events per second at most (rejection storms)
+
+    # ------------------------------------------------------------------ requests
+    def _submit(self, op: str) -> Callable[[SimRequest], dict]:
+        def handler(req: SimRequest) -> dict:
+            return self._requests.submit((op, dict(req.args or {})), timeout=5.0)
+
+        return handler
+
+    def _apply_request(self, item: tuple[str, dict]) -> dict:
+        op, args = item
+        if op == "clear_fault":
+            self.core.clear_fault(self._measured)
+            return {"status": self.core.status.value}
+        return self.backend.handle(op, args) or {}
+
+    # ------------------------------------------------------------------ events
+    def _event(self, kind: str, message: str, severity=Severity.WARNING, data=None) -> None:
+        now = time.monotonic()
+        if now - self._events_sent_at >= 1.0:
+            self._events_sent_at = now
+            self._events_budget = 20
+        if self._events_budget <= 0:
+            self.core.counters.bump("events_suppressed")
+            return
+        self._events_budget -= 1
+        self._event_seq += 1
+        self._events_pub.put(encode(Event(
+            seq=self._event_seq, stamp=time.time(), source="driver", kind=kind,
+            severity=severity, message=message[:4000], data=data)))
+
+    # ------------------------------------------------------------------ loop
+    def run(self, stop: threading.Event) -> None:
+        keys, bus = self.bus.keys, self.bus
+        state_pub = bus.control_publisher(keys.driver_state)
+        self._events_pub = bus.event_publisher(keys.events_of("driver"))
+        stats_pub = bus.telemetry_publisher(keys.telemetry("driver"))
+        commands = bus.latest(keys.driver_command)
+        for op in self._sim_ops:
+            bus.serve(keys.sim(op), SimRequest, self._submit(op), self._svc_counters)
+        for op in ("gripper", "clear_fault"):
+            bus.serve(keys.driver(op), SimRequest, self._submit(op), self._svc_counters)
+
+        self._measured = self.backend.open()
+        self.core.start(self._measured)
+        bus.declare_alive("driver")
+        paced = self.lockstep or self.backend.paced_by_robot
+        rate = None if paced else Rate(1.0 / self.backend.dt)
+        last_stats = 0.0
+        stats_seq = 0
+        trips = 0
+        last_publish = time.monotonic()
+        try:
+            while not stop.is_set():
+                if self.lockstep and not commands.wait(self._heartbeat):
+                    state_pub.put(encode(self.core.state(self._measured)))  # heartbeat
+                    self._requests.drain(self._apply_request)
+                    continue
+                payload = commands.take()
+                now = self._measured.robot_time if self.lockstep else time.monotonic()
+                if payload is not None:
+                    self.core.offer(payload, now, self._measured)
+                fault = self.backend.fault()
+                if fault:
+                    self.core.fault(fault)
+                setpoint = self.core.update(now, self._measured)
+                self._measured = self.backend.cycle(setpoint)
+                if self._on_cycle is not None:
+                    self._on_cycle(self._measured)
+                state_pub.put(encode(self.core.state(self._measured)))
+                last_publish = time.monotonic()
+                self._requests.drain(self._apply_request)
+                for reason, message in self.core.drain_rejections():
+                    self._event(f"command_rejected:{reason.value}", message)
+                if self.core.counters.values.get("watchdog_trips", 0) != trips:
+                    trips = self.core.counters.values["watchdog_trips"]
+                    self._event("watchdog", self.core.reason, Severity.WARNING)
+                if last_publish - last_stats >= 1.0:
+                    last_stats = last_publish
+                    stats_seq += 1
+                    counters = dict(self.core.counters.values)
+                    counters.update(self._svc_counters)
+                    if rate is not None:
+                        st = rate.stats()
+                        counters["overruns"] = st.overruns
+                        counters["missed_cycles"] = st.missed
+                    self.core.counters.values["overruns"] = counters.get("overruns", 0)
+                    stats_pub.put(encode(ProcessStats(
+                        seq=stats_seq, stamp=time.time(), process="driver", counters=counters,
+                        rss_mb=_rss_mb())))
+                if rate is not None:
+                    rate.sleep()
+        finally:
+            # leave the robot holding where it is, and say so
+            self.core.hold(self._measured.q, "driver stopped: holding")
+            with contextlib.suppress(CdmpError):
+                state_pub.put(encode(self.core.state(self._measured)))
+            self.backend.close()
+
+
+def _rss_mb() -> float:
+    """Peak resident memory of this process [MB]."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def unknown_op(op: str, ops) -> SimError:
+    return SimError(f"unknown sim operation {op!r}", value=op, allowed=sorted(ops))

@@ -1,0 +1,552 @@
+"""The generator process: a fixed-rate loop that turns primitives into joint setpoints.
+
+:class:`GeneratorCore` is the pure logic (stepped on DriverStates, answering GeneratorControl
+requests, returning setpoints); :func:`run` is the thin shell that wires it to Zenoh.
+
+Each tick the core reads the freshest DriverState, steps the active Runner coupled to the
+measured position and TCP force, maps task-space output through Pinocchio IK, and returns a
+JointCommand. With nothing to run it holds a fixed setpoint (the driver's own ``q_cmd`` when
+it went idle), so the driver's watchdog stays quiet and nothing jumps. Every change of
+stiffness is blended over ``blend_time``; every motion starts from the current setpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import resource
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from cdmp.bus import Bus, RequestQueue, install_stop_signals, tune_gil
+from cdmp.errors import CdmpError, DmpError, ProtocolError, SupervisorError
+from cdmp.protocol import (
+    N_JOINTS,
+    ClockMode,
+    DriverState,
+    DriverStatus,
+    Event,
+    GeneratorControl,
+    GeneratorOp,
+    GeneratorState,
+    GeneratorStatus,
+    GeneratorTelemetry,
+    JointCommand,
+    ProcessStats,
+    Severity,
+    decode,
+    encode,
+)
+from cdmp.rate import Rate
+
+__all__ = ["GeneratorCore", "Tick", "run", "main"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STIFFNESS = np.array([300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0])
+"""The thesis's autonomous joint stiffness (Table 5.6) [N m / rad]."""
+DEFAULT_DAMPING = np.full(N_JOINTS, 0.9)
+
+_RUNNER_TO_STATE = {
+    "RUNNING": GeneratorState.RUNNING,
+    "PAUSED": GeneratorState.PAUSED,
+    "COLLIDED": GeneratorState.COLLIDED,
+    "RETREATING": GeneratorState.RETREATING,
+    "STOPPED": GeneratorState.STOPPED,
+    "DONE": GeneratorState.DONE,
+}
+
+
+@dataclass
+class Tick:
+    """What one tick produced."""
+
+    q_des: np.ndarray
+    stiffness: np.ndarray
+    damping_ratio: np.ndarray
+
+
+class _Blend:
+    """Linear blend of an impedance vector towards a target over ``duration`` [s]."""
+
+    def __init__(self, value: np.ndarray, duration: float) -> None:
+        self.value = np.array(value, dtype=float)
+        self._from = self.value.copy()
+        self._to = self.value.copy()
+        self._duration = duration
+        self._t = duration
+
+    def target(self, to: np.ndarray, duration: float | None = None) -> None:
+        to = np.asarray(to, dtype=float)
+        if np.array_equal(to, self._to):
+            return
+        self._from[:] = self.value
+        self._to = to.copy()
+        self._t = 0.0
+        if duration is not None:
+            self._duration = duration
+
+    def step(self, dt: float) -> np.ndarray:
+        if self._t < self._duration:
+            self._t = min(self._t + dt, self._duration)
+            a = self._t / self._duration if self._duration > 0 else 1.0
+            np.multiply(self._from, 1.0 - a, out=self.value)
+            self.value += a * self._to
+        else:
+            self.value[:] = self._to
+        return self.value
+
+
+class GeneratorCore:
+    """The generator's logic. Not thread-safe: drive it from the loop thread only.
+
+    Args:
+        rate_hz: nominal tick rate [Hz] (the DMP step in real time).
+        kinematics: a :class:`controller.kinematics.Kinematics` for task-space primitives
+            (loaded on first use when ``None``).
+        stale_after: a DriverState older than this is stale [s] (wall clock).
+        blend_time: impedance changes are blended over this time [s].
+    """
+
+    def __init__(
+        self,
+        *,
+        rate_hz: float = 1000.0,
+        kinematics=None,
+        stale_after: float = 0.1,
+        blend_time: float = 0.5,
+    ) -> None:
+        self.rate_hz = rate_hz
+        self._kin = kinematics
+        self.stale_after = stale_after
+        self.blend_time = blend_time
+        self.state = GeneratorState.NO_DRIVER
+        self.message = "waiting for the driver"
+        self.primitives: dict[str, object] = {}
+        self.counters: dict[str, int] = {}
+        self._driver: DriverState | None = None
+        self._driver_t = -math.inf  # monotonic arrival of the last state
+        self._q_des = np.zeros(N_JOINTS)
+        self._k = _Blend(DEFAULT_STIFFNESS, blend_time)
+        self._d = _Blend(DEFAULT_DAMPING, blend_time)
+        self._synced = False
+        self._driver_dropped = False
+        self._runner = None
+        self._motion_name = ""
+        self._space = "joint"
+        self._goal: np.ndarray | None = None
+        self._y = np.zeros(N_JOINTS)
+        self._force = 0.0
+        self._error = 0.0
+        self._manip = 0.0
+        self._goal_distance = 0.0
+        self._follow = None
+        self.events: list[tuple[str, str, Severity]] = []
+
+    # --------------------------------------------------------------- inputs
+    def bump(self, key: str) -> None:
+        self.counters[key] = self.counters.get(key, 0) + 1
+
+    def on_state_payload(self, payload: bytes, now: float) -> DriverState | None:
+        """Decode a DriverState payload; a bad one is counted and dropped."""
+        try:
+            st = decode(payload, DriverState)
+        except ProtocolError as e:
+            self.bump("bad_state")
+            self.message = f"bad driver state dropped: {e}"
+            return None
+        if self._driver is not None and st.seq <= self._driver.seq and (
+            st.robot_time >= self._driver.robot_time
+        ):
+            self.bump("stale_state")
+            return None
+        prev = self._driver.status if self._driver is not None else None
+        if st.status in (DriverStatus.HOLD, DriverStatus.FAULT) and prev not in (
+            DriverStatus.HOLD, DriverStatus.FAULT
+        ):
+            self._driver_dropped = True
+        self._driver = st
+        self._driver_t = now
+        return st
+
+    @property
+    def driver(self) -> DriverState | None:
+        return self._driver
+
+    def driver_fresh(self, now: float) -> bool:
+        return self._driver is not None and now - self._driver_t <= self.stale_after
+
+    @property
+    def kinematics(self):
+        if self._kin is None:
+            from controller.kinematics import Kinematics
+
+            self._kin = Kinematics.from_mjcf()
+        return self._kin
+
+    # --------------------------------------------------------------- control requests
+    def handle(self, req: GeneratorControl, now: float) -> dict:
+        """Apply one control request (loop thread). Raises CdmpError with a clear message."""
+        op = req.op
+        if op is GeneratorOp.STATUS:
+            return self.summary()
+        if op is GeneratorOp.LOAD:
+            return self._load(req)
+        if op in (GeneratorOp.RUN, GeneratorOp.HOLD, GeneratorOp.FOLLOW) and not (
+            self.driver_fresh(now)
+        ):
+            raise SupervisorError(
+                "refusing to start: no fresh driver state (driver absent or stale)"
+            )
+        if op is GeneratorOp.RUN:
+            return self._run(req)
+        if op is GeneratorOp.HOLD:
+            self._to_idle("hold requested")
+            self._set_impedance(req)
+            return self.summary()
+        if op is GeneratorOp.FOLLOW:
+            return self._start_follow(req)
+        runner = self._runner
+        if op is GeneratorOp.STOP:
+            if runner is not None:
+                runner.stop()
+            self._to_idle("stopped by request")
+            return self.summary()
+        if runner is None:
+            raise SupervisorError(f"{op.value}: no primitive is running", value=op.value)
+        if op is GeneratorOp.PAUSE:
+            runner.pause()
+        elif op is GeneratorOp.RESUME:
+            runner.resume()
+        elif op is GeneratorOp.GOAL:
+            if req.goal is None:
+                raise SupervisorError("GOAL needs a goal")
+            goal = self._check_vector(req.goal, "goal")
+            runner.set_goal(goal)
+            self._goal = goal
+        elif op is GeneratorOp.RETREAT:
+            runner.retreat()
+        return self.summary()
+
+    def _load(self, req: GeneratorControl) -> dict:
+        from generator import Primitive
+
+        if not req.name:
+            raise SupervisorError("LOAD needs a name")
+        if req.primitive is None:
+            raise SupervisorError("LOAD needs a primitive dict")
+        prim = Primitive.from_dict(req.primitive)
+        self.primitives[req.name] = prim
+        return {"loaded": req.name, "groups": list(prim.layout.names)}
+
+    def _select(self, name: str, space: str):
+        prim = self.primitives.get(name)
+        if prim is None:
+            raise SupervisorError(
+                f"unknown primitive {name!r}", value=name, allowed=sorted(self.primitives)
+            )
+        names = prim.layout.names
+        if space == "joint":
+            if "joints" not in names:
+                raise SupervisorError(f"primitive {name!r} has no 'joints' group",
+                                      allowed=list(names))
+            return prim.select("joints") if len(names) > 1 else prim
+        if space == "task":
+            missing = {"position", "quaternion"} - set(names)
+            if missing:
+                raise SupervisorError(
+                    f"primitive {name!r} lacks {sorted(missing)} for task space",
+                    allowed=list(names),
+                )
+            return prim.select("position", "quaternion")
+        raise SupervisorError(f"unknown space {space!r}", value=space, allowed=["joint", "task"])
+
+    def _check_vector(self, v: np.ndarray, what: str) -> np.ndarray:
+        n = self._y.shape[0]
+        v = np.asarray(v, dtype=float).ravel()
+        if v.shape[0] != n:
+            raise SupervisorError(f"{what} has {v.shape[0]} values, the running space has {n}")
+        return v
+
+    def _run(self, req: GeneratorControl) -> dict:
+        from generator import Coupling
+
+        prim = self._select(req.name, req.space)
+        start_now = self._current_y(req.space)
+        start = start_now if req.start is None else np.asarray(req.start, float)
+        if start.shape != start_now.shape:
+            raise SupervisorError(f"start has {start.shape[0]} values, space has "
+                                  f"{start_now.shape[0]}")
+        if np.max(np.abs(start - start_now)) > 0.05:
+            raise SupervisorError(
+                "start override is more than 0.05 away from the current setpoint: "
+                "the robot would jump", value=float(np.max(np.abs(start - start_now))),
+            )
+        try:
+            coupling = Coupling(**(req.coupling or {}))
+        except TypeError as e:
+            raise DmpError(f"bad coupling parameters: {e}") from None
+        goal = None if req.goal is None else np.asarray(req.goal, dtype=float)
+        runner = prim.runner(start=start, goal=goal, tau=req.tau, coupling=coupling)
+        self._runner = runner
+        self._motion_name = req.name
+        self._space = req.space
+        self._y = np.array(runner.y, dtype=float)
+        self._goal = np.array(runner.goal if hasattr(runner, "goal") else prim.goal, float)
+        self._follow = None
+        self._set_impedance(req)
+        self.state = GeneratorState.RUNNING
+        self.message = f"running {req.name!r} in {req.space} space"
+        self.events.append(("motion_start", self.message, Severity.INFO))
+        return self.summary()
+
+    def _start_follow(self, req: GeneratorControl) -> dict:
+        from controller.handguide import HandGuidance
+
+        opts = dict(req.options or {})
+        self._runner = None
+        self._follow = HandGuidance(**opts)
+        self._follow.reset(self._q_des)
+        self._set_impedance(req)
+        self.state = GeneratorState.FOLLOW
+        self.message = "following the measured pose (hand guidance)"
+        return self.summary()
+
+    def _set_impedance(self, req: GeneratorControl) -> None:
+        if req.stiffness is not None:
+            self._k.target(req.stiffness)
+        if req.damping_ratio is not None:
+            self._d.target(np.clip(req.damping_ratio, 0.1, 1.0))
+
+    def _current_y(self, space: str) -> np.ndarray:
+        if space == "task":
+            pos, quat = self.kinematics.fk(self._q_des)
+            return np.concatenate([pos, quat])
+        return self._q_des.copy()
+
+    def _to_idle(self, why: str) -> None:
+        self._runner = None
+        self._follow = None
+        self.state = GeneratorState.IDLE
+        self.message = why
+
+    def summary(self) -> dict:
+        r = self._runner
+        return {
+            "state": self.state.value,
+            "primitive": self._motion_name if r is not None else "",
+            "phase": float(r.phase) if r is not None else 0.0,
+            "alpha": float(r.alpha) if r is not None else 0.0,
+            "loaded": sorted(self.primitives),
+            "message": self.message,
+        }
+
+    # --------------------------------------------------------------- the tick
+    def tick(self, dt: float, now: float) -> Tick | None:
+        """One generator tick. Returns the setpoint to publish, or None (no driver)."""
+        st = self._driver
+        if st is None or not self.driver_fresh(now):
+            if self.state is not GeneratorState.NO_DRIVER:
+                self.events.append(("driver_lost", "no fresh driver state: not commanding",
+                                    Severity.ERROR))
+                if self._runner is not None:
+                    self._runner.stop()
+            self._runner = None
+            self._follow = None
+            self.state = GeneratorState.NO_DRIVER
+            self.message = "waiting for the driver"
+            self._synced = False
+            return None
+        held = st.status in (DriverStatus.HOLD, DriverStatus.FAULT)
+        if not self._synced:
+            # adopt what the driver applies: starting from anything else would jump
+            self._q_des[:] = st.q_cmd
+            self._to_idle("holding the driver's setpoint")
+            self._synced = True
+        elif self._driver_dropped:
+            # the driver stopped following us (watchdog, guard, FRI): stop and adopt its hold
+            if self._runner is not None or self._follow is not None:
+                if self._runner is not None:
+                    self._runner.stop()
+                self.events.append(("driver_hold", f"driver {st.status.value}: {st.reason}",
+                                    Severity.WARNING))
+            self._q_des[:] = st.q_cmd
+            self._to_idle(f"driver {st.status.value}: {st.reason}")
+        elif held and self.state is GeneratorState.IDLE:
+            self._q_des[:] = st.q_cmd
+        self._driver_dropped = False
+        k = self._k.step(dt)
+        d = self._d.step(dt)
+        wrench = st.wrench_tcp
+        self._force = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+        if self._follow is not None:
+            q, k_override = self._follow.step(st.q, self._q_des, k)
+            self._q_des[:] = q
+            if k_override is not None:
+                k = k_override
+        elif self._runner is not None:
+            self._step_runner(dt, st)
+        return Tick(self._q_des, k, d)
+
+    def _step_runner(self, dt: float, st: DriverState) -> None:
+        runner = self._runner
+        task = self._space == "task"
+        measured = st.tcp_pose if task else st.q
+        y, _, _ = runner.step(dt, measured=measured, force=self._force)
+        self._y = y
+        if task:
+            q_next, info = self.kinematics.ik_step(self._q_des, y[:3], y[3:7], dt)
+            self._manip = float(getattr(info, "manipulability", 0.0))
+            self._q_des[:] = q_next
+            self._goal_distance = float(np.linalg.norm(st.tcp_pose[:3] - self._goal[:3]))
+            self._error = float(np.linalg.norm(st.tcp_pose[:3] - y[:3]))
+        else:
+            self._q_des[:] = y
+            self._goal_distance = float(np.max(np.abs(st.q - self._goal)))
+            self._error = float(np.max(np.abs(st.q - y)))
+        state = _RUNNER_TO_STATE[runner.state.name]
+        if state is not self.state:
+            self.events.append((f"runner_{state.value.lower()}",
+                                f"{self._motion_name}: {state.value} at phase "
+                                f"{runner.phase:.3f}", Severity.WARNING if state in (
+                                    GeneratorState.COLLIDED, GeneratorState.RETREATING)
+                                else Severity.INFO))
+            self.state = state
+
+    # --------------------------------------------------------------- outputs
+    def status(self, seq: int, stats) -> GeneratorStatus:
+        r = self._runner
+        return GeneratorStatus(
+            seq=seq, stamp=time.time(), state=self.state,
+            primitive=self._motion_name if r is not None else "",
+            space=self._space, phase=float(r.phase) if r is not None else 0.0,
+            alpha=float(np.clip(r.alpha, -1e3, 1e3)) if r is not None else 0.0,
+            rate_hz=self.rate_hz, tick_period_us_mean=stats.period_us_mean,
+            jitter_us_p99=max(stats.jitter_us_p99, 0.0), overruns=stats.overruns,
+            ticks=stats.ticks, driver_fresh=self.state is not GeneratorState.NO_DRIVER,
+            goal_distance=self._goal_distance, message=self.message[:256],
+            counters=dict(self.counters),
+        )
+
+    def telemetry(self, seq: int) -> GeneratorTelemetry:
+        st = self._driver
+        r = self._runner
+        return GeneratorTelemetry(
+            seq=seq, stamp=time.time(), robot_time=st.robot_time if st else 0.0,
+            state=self.state, phase=float(r.phase) if r is not None else 0.0,
+            alpha=float(np.clip(r.alpha, -1e3, 1e3)) if r is not None else 0.0,
+            q_des=self._q_des, q=st.q if st is not None else self._q_des,
+            y=self._y, force=self._force, error=self._error, manipulability=self._manip,
+        )
+
+
+class _NullStats:
+    period_us_mean = 0.0
+    jitter_us_p99 = 0.0
+    overruns = 0
+    ticks = 0
+    missed = 0
+
+
+def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) -> None:
+    """Run the generator loop on ``bus`` until ``stop`` is set.
+
+    The clock follows the driver: in real time a :class:`~cdmp.rate.Rate` at ``rate_hz``;
+    with a lockstep driver, one tick per new DriverState (dt = the driver's cycle).
+    """
+    keys = bus.keys
+    core = core or GeneratorCore(rate_hz=rate_hz)
+    cmd_pub = bus.control_publisher(keys.driver_command)
+    status_pub = bus.event_publisher(keys.generator_status)
+    telem_pub = bus.telemetry_publisher(keys.telemetry("generator"))
+    stats_pub = bus.telemetry_publisher(keys.telemetry("generator_stats"))
+    events_pub = bus.event_publisher(keys.events_of("generator"))
+    states = bus.latest(keys.driver_state)
+    requests = RequestQueue()
+    svc_counters: dict[str, int] = {}
+    bus.serve(keys.generator_control, GeneratorControl,
+              lambda req: requests.submit(req, timeout=5.0), svc_counters)
+    bus.declare_alive("generator")
+
+    rate = Rate(rate_hz)
+    period = 1.0 / rate_hz
+    seq = 0
+    status_seq = telem_seq = event_seq = stats_seq = 0
+    last_robot_time = None
+    last_status = last_stats = 0.0
+    last_state_enum = None
+    telem_every = max(1, int(rate_hz / 100))
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            lockstep = core.driver is not None and core.driver.clock is ClockMode.LOCKSTEP
+            if lockstep and core.driver_fresh(now):
+                states.wait(0.05)
+            payload = states.take()
+            if payload is not None:
+                core.on_state_payload(payload, time.monotonic())
+            now = time.monotonic()
+            requests.drain(lambda req, now=now: core.handle(req, now))
+            st = core.driver
+            if lockstep and st is not None:
+                dt = st.robot_time - last_robot_time if last_robot_time is not None else 0.001
+                if payload is None or dt <= 0.0:
+                    dt = None  # no new state: nothing to integrate in lockstep
+                last_robot_time = st.robot_time
+            else:
+                dt = period
+                last_robot_time = st.robot_time if st is not None else None
+            tick = core.tick(dt, now) if dt is not None else None
+            if tick is not None:
+                seq += 1
+                cmd_pub.put(encode(JointCommand(
+                    seq=seq, stamp=time.time(), q_des=tick.q_des, stiffness=tick.stiffness,
+                    damping_ratio=tick.damping_ratio, state_seq=st.seq,
+                )))
+                if seq % telem_every == 0:
+                    telem_seq += 1
+                    telem_pub.put(encode(core.telemetry(telem_seq)))
+            for kind, message, severity in core.events:
+                event_seq += 1
+                events_pub.put(encode(Event(seq=event_seq, stamp=time.time(),
+                                            source="generator", kind=kind, severity=severity,
+                                            message=message[:4000])))
+            core.events.clear()
+            wall = time.monotonic()
+            if wall - last_status >= 0.1 or core.state is not last_state_enum:
+                last_status = wall
+                last_state_enum = core.state
+                status_seq += 1
+                status_pub.put(encode(core.status(status_seq, rate.stats())))
+            if wall - last_stats >= 1.0:
+                last_stats = wall
+                stats_seq += 1
+                counters = {**core.counters, **svc_counters}
+                stats_pub.put(encode(ProcessStats(
+                    seq=stats_seq, stamp=time.time(), process="generator", counters=counters,
+                    rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)))
+            if not lockstep:
+                rate.sleep()
+    except CdmpError:
+        log.exception("generator loop failed")
+        raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="cdmp generator", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rate", type=float, default=1000.0, help="tick rate [Hz] (default 1000)")
+    ap.add_argument("--ns", default="iiwa", help="robot namespace (default iiwa)")
+    ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
+    args = ap.parse_args(argv)
+    tune_gil()
+    stop = threading.Event()
+    install_stop_signals(stop)
+    with Bus("generator", ns=args.ns, config=args.zenoh_config) as bus:
+        core = GeneratorCore(rate_hz=args.rate)
+        core.kinematics  # load Pinocchio before the loop starts, not in a tick  # noqa: B018
+        run(bus, stop, rate_hz=args.rate, core=core)
+    return 0
