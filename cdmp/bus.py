@@ -258,6 +258,9 @@ class Service:
                 self._answer(query)
             except Exception:  # never let one query kill the service
                 log.exception("serving %s failed", self.key)
+            finally:
+                query.drop()  # finalises the query: the requester stops waiting now
+                del query
 
     def _answer(self, query: zenoh.Query) -> None:
         payload = query.payload
@@ -289,6 +292,7 @@ class Service:
     def close(self) -> None:
         with contextlib.suppress(Exception):
             self._queryable.undeclare()
+        self._thread.join(timeout=1.0)
 
 
 @dataclass

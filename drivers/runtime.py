@@ -119,7 +119,12 @@ class DriverRuntime:
         if op == "clear_fault":
             self.core.clear_fault(self._measured)
             return {"status": self.core.status.value}
-        return self.backend.handle(op, args) or {}
+        result = self.backend.handle(op, args) or {}
+        if getattr(self.backend, "reset_pending", False):  # the robot was moved (sim reset)
+            self.backend.reset_pending = False
+            self._measured = self.backend.measure()
+            self.core.hold(self._measured.q, f"{op}: holding the new pose")
+        return result
 
     # ------------------------------------------------------------------ events
     def _event(self, kind: str, message: str, severity=Severity.WARNING, data=None) -> None:
@@ -157,6 +162,9 @@ class DriverRuntime:
         stats_seq = 0
         trips = 0
         last_publish = time.monotonic()
+        examined = 0
+        counters = self.core.counters.values
+        counters["superseded"] = 0
         try:
             while not stop.is_set():
                 if self.lockstep and not commands.wait(self._heartbeat):
@@ -166,7 +174,10 @@ class DriverRuntime:
                 payload = commands.take()
                 now = self._measured.robot_time if self.lockstep else time.monotonic()
                 if payload is not None:
+                    examined += 1
                     self.core.offer(payload, now, self._measured)
+                    # commands overwritten before a cycle could look at them are counted too
+                    counters["superseded"] = commands.received - examined
                 fault = self.backend.fault()
                 if fault:
                     self.core.fault(fault)
@@ -185,15 +196,15 @@ class DriverRuntime:
                 if last_publish - last_stats >= 1.0:
                     last_stats = last_publish
                     stats_seq += 1
-                    counters = dict(self.core.counters.values)
-                    counters.update(self._svc_counters)
+                    report = dict(counters)
+                    report.update(self._svc_counters)
                     if rate is not None:
                         st = rate.stats()
-                        counters["overruns"] = st.overruns
-                        counters["missed_cycles"] = st.missed
-                    self.core.counters.values["overruns"] = counters.get("overruns", 0)
+                        counters["overruns"] = report["overruns"] = st.overruns
+                        report["missed_cycles"] = st.missed
+                        report["jitter_us_p99"] = int(st.jitter_us_p99)
                     stats_pub.put(encode(ProcessStats(
-                        seq=stats_seq, stamp=time.time(), process="driver", counters=counters,
+                        seq=stats_seq, stamp=time.time(), process="driver", counters=report,
                         rss_mb=_rss_mb())))
                 if rate is not None:
                     rate.sleep()

@@ -1,0 +1,57 @@
+"""``cdmp driver sim|fri``: run a driver process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import threading
+
+from cdmp.bus import Bus, install_stop_signals, tune_gil
+from cdmp.errors import ConfigError
+
+__all__ = ["main"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="cdmp driver", description="Run a driver process.")
+    ap.add_argument("--ns", default="iiwa", help="robot namespace (default iiwa)")
+    ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
+    ap.add_argument("--command-timeout", type=float, default=0.02,
+                    help="watchdog: hold after this long without a valid command [s]")
+    sub = ap.add_subparsers(dest="kind", required=True, metavar="KIND")
+    sim = sub.add_parser("sim", help="the MuJoCo-simulated iiwa 14")
+    sim.add_argument("--lockstep", action="store_true",
+                     help="one physics cycle per received command (deterministic, fast)")
+    sim.add_argument("--viewer", action="store_true", help="open the MuJoCo passive viewer")
+    sim.add_argument("--scene", default=None, help="scene MJCF (default: packaged scene.xml)")
+    sim.add_argument("--q0", default=None, help="start joints as a JSON list [rad]")
+    fri = sub.add_parser("fri", help="the Sunrise FRI driver (fake controller by default)")
+    fri.add_argument("--host", default=None, help="FRI controller host")
+    fri.add_argument("--port", type=int, default=None, help="FRI port (30200-30209)")
+    fri.add_argument("--send-period", type=float, default=None, help="FRI send period [s]")
+    fri.add_argument("--transport", choices=("fake", "pyfri"), default="fake",
+                     help="fake: the in-repo FRI controller; pyfri: the real robot")
+    args = ap.parse_args(argv)
+    if not 0.002 <= args.command_timeout <= 1.0:
+        raise ConfigError(f"--command-timeout {args.command_timeout} outside [0.002, 1] s")
+
+    from drivers.runtime import DriverRuntime
+
+    if args.kind == "sim":
+        from drivers.mujoco.driver import SIM_OPS, SimBackend
+
+        q0 = json.loads(args.q0) if args.q0 else None
+        backend = SimBackend(args.scene, q0=q0, viewer=args.viewer)
+        ops, lockstep = SIM_OPS, args.lockstep
+    else:
+        from drivers.fri.driver import make_backend
+
+        backend = make_backend(args)
+        ops, lockstep = (), False
+    tune_gil()
+    stop = threading.Event()
+    install_stop_signals(stop)
+    with Bus("driver", ns=args.ns, config=args.zenoh_config) as bus:
+        DriverRuntime(backend, bus, lockstep=lockstep, command_timeout=args.command_timeout,
+                      sim_ops=ops).run(stop)
+    return 0

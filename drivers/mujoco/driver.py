@@ -1,0 +1,164 @@
+"""The MuJoCo driver backend: :class:`~drivers.mujoco.sim.IiwaSim` behind the driver contract.
+
+Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
+
+- ``wrench``: ``{body, wrench: [fx fy fz tx ty tz], duration}`` push (world frame, N / N m);
+  ``clear_wrench``: remove every push;
+- ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``;
+- ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
+  pose (HOLD), so the generator re-adopts it without a jump;
+- ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``);
+  returns the PNG bytes when no ``path`` is given;
+- ``info``: cameras, keyframes, wrench targets, obstacles, graspable bodies, time.
+
+``<ns>/driver/gripper``: ``{action: open|close|grasp|release, body}``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from cdmp.errors import SimError
+from drivers.contract import Measured, Setpoint
+from drivers.mujoco.sim import IiwaSim
+
+__all__ = ["SimBackend", "SIM_OPS"]
+
+SIM_OPS = ("wrench", "clear_wrench", "obstacle", "reset", "snapshot", "info")
+
+
+class SimBackend:
+    """The simulated iiwa as a driver backend (see :class:`drivers.runtime.Backend`)."""
+
+    name = "sim"
+    paced_by_robot = False
+
+    def __init__(self, scene: str | None = None, *, q0=None, viewer: bool = False) -> None:
+        self._scene = scene
+        self._q0 = q0
+        self._viewer_wanted = viewer
+        self._viewer = None
+        self.sim: IiwaSim | None = None
+        self.dt = 0.001
+        self.reset_pending = False
+
+    def open(self) -> Measured:
+        self.sim = IiwaSim.load(self._scene)
+        self.dt = self.sim.timestep
+        if self._q0 is not None:
+            self.sim.reset(np.asarray(self._q0, float))
+        if self._viewer_wanted:
+            import mujoco.viewer
+
+            self._viewer = mujoco.viewer.launch_passive(self.sim.model, self.sim.data)
+        return self.measure()
+
+    def measure(self) -> Measured:
+        s = self.sim.state()
+        return Measured(
+            robot_time=s.time, q=s.q, qd=s.qd, tau_measured=s.tau_measured, tau_ext=s.tau_ext,
+            wrench_tcp=s.wrench_tcp, tcp_pose=s.tcp_pose,
+            gripper=min(max(self.sim.gripper_opening / 0.08, 0.0), 1.0),
+            grasped=self.sim.grasped is not None,
+        )
+
+    def cycle(self, setpoint: Setpoint) -> Measured:
+        self.sim.step(setpoint.q_des, setpoint.stiffness, setpoint.damping_ratio,
+                      setpoint.tau_ff)
+        if self._viewer is not None and int(self.sim.time * 1000) % 16 == 0:
+            self._viewer.sync()
+        return self.measure()
+
+    def fault(self) -> str:
+        return ""
+
+    def handle(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
+        sim = self.sim
+        if op == "wrench":
+            sim.apply_wrench(_req(args, "body", str), _req(args, "wrench", list),
+                             args.get("duration"))
+            return {"time": sim.time}
+        if op == "clear_wrench":
+            sim.clear_wrenches()
+            return {}
+        if op == "obstacle":
+            return self._obstacle(args)
+        if op == "reset":
+            q = args.get("q")
+            sim.reset(None if q is None else np.asarray(q, float),
+                      keyframe=args.get("keyframe", "home"),
+                      clear_obstacles=bool(args.get("clear_obstacles", False)))
+            self.reset_pending = True
+            return {"q": sim.q.tolist()}
+        if op == "snapshot":
+            png = sim.render_png(args.get("path"), camera=args.get("camera", "front"),
+                                 width=int(args.get("width", 640)),
+                                 height=int(args.get("height", 480)))
+            return {"path": args["path"]} if args.get("path") else {"png": png}
+        if op == "info":
+            return {
+                "time": sim.time, "cameras": list(sim.cameras), "keyframes": list(sim.keyframes),
+                "wrench_targets": list(sim.wrench_targets), "graspable": list(sim.graspable),
+                "obstacles": {n: o._asdict() for n, o in sim.obstacles.items()},
+                "obstacle_capacity": sim.obstacle_capacity,
+            }
+        if op == "gripper":
+            action = _req(args, "action", str)
+            if action in ("open", "close"):
+                sim.set_gripper(action)
+            elif action == "grasp":
+                sim.grasp(args.get("body", "block"))
+            elif action == "release":
+                sim.release()
+            else:
+                raise SimError(f"unknown gripper action {action!r}", value=action,
+                               allowed=["open", "close", "grasp", "release"])
+            return {"opening": sim.gripper_opening, "grasped": sim.grasped or ""}
+        raise SimError(f"unknown sim operation {op!r}", value=op, allowed=list(SIM_OPS))
+
+    def _obstacle(self, args: dict[str, Any]) -> dict[str, Any]:
+        sim = self.sim
+        action = args.get("action", "add")
+        if action == "list":
+            return {"obstacles": {n: o._asdict() for n, o in sim.obstacles.items()}}
+        name = _req(args, "name", str)
+        if action == "add":
+            o = sim.add_obstacle(name, shape=args.get("shape", "box"),
+                                 size=_req(args, "size", list), pos=_req(args, "pos", list),
+                                 quat=args.get("quat"))
+            return {"obstacle": o._asdict()}
+        if action == "move":
+            o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"))
+            return {"obstacle": o._asdict()}
+        if action == "remove":
+            sim.remove_obstacle(name)
+            return {}
+        raise SimError(f"unknown obstacle action {action!r}", value=action,
+                       allowed=["add", "move", "remove", "list"])
+
+    def close(self) -> None:
+        if self._viewer is not None:
+            self._viewer.close()
+        if self.sim is not None:
+            self.sim.close()
+
+
+def _req(args: dict, key: str, kind: type) -> Any:
+    if key not in args:
+        raise SimError(f"missing argument {key!r}", value=sorted(args))
+    v = args[key]
+    if kind is list:
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        if not isinstance(v, list | tuple) or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+            for x in v
+        ):
+            raise SimError(f"{key!r} must be a list of finite numbers, got {v!r}", value=v)
+        return list(v)
+    if not isinstance(v, kind):
+        raise SimError(f"{key!r} must be {kind.__name__}, got {type(v).__name__}", value=v)
+    return v

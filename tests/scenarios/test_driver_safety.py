@@ -1,0 +1,99 @@
+"""Driver safety over a real bus: watchdog hold on generator death, bad commands refused."""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import msgpack
+import numpy as np
+import pytest
+from support import latest_state, wait_for
+
+from cdmp.protocol import DriverStatus, JointCommand, encode
+
+pytestmark = pytest.mark.scenario
+
+
+def test_sigkill_of_generator_makes_driver_hold_within_timeout(procs, client):
+    states = client.latest(client.keys.driver_state)
+    procs.start("driver", "driver", "sim")
+    procs.start("generator", "generator")
+    wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING
+             and s.counters.get("accepted", 0) > 500, 30, "the driver to follow the generator",
+             show=lambda: latest_state(states))
+    trips_before = latest_state(states).counters.get("watchdog_trips", 0)
+    procs.kill("generator", signal.SIGKILL)
+    held = wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.HOLD
+                    and s.counters.get("watchdog_trips", 0) > trips_before and s, 5,
+                    "HOLD after the generator died")
+    # the watchdog measured its own silence: just past the 20 ms timeout (cycle granularity)
+    silence_ms = float(held.reason.split("for ")[1].split(" ms")[0])
+    assert 20.0 <= silence_ms <= 35.0, held.reason
+    q_hold = np.array(held.q)
+    time.sleep(1.0)
+    later = latest_state(states)
+    assert later.status is DriverStatus.HOLD
+    assert later.robot_time - held.robot_time > 0.5  # the simulation kept running
+    drift = np.max(np.abs(np.array(later.q) - q_hold))
+    assert drift < 1e-3, f"joint drift {drift * 1e3:.3f} mrad while holding"
+
+
+def _raw_command(seq, q, **over):
+    obj = msgpack.unpackb(encode(JointCommand(
+        seq=seq, stamp=time.time(), q_des=np.asarray(q, float), stiffness=np.full(7, 300.0),
+        damping_ratio=np.full(7, 0.9))), raw=False)
+    for k, v in over.items():
+        obj[k] = [[len(v)], np.asarray(v, "<f8").tobytes()] if isinstance(v, np.ndarray) else v
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def test_stream_of_bad_commands_is_rejected_counted_and_robot_holds(procs, client):
+    states = client.latest(client.keys.driver_state)
+    procs.start("driver", "driver", "sim")
+    s0 = wait_for(lambda: latest_state(states), 30, "driver state")
+    q0 = np.array(s0.q)
+    pub = client.event_publisher(client.keys.driver_command)
+    time.sleep(0.3)
+    rng = np.random.default_rng(7)
+    bad = []
+    for i in range(400):
+        kind = i % 5
+        if kind == 0:
+            bad.append(rng.bytes(int(rng.integers(0, 200))))  # malformed
+        elif kind == 1:
+            q = q0.copy()
+            q[rng.integers(7)] = math.nan
+            bad.append(_raw_command(1000 + i, q0, q_des=q))  # NaN
+        elif kind == 2:
+            q = q0.copy()
+            q[0] = 2.99  # beyond A1's 170 deg minus margin
+            bad.append(_raw_command(1000 + i, q))  # out of limit
+        elif kind == 3:
+            bad.append(_raw_command(1000 + i, q0 + 0.3))  # a jump
+        else:
+            bad.append(_raw_command(1000 + i, q0, _v=99))  # wrong version
+    for payload in bad:
+        pub.put(payload)
+        time.sleep(0.004)
+    total = wait_for(lambda: (s := latest_state(states)) and (
+        s.counters.get("rejected", 0) + s.counters.get("superseded", 0) >= len(bad)) and s,
+        10, "every bad command counted")
+    c = total.counters
+    assert c.get("accepted", 0) == 0
+    assert c["rejected"] + c["superseded"] == len(bad)
+    assert c["rejected"] >= 0.9 * len(bad)
+    for reason in ("bad_payload", "joint_limit", "step"):
+        assert c.get(f"rejected_{reason}", 0) > 0, reason
+    assert total.status is DriverStatus.IDLE
+    assert np.max(np.abs(np.array(total.q) - q0)) < 1e-3
+
+    # out-of-order after a good command: the older seq is refused
+    pub.put(_raw_command(5000, q0))
+    wait_for(lambda: latest_state(states).counters.get("accepted", 0) == 1, 5, "good command")
+    before = latest_state(states).counters.get("rejected_stale", 0)
+    pub.put(_raw_command(4999, q0))
+    wait_for(lambda: latest_state(states).counters.get("rejected_stale", 0) == before + 1, 5,
+             "out-of-order command refused")
+    assert procs.procs["driver"].poll() is None
