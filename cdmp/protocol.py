@@ -138,7 +138,8 @@ class Keys:
 
     @property
     def supervisor_events(self) -> str:
-        return f"{self.ns}/supervisor/events"
+        """The supervisor's events (every process publishes under ``<ns>/events/``)."""
+        return self.events_of("supervisor")
 
     def supervisor(self, op: str) -> str:
         """Queryable for one supervisor operation (``mode``, ``teach``, ``run``...)."""

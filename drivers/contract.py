@@ -32,6 +32,7 @@ from cdmp.protocol import (
     JointCommand,
     decode,
 )
+from drivers.mujoco import iiwa14
 
 __all__ = [
     "RejectReason",
@@ -81,17 +82,12 @@ class GuardLimits:
             object.__setattr__(self, name, a)
 
 
-def _deg(*v: float) -> np.ndarray:
-    return np.radians(np.array(v, dtype=float))
-
-
 IIWA14_LIMITS = GuardLimits(
-    q_min=-_deg(170, 120, 170, 120, 170, 120, 175),
-    q_max=_deg(170, 120, 170, 120, 170, 120, 175),
-    qd_max=_deg(85, 85, 100, 75, 130, 135, 135),
-    tau_max=np.array([320, 320, 176, 176, 110, 40, 40], dtype=float),
+    q_min=iiwa14.Q_MIN, q_max=iiwa14.Q_MAX, qd_max=iiwa14.QD_MAX, tau_max=iiwa14.TAU_MAX,
+    stiffness_max=iiwa14.STIFFNESS_MAX, damping_min=iiwa14.DAMPING_RATIO_RANGE[0],
+    damping_max=iiwa14.DAMPING_RATIO_RANGE[1],
 )
-"""The iiwa 14 R820 figures of ``shared/reference/iiwa14.md``."""
+"""The iiwa 14 R820 figures of ``shared/reference/iiwa14.md`` (see drivers.mujoco.iiwa14)."""
 
 HOLD_STIFFNESS = np.array([300.0, 300.0, 150.0, 150.0, 150.0, 100.0, 100.0])
 """Impedance used before the first command (the thesis's autonomous figures) [N m / rad]."""

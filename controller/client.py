@@ -1,0 +1,126 @@
+"""Operator commands: ``cdmp mode|teach|learn|run|stop|status`` (and goal, pause, resume,
+skip, abort, ack), each one request to the supervisor over the bus.
+
+Every command prints the supervisor's answer and exits 0, or prints its error and exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from cdmp.bus import Bus
+from cdmp.errors import BusError, ConfigError
+from cdmp.protocol import Mode, SupervisorRequest
+
+__all__ = ["main", "request"]
+
+
+def request(bus: Bus, op: str, args: dict | None = None, *, timeout: float = 30.0) -> dict:
+    """One supervisor request; returns its data or raises SupervisorError-like BusError."""
+    reply = bus.request(bus.keys.supervisor(op), SupervisorRequest(
+        op=op, stamp=time.time(), args=args or {}), timeout=timeout)
+    if not reply.ok:
+        raise BusError(f"supervisor refused {op}: {reply.error}", value=reply.error)
+    return reply.data or {}
+
+
+def _floats(text: str | None) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        values = json.loads(text) if text.strip().startswith("[") else [
+            float(v) for v in text.split(",")]
+    except ValueError:
+        raise ConfigError(f"expected comma-separated numbers, got {text!r}") from None
+    return [float(v) for v in values]
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="cdmp", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ns", default="iiwa", help="robot namespace")
+    ap.add_argument("--zenoh-config", default=None)
+    ap.add_argument("--json", action="store_true", help="print the answer as JSON")
+    sub = ap.add_subparsers(dest="op", required=True)
+    p = sub.add_parser("mode", help="set the mode")
+    p.add_argument("mode", choices=[m.value for m in (Mode.IDLE, Mode.HAND_GUIDANCE,
+                                                      Mode.ROBOT_GUIDANCE, Mode.HOLD)])
+    p.add_argument("--primitive", help="ROBOT_GUIDANCE: the primitive to guide along")
+    p.add_argument("--space", choices=("joint", "task"), default="task")
+    p = sub.add_parser("teach", help="record a demonstration in HAND_GUIDANCE")
+    p.add_argument("action", choices=("start", "stop"))
+    p.add_argument("--name", help="demonstration name (start)")
+    p.add_argument("--label", default="", help="label (start)")
+    p = sub.add_parser("learn", help="learn a demonstration into a primitive")
+    p.add_argument("demo")
+    p.add_argument("--name", help="primitive name (default: the demo's)")
+    p.add_argument("--label", default="")
+    p.add_argument("--n-kernels", type=int, default=50)
+    p.add_argument("--regressor", choices=("ridge", "lwr"), default=None)
+    p = sub.add_parser("run", help="run a task (library name or TOML file) or a primitive")
+    p.add_argument("task", help="task name in the library, a .toml file, or a primitive name")
+    p.add_argument("--primitive", action="store_true", help="TASK names one primitive")
+    p.add_argument("--space", choices=("joint", "task"), default=None)
+    p.add_argument("--goal", default=None, help="goal override, comma-separated")
+    p.add_argument("--tau", type=float, default=None)
+    p = sub.add_parser("goal", help="change the running primitive's goal online")
+    p.add_argument("goal", help="comma-separated values (joint rad, or task x,y,z[,quat])")
+    for name, text in (("pause", "pause the running task"), ("resume", "resume after a "
+                       "pause, retreat or timeout"), ("skip", "skip the held step"),
+                       ("abort", "abort the task"), ("stop", "stop motion and hold"),
+                       ("ack", "acknowledge a fault"), ("status", "print the status")):
+        sub.add_parser(name, help=text)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    op, payload = args.op, {}
+    if op == "mode":
+        payload = {"mode": args.mode}
+        if args.primitive:
+            payload.update(primitive=args.primitive, space=args.space)
+    elif op == "teach":
+        payload = {"action": args.action}
+        if args.name:
+            payload["name"] = args.name
+        if args.label:
+            payload["label"] = args.label
+    elif op == "learn":
+        payload = {"demo": args.demo, "n_kernels": args.n_kernels, "label": args.label}
+        if args.name:
+            payload["name"] = args.name
+        if args.regressor:
+            payload["regressor"] = args.regressor
+    elif op == "run":
+        path = Path(args.task)
+        if args.primitive:
+            payload = {"primitive": args.task}
+        elif path.suffix == ".toml" and path.is_file():
+            from library.task import load_task
+
+            payload = {"task_body": load_task(path).to_dict()}
+        else:
+            payload = {"task": args.task}
+        for key in ("space", "tau"):
+            if getattr(args, key) is not None:
+                payload[key] = getattr(args, key)
+        if args.goal is not None:
+            payload["goal"] = _floats(args.goal)
+    elif op == "goal":
+        payload = {"goal": _floats(args.goal)}
+    with Bus(None, ns=args.ns, config=args.zenoh_config) as bus:
+        data = request(bus, op, payload)
+    if args.json:
+        print(json.dumps(data, default=str))
+    else:
+        for k, v in data.items():
+            print(f"{k}: {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,395 @@
+"""IiwaSim: the simulated iiwa 14 under joint impedance control (real MuJoCo, no mocks)."""
+
+from __future__ import annotations
+
+import struct
+import time
+import zlib
+
+import numpy as np
+import pytest
+
+from cdmp.errors import DriverError, SimError
+from controller.kinematics import Kinematics
+from drivers.mujoco import iiwa14
+from drivers.mujoco.sim import IiwaSim
+
+STIFF = np.array([300.0, 300.0, 300.0, 300.0, 300.0, 300.0, 300.0])
+HAND_GUIDANCE = np.array([2.0, 2.0, 2.0, 2.0, 1.0, 0.5, 0.5])
+DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # tool z along world -z
+
+
+@pytest.fixture
+def sim() -> IiwaSim:
+    with IiwaSim.load() as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def kin() -> Kinematics:
+    return Kinematics.from_mjcf()
+
+
+def run(sim: IiwaSim, q_des, steps: int, stiffness=STIFF, zeta=0.9, tau_ff=None) -> None:
+    for _ in range(steps):
+        sim.step(q_des, stiffness, zeta, tau_ff)
+
+
+# ---------------------------------------------------------------------- model
+
+
+def test_scene_loads_at_home(sim: IiwaSim) -> None:
+    assert sim.timestep == pytest.approx(0.001)
+    assert "home" in sim.keyframes
+    np.testing.assert_allclose(sim.q, iiwa14.Q_HOME)
+    np.testing.assert_array_equal(sim.qd, np.zeros(7))
+    assert {"front", "side", "top"} <= set(sim.cameras)
+    assert sim.obstacle_capacity["box"] >= 4 and sim.obstacle_capacity["cylinder"] >= 4
+    pose = sim.tcp_pose
+    assert pose.shape == (7,) and np.linalg.norm(pose[3:]) == pytest.approx(1.0)
+    # The model carries the reference figures: joint ranges and torque limits.
+    model = sim.model
+    for i, name in enumerate(iiwa14.ARM_JOINTS):
+        jnt = model.joint(name)
+        np.testing.assert_allclose(jnt.range, [iiwa14.Q_MIN[i], iiwa14.Q_MAX[i]])
+        np.testing.assert_allclose(
+            model.jnt_actfrcrange[jnt.id], [-iiwa14.TAU_MAX[i], iiwa14.TAU_MAX[i]]
+        )
+    robot_mass = sum(model.body(b).mass[0] for b in iiwa14.ARM_BODIES)
+    assert robot_mass == pytest.approx(30.61, abs=1e-6)
+
+
+def test_arm_file_compiles_on_its_own() -> None:
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(str(iiwa14.ARM_XML))
+    assert model.nq == 9 and model.nu == 9  # 7 arm joints + 2 fingers
+    assert model.opt.timestep == pytest.approx(0.001)
+    assert model.key("home").qpos[:7] == pytest.approx(iiwa14.Q_HOME)
+
+
+def test_tcp_pose_matches_pinocchio(sim: IiwaSim, kin: Kinematics) -> None:
+    sim.reset(q=[0.3, 0.5, -0.4, -1.2, 0.6, 0.9, -0.7])
+    pos, quat = kin.fk(sim.q)
+    np.testing.assert_allclose(sim.tcp_pose[:3], pos, atol=1e-9)
+    np.testing.assert_allclose(sim.tcp_pose[3:], quat, atol=1e-9)
+    pos, quat = kin.fk(sim.q, "flange")
+    np.testing.assert_allclose(sim.flange_pose, np.r_[pos, quat], atol=1e-9)
+
+
+# ---------------------------------------------------------------------- impedance control
+
+
+@pytest.mark.parametrize("stiffness", [STIFF, HAND_GUIDANCE], ids=["autonomous", "hand_guidance"])
+def test_gravity_compensated_robot_holds_still(sim: IiwaSim, stiffness) -> None:
+    q0 = np.array([0.2, 0.6, -0.3, -1.3, 0.4, 0.8, 0.1])
+    sim.reset(q=q0)
+    run(sim, q0, 2000, stiffness=stiffness)
+    assert sim.time == pytest.approx(2.0)
+    assert np.abs(sim.q - q0).max() < 1e-6
+    assert np.abs(sim.qd).max() < 1e-5
+    assert np.abs(sim.tau_ext).max() < 1e-6
+    assert np.abs(sim.tau_measured).max() > 10.0  # it is holding its weight
+
+
+def test_without_gravity_compensation_it_sags(sim: IiwaSim) -> None:
+    """The hold test above can fail: cancelling g(q) with tau_ff makes the arm sag."""
+    q0 = sim.q
+    gravity = sim.tau_measured  # at rest the drives hold exactly g(q)
+    run(sim, q0, 500, stiffness=HAND_GUIDANCE, tau_ff=-gravity)
+    assert np.abs(sim.q - q0).max() > 0.05
+
+
+@pytest.mark.parametrize(
+    ("zeta", "max_overshoot", "min_overshoot"), [(0.7, 0.08, 0.005), (1.0, 0.01, -1.0)]
+)
+@pytest.mark.parametrize("joint", [1, 3, 5])
+def test_step_response_settles_without_large_overshoot(
+    sim: IiwaSim, joint: int, zeta: float, max_overshoot: float, min_overshoot: float
+) -> None:
+    q0 = sim.q
+    q_des = q0.copy()
+    q_des[joint] += 0.1
+    trace = np.empty(1200)
+    for i in range(trace.size):
+        sim.step(q_des, STIFF, zeta)
+        trace[i] = sim.q[joint]
+    response = (trace - q0[joint]) / 0.1
+    overshoot = response.max() - 1.0
+    assert min_overshoot <= overshoot <= max_overshoot
+    assert np.all(np.abs(response[1000:] - 1.0) < 0.02)  # settled to 2 % within 1 s
+    others = [j for j in range(7) if j != joint]
+    assert np.abs(sim.q[others] - q0[others]).max() < 5e-3
+
+
+def test_damping_follows_the_joint_inertia(sim: IiwaSim) -> None:
+    """Heavier joints get more damping: D_i = 2 zeta sqrt(K_i M_ii)."""
+    q0 = sim.q
+    sim.data.qvel[:7] = 0.1  # start moving, with q_des = q: only -D qd acts
+    mujoco_forward(sim)
+    g = sim.tau_measured.copy()
+    sim.step(q0, STIFF, 1.0)
+    tau_damping = sim.tau_measured - g
+    m_diag = np.diag(full_inertia(sim))[:7]
+    expected = -2.0 * 1.0 * np.sqrt(STIFF * m_diag) * 0.1
+    np.testing.assert_allclose(tau_damping, expected, rtol=0.02, atol=0.02)
+
+
+def mujoco_forward(sim: IiwaSim) -> None:
+    import mujoco
+
+    mujoco.mj_forward(sim.model, sim.data)
+
+
+def full_inertia(sim: IiwaSim) -> np.ndarray:
+    import mujoco
+
+    dense = np.zeros((sim.model.nv, sim.model.nv))
+    mujoco.mj_fullM(sim.model, sim.data, dense)
+    return dense
+
+
+def test_torque_is_clipped_to_the_iiwa_limits(sim: IiwaSim) -> None:
+    q_des = sim.q + np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
+    sim.step(q_des, iiwa14.STIFFNESS_MAX, 1.0)
+    np.testing.assert_allclose(np.abs(sim.tau_measured), iiwa14.TAU_MAX)
+    assert np.all(np.sign(sim.tau_measured) == np.sign(q_des - iiwa14.Q_HOME))
+    sim.reset()
+    sim.step(sim.q, STIFF, 0.9, tau_ff=np.full(7, -1e4))
+    np.testing.assert_allclose(sim.tau_measured, -iiwa14.TAU_MAX)
+
+
+def test_non_finite_command_is_refused_and_nothing_moves(sim: IiwaSim) -> None:
+    q_bad = sim.q
+    q_bad[2] = np.nan
+    with pytest.raises(DriverError):
+        sim.step(q_bad, STIFF, 0.9)
+    with pytest.raises(DriverError):
+        sim.step(sim.q, -STIFF, 0.9)
+    assert sim.time == 0.0
+    np.testing.assert_allclose(sim.q, iiwa14.Q_HOME)
+
+
+# ---------------------------------------------------------------------- external forces
+
+
+def test_tcp_wrench_shows_up_in_tau_ext_and_wrench_tcp(sim: IiwaSim, kin: Kinematics) -> None:
+    wrench = np.array([12.0, -6.0, 20.0, 0.8, -0.5, 0.3])
+    q0 = sim.q
+    sim.apply_wrench("tcp", wrench, duration=1.5)
+    run(sim, q0, 1000)
+    assert sim.q[1] != pytest.approx(q0[1], abs=1e-3)  # the compliant arm yields
+    np.testing.assert_allclose(sim.wrench_tcp, wrench, rtol=0.01, atol=0.02)
+    jac = kin.jacobian(sim.q)
+    np.testing.assert_allclose(sim.tau_ext, jac.T @ wrench, rtol=0.01, atol=0.05)
+    run(sim, q0, 600)  # the push ended at t = 1.5 s
+    assert np.abs(sim.tau_ext).max() < 1e-6
+    assert np.abs(sim.wrench_tcp).max() < 1e-6
+
+
+def test_push_on_a_link_only_loads_the_joints_before_it(sim: IiwaSim) -> None:
+    sim.apply_wrench("link4", [0.0, 30.0, 0.0, 0.0, 0.0, 0.0], duration=None)
+    run(sim, sim.q, 200)
+    tau = sim.tau_ext
+    assert np.abs(tau[:4]).max() > 5.0
+    assert np.abs(tau[4:]).max() < 1e-6
+    sim.clear_wrenches()
+    run(sim, sim.q, 5)
+    assert np.abs(sim.tau_ext).max() < 1e-6
+
+
+def test_push_errors_list_the_valid_targets(sim: IiwaSim) -> None:
+    with pytest.raises(SimError) as err:
+        sim.apply_wrench("elbow", [1, 0, 0, 0, 0, 0], 0.1)
+    assert "tcp" in err.value.allowed and "link7" in err.value.allowed
+    with pytest.raises(SimError):
+        sim.apply_wrench("tcp", [1, 0, 0], 0.1)
+    with pytest.raises(SimError):
+        sim.apply_wrench("tcp", [1, 0, 0, 0, 0, 0], -1.0)
+
+
+# ---------------------------------------------------------------------- obstacles
+
+
+def test_obstacles_add_move_remove(sim: IiwaSim) -> None:
+    box = sim.add_obstacle("crate", shape="box", size=(0.1, 0.2, 0.05), pos=(0.6, -0.4, 0.05))
+    assert box.shape == "box" and sim.obstacles["crate"].pos == (0.6, -0.4, 0.05)
+    geom = sim.model.geom(sim._obstacles["crate"][1].geom)  # noqa: SLF001 - check the geometry
+    np.testing.assert_allclose(geom.size, [0.1, 0.2, 0.05])
+    np.testing.assert_allclose(sim.data.geom_xpos[geom.id], [0.6, -0.4, 0.05])
+    sim.add_obstacle(
+        "post", shape="cylinder", size=(0.04, 0.3), pos=(0.4, 0.5, 0.3), quat=(2, 0, 0, 0)
+    )
+    with pytest.raises(SimError):
+        sim.add_obstacle("crate", shape="box", size=(0.1, 0.1, 0.1), pos=(0, 0, 0))
+    with pytest.raises(SimError) as err:
+        sim.add_obstacle("ball", shape="sphere", size=(0.1,), pos=(0, 0, 0))
+    assert err.value.allowed == ("box", "cylinder")
+    with pytest.raises(SimError):
+        sim.add_obstacle("flat", shape="box", size=(0.1, 0.0, 0.1), pos=(0, 0, 0))
+
+    moved = sim.move_obstacle("post", (0.45, 0.5, 0.3), (0.7071, 0.7071, 0, 0))
+    assert moved.pos == (0.45, 0.5, 0.3)
+    assert moved.quat == pytest.approx((0.70710678, 0.70710678, 0.0, 0.0))
+    sim.remove_obstacle("crate")
+    assert set(sim.obstacles) == {"post"}
+    with pytest.raises(SimError) as err:
+        sim.remove_obstacle("crate")
+    assert err.value.allowed == ["post"]
+
+    sim.reset()  # obstacles survive a reset unless asked
+    assert set(sim.obstacles) == {"post"}
+    sim.reset(clear_obstacles=True)
+    assert sim.obstacles == {}
+
+    capacity = sim.obstacle_capacity["box"]
+    for i in range(capacity):
+        sim.add_obstacle(f"b{i}", size=(0.02, 0.02, 0.02), pos=(1.0, 0.0, 0.02 + 0.05 * i))
+    with pytest.raises(SimError):
+        sim.add_obstacle("one_too_many", size=(0.02, 0.02, 0.02), pos=(1.0, 0.5, 0.02))
+
+
+def test_obstacle_changes_are_cheap_and_keep_the_state(sim: IiwaSim) -> None:
+    run(sim, sim.q + 0.05, 300)
+    q, qd, t = sim.q, sim.qd, sim.time
+    start = time.perf_counter()
+    for i in range(20):
+        sim.add_obstacle(f"o{i}", shape="box", size=(0.05, 0.05, 0.05), pos=(1.0, 0.4, 0.05))
+        sim.move_obstacle(f"o{i}", (1.0, -0.4, 0.05))
+        sim.remove_obstacle(f"o{i}")
+    per_change = (time.perf_counter() - start) / 60
+    assert per_change < 5e-3
+    np.testing.assert_array_equal(sim.q, q)
+    np.testing.assert_array_equal(sim.qd, qd)
+    assert sim.time == t
+
+
+@pytest.mark.parametrize(
+    ("shape", "size"), [("box", (0.12, 0.12, 0.02)), ("cylinder", (0.12, 0.02))]
+)
+def test_contact_with_an_obstacle_produces_tau_ext(sim: IiwaSim, shape: str, size) -> None:
+    tcp = sim.tcp_pose[:3]
+    sim.add_obstacle("plate", shape=shape, size=size, pos=(tcp[0], tcp[1], tcp[2] - 0.07))
+    q_des = sim.q
+    q_des[1] += 0.15  # lean forward: the gripper presses down on the plate
+    run(sim, q_des, 1500)
+    assert np.abs(sim.tau_ext).max() > 5.0
+    assert sim.wrench_tcp[2] > 5.0  # the plate pushes the robot up
+    assert sim.tcp_pose[2] > tcp[2] - 0.07  # and stops it
+    sim.move_obstacle("plate", (tcp[0], tcp[1] + 1.5, tcp[2]))
+    run(sim, q_des, 1500)
+    assert np.abs(sim.tau_ext).max() < 1e-3
+
+
+# ---------------------------------------------------------------------- gripper
+
+
+def test_gripper_opens_and_closes(sim: IiwaSim) -> None:
+    assert sim.gripper_opening == pytest.approx(0.08, abs=1e-6)
+    sim.set_gripper("close")
+    run(sim, sim.q, 300)
+    assert sim.gripper_opening < 1e-3
+    sim.set_gripper(0.03)
+    run(sim, sim.q, 300)
+    assert sim.gripper_opening == pytest.approx(0.03, abs=1e-3)
+    sim.set_gripper("open")
+    run(sim, sim.q, 300)
+    assert sim.gripper_opening == pytest.approx(0.08, abs=1e-3)
+    with pytest.raises(SimError):
+        sim.set_gripper("squeeze")
+    with pytest.raises(SimError):
+        sim.set_gripper(0.2)
+
+
+@pytest.mark.parametrize("weld", [True, False], ids=["weld_grasp", "friction_grasp"])
+def test_grasp_lifts_the_block_and_its_weight_shows_in_the_wrench(
+    sim: IiwaSim, kin: Kinematics, weld: bool
+) -> None:
+    block = sim.model.body("block").id
+    q_grasp, _ = kin.ik(kin.q_home, sim.data.xpos[block] + [0.0, 0.0, 0.025], DOWN)
+    sim.reset(q=q_grasp)
+    run(sim, q_grasp, 100)
+    if weld:
+        sim.grasp("block")
+        assert sim.grasped == "block"
+    else:
+        sim.set_gripper("close")
+    run(sim, q_grasp, 300)
+    assert 0.045 < sim.gripper_opening < 0.05  # fingers on the 50 mm block
+    q_lift = q_grasp.copy()
+    q_lift[1] -= 0.3
+    for i in range(1500):
+        sim.step(q_grasp + min(1.0, i / 1000) * (q_lift - q_grasp), STIFF, 0.9)
+    z_block = sim.data.xpos[block][2]
+    assert z_block > 0.15
+    assert sim.tcp_pose[2] - z_block == pytest.approx(0.025, abs=0.01)
+    assert sim.wrench_tcp[2] == pytest.approx(-0.2 * 9.81, abs=0.05)  # 0.2 kg hanging on it
+    sim.release()
+    run(sim, q_lift, 800)
+    assert sim.data.xpos[block][2] < 0.03
+    assert sim.grasped is None
+
+
+def test_grasp_refuses_far_or_unknown_bodies(sim: IiwaSim) -> None:
+    with pytest.raises(SimError):
+        sim.grasp("block")  # 0.4 m away at home
+    with pytest.raises(SimError) as err:
+        sim.grasp("table")
+    assert err.value.allowed == ["block"]
+
+
+# ---------------------------------------------------------------------- reset
+
+
+def test_reset_to_keyframe_or_joint_vector(sim: IiwaSim) -> None:
+    run(sim, sim.q + 0.1, 200)
+    q = np.array([0.1, 0.2, 0.3, -0.4, 0.5, 0.6, 0.7])
+    sim.reset(q=q)
+    np.testing.assert_allclose(sim.q, q)
+    assert sim.time == 0.0 and np.all(sim.qd == 0.0)
+    sim.reset()
+    np.testing.assert_allclose(sim.q, iiwa14.Q_HOME)
+    with pytest.raises(SimError) as err:
+        sim.reset(keyframe="park")
+    assert err.value.allowed == ["home"]
+    with pytest.raises(SimError):
+        sim.reset(q=[0.0, 2.5, 0.0, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(SimError):
+        sim.reset(q=[0.0, 0.0])
+
+
+# ---------------------------------------------------------------------- rendering, cost
+
+
+def test_render_png(sim: IiwaSim, tmp_path) -> None:
+    path = tmp_path / "front.png"
+    try:
+        png = sim.render_png(path, camera="front", width=320, height=240)
+    except SimError as exc:
+        if "OpenGL backend" in exc.message:
+            pytest.skip(exc.message)
+        raise
+    assert path.read_bytes() == png
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = struct.unpack(">II", png[16:24])
+    assert (width, height) == (320, 240)
+    idat_len = struct.unpack(">I", png[33:37])[0]
+    raw = np.frombuffer(zlib.decompress(png[41 : 41 + idat_len]), dtype=np.uint8)
+    pixels = raw.reshape(240, 1 + 3 * 320)[:, 1:]
+    assert pixels.std() > 10.0  # a picture, not a blank frame
+    with pytest.raises(SimError) as err:
+        sim.render_png(camera="ceiling")
+    assert "front" in err.value.allowed
+
+
+def test_step_cost_is_well_under_a_millisecond(sim: IiwaSim) -> None:
+    q = sim.q
+    run(sim, q, 200)  # warm up
+    n = 2000
+    start = time.perf_counter()
+    for _ in range(n):
+        sim.step(q, STIFF, 0.9)
+        sim.state()
+    per_step = (time.perf_counter() - start) / n
+    print(f"IiwaSim.step + state(): {per_step * 1e6:.1f} us")
+    assert per_step < 500e-6
