@@ -23,9 +23,10 @@ import time
 import numpy as np
 
 from cdmp.bus import Bus, tune_gil
+from cdmp.errors import BusError
 from cdmp.protocol import ClockMode, DriverState, DriverStatus, decode, encode
 
-__all__ = ["main"]
+__all__ = ["main", "probe", "percentiles"]
 
 _PING_RAW = "bench/ping/raw"
 _PING_STATE = "bench/ping/state"
@@ -83,25 +84,19 @@ def _echo(duration: float) -> int:
     return 0
 
 
-def _percentiles(us: np.ndarray) -> dict[str, float]:
+def percentiles(us: np.ndarray) -> dict[str, float]:
     p50, p99, p999 = np.percentile(us, (50, 99, 99.9))
     return {"p50": round(float(p50), 1), "p99": round(float(p99), 1),
             "p999": round(float(p999), 1), "max": round(float(us.max()), 1)}
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="cdmp bench bus", description=__doc__.split("\n\n")[0])
-    ap.add_argument("-n", type=int, default=3000, help="round trips of each kind (default 3000)")
-    ap.add_argument("--rate", type=float, default=1000.0, help="pings per second (default 1000)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--echo", type=float, default=None, help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-    if args.echo is not None:
-        return _echo(args.echo)
-    if args.n < 10:
-        ap.error("-n must be at least 10")
+def probe(n: int, rate: float, *, state: bool = True) -> dict:
+    """Round trips to a fresh echo process: ``{"raw": [us...], "state": [us...], "lost": k}``.
 
-    expected_s = 2 * args.n / args.rate + 30.0
+    Raw pings (the reference) and, if ``state``, DriverState pings alternate in one run.
+    """
+    kinds = 2 if state else 1
+    expected_s = kinds * n / rate + 30.0
     echo = subprocess.Popen(
         [sys.executable, "-m", "cdmp.bench_bus", "--echo", str(expected_s)],
         env=dict(os.environ),
@@ -121,25 +116,23 @@ def main(argv: list[str] | None = None) -> int:
             bus.subscribe(_PONG, on_pong)
             ping_raw = bus.control_publisher(_PING_RAW)
             ping_state = bus.control_publisher(_PING_STATE)
-            # wait for the echo to be up and connected
-            deadline = time.monotonic() + 20.0
+            deadline = time.monotonic() + 20.0  # wait for the echo to be up and connected
             while time.monotonic() < deadline:
                 got.clear()
                 ping_raw.put(b"x" * 200)
                 if got.wait(0.2):
                     break
             else:
-                print("echo process did not answer", file=sys.stderr)
-                return 1
+                raise BusError("the echo process did not answer")
             time.sleep(0.2)
             raw = bytes(200)
-            period = 1.0 / args.rate
+            period = 1.0 / rate
             next_t = time.monotonic()
-            for i in range(2 * args.n):
+            for i in range(kinds * n):
                 next_t += period
                 box.clear()
                 got.clear()
-                if i % 2 == 0:
+                if i % kinds == 0:
                     t0 = time.perf_counter()
                     ping_raw.put(raw)
                     ok = got.wait(0.5)
@@ -147,9 +140,9 @@ def main(argv: list[str] | None = None) -> int:
                     if ok:
                         raw_rtt.append((t1 - t0) * 1e6)
                 else:
-                    state = _sample_state(i)
+                    msg = _sample_state(i)
                     t0 = time.perf_counter()
-                    ping_state.put(encode(state))
+                    ping_state.put(encode(msg))
                     ok = got.wait(0.5)
                     if ok:
                         decode(box[-1], DriverState)
@@ -166,9 +159,25 @@ def main(argv: list[str] | None = None) -> int:
             echo.wait(10)
         except subprocess.TimeoutExpired:
             echo.kill()
+    return {"raw": raw_rtt, "state": state_rtt, "lost": lost}
 
-    raw_s = _percentiles(np.array(raw_rtt))
-    state_s = _percentiles(np.array(state_rtt))
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="cdmp bench bus", description=__doc__.split("\n\n")[0])
+    ap.add_argument("-n", type=int, default=3000, help="round trips of each kind (default 3000)")
+    ap.add_argument("--rate", type=float, default=1000.0, help="pings per second (default 1000)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--echo", type=float, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.echo is not None:
+        return _echo(args.echo)
+    if args.n < 10:
+        ap.error("-n must be at least 10")
+
+    result = probe(args.n, args.rate)
+    raw_rtt, state_rtt, lost = result["raw"], result["state"], result["lost"]
+    raw_s = percentiles(np.array(raw_rtt))
+    state_s = percentiles(np.array(state_rtt))
     result = {"raw_rtt_us": raw_s, "state_rtt_us": state_s, "n": args.n, "lost": lost,
               "state_bytes": len(encode(_sample_state(1)))}
     if args.json:

@@ -20,7 +20,9 @@ import json
 import logging
 import os
 import queue
+import random
 import signal
+import socket
 import sys
 import threading
 import time
@@ -44,6 +46,7 @@ __all__ = [
     "Service",
     "RequestQueue",
     "install_stop_signals",
+    "free_base_port",
     "tune_gil",
 ]
 
@@ -74,6 +77,25 @@ def base_port() -> int:
     if not 1024 <= port <= 65535 - 8:
         raise BusError(f"CDMP_BUS_PORT={port} out of range [1024, 65527]", value=port)
     return port
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_base_port() -> int:
+    """A base port whose role ports are all free on loopback (tests, benchmarks)."""
+    span = max(ROLE_PORT_OFFSET.values()) + 1
+    for _ in range(200):
+        base = random.randrange(20000, 60000, 8)
+        if all(_port_free(base + i) for i in range(span)):
+            return base
+    raise BusError("no free port range on loopback")
 
 
 def make_config(role: str | None, *, config: str | Path | None = None) -> zenoh.Config:

@@ -169,6 +169,7 @@ class DriverCore:
         self._lo = limits.q_min + limits.margin
         self._hi = limits.q_max - limits.margin
         self.rejections: list[tuple[RejectReason, str]] = []  # since the last drain
+        self.last_state_seq = -1  # the DriverState seq the last accepted command answered
 
     # ---------------------------------------------------------------- life cycle
     def start(self, measured: Measured) -> None:
@@ -220,7 +221,13 @@ class DriverCore:
             self._reject(RejectReason(e.reason), str(e))
             return False
         self._accept(cmd, now)
+        self.last_state_seq = cmd.state_seq
         return True
+
+    @property
+    def state_seq(self) -> int:
+        """Seq of the last DriverState made by :meth:`state`."""
+        return self._seq
 
     def _guard(self, cmd: JointCommand, now: float) -> None:
         lim = self.limits

@@ -23,6 +23,8 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import numpy as np
+
 from cdmp.bus import Bus, RequestQueue
 from cdmp.errors import CdmpError, SimError
 from cdmp.protocol import (
@@ -37,6 +39,8 @@ from cdmp.rate import Rate
 from drivers.contract import DriverCore, Measured, Setpoint
 
 __all__ = ["Backend", "DriverRuntime"]
+
+_RING_MASK = (1 << 16) - 1  # ring sizes for latency accounting (65536 samples)
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +106,9 @@ class DriverRuntime:
         self._heartbeat = heartbeat
         self._on_cycle = on_cycle
         self._requests = RequestQueue()
+        self._sent_at = np.zeros(_RING_MASK + 1)
+        self._latency = np.zeros(_RING_MASK + 1)
+        self._lat_n = 0
         self._svc_counters: dict[str, int] = {}
         self._event_seq = 0
         self._events_sent_at = 0.0
@@ -114,8 +121,26 @@ class DriverRuntime:
 
         return handler
 
+    def _record_latency(self, payload: bytes) -> None:
+        """State-to-command latency: from publishing the state a command answers to
+        accepting that command [us] (both on this process's monotonic clock)."""
+        seq = self.core.last_state_seq
+        if seq <= 0 or seq > self.core.state_seq or self.core.state_seq - seq > _RING_MASK:
+            return
+        self._latency[self._lat_n & _RING_MASK] = (time.monotonic() - self._sent_at[
+            seq & _RING_MASK]) * 1e6
+        self._lat_n += 1
+
+    def loop_stats(self) -> dict:
+        """Latency samples of the last ``_RING`` accepted commands and counters."""
+        n = min(self._lat_n, _RING_MASK + 1)
+        return {"latency_us": self._latency[:n].copy(), "counters": dict(
+            self.core.counters.values)}
+
     def _apply_request(self, item: tuple[str, dict]) -> dict:
         op, args = item
+        if op == "loop_stats":
+            return self.loop_stats()
         if op == "clear_fault":
             self.core.clear_fault(self._measured)
             return {"status": self.core.status.value}
@@ -150,7 +175,7 @@ class DriverRuntime:
         commands = bus.latest(keys.driver_command)
         for op in self._sim_ops:
             bus.serve(keys.sim(op), SimRequest, self._submit(op), self._svc_counters)
-        for op in ("gripper", "clear_fault"):
+        for op in ("gripper", "clear_fault", "loop_stats"):
             bus.serve(keys.driver(op), SimRequest, self._submit(op), self._svc_counters)
 
         self._measured = self.backend.open()
@@ -175,7 +200,8 @@ class DriverRuntime:
                 now = self._measured.robot_time if self.lockstep else time.monotonic()
                 if payload is not None:
                     examined += 1
-                    self.core.offer(payload, now, self._measured)
+                    if self.core.offer(payload, now, self._measured):
+                        self._record_latency(payload)
                     # commands overwritten before a cycle could look at them are counted too
                     counters["superseded"] = commands.received - examined
                 fault = self.backend.fault()
@@ -185,7 +211,9 @@ class DriverRuntime:
                 self._measured = self.backend.cycle(setpoint)
                 if self._on_cycle is not None:
                     self._on_cycle(self._measured)
-                state_pub.put(encode(self.core.state(self._measured)))
+                state = self.core.state(self._measured)
+                self._sent_at[state.seq & _RING_MASK] = time.monotonic()
+                state_pub.put(encode(state))
                 last_publish = time.monotonic()
                 self._requests.drain(self._apply_request)
                 for reason, message in self.core.drain_rejections():

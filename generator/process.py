@@ -51,6 +51,10 @@ DEFAULT_STIFFNESS = np.array([300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0])
 """The thesis's autonomous joint stiffness (Table 5.6) [N m / rad]."""
 DEFAULT_DAMPING = np.full(N_JOINTS, 0.9)
 
+RETREAT_POLICIES = ("phase", "retrace")
+"""``phase``: the thesis's latched negative decay rate (3.17), the DMP runs backwards in phase;
+``retrace``: back out along the setpoints actually executed."""
+
 _RUNNER_TO_STATE = {
     "RUNNING": GeneratorState.RUNNING,
     "PAUSED": GeneratorState.PAUSED,
@@ -110,6 +114,7 @@ class GeneratorCore:
             (loaded on first use when ``None``).
         stale_after: a DriverState older than this is stale [s] (wall clock).
         blend_time: impedance changes are blended over this time [s].
+        max_history: how much executed path the ``retrace`` retreat can back out of [s].
     """
 
     def __init__(
@@ -119,6 +124,7 @@ class GeneratorCore:
         kinematics=None,
         stale_after: float = 0.1,
         blend_time: float = 0.5,
+        max_history: float = 120.0,
     ) -> None:
         self.rate_hz = rate_hz
         self._kin = kinematics
@@ -146,6 +152,12 @@ class GeneratorCore:
         self._goal_distance = 0.0
         self._follow = None
         self.events: list[tuple[str, str, Severity]] = []
+        self._policy = "phase"
+        self._retreat_time: float | None = None
+        self._hist = np.zeros((int(max_history * rate_hz), N_JOINTS))  # executed setpoints
+        self._hist_n = 0
+        self._retrace_i = -1
+        self._retrace_t = 0.0
 
     # --------------------------------------------------------------- inputs
     def bump(self, key: str) -> None:
@@ -290,8 +302,20 @@ class GeneratorCore:
             coupling = Coupling(**(req.coupling or {}))
         except TypeError as e:
             raise DmpError(f"bad coupling parameters: {e}") from None
+        options = dict(req.options or {})
+        unknown = set(options) - {"retreat"}
+        if unknown:
+            raise SupervisorError(f"unknown RUN options {sorted(unknown)}", allowed=["retreat"])
+        policy = options.get("retreat", "phase")
+        if policy not in RETREAT_POLICIES:
+            raise SupervisorError(f"unknown retreat policy {policy!r}", value=policy,
+                                  allowed=list(RETREAT_POLICIES))
         goal = None if req.goal is None else np.asarray(req.goal, dtype=float)
         runner = prim.runner(start=start, goal=goal, tau=req.tau, coupling=coupling)
+        self._policy = policy
+        self._retreat_time = coupling.retreat_time
+        self._hist_n = 0
+        self._retrace_i = -1
         self._runner = runner
         self._motion_name = req.name
         self._space = req.space
@@ -392,8 +416,27 @@ class GeneratorCore:
             self._step_runner(dt, st)
         return Tick(self._q_des, k, d)
 
+    def _step_retrace(self, dt: float) -> None:
+        """Back out along the executed path: the recorded setpoints, newest first, one per
+        tick (the forward speed, mirrored), for ``retreat_time`` or back to the start."""
+        self._retrace_t += dt
+        if self._retrace_i > 0 and (self._retreat_time is None
+                                    or self._retrace_t < self._retreat_time):
+            self._retrace_i -= 1
+            self._q_des[:] = self._hist[self._retrace_i]
+        elif self.state is not GeneratorState.STOPPED:
+            self.state = GeneratorState.STOPPED
+            self.events.append(("runner_stopped", f"{self._motion_name}: retrace finished "
+                                f"after {self._retrace_t:.2f} s", Severity.WARNING))
+
     def _step_runner(self, dt: float, st: DriverState) -> None:
         runner = self._runner
+        if self._retrace_i >= 0:
+            self._step_retrace(dt)
+            return
+        if self._hist_n < self._hist.shape[0]:
+            self._hist[self._hist_n] = self._q_des
+            self._hist_n += 1
         task = self._space == "task"
         measured = st.tcp_pose if task else st.q
         y, _, _ = runner.step(dt, measured=measured, force=self._force)
@@ -409,6 +452,17 @@ class GeneratorCore:
             self._goal_distance = float(np.max(np.abs(st.q - self._goal)))
             self._error = float(np.max(np.abs(st.q - y)))
         state = _RUNNER_TO_STATE[runner.state.name]
+        if self._policy == "retrace" and state in (GeneratorState.COLLIDED,
+                                                   GeneratorState.RETREATING):
+            # take over from the phase reversal: retrace the executed path instead
+            self._retrace_i = self._hist_n
+            self._retrace_t = 0.0
+            state = GeneratorState.RETREATING
+            self.events.append(("runner_collided", f"{self._motion_name}: collision at phase "
+                                f"{runner.phase:.3f}, retracing the executed path",
+                                Severity.WARNING))
+            self.state = state
+            return
         if state is not self.state:
             self.events.append((f"runner_{state.value.lower()}",
                                 f"{self._motion_name}: {state.value} at phase "

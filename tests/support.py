@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,27 +11,9 @@ from collections.abc import Callable
 
 import pytest
 
-from cdmp.bus import ROLE_PORT_OFFSET, Bus
+from cdmp.bus import Bus, free_base_port  # noqa: F401 - re-exported for the tests
 from cdmp.errors import BusError
 from cdmp.protocol import DriverState, Reply, decode
-
-
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_base_port() -> int:
-    span = max(ROLE_PORT_OFFSET.values()) + 1
-    for _ in range(200):
-        base = random.randrange(20000, 60000, 8)
-        if all(_port_free(base + i) for i in range(span)):
-            return base
-    raise RuntimeError("no free port range on loopback")
 
 
 class Procs:

@@ -3,7 +3,10 @@
 Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
 
 - ``wrench``: ``{body, wrench: [fx fy fz tx ty tz], duration}`` push (world frame, N / N m);
-  ``clear_wrench``: remove every push;
+  ``clear_wrench``: remove every push (and the hand);
+- ``hand``: ``{action: start, waypoints: [[t, x, y, z(, qw, qx, qy, qz)]...], kp, kd, ...}`` a
+  scripted operator's hand guiding the TCP (see :mod:`drivers.mujoco.hand`);
+  ``{action: report}``: the force it needed; ``{action: stop}``;
 - ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``;
 - ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
   pose (HOLD), so the generator re-adopts it without a jump;
@@ -23,11 +26,12 @@ import numpy as np
 
 from cdmp.errors import SimError
 from drivers.contract import Measured, Setpoint
+from drivers.mujoco.hand import ScriptedHand
 from drivers.mujoco.sim import IiwaSim
 
 __all__ = ["SimBackend", "SIM_OPS"]
 
-SIM_OPS = ("wrench", "clear_wrench", "obstacle", "reset", "snapshot", "info")
+SIM_OPS = ("wrench", "clear_wrench", "hand", "obstacle", "reset", "snapshot", "info")
 
 
 class SimBackend:
@@ -47,6 +51,7 @@ class SimBackend:
 
     def open(self) -> Measured:
         self.sim = IiwaSim.load(self._scene)
+        self.hand = ScriptedHand(self.sim)
         self.dt = self.sim.timestep
         if self._q0 is not None:
             self.sim.reset(np.asarray(self._q0, float))
@@ -66,6 +71,7 @@ class SimBackend:
         )
 
     def cycle(self, setpoint: Setpoint) -> Measured:
+        self.hand.update()
         self.sim.step(setpoint.q_des, setpoint.stiffness, setpoint.damping_ratio,
                       setpoint.tau_ff)
         if self._viewer is not None and int(self.sim.time * 1000) % 16 == 0:
@@ -82,8 +88,22 @@ class SimBackend:
                              args.get("duration"))
             return {"time": sim.time}
         if op == "clear_wrench":
+            self.hand.stop()
             sim.clear_wrenches()
             return {}
+        if op == "hand":
+            action = args.get("action", "start")
+            if action == "start":
+                params = {k: float(args[k]) for k in ("kp", "kd", "kr", "dr", "max_force",
+                                                      "max_torque", "hold", "release")
+                          if k in args}
+                return self.hand.start(args.get("waypoints"), **params)
+            if action == "stop":
+                self.hand.stop()
+            elif action != "report":
+                raise SimError(f"unknown hand action {action!r}", value=action,
+                               allowed=["start", "stop", "report"])
+            return self.hand.report()
         if op == "obstacle":
             return self._obstacle(args)
         if op == "reset":
