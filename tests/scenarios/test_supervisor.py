@@ -1,0 +1,189 @@
+"""The supervisor over the whole system in lockstep: teach by hand, learn, run tasks, guide,
+collide and retreat, joint-limit zones. Real processes, real Zenoh on loopback."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cdmp.errors import SupervisorError
+from cdmp.protocol import Mode
+from controller.session import OperatorSession
+from drivers.mujoco import iiwa14
+
+pytestmark = pytest.mark.scenario
+
+
+@pytest.fixture
+def system(procs, client, tmp_path):
+    lib = tmp_path / "library"
+    op = OperatorSession(client, record=True)
+    procs.start("driver", "driver", "sim", "--lockstep")
+    procs.start("generator", "generator")
+    procs.start("library", "library", "serve", "--root", str(lib))
+    procs.start("supervisor", "supervisor")
+    op.wait_ready()
+    return op
+
+
+def _teach_reach(op: OperatorSession, name="reach", offset=(0.12, 0.12, -0.08)):
+    op.sup("mode", mode="HAND_GUIDANCE")
+    way = op.path_from_here([np.array(offset) * 0.5, np.array(offset) * 0.5], [1.2, 1.2])
+    demo = op.teach(name, way)
+    learned = op.sup("learn", demo=name, name=name)
+    op.sup("mode", mode="IDLE")
+    return way, demo, learned
+
+
+def test_teach_learn_run_reaches_the_demonstrated_goal(system):
+    op = system
+    start = np.array(op.state().tcp_pose[:3])
+    way, demo, learned = _teach_reach(op)
+    assert demo["samples"] > 2000 and 2.0 < demo["duration"] < 3.5
+    # Table 5.3: moving the arm in hand guidance takes a few newtons at the TCP
+    assert 0.5 < demo["mean_tcp_force"] < 10.0, demo
+    assert learned["learn_ms"] < 200 and max(learned["rmse"]) < 0.01
+    demo_end = np.array(op.state().tcp_pose[:3])
+    assert np.linalg.norm(demo_end - way[-1, 1:4]) < 0.02  # the hand got the arm there
+    # put the robot back where the demonstration started and run the primitive
+    op.sim("reset")
+    op.wait_robot(0.3)
+    assert np.linalg.norm(np.array(op.state().tcp_pose[:3]) - start) < 0.01
+    op.sup("run", primitive="reach", space="task", threshold=0.005)
+    op.wait_mode(Mode.AUTONOMOUS)
+    op.wait_mode(Mode.IDLE, timeout=120)
+    end = np.array(op.state().tcp_pose[:3])
+    assert np.linalg.norm(end - demo_end) < 0.01
+    kinds = [e.kind for e in op.new_events()]
+    assert "task_done" in kinds and "collision" not in kinds
+
+
+def test_three_step_task_completes_in_order(system):
+    op = system
+    op.sup("mode", mode="HAND_GUIDANCE")
+    for i, off in enumerate([(0.1, 0.0, -0.05), (0.0, 0.12, 0.0), (-0.05, 0.0, 0.08)]):
+        op.teach(f"m{i}", op.path_from_here([off], [1.5]))
+        op.sup("learn", demo=f"m{i}", name=f"m{i}")
+    op.sup("mode", mode="IDLE")
+    end_of_demo = np.array(op.state().tcp_pose[:3])
+    op.sim("reset")
+    op.wait_robot(0.3)
+    task = {"name": "three", "steps": [
+        {"primitive": "m0", "space": "task", "threshold": 0.005},
+        {"gripper": "close"},
+        {"primitive": "m1", "space": "task", "threshold": 0.005},
+        {"wait": 0.2},
+        {"primitive": "m2", "space": "task", "threshold": 0.005},
+    ]}
+    op.new_events()
+    op.sup("run", task_body=task)
+    op.wait_mode(Mode.IDLE, timeout=180)
+    events = op.new_events()
+    done = [e.message for e in events if e.kind == "step_done"]
+    assert [m.split(":")[1].strip().split()[0] for m in done] == ["'m0'", "'m1'", "'m2'"]
+    assert events[-1].kind in ("task_done", "mode_change")
+    assert "task_done" in [e.kind for e in events]
+    # each primitive started from where the previous one ended, so the chain lands at the
+    # end of the last demonstration
+    assert np.linalg.norm(np.array(op.state().tcp_pose[:3]) - end_of_demo) < 0.015
+
+
+@pytest.mark.parametrize("policy", ["phase", "retrace"])
+def test_obstacle_in_the_path_triggers_stop_and_retreat(system, policy):
+    op = system
+    _teach_reach(op, offset=(0.0, 0.25, 0.0))
+    op.sim("reset")
+    op.wait_robot(0.3)
+    p = np.array(op.state().tcp_pose[:3])
+    # a box across the path, halfway along
+    op.sim("obstacle", action="add", name="wall", shape="box", size=[0.1, 0.02, 0.15],
+           pos=[p[0], p[1] + 0.14, p[2]])
+    marks = op.marks()
+    op.new_events()
+    op.sup("run", primitive="reach", space="task", retreat=policy)
+    op.wait_mode(Mode.RETREAT, timeout=60)
+    op.wait_mode(Mode.HOLD, timeout=60)
+    states, telem = op.recorded(*marks)
+    force = np.array([np.linalg.norm(s.wrench_tcp[:3]) for s in states])
+    t = np.array([s.robot_time for s in states])
+    contact = force > 5.0
+    assert contact.any(), "the robot never touched the obstacle"
+    duration = float(np.sum(np.diff(t)[contact[1:]]))
+    peak = float(force.max())
+    # compliant: contact is short and gentle, then the robot backs off and holds
+    assert peak < 60.0, f"peak contact force {peak:.1f} N"
+    assert duration < 1.0, f"contact lasted {duration:.3f} s"
+    y_tcp = np.array([s.tcp_pose[1] for s in states])
+    assert y_tcp[-1] < y_tcp.max() - 0.01  # it retreated
+    assert force[-50:].max() < 5.0  # and is free of the obstacle while holding
+    kinds = [e.kind for e in op.new_events()]
+    assert "collision" in kinds
+    # the operator decides: abort
+    op.sup("abort")
+    op.wait_mode(Mode.IDLE)
+
+
+def test_robot_guidance_advances_only_under_force(system):
+    op = system
+    _teach_reach(op, offset=(0.0, 0.2, 0.0))
+    op.sim("reset")
+    op.wait_robot(0.3)
+    p0 = np.array(op.state().tcp_pose[:3])
+    op.sup("mode", mode="ROBOT_GUIDANCE", primitive="reach", space="task")
+    op.wait_robot(1.5)
+    g = op.generator()
+    assert g.phase > 0.95, f"phase advanced to {g.phase} with no operator force"
+    assert np.linalg.norm(np.array(op.state().tcp_pose[:3]) - p0) < 0.01
+    # the operator pushes along the path: the primitive advances
+    op.guide(op.path_from_here([(0.0, 0.1, 0.0)], [2.0]), max_force=15.0)
+    g2 = op.generator()
+    assert g2.phase < g.phase - 0.2, (g.phase, g2.phase)
+    # let go: it stops advancing (saturated at zero, never reverses)
+    op.wait_robot(0.3)
+    ph = op.generator().phase
+    op.wait_robot(1.0)
+    ph2 = op.generator().phase
+    assert ph2 <= ph + 1e-6 and ph - ph2 < 0.05
+    op.sup("mode", mode="IDLE")
+
+
+def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
+    op = system
+    q = np.array(iiwa14.Q_HOME)
+    q[0] = math.radians(130)  # A1 just outside the restricted zone (136 deg)
+    op.sim("reset", q=q.tolist())
+    op.wait_robot(0.3)
+    op.sup("mode", mode="HAND_GUIDANCE")
+    # the operator pushes the arm round A1 towards +170 deg, hard, for 3 s
+    pose = np.array(op.state().tcp_pose)
+    r = np.hypot(pose[0], pose[1])
+    tangent = np.array([-pose[1], pose[0], 0.0]) / r
+    op.sim("wrench", body="tcp", wrench=[*(25.0 * tangent), 0, 0, 0], duration=3.0)
+    op.wait_robot(3.2)
+    states, _ = op.recorded(*(0, 0))
+    a1 = np.array([s.q[0] for s in states])
+    span = iiwa14.Q_MAX[0] - iiwa14.Q_MIN[0]
+    blocking_edge = iiwa14.Q_MAX[0] - 0.02 * span
+    assert a1.max() > math.radians(136), "the push never reached the restricted zone"
+    assert a1.max() < blocking_edge, f"A1 reached {math.degrees(a1.max()):.1f} deg"
+    assert op.state().counters.get("rejected", 0) == 0
+    op.sup("mode", mode="IDLE")
+
+
+def test_bad_requests_are_refused_with_clear_errors(system):
+    op = system
+    with pytest.raises(SupervisorError, match="unknown mode"):
+        op.sup("mode", mode="DANCE")
+    with pytest.raises(SupervisorError, match="resume needs HOLD"):
+        op.sup("resume")
+    with pytest.raises(SupervisorError, match="unknown|no entry|not found|No "):
+        op.sup("run", primitive="no-such-primitive")
+    op.sup("mode", mode="HAND_GUIDANCE")
+    with pytest.raises(SupervisorError, match="name"):
+        op.sup("teach", action="start", name="../etc/passwd")
+    with pytest.raises(SupervisorError, match="cannot go from HAND_GUIDANCE to ROBOT_GUIDANCE"):
+        op.sup("mode", mode="ROBOT_GUIDANCE", primitive="x")
+    status = op.sup("status")
+    assert status["mode"] in ("IDLE", "HAND_GUIDANCE")
