@@ -13,6 +13,7 @@ stiffness is blended over ``blend_time``; every motion starts from the current s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import resource
@@ -141,6 +142,7 @@ class GeneratorCore:
         self._d = _Blend(DEFAULT_DAMPING, blend_time)
         self._synced = False
         self._driver_dropped = False
+        self.heartbeat = False  # the driver repeated its last state (see on_state_payload)
         self._runner = None
         self._motion_name = ""
         self._space = "joint"
@@ -171,7 +173,13 @@ class GeneratorCore:
             self.bump("bad_state")
             self.message = f"bad driver state dropped: {e}"
             return None
-        if self._driver is not None and st.seq <= self._driver.seq and (
+        if self._driver is not None and st.seq == self._driver.seq:
+            # the driver re-sent its state: it is alive, and (in lockstep) waiting for us
+            self._driver_t = now
+            self.heartbeat = True
+            self.bump("repeated_state")
+            return None
+        if self._driver is not None and st.seq < self._driver.seq and (
             st.robot_time >= self._driver.robot_time
         ):
             self.bump("stale_state")
@@ -533,6 +541,7 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
     last_robot_time = None
     last_status = last_stats = 0.0
     last_state_enum = None
+    last_cmd: JointCommand | None = None
     telem_every = max(1, int(rate_hz / 100))
     try:
         while not stop.is_set():
@@ -555,12 +564,19 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
                 dt = period
                 last_robot_time = st.robot_time if st is not None else None
             tick = core.tick(dt, now) if dt is not None else None
+            if tick is None and lockstep and core.heartbeat and last_cmd is not None:
+                # the lockstep driver is still waiting: our command was lost; send it again
+                seq += 1
+                cmd_pub.put(encode(dataclasses.replace(last_cmd, seq=seq, stamp=time.time())))
+                core.bump("resent_commands")
+            core.heartbeat = False
             if tick is not None:
                 seq += 1
-                cmd_pub.put(encode(JointCommand(
-                    seq=seq, stamp=time.time(), q_des=tick.q_des, stiffness=tick.stiffness,
-                    damping_ratio=tick.damping_ratio, state_seq=st.seq,
-                )))
+                last_cmd = JointCommand(
+                    seq=seq, stamp=time.time(), q_des=tick.q_des.copy(),
+                    stiffness=tick.stiffness.copy(), damping_ratio=tick.damping_ratio.copy(),
+                    state_seq=st.seq)
+                cmd_pub.put(encode(last_cmd))
                 if seq % telem_every == 0:
                     telem_seq += 1
                     telem_pub.put(encode(core.telemetry(telem_seq)))

@@ -26,7 +26,7 @@ from generator import fit
 pytestmark = pytest.mark.scenario
 
 DT = 0.001
-SWING = np.array([0.35, 0.25, -0.3, -0.35, 0.3, 0.3, 0.4])
+SWING = np.array([0.35, -0.25, -0.3, 0.35, 0.3, 0.3, 0.4])  # keeps the TCP above the table
 
 
 class StateLog:
@@ -110,7 +110,7 @@ def test_joint_space_primitive_reaches_goal_smoothly_with_pause_and_resume(loop)
     assert np.all(step < iiwa14.QD_MAX * DT), step / DT
     assert final.counters.get("rejected", 0) == 0
     # the pause really held the setpoint still for a while
-    held = [s for s in run if paused_at + 0.1 < s.robot_time < paused_at + 0.45]
+    held = [s for s in run if paused_at + 0.25 < s.robot_time < paused_at + 0.45]  # ramp 0.2 s
     assert held and _max_setpoint_step(held).max() < 1e-6
 
 

@@ -1,0 +1,261 @@
+"""The FRI driver over a real bus: ``cdmp driver fri`` as a child process against the fake
+FRI controller (the KUKA controller cannot exist here) on UDP loopback.
+
+It publishes DriverState like the sim driver, follows a client's command stream, and faults
+at once when the link quality drops mid-motion, keeping the robot where it was; after the
+session comes back, ``clear_fault`` and a command from the held pose resume it. The scripted
+events are also served on the bus (``<ns>/sim/fri_*``) by the runtime.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from support import latest_state, request_ok, wait_for
+
+from cdmp.bus import Bus
+from cdmp.protocol import DriverState, DriverStatus, JointCommand, SimRequest, decode, encode
+from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS
+from drivers.fri.driver import FRI_OPS, FRI_PORTS, FriBackend, FriConfig
+from drivers.fri.fake_controller import FakeControllerProcess, FakeRobotConfig
+from drivers.runtime import DriverRuntime
+
+pytestmark = pytest.mark.scenario
+
+A1 = np.eye(7)[0]
+
+
+def free_fri_port() -> int:
+    for port in FRI_PORTS:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    pytest.skip("every FRI port 30200-30209 is taken on this host")
+
+
+class Streamer:
+    """A client publishing JointCommands at a fixed rate from a thread (a tiny generator)."""
+
+    def __init__(self, client: Bus, q0: np.ndarray, *, rate: float = 500.0) -> None:
+        self.pub = client.control_publisher(client.keys.driver_command)
+        self.q = np.array(q0, dtype=float)
+        self.rate = rate
+        self.seq = 0
+        self.velocity = np.zeros(7)  # [rad/s]
+        self.goal: np.ndarray | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> Streamer:
+        self._thread.start()
+        return self
+
+    def move_to(self, goal: np.ndarray, speed: float) -> None:
+        with self._lock:
+            self.goal = np.array(goal, dtype=float)
+            d = self.goal - self.q
+            n = float(np.max(np.abs(d)))
+            self.velocity = d / n * speed if n > 0 else np.zeros(7)
+
+    def hold_at(self, q: np.ndarray) -> None:
+        with self._lock:
+            self.q = np.array(q, dtype=float)
+            self.goal = None
+            self.velocity[:] = 0.0
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                if self.goal is not None:
+                    step = self.velocity * period
+                    rest = self.goal - self.q
+                    self.q = np.where(np.abs(step) >= np.abs(rest), self.goal, self.q + step)
+                self.seq += 1
+                cmd = JointCommand(seq=self.seq, stamp=time.time(), q_des=self.q.copy(),
+                                   stiffness=HOLD_STIFFNESS, damping_ratio=HOLD_DAMPING)
+            self.pub.put(encode(cmd))
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_t = time.monotonic()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+
+def _state_recorder(client: Bus) -> collections.deque:
+    """Every DriverState payload (the callback only stores it), the last 20 000."""
+    ring: collections.deque = collections.deque(maxlen=20_000)
+    client.subscribe(client.keys.driver_state, lambda sample: ring.append(
+        sample.payload.to_bytes()))
+    return ring
+
+
+def test_fri_driver_publishes_states_and_follows_a_command_stream(procs, client):
+    port = free_fri_port()
+    states = client.latest(client.keys.driver_state)
+    record = _state_recorder(client)
+    procs.start("driver", "driver", "--command-timeout", "0.2", "fri", "--port", str(port))
+    s0 = wait_for(lambda: latest_state(states), 40, "the FRI driver's first state",
+                  show=lambda: procs.log("driver")[-2000:])
+    assert s0.driver == "fri"
+    assert s0.status is DriverStatus.IDLE
+    record.clear()
+    time.sleep(1.0)
+    burst = [decode(p, DriverState) for p in list(record)]
+    # one state per FRI cycle (2 ms of robot time), in order; a loaded machine may make the
+    # driver skip a message now and then (it answers the newest), never repeat one
+    steps = np.round(np.diff([s.robot_time for s in burst]) / 0.002)
+    assert len(burst) > 50 and np.median(steps) == 1 and steps.min() >= 1, steps
+    assert all(b.seq > a.seq for a, b in zip(burst, burst[1:], strict=False))
+    q0 = np.array(latest_state(states).q)
+
+    stream = Streamer(client, q0).start()
+    try:
+        stream.move_to(q0 + 0.15 * A1, speed=0.3)  # 0.5 s of motion
+        wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING,
+                 10, "COMMANDING", show=lambda: latest_state(states))
+        goal = q0 + 0.15 * A1
+        # joint impedance (A1 at 300 N m/rad): it settles on the goal, the others stay
+        reached = wait_for(
+            lambda: (s := latest_state(states)) and np.max(np.abs(s.q - goal)) < 1e-3 and s,
+            15, "the arm settled at the goal", show=lambda: latest_state(states))
+    finally:
+        stream.stop()
+    assert reached.status is DriverStatus.COMMANDING, reached.reason
+    assert reached.counters.get("accepted", 0) > 200
+    assert reached.last_command_seq > 0
+    assert procs.procs["driver"].poll() is None
+
+
+def test_fri_driver_faults_at_once_on_a_quality_drop_mid_motion(procs, client):
+    port = free_fri_port()
+    with FakeControllerProcess(FakeRobotConfig(send_period=0.002),
+                               client=("127.0.0.1", port)) as fake:
+        states = client.latest(client.keys.driver_state)
+        record = _state_recorder(client)
+        procs.start("driver", "driver", "--command-timeout", "0.2", "fri", "--port", str(port))
+        s0 = wait_for(lambda: latest_state(states), 40, "the FRI driver's first state",
+                      show=lambda: procs.log("driver")[-2000:])
+        info = fake.script("info")  # the driver took the controller already running
+        assert info["session"] == "COMMANDING_ACTIVE" and info["answers"] > 0, info
+        q0 = np.array(s0.q)
+        stream = Streamer(client, q0).start()
+        try:
+            stream.move_to(q0 + 0.4 * A1, speed=0.4)  # 1 s of motion
+            wait_for(lambda: (s := latest_state(states)) and s.q[0] - q0[0] > 0.1, 10,
+                     "the arm moving", show=lambda: latest_state(states))
+            drop = fake.script("degrade", {"quality": "FAIR"})  # mid-motion
+            wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.FAULT, 5,
+                     "FAULT after the quality drop", show=lambda: latest_state(states))
+            seen = [decode(p, DriverState) for p in list(record)]
+            faulted = next(s for s in seen if s.status is DriverStatus.FAULT)
+            assert "quality FAIR" in faulted.reason
+            # at once: of the states for messages sent after the drop, only the first (the
+            # one that reported it; the runtime asks backend.fault() before each cycle) may
+            # still say COMMANDING
+            after = [s for s in seen if s.robot_time >= drop["effective_time"] - 1e-9
+                     and s.seq < faulted.seq]
+            assert len(after) <= 1, [(s.robot_time, s.status.value) for s in after]
+            # the robot side holds the last commanded pose: the arm settles there (one
+            # impedance tracking lag past where it was measured) and stays, short of the goal
+            settled = wait_for(
+                lambda: (s := latest_state(states)) and np.max(np.abs(s.qd)) < 2e-3 and s, 10,
+                "the arm at rest", show=lambda: latest_state(states))
+            info = fake.script("info")
+            assert info["session"] == "MONITORING_WAIT"
+            hold = np.array(info["q_ipo"])
+            assert np.max(np.abs(hold - np.array(faulted.q_cmd))) < 0.01
+            assert np.max(np.abs(np.array(settled.q) - hold)) < 3e-3
+            assert settled.q[0] - q0[0] < 0.35
+            time.sleep(0.3)  # the client keeps streaming: everything is refused
+            later = latest_state(states)
+            assert later.status is DriverStatus.FAULT
+            assert later.counters.get("rejected_fault", 0) > 50
+            assert np.max(np.abs(np.array(later.q) - np.array(settled.q))) < 1e-3
+
+            # the link recovers, the application restarts its overlay: clear and resume
+            fake.script("degrade", {"quality": "EXCELLENT"})
+            wait_for(lambda: fake.script("info")["session"] == "COMMANDING_ACTIVE", 10,
+                     "the fake back in COMMANDING_ACTIVE")
+            time.sleep(0.1)
+            held = np.array(latest_state(states).q)
+            stream.hold_at(held)
+            time.sleep(0.1)
+            request_ok(client, client.keys.driver("clear_fault"), SimRequest(op="clear_fault"))
+            resumed = wait_for(
+                lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING
+                and s, 5, "COMMANDING after clear_fault", show=lambda: latest_state(states))
+            assert np.max(np.abs(np.array(resumed.q) - held)) < 0.01  # no jump
+        finally:
+            stream.stop()
+        assert procs.procs["driver"].poll() is None
+
+
+def test_fri_scripted_events_are_served_on_the_bus(client):
+    """The runtime serves FRI_OPS under <ns>/sim/<op> (in-process runtime, real bus)."""
+    port = free_fri_port()
+    backend = FriBackend(FriConfig(port=port))
+    stop = threading.Event()
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            with Bus("driver") as bus:
+                DriverRuntime(backend, bus, command_timeout=0.2, sim_ops=FRI_OPS).run(stop)
+        except BaseException as e:  # reported by the test
+            errors.append(e)
+
+    states = client.latest(client.keys.driver_state)
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: latest_state(states) or errors, 40, "driver state")
+        assert not errors, errors
+
+        def sim(op: str, **args) -> dict:
+            return request_ok(client, client.keys.sim(op), SimRequest(op=op, args=args))
+
+        assert sim("fri_info")["session"] == "COMMANDING_ACTIVE"
+        sim("fri_stop_motion")
+        stopped = wait_for(lambda: (s := latest_state(states))
+                           and s.status is DriverStatus.FAULT and s, 5, "FAULT on stop_motion")
+        assert "MONITORING_READY" in stopped.reason
+        sim("fri_start_motion")
+        wait_for(lambda: sim("fri_info")["session"] == "COMMANDING_ACTIVE", 5, "restarted")
+        request_ok(client, client.keys.driver("clear_fault"), SimRequest(op="clear_fault"))
+        wait_for(lambda: latest_state(states).status is DriverStatus.HOLD, 5, "HOLD")
+        sim("fri_safety_stop", level=2)
+        safety = wait_for(lambda: (s := latest_state(states))
+                          and s.status is DriverStatus.FAULT and s, 5, "FAULT on safety stop")
+        assert "MONITORING_READY" in safety.reason or "SAFETY" in safety.reason
+        assert sim("fri_info")["safety"] == "SAFETY_STOP_LEVEL_2"
+        reply = client.request(client.keys.sim("fri_degrade"),
+                               SimRequest(op="fri_degrade", args={"quality": "BAD"}))
+        assert not reply.ok and "POOR" in reply.error  # refused, naming the choices
+        reply = client.request(client.keys.driver("gripper"),
+                               SimRequest(op="gripper", args={"action": "open"}))
+        assert not reply.ok and "gripper" in reply.error
+    finally:
+        stop.set()
+        thread.join(10)
+    assert not thread.is_alive()
+    last = decode(states.peek(), DriverState)
+    assert last.status is DriverStatus.HOLD  # clean shutdown leaves it holding
+    with contextlib.suppress(Exception):
+        backend.close()
