@@ -75,13 +75,17 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     commands, benches = _available(_COMMANDS), _available(_BENCHES)
     ap = _parser(commands, benches)
-    args, rest = ap.parse_known_args(argv[:2] if argv[:1] == ["bench"] else argv[:1])
-    verbose = sum(a in ("-v", "--verbose") for a in argv)
+    verbose = 0
+    while argv[:1] and argv[0] in ("-v", "-vv", "--verbose"):  # global flags come first
+        verbose += 2 if argv.pop(0) == "-vv" else 1
+    if argv[:1] in (["-h"], ["--help"]) or not argv:
+        ap.print_help()
+        return 0 if argv else 2
+    args, _ = ap.parse_known_args(argv[:2] if argv[:1] == ["bench"] else argv[:1])
     logging.basicConfig(
         level=logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    argv = [a for a in argv if a not in ("-v", "--verbose")]
     if args.command is None:
         ap.print_help()
         return 2

@@ -91,6 +91,12 @@ def guidance_coupling(space: str, *, force_threshold: float = 2.0) -> dict:
     return d
 
 
+def primitive_dict(body: dict) -> dict:
+    """The primitive of a library body (the body adds ``meta``: name, source demonstration,
+    label, fit report, mean TCP force of the demonstration)."""
+    return {k: v for k, v in body.items() if k != "meta"}
+
+
 @dataclass
 class _StepRun:
     index: int
@@ -103,7 +109,7 @@ class _StepRun:
 class Supervisor:
     """The supervisor's logic, stepped by :meth:`tick` in the loop thread."""
 
-    def __init__(self, bus: Bus, *, stale_after: float = 0.25,
+    def __init__(self, bus: Bus, *, stale_after: float = 0.5,
                  require: tuple[str, ...] = ("driver", "generator")) -> None:
         self.bus = bus
         self.keys = bus.keys
@@ -121,6 +127,7 @@ class Supervisor:
         self._gen: GeneratorStatus | None = None
         self._gen_latest = None
         self._recorder: Recorder | None = None
+        self._recording = False
         self._recording_name = ""
         self._recording_label = ""
         self._task: dict | None = None
@@ -133,17 +140,38 @@ class Supervisor:
         self._last_gen_state: GeneratorState | None = None
         self._collisions = 0
         self._paused = False
-        self._started = time.monotonic()
+        self._healthy_once = False
 
     # ------------------------------------------------------------------ wiring
     def open(self) -> None:
         bus = self.bus
+        self._state_latest = bus.latest(self.keys.driver_state)
         bus.subscribe(self.keys.driver_state, self._on_state)
         self._gen_latest = bus.latest(self.keys.generator_status)
         bus.watch_alive(lambda name, up: self._alive_events.append((name, up)))
 
-    def _on_state(self, sample) -> None:  # Zenoh callback: store only
-        self._states.append(sample.payload.to_bytes())
+    def _on_state(self, sample) -> None:  # Zenoh callback: store only, and only to record
+        if self._recording:
+            self._states.append(sample.payload.to_bytes())
+
+    def _drain_recording(self) -> None:
+        while self._states:
+            payload = self._states.popleft()
+            if self._recorder is None:
+                continue
+            try:
+                self._recorder.add(decode(payload, DriverState))
+            except ProtocolError:
+                self.bump("bad_driver_state")
+            except SupervisorError as e:
+                self._set_recorder(None)
+                self.event("teach_aborted", str(e), Severity.ERROR)
+
+    def _set_recorder(self, rec: Recorder | None) -> None:
+        self._recorder = rec
+        self._recording = rec is not None
+        if rec is None:
+            self._states.clear()
 
     def bump(self, key: str) -> None:
         self.counters[key] = self.counters.get(key, 0) + 1
@@ -210,7 +238,7 @@ class Supervisor:
             return
         self.fault = why
         self.bump("faults")
-        self._recorder = None
+        self._set_recorder(None)
         self._step = None
         self._task = None
         if "generator" in self.alive:
@@ -228,22 +256,16 @@ class Supervisor:
             (self.alive.add if up else self.alive.discard)(name)
             self.event("liveliness", f"{name} {'up' if up else 'lost'}",
                        Severity.INFO if up else Severity.ERROR)
-        while self._states:
-            payload = self._states.popleft()
+        self._drain_recording()
+        payload = self._state_latest.take()
+        if payload is not None:
             try:
-                st = decode(payload, DriverState)
+                self._driver = decode(payload, DriverState)
             except ProtocolError as e:
                 self.bump("bad_driver_state")
                 self.message = f"bad driver state dropped: {e}"
-                continue
-            self._driver = st
-            self._driver_wall = now
-            if self._recorder is not None:
-                try:
-                    self._recorder.add(st)
-                except SupervisorError as e:
-                    self._recorder = None
-                    self.event("teach_aborted", str(e), Severity.ERROR)
+        # freshness from the arrival time, so a busy supervisor never calls the driver stale
+        self._driver_wall = now - self._state_latest.age
         payload = self._gen_latest.take() if self._gen_latest is not None else None
         if payload is not None:
             try:
@@ -251,9 +273,15 @@ class Supervisor:
             except ProtocolError:
                 self.bump("bad_generator_status")
         problem = self._health(now)
-        if problem and self.modes.mode is not Mode.FAULT and (
-            self._driver is not None or now > self._started + 5.0
-        ):
+        if not self._healthy_once:
+            # start-up: nothing is "lost" before it was there once
+            if problem:
+                self.message = f"waiting for the system: {problem}"
+            else:
+                self._healthy_once = True
+                self.message = "ready"
+                self.event("ready", "driver and generator up, driver state fresh")
+        elif problem and self.modes.mode is not Mode.FAULT:
             self._to_fault(problem)
         if self.modes.mode is Mode.AUTONOMOUS or self.modes.mode is Mode.RETREAT:
             self._sequence()
@@ -307,7 +335,7 @@ class Supervisor:
                               coupling=guidance_coupling(space, force_threshold=float(
                                   args.get("force_threshold", 2.0))))
         else:  # IDLE, HOLD: stop and hold where we are, with the autonomous impedance
-            self._recorder = None
+            self._set_recorder(None)
             self._task = None
             self._step = None
             self._gen_request(GeneratorOp.HOLD, stiffness=np.array(AUTONOMOUS_STIFFNESS),
@@ -327,16 +355,17 @@ class Supervisor:
             from library.names import validate_name
 
             validate_name(name)
-            self._recorder = Recorder()
+            self._set_recorder(Recorder())
             self._recording_name = name
             self._recording_label = str(args.get("label", ""))
             self.event("teach_start", f"recording demonstration {name!r}")
             return {"recording": name}
         if action == "stop":
+            self._drain_recording()
             rec = self._recorder
             if rec is None:
                 raise SupervisorError("not recording")
-            self._recorder = None
+            self._set_recorder(None)
             body = build_demo(rec, label=self._recording_label)
             info = self._library("put", "demo", self._recording_name, body,
                                  self._recording_label)
@@ -371,7 +400,7 @@ class Supervisor:
         if name in self._loaded:
             return
         body = self._library("get", "primitive", name)["body"]
-        self._gen_request(GeneratorOp.LOAD, name=name, primitive=body)
+        self._gen_request(GeneratorOp.LOAD, name=name, primitive=primitive_dict(body))
         self._loaded.add(name)
 
     def _op_run(self, args) -> dict:
@@ -388,7 +417,7 @@ class Supervisor:
         elif args.get("primitive"):
             name = args["primitive"]
             task = Task.from_dict({"name": name, "steps": [{
-                "primitive": name, **{k: args[k] for k in ("space", "goal", "tau",
+                "kind": "primitive", "primitive": name, **{k: args[k] for k in ("space", "goal", "tau",
                                                            "threshold", "timeout", "retreat")
                                       if k in args}}]}, source="request")
         else:
@@ -446,7 +475,7 @@ class Supervisor:
     def _learned_quat_goal(self, prim_body: dict) -> np.ndarray:
         from generator import Primitive
 
-        p = Primitive.from_dict(prim_body).select("position", "quaternion")
+        p = Primitive.from_dict(primitive_dict(prim_body)).select("position", "quaternion")
         return np.asarray(p.goal, float)[3:7]
 
     def _sequence(self) -> None:
@@ -538,7 +567,7 @@ class Supervisor:
     def _op_stop(self, args) -> dict:
         self._task = None
         self._step = None
-        self._recorder = None
+        self._set_recorder(None)
         if self.modes.mode is Mode.FAULT:
             raise SupervisorError(f"in FAULT ({self.fault}): acknowledge it first (ack)")
         self._gen_request(GeneratorOp.HOLD, stiffness=np.array(AUTONOMOUS_STIFFNESS),

@@ -188,12 +188,17 @@ class DriverRuntime:
         trips = 0
         last_publish = time.monotonic()
         examined = 0
+        last_payload: bytes | None = None
         counters = self.core.counters.values
         counters["superseded"] = 0
         try:
             while not stop.is_set():
                 if self.lockstep and not commands.wait(self._heartbeat):
-                    state_pub.put(encode(self.core.state(self._measured)))  # heartbeat
+                    # heartbeat: the same state again (same seq), so the generator knows its
+                    # command was lost and re-sends it; nothing advances without a command
+                    if last_payload is None:
+                        last_payload = encode(self.core.state(self._measured))
+                    state_pub.put(last_payload)
                     self._requests.drain(self._apply_request)
                     continue
                 payload = commands.take()
@@ -213,7 +218,8 @@ class DriverRuntime:
                     self._on_cycle(self._measured)
                 state = self.core.state(self._measured)
                 self._sent_at[state.seq & _RING_MASK] = time.monotonic()
-                state_pub.put(encode(state))
+                last_payload = encode(state)
+                state_pub.put(last_payload)
                 last_publish = time.monotonic()
                 self._requests.drain(self._apply_request)
                 for reason, message in self.core.drain_rejections():

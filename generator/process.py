@@ -123,7 +123,7 @@ class GeneratorCore:
         *,
         rate_hz: float = 1000.0,
         kinematics=None,
-        stale_after: float = 0.1,
+        stale_after: float = 0.25,
         blend_time: float = 0.5,
         max_history: float = 120.0,
     ) -> None:

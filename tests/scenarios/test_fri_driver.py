@@ -98,6 +98,16 @@ class Streamer:
         self._thread.join(2.0)
 
 
+def _at_rest(states, window: float = 0.2, tol: float = 2e-4) -> DriverState | None:
+    """The latest state if the arm moved less than ``tol`` [rad] over ``window`` [s]."""
+    a = latest_state(states)
+    time.sleep(window)
+    b = latest_state(states)
+    if a is None or b is None or b.robot_time - a.robot_time < window / 2:
+        return None
+    return b if np.max(np.abs(np.array(b.q) - np.array(a.q))) < tol else None
+
+
 def _state_recorder(client: Bus) -> collections.deque:
     """Every DriverState payload (the callback only stores it), the last 20 000."""
     ring: collections.deque = collections.deque(maxlen=20_000)
@@ -110,7 +120,7 @@ def test_fri_driver_publishes_states_and_follows_a_command_stream(procs, client)
     port = free_fri_port()
     states = client.latest(client.keys.driver_state)
     record = _state_recorder(client)
-    procs.start("driver", "driver", "--command-timeout", "0.2", "fri", "--port", str(port))
+    procs.start("driver", "driver", "--command-timeout", "0.5", "fri", "--port", str(port))
     s0 = wait_for(lambda: latest_state(states), 40, "the FRI driver's first state",
                   show=lambda: procs.log("driver")[-2000:])
     assert s0.driver == "fri"
@@ -149,7 +159,7 @@ def test_fri_driver_faults_at_once_on_a_quality_drop_mid_motion(procs, client):
                                client=("127.0.0.1", port)) as fake:
         states = client.latest(client.keys.driver_state)
         record = _state_recorder(client)
-        procs.start("driver", "driver", "--command-timeout", "0.2", "fri", "--port", str(port))
+        procs.start("driver", "driver", "--command-timeout", "0.5", "fri", "--port", str(port))
         s0 = wait_for(lambda: latest_state(states), 40, "the FRI driver's first state",
                       show=lambda: procs.log("driver")[-2000:])
         info = fake.script("info")  # the driver took the controller already running
@@ -174,9 +184,8 @@ def test_fri_driver_faults_at_once_on_a_quality_drop_mid_motion(procs, client):
             assert len(after) <= 1, [(s.robot_time, s.status.value) for s in after]
             # the robot side holds the last commanded pose: the arm settles there (one
             # impedance tracking lag past where it was measured) and stays, short of the goal
-            settled = wait_for(
-                lambda: (s := latest_state(states)) and np.max(np.abs(s.qd)) < 2e-3 and s, 10,
-                "the arm at rest", show=lambda: latest_state(states))
+            settled = wait_for(lambda: _at_rest(states), 15, "the arm at rest",
+                               show=lambda: latest_state(states))
             info = fake.script("info")
             assert info["session"] == "MONITORING_WAIT"
             hold = np.array(info["q_ipo"])
@@ -253,7 +262,7 @@ def test_fri_scripted_events_are_served_on_the_bus(client):
         assert not reply.ok and "gripper" in reply.error
     finally:
         stop.set()
-        thread.join(10)
+        thread.join(30)  # Bus.close takes ~1 s per queryable served (12 here)
     assert not thread.is_alive()
     last = decode(states.peek(), DriverState)
     assert last.status is DriverStatus.HOLD  # clean shutdown leaves it holding

@@ -71,14 +71,15 @@ def test_three_step_task_completes_in_order(system):
     op.sim("reset")
     op.wait_robot(0.3)
     task = {"name": "three", "steps": [
-        {"primitive": "m0", "space": "task", "threshold": 0.005},
-        {"gripper": "close"},
-        {"primitive": "m1", "space": "task", "threshold": 0.005},
-        {"wait": 0.2},
-        {"primitive": "m2", "space": "task", "threshold": 0.005},
+        {"kind": "primitive", "primitive": "m0", "space": "task", "threshold": 0.005},
+        {"kind": "gripper", "action": "close"},
+        {"kind": "primitive", "primitive": "m1", "space": "task", "threshold": 0.005},
+        {"kind": "wait", "seconds": 0.2},
+        {"kind": "primitive", "primitive": "m2", "space": "task", "threshold": 0.005},
     ]}
     op.new_events()
     op.sup("run", task_body=task)
+    op.wait_mode(Mode.AUTONOMOUS)
     op.wait_mode(Mode.IDLE, timeout=180)
     events = op.new_events()
     done = [e.message for e in events if e.kind == "step_done"]

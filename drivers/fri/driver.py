@@ -1,0 +1,396 @@
+"""The Sunrise FRI driver backend: an FRI client behind the driver contract.
+
+:class:`FriBackend` is a robot-paced :class:`~drivers.runtime.Backend`: each
+:meth:`FriBackend.cycle` blocks on the robot's next monitoring message, answers it through
+the :class:`~drivers.fri.session.FriClient` state machine (the contract's setpoint in
+COMMANDING_ACTIVE, the IPO position in COMMANDING_WAIT or when nothing fresh is available,
+no command in the monitoring states) and returns the measurement: measured joints, a
+filtered finite-difference joint velocity (FRI sends none), measured and external torques,
+and the TCP pose and wrench from Pinocchio (``W = (J J^T + 1e-6 I)^-1 J tau_ext``, as the
+iiwa estimates it).
+
+:meth:`FriBackend.open` returns once the session is COMMANDING_ACTIVE (the fake controller
+starts its overlay motion by itself; on a real cell start the Sunrise application first).
+From then on :meth:`FriBackend.fault` is non-empty whenever the robot cannot be commanded —
+session left COMMANDING_ACTIVE, quality below GOOD, safety stop, drives not active, no message
+in time — and the runtime puts the contract in FAULT with that reason at once (clear it with
+``<ns>/driver/clear_fault`` once the session is back). The client can no longer command the
+robot then: the Sunrise side holds it at its last commanded position (the fake controller
+does the same), not at the pose measured at the fault.
+
+Joint position commanding: the impedance is the one set on the Sunrise side
+(``FriConfig.stiffness`` / ``damping_ratio``, which configure the fake controller); the
+stiffness and damping of each JointCommand cannot reach the robot and are counted in
+``fri_impedance_ignored``.
+
+Scripted events of the fake controller (:data:`FRI_OPS`, served as ``<ns>/sim/<op>``):
+
+- ``fri_degrade`` ``{quality: POOR|FAIR|GOOD|EXCELLENT, at: s, duration: s|null}``: cap the
+  link quality (``EXCELLENT`` lifts the cap);
+- ``fri_stop_motion``: the Sunrise application ends the overlay (session leaves
+  COMMANDING_ACTIVE); ``fri_start_motion``: starts one again;
+- ``fri_safety_stop`` ``{level: 0|1|2}``; ``fri_safety_release``;
+- ``fri_close_session`` / ``fri_open_session``;
+- ``fri_info``: the fake's session, quality, timing and answer latency statistics;
+- ``wrench`` ``{body, wrench, duration}`` / ``clear_wrench``: push the fake's arm, as on the
+  sim driver.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cdmp.errors import ConfigError, DriverError
+from drivers.contract import Measured, Setpoint
+from drivers.fri.fake_controller import (
+    SUNRISE_DAMPING,
+    SUNRISE_STIFFNESS,
+    FakeRobotConfig,
+    check_send_period,
+)
+from drivers.fri.session import (
+    N_JOINTS,
+    ClientCommandMode,
+    FriClient,
+    Monitoring,
+    SessionState,
+    describe,
+)
+from drivers.fri.transport import FakeTransport, PyfriTransport, Transport
+
+__all__ = ["FriConfig", "FriBackend", "make_backend", "FRI_OPS", "FRI_PORTS"]
+
+log = logging.getLogger(__name__)
+
+FRI_PORTS = range(30200, 30210)
+"""The UDP ports an FRI session may use."""
+
+FRI_OPS: tuple[str, ...] = (
+    "fri_degrade", "fri_stop_motion", "fri_start_motion", "fri_safety_stop",
+    "fri_safety_release", "fri_close_session", "fri_open_session", "fri_info",
+    "wrench", "clear_wrench",
+)
+"""Control-surface operations of the FRI driver (fake controller only), ``<ns>/sim/<op>``."""
+
+_TRANSPORTS = ("fake", "pyfri")
+_WRENCH_DAMPING = 1e-6  # Tikhonov term of the Jacobian pseudo-inverse [m^2]
+_QD_FILTER = 0.004  # time constant of the joint velocity estimate [s]
+
+
+@dataclass(frozen=True)
+class FriConfig:
+    """FRI driver configuration. Times [s], angles [rad], stiffness [N m / rad].
+
+    Attributes:
+        transport: ``fake`` (the in-repo controller) or ``pyfri`` (the real robot).
+        host: the FRI controller's address; default ``127.0.0.1`` for ``fake``, any
+            sender for ``pyfri`` (a typical cell: ``172.31.1.147``).
+        port: the FRI port, 30200-30209.
+        send_period: the robot's send period (1, 2, 5 or 10 ms); must match the robot's.
+        receive_multiplier: the client answers every this many messages (fake cell).
+        command_mode: ``POSITION`` (default) or ``TORQUE`` (positions + the setpoint's
+            feed-forward torque; needs joint impedance on Sunrise).
+        stiffness / damping_ratio: the Sunrise joint impedance (configures the fake cell;
+            on a real cell it is what the Sunrise application must use).
+        activate_timeout: :meth:`FriBackend.open` waits this long for COMMANDING_ACTIVE.
+        receive_timeout: no message for this long = link lost (default 100 periods, at
+            least 1 s: the shared development VMs here stall processes for up to ~0.5 s).
+        sync_tolerance: see :class:`~drivers.fri.session.FriClient`.
+        nice: the nice value :meth:`FriBackend.open` asks for this process (``None``: leave
+            it; never lowers the priority; ignored where not permitted). ``cdmp driver fri``
+            asks for -10: the client's cycle must not be starved (on a real cell run it
+            with a real-time scheduling policy).
+    """
+
+    transport: str = "fake"
+    host: str | None = None
+    port: int = 30200
+    send_period: float = 0.002
+    receive_multiplier: int = 1
+    command_mode: ClientCommandMode = ClientCommandMode.POSITION
+    stiffness: tuple[float, ...] = SUNRISE_STIFFNESS
+    damping_ratio: tuple[float, ...] = SUNRISE_DAMPING
+    activate_timeout: float = 30.0
+    receive_timeout: float | None = None
+    sync_tolerance: float = 0.01
+    nice: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.transport not in _TRANSPORTS:
+            raise ConfigError(f"unknown FRI transport {self.transport!r}",
+                              value=self.transport, allowed=list(_TRANSPORTS))
+        if not (isinstance(self.port, int) and self.port in FRI_PORTS):
+            raise ConfigError(f"FRI port {self.port!r} outside 30200-30209", value=self.port,
+                              allowed=(FRI_PORTS.start, FRI_PORTS.stop - 1))
+        if self.host is not None and not (isinstance(self.host, str) and self.host.strip()):
+            raise ConfigError(f"FRI host {self.host!r} must be a host name or address",
+                              value=self.host)
+        object.__setattr__(self, "send_period", check_send_period(self.send_period))
+        if isinstance(self.command_mode, str):
+            try:
+                object.__setattr__(self, "command_mode", ClientCommandMode[self.command_mode])
+            except KeyError:
+                raise ConfigError(f"unknown client command mode {self.command_mode!r}",
+                                  value=self.command_mode,
+                                  allowed=["POSITION", "TORQUE"]) from None
+        if self.command_mode not in (ClientCommandMode.POSITION, ClientCommandMode.TORQUE):
+            raise ConfigError(f"client command mode {self.command_mode.name} not supported",
+                              value=self.command_mode.name, allowed=["POSITION", "TORQUE"])
+        if not 0.1 <= self.activate_timeout <= 3600.0:
+            raise ConfigError(f"activate_timeout {self.activate_timeout} s outside [0.1, 3600]",
+                              value=self.activate_timeout, allowed=(0.1, 3600.0))
+        if self.nice is not None and not (isinstance(self.nice, int) and -20 <= self.nice <= 19):
+            raise ConfigError(f"nice {self.nice!r} outside [-20, 19]", value=self.nice,
+                              allowed=(-20, 19))
+        if self.receive_timeout is not None and not 0.005 <= self.receive_timeout <= 10.0:
+            raise ConfigError(f"receive_timeout {self.receive_timeout} s outside [0.005, 10]",
+                              value=self.receive_timeout, allowed=(0.005, 10.0))
+        # the fake cell validates multiplier, stiffness and damping with its own messages
+        object.__setattr__(self, "stiffness", self.fake_cell().stiffness)
+        object.__setattr__(self, "damping_ratio", self.fake_cell().damping_ratio)
+
+    def fake_cell(self, **over: Any) -> FakeRobotConfig:
+        """The fake controller configuration matching this driver configuration."""
+        return FakeRobotConfig(**{
+            "send_period": self.send_period, "receive_multiplier": self.receive_multiplier,
+            "command_mode": self.command_mode, "stiffness": self.stiffness,
+            "damping_ratio": self.damping_ratio, **over})
+
+    @property
+    def timeout(self) -> float:
+        """No message for this long = link lost [s]."""
+        if self.receive_timeout is not None:
+            return self.receive_timeout
+        return max(1.0, 100 * self.send_period * self.receive_multiplier)
+
+    def make_transport(self) -> Transport:
+        if self.transport == "pyfri":
+            return PyfriTransport(host=self.host, port=self.port)
+        return FakeTransport(host=self.host or "127.0.0.1", port=self.port,
+                             spawn=self.fake_cell())
+
+
+class FriBackend:
+    """The FRI client as a driver backend (see :class:`drivers.runtime.Backend`).
+
+    Args:
+        config: the FRI configuration.
+        transport: override the transport :meth:`FriConfig.make_transport` would build
+            (tests).
+    """
+
+    name = "fri"
+    paced_by_robot = True
+
+    def __init__(self, config: FriConfig | None = None, *,
+                 transport: Transport | None = None) -> None:
+        self.config = config or FriConfig()
+        self.dt = self.config.send_period
+        self.transport = transport
+        self.client = FriClient(command_mode=self.config.command_mode,
+                                sync_tolerance=self.config.sync_tolerance)
+        self.last: Monitoring | None = None
+        # FRI figures for DriverState.counters (session, quality, tracking per mille...)
+        self.counters: dict[str, int] = {}
+        self._kin = None
+        self._measured: Measured | None = None
+        self._opened = False
+        self._k_sunrise = np.array(self.config.stiffness)
+        self._zeta_sunrise = np.array(self.config.damping_ratio)
+        self._qd = np.zeros(N_JOINTS)
+        self._setpoint: Setpoint | None = None
+        self._ignored = 0
+        self._timeouts = 0
+
+    # ------------------------------------------------------------------ life cycle
+    def open(self) -> Measured:
+        """Connect and wait for COMMANDING_ACTIVE.
+
+        Raises:
+            DriverError: no connection, the robot's send period differs from the
+                configuration, or the session did not become COMMANDING_ACTIVE in time.
+        """
+        from controller.kinematics import Kinematics
+
+        if self.config.nice is not None:
+            _raise_priority(self.config.nice)
+        self._kin = Kinematics.from_mjcf()
+        if self.transport is None:
+            self.transport = self.config.make_transport()
+        self.transport.open()
+        deadline = time.monotonic() + self.config.activate_timeout
+        last_note = 0.0
+        while True:
+            msg = self.transport.exchange(self._decide, self.config.timeout)
+            now = time.monotonic()
+            if msg is not None:
+                self._check_period(msg)
+                self._update(msg)
+                if msg.session is SessionState.COMMANDING_ACTIVE and not self.client.fault:
+                    break
+                if now - last_note > 5.0:
+                    last_note = now
+                    log.info("FRI: waiting for COMMANDING_ACTIVE: %s", describe(msg))
+            if now > deadline:
+                seen = describe(self.last) if self.last else "no FRI message at all"
+                self.close()
+                raise DriverError(
+                    f"FRI session not COMMANDING_ACTIVE after {self.config.activate_timeout} s "
+                    f"({seen}): start the FRI overlay motion in the Sunrise application "
+                    f"(client port {self.config.port})", value=seen)
+        self._opened = True
+        log.info("FRI: commanding: %s", describe(msg))
+        return self._measured
+
+    def _check_period(self, msg: Monitoring) -> None:
+        if abs(msg.sample_time - self.config.send_period) > 1e-6:
+            self.close()
+            raise DriverError(
+                f"the robot sends every {msg.sample_time * 1e3:g} ms but the driver is "
+                f"configured for {self.config.send_period * 1e3:g} ms: set --send-period "
+                f"{msg.sample_time:g}", value=msg.sample_time, allowed=self.config.send_period)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+    # ------------------------------------------------------------------ each cycle
+    def _decide(self, msg: Monitoring):
+        return self.client.step(msg, self._setpoint)
+
+    def cycle(self, setpoint: Setpoint) -> Measured:
+        """Answer the robot's next message with ``setpoint``; return the new measurement."""
+        self._setpoint = setpoint
+        if not (np.array_equal(setpoint.stiffness, self._k_sunrise)
+                and np.array_equal(setpoint.damping_ratio, self._zeta_sunrise)):
+            self._ignored += 1
+        msg = self.transport.exchange(self._decide, self.config.timeout)
+        if msg is None:
+            self._timeouts += 1
+            self.client.lost(f"no FRI message for {self.config.timeout * 1e3:.0f} ms")
+            self._count()
+            return self._measured
+        self._update(msg)
+        return self._measured
+
+    def _update(self, msg: Monitoring) -> None:
+        prev = self.last
+        self.last = msg
+        if prev is not None and msg.time > prev.time:
+            raw = (msg.q - prev.q) / (msg.time - prev.time)
+            alpha = min(1.0, (msg.time - prev.time) / _QD_FILTER)
+            self._qd += (raw - self._qd) * alpha
+        kin = self._kin
+        pos, quat = kin.fk(msg.q)
+        jac = kin.jacobian(msg.q)
+        jjt = jac @ jac.T + _WRENCH_DAMPING * np.eye(6)
+        wrench = np.linalg.solve(jjt, jac @ msg.tau_ext)
+        self._measured = Measured(
+            robot_time=max(0.0, msg.time), q=msg.q, qd=np.clip(self._qd, -50.0, 50.0),
+            tau_measured=msg.tau_measured, tau_ext=msg.tau_ext, wrench_tcp=wrench,
+            tcp_pose=np.concatenate([pos, quat]))
+        self._count()
+
+    def _count(self) -> None:
+        c = self.counters
+        c.update(self.client.counters)
+        msg = self.last
+        if msg is not None:
+            c["fri_session"] = int(msg.session)
+            c["fri_quality"] = int(msg.quality)
+            c["fri_safety"] = int(msg.safety)
+            c["fri_drive"] = int(msg.drive)
+            tp = msg.tracking
+            c["fri_tracking_permille"] = int(round(1000 * tp)) if math.isfinite(tp) else 0
+        c["fri_timeouts"] = self._timeouts
+        c["fri_impedance_ignored"] = self._ignored
+        c["fri_state_changes"] = len(self.client.transitions)
+        tr = self.transport
+        for name in ("dropped", "malformed", "foreign"):
+            if hasattr(tr, name):
+                c[f"fri_{name}"] = int(getattr(tr, name))
+
+    @property
+    def tracking_performance(self) -> float:
+        """The robot's last reported tracking performance (0..1)."""
+        return self.last.tracking if self.last is not None else 0.0
+
+    def fault(self) -> str:
+        """Why the robot cannot be commanded now ("" when it can, or before :meth:`open`)."""
+        return self.client.fault if self._opened else ""
+
+    # ------------------------------------------------------------------ control surface
+    def handle(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
+        if op == "gripper":
+            raise DriverError("the FRI driver has no gripper (on a real cell the gripper is "
+                              "driven by the Sunrise application's IO)", value=op)
+        if op not in FRI_OPS:
+            raise DriverError(f"unknown FRI driver operation {op!r}", value=op,
+                              allowed=list(FRI_OPS))
+        return self.transport.script(op.removeprefix("fri_"), args)
+
+
+def make_backend(args) -> FriBackend:
+    """Build the backend from ``cdmp driver fri`` arguments.
+
+    Uses ``host``, ``port``, ``send_period`` and ``transport``; optional attributes
+    ``receive_multiplier``, ``command_mode``, ``stiffness`` and ``damping`` (JSON lists or
+    sequences) when the CLI has them.
+
+    Raises:
+        ConfigError: an invalid option.
+    """
+    import json
+
+    def opt(name, default=None):
+        v = getattr(args, name, None)
+        return default if v is None else v
+
+    def vec(name, default):
+        v = opt(name)
+        if v is None:
+            return default
+        if isinstance(v, str):
+            try:
+                v = json.loads(v)
+            except ValueError as e:
+                raise ConfigError(f"--{name} must be a JSON list or number: {e}",
+                                  value=v) from None
+        try:
+            return tuple(np.broadcast_to(np.asarray(v, dtype=float), (N_JOINTS,)).tolist())
+        except (TypeError, ValueError):
+            raise ConfigError(f"--{name} must be one number or {N_JOINTS}, got {v!r}",
+                              value=v) from None
+
+    config = FriConfig(
+        transport=opt("transport", "fake"),
+        host=opt("host"),
+        port=opt("port", 30200),
+        send_period=opt("send_period", 0.002),
+        receive_multiplier=opt("receive_multiplier", 1),
+        command_mode=opt("command_mode", ClientCommandMode.POSITION),
+        stiffness=vec("stiffness", SUNRISE_STIFFNESS),
+        damping_ratio=vec("damping", SUNRISE_DAMPING),
+        nice=opt("nice", -10),
+    )
+    log.info("FRI driver: %s transport, port %d, send period %g ms", config.transport,
+             config.port, config.send_period * 1e3)
+    return FriBackend(config)
+
+
+def _raise_priority(nice: int) -> None:
+    """Set this process's nice value to ``nice`` if that raises its priority and is allowed."""
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, 0)
+        if nice < now:
+            os.setpriority(os.PRIO_PROCESS, 0, nice)
+            log.info("FRI: process nice %d -> %d", now, nice)
+    except OSError as e:  # not permitted: run at the normal priority
+        log.info("FRI: cannot raise the process priority to nice %d: %s", nice, e)

@@ -1,0 +1,937 @@
+"""A fake KUKA Sunrise FRI controller: the test double the FRI driver runs against here.
+
+It reproduces what the client sees of a real cell (``shared/reference/fri.md``):
+
+- **session state machine**: IDLE until the session opens, MONITORING_WAIT while the link
+  quality is below GOOD, MONITORING_READY once it is enough, COMMANDING_WAIT when an overlay
+  motion is started on the robot side (``auto_start``, or the ``start_motion`` script), then
+  COMMANDING_ACTIVE once the client has answered with the IPO position for
+  ``commanding_wait`` seconds. Quality below GOOD aborts the overlay (-> MONITORING_WAIT);
+  ``stop_motion`` and safety stops end it (-> MONITORING_READY). An answer in
+  COMMANDING_WAIT farther than ``ipo_tolerance`` from the IPO position aborts it too.
+- **cycle timing**: a monitoring message every send period (1, 2, 5 or 10 ms) on absolute
+  deadlines; the client must answer every ``receive_multiplier`` messages.
+- **connection quality** measured from the answers: the answer deadlines of the last
+  ``quality_window`` seconds whose answer was missing or late (not in by the next
+  deadline), as a fraction of a window's worth of deadlines, give EXCELLENT
+  (<= ``loss_limits[0]``), GOOD (<= ``loss_limits[1]``), FAIR (<= ``loss_limits[2]``) or
+  POOR; POOR too until ``min_deadlines`` were seen. The defaults (1 s, 5 / 50 / 80 %) are
+  lenient on purpose: on the shared 2-CPU development VMs here a loaded machine stalls
+  processes for 20-300 ms several times a second, and the stack must still run end to
+  end; a real controller is far stricter (tighten them, e.g. ``quality_window=0.1,
+  loss_limits=(0, 0.05, 0.2)``, to model it). Scripted degradation (``degrade``) caps the
+  quality.
+- **joint-impedance motion** of the arm on the MuJoCo model (:class:`IiwaSim`) with the
+  Sunrise-side joint impedance (stiffness, damping ratio): the robot interpolates each client
+  command linearly over the 1 ms physics steps of a send period, limits it to the joint
+  velocity limits and the joint range, and reports measured, commanded and external torques.
+- **IPO position**: the robot interpolator's position: the hold pose outside
+  COMMANDING_ACTIVE, the position it is applying inside it (so an answer with the IPO
+  position holds the robot where it is commanded). Leaving COMMANDING_ACTIVE, the hold
+  pose is the last applied command: the arm settles there (a joint-impedance tracking lag
+  away from where it was measured at that moment).
+- **tracking performance**: 1.0 while commands arrive on time and within the limits; a
+  missing or late command counts 0, a velocity-limited one the fraction executed, an
+  acceleration beyond ``qdd_max`` the ratio; low-pass filtered (``tracking_time_constant``);
+  0 outside COMMANDING_ACTIVE.
+- **safety**: stop 0 (drives off at once, brakes), stop 1 (brakes on the path for
+  ``brake_time``, then drives off), stop 2 (brakes on the path, drives stay on); release
+  brings the drives back after ``release_time``.
+
+Three layers: :class:`FakeRobot` (the deterministic core, one :meth:`FakeRobot.cycle` per send
+period, no I/O), :class:`FakeController` (runs it on real UDP on loopback from a thread) and
+:func:`main` / :class:`FakeControllerProcess` (runs it as its own process, scripted over
+stdin/stdout JSON lines). Scripted events (:data:`SCRIPT_OPS`) go through
+:meth:`FakeRobot.script`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import contextlib
+import json
+import logging
+import math
+import os
+import queue
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cdmp.bus import RequestQueue
+from cdmp.errors import ConfigError, DriverError, SimError
+from cdmp.rate import Rate
+from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS
+from drivers.fri import wire
+from drivers.fri.session import (
+    N_JOINTS,
+    ClientCommandMode,
+    Command,
+    ConnectionQuality,
+    ControlMode,
+    DriveState,
+    Monitoring,
+    OperationMode,
+    SafetyState,
+    SessionState,
+)
+from drivers.mujoco import iiwa14
+
+__all__ = [
+    "FakeRobotConfig",
+    "FakeRobot",
+    "FakeController",
+    "FakeControllerProcess",
+    "SCRIPT_OPS",
+    "SEND_PERIODS",
+    "SUNRISE_STIFFNESS",
+    "SUNRISE_DAMPING",
+    "main",
+]
+
+log = logging.getLogger(__name__)
+
+SEND_PERIODS: tuple[float, ...] = (0.001, 0.002, 0.005, 0.010)
+"""Send periods the fake (and the driver) accept [s]."""
+
+SUNRISE_STIFFNESS: tuple[float, ...] = tuple(float(k) for k in HOLD_STIFFNESS)
+"""Default Sunrise joint impedance stiffness [N m / rad]: the contract's hold figures (the
+thesis's autonomous ones), so default commands ask for what the robot does."""
+SUNRISE_DAMPING: tuple[float, ...] = tuple(float(d) for d in HOLD_DAMPING)
+"""Default Sunrise damping ratio (Lehr's damping) [-]: the contract's (0.9)."""
+
+SCRIPT_OPS: tuple[str, ...] = (
+    "degrade", "stop_motion", "start_motion", "safety_stop", "safety_release",
+    "close_session", "open_session", "wrench", "clear_wrench", "info",
+)
+
+_BRAKE_STIFFNESS = 5000.0  # holding brakes, as the stiffest joint impedance [N m / rad]
+
+
+def _vec7(value: Any, what: str, lo: float, hi: float) -> tuple[float, ...]:
+    try:
+        a = np.broadcast_to(np.asarray(value, dtype=float), (N_JOINTS,))
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a number or {N_JOINTS} numbers, got {value!r}",
+                          value=value) from None
+    if not (np.all(np.isfinite(a)) and a.min() >= lo and a.max() <= hi):
+        raise ConfigError(f"{what} {np.asarray(value).tolist()} outside [{lo}, {hi}]",
+                          value=np.asarray(value).tolist(), allowed=(lo, hi))
+    return tuple(float(x) for x in a)
+
+
+def check_send_period(send_period: float) -> float:
+    """Raises: ConfigError unless ``send_period`` is one of :data:`SEND_PERIODS` [s]."""
+    for p in SEND_PERIODS:
+        if isinstance(send_period, int | float) and abs(send_period - p) < 1e-9:
+            return p
+    raise ConfigError(f"FRI send period {send_period!r} s is not one of {list(SEND_PERIODS)} s",
+                      value=send_period, allowed=list(SEND_PERIODS))
+
+
+@dataclass(frozen=True)
+class FakeRobotConfig:
+    """The Sunrise side of the fake cell: FRI configuration and the application's motion.
+
+    Times [s], angles [rad], stiffness [N m / rad].
+    """
+
+    send_period: float = 0.002
+    receive_multiplier: int = 1
+    control_mode: ControlMode = ControlMode.JOINT_IMP_CONTROL_MODE
+    command_mode: ClientCommandMode = ClientCommandMode.POSITION
+    operation_mode: OperationMode = OperationMode.AUTOMATIC_MODE
+    stiffness: tuple[float, ...] = SUNRISE_STIFFNESS
+    damping_ratio: tuple[float, ...] = SUNRISE_DAMPING
+    q0: tuple[float, ...] | None = None  # start pose; default the model's ``home``
+    auto_start: bool = True  # start the overlay each time the session is READY (app loop)
+    auto_start_delay: float = 0.02
+    commanding_wait: float = 0.02  # IPO answers needed in COMMANDING_WAIT before ACTIVE
+    ipo_tolerance: float = 0.02  # a COMMANDING_WAIT answer farther from IPO aborts [rad]
+    quality_window: float = 1.0  # the quality is measured over this much history [s]
+    loss_limits: tuple[float, float, float] = (0.05, 0.50, 0.80)  # EXCELLENT, GOOD, FAIR
+    min_deadlines: int = 25  # answer deadlines seen before the quality can rise above POOR
+    qdd_max: tuple[float, ...] = tuple(float(v) for v in np.asarray(iiwa14.QD_MAX) / 0.1)
+    tracking_time_constant: float = 0.02
+    brake_time: float = 0.1  # stop 1: braking on the path before the drives go off
+    release_time: float = 0.05  # drives TRANSITIONING -> ACTIVE after a safety release
+    limit_margin: float = math.radians(0.5)  # commands are clipped this far inside the range
+    scene: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "send_period", check_send_period(self.send_period))
+        if not (isinstance(self.receive_multiplier, int) and 1 <= self.receive_multiplier <= 10):
+            raise ConfigError(f"receive multiplier {self.receive_multiplier!r} outside [1, 10]",
+                              value=self.receive_multiplier, allowed=(1, 10))
+        for name, kind in (("control_mode", ControlMode), ("command_mode", ClientCommandMode),
+                           ("operation_mode", OperationMode)):
+            value = getattr(self, name)
+            try:
+                object.__setattr__(self, name, kind[value] if isinstance(value, str)
+                                   else kind(value))
+            except (KeyError, ValueError):
+                raise ConfigError(f"{name} {value!r} unknown", value=value,
+                                  allowed=[m.name for m in kind]) from None
+        object.__setattr__(self, "stiffness", _vec7(self.stiffness, "stiffness", 0.0,
+                                                    iiwa14.STIFFNESS_MAX))
+        lo, hi = iiwa14.DAMPING_RATIO_RANGE
+        object.__setattr__(self, "damping_ratio", _vec7(self.damping_ratio, "damping ratio",
+                                                        lo, hi))
+        object.__setattr__(self, "qdd_max", _vec7(self.qdd_max, "qdd_max", 1e-3, 1e4))
+        if self.q0 is not None:
+            object.__setattr__(self, "q0", _vec7(self.q0, "q0", -math.pi, math.pi))
+        for name in ("auto_start_delay", "commanding_wait", "tracking_time_constant",
+                     "brake_time", "release_time"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 <= v <= 10.0):
+                raise ConfigError(f"{name} {v!r} s outside [0, 10]", value=v, allowed=(0, 10))
+        if not (isinstance(self.quality_window, int | float)
+                and 0.01 <= self.quality_window <= 60.0):
+            raise ConfigError(f"quality_window {self.quality_window!r} s outside [0.01, 60]",
+                              value=self.quality_window, allowed=(0.01, 60.0))
+        lim = tuple(float(x) for x in self.loss_limits)
+        if not (len(lim) == 3 and 0.0 <= lim[0] <= lim[1] <= lim[2] < 1.0):
+            raise ConfigError(f"loss_limits {self.loss_limits!r} must be 0 <= excellent <= "
+                              "good <= fair < 1", value=self.loss_limits)
+        object.__setattr__(self, "loss_limits", lim)
+        if not (isinstance(self.min_deadlines, int) and 1 <= self.min_deadlines <= 10_000):
+            raise ConfigError(f"min_deadlines {self.min_deadlines!r} outside [1, 10000]",
+                              value=self.min_deadlines, allowed=(1, 10_000))
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        for name in ("control_mode", "command_mode", "operation_mode"):
+            d[name] = getattr(self, name).name
+        return json.dumps(d)
+
+    @classmethod
+    def from_json(cls, text: str) -> FakeRobotConfig:
+        d = json.loads(text)
+        for name in ("stiffness", "damping_ratio", "q0", "qdd_max", "loss_limits"):
+            if d.get(name) is not None:
+                d[name] = tuple(d[name])
+        return cls(**d)
+
+
+@dataclass
+class _Cap:
+    quality: ConnectionQuality
+    start: float
+    end: float
+
+
+@dataclass
+class _Stats:
+    answers: int = 0
+    late: int = 0  # answers that arrived after their deadline
+    missed: int = 0  # answer deadlines with no fresh answer
+    malformed: int = 0
+    aborts: int = 0
+    wait_refused: int = 0  # COMMANDING_WAIT answers far from IPO
+    velocity_limited: int = 0
+    joint_limited: int = 0
+    latency: collections.deque = field(default_factory=lambda: collections.deque(maxlen=4096))
+
+
+class FakeRobot:
+    """The fake controller's core: session, quality, safety, motion. No I/O, no clock.
+
+    Each :meth:`cycle` is one send period: it digests the answers received since the last
+    one, advances the robot (physics on :class:`~drivers.mujoco.sim.IiwaSim`) and returns the
+    monitoring message to send (``None`` in IDLE: no session, nothing is sent).
+    """
+
+    def __init__(self, config: FakeRobotConfig | None = None) -> None:
+        from drivers.mujoco.sim import IiwaSim  # heavy: only when a fake robot is made
+
+        self.config = c = config or FakeRobotConfig()
+        self.sim = IiwaSim.load(c.scene)
+        if c.q0 is not None:
+            self.sim.reset(np.array(c.q0))
+        self._substeps = max(1, round(c.send_period / self.sim.timestep))
+        self._k_sunrise = np.array(c.stiffness)
+        self._zeta_sunrise = np.array(c.damping_ratio)
+        self._qd_max = np.array(iiwa14.QD_MAX)
+        self._qdd_max = np.array(c.qdd_max)
+        self._q_lo = np.array(iiwa14.Q_MIN) + c.limit_margin
+        self._q_hi = np.array(iiwa14.Q_MAX) - c.limit_margin
+        self.k = 0  # the robot's sequence counter of the last message (0: none yet)
+        self.session = SessionState.MONITORING_WAIT  # the application opened the session
+        self.safety = SafetyState.NORMAL_OPERATION
+        self.drive = DriveState.ACTIVE
+        self.quality_measured = ConnectionQuality.POOR
+        self.tracking = 0.0
+        self.stats = _Stats()
+        self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=64)
+        n_window = max(c.min_deadlines,
+                       round(c.quality_window / (c.send_period * c.receive_multiplier)))
+        self._window: collections.deque[bool] = collections.deque(maxlen=n_window)
+        self._window_bad = 0
+        self._fresh = False  # an answer fit for the next deadline arrived
+        self._cap: _Cap | None = None
+        self._hold = self.sim.q.copy()  # the interpolator's position outside ACTIVE
+        self._q_applied = self._hold.copy()  # ... and inside it
+        self._v_applied = np.zeros(N_JOINTS)
+        self._target: np.ndarray | None = None  # the latest client command (ACTIVE)
+        self._tau_client = np.zeros(N_JOINTS)
+        self._target_fresh = False
+        self._ready_since: float | None = None
+        self._motion_stopped = not c.auto_start  # stop_motion / safety: wait for start_motion
+        self._start_requested = False
+        self._wait_left = 0
+        self._drive_timer = 0.0
+        self._sent_at = np.full(256, np.nan)  # monotonic send time by seq % 256
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def time(self) -> float:
+        """Robot clock [s]: the last message's stamp (sequence counter x send period)."""
+        return self.k * self.config.send_period
+
+    @property
+    def quality(self) -> ConnectionQuality:
+        """Reported quality: measured, capped by an active scripted degradation."""
+        q = self.quality_measured
+        cap = self._cap
+        if cap is not None and cap.start <= self.time < cap.end:
+            q = min(q, cap.quality)
+        return q
+
+    @property
+    def q_ipo(self) -> np.ndarray:
+        return self._q_applied if self.session is SessionState.COMMANDING_ACTIVE else self._hold
+
+    def note_sent(self, seq: int, monotonic: float) -> None:
+        """The shell sent message ``seq`` at ``monotonic`` (for answer latency statistics)."""
+        self._sent_at[seq % 256] = monotonic
+
+    def _event(self, text: str) -> None:
+        self.events.append((round(self.time, 6), text))
+        log.info("fake FRI t=%.3f: %s", self.time, text)
+
+    def _set_session(self, new: SessionState, why: str) -> None:
+        if new is self.session:
+            return
+        self._event(f"{self.session.name} -> {new.name}: {why}")
+        if self.session is SessionState.COMMANDING_ACTIVE:
+            self._hold = self._q_applied.copy()  # the robot holds where it was commanded
+        self.session = new
+        self._q_applied[:] = self._hold
+        self._v_applied[:] = 0.0
+        self._target = self._hold.copy()  # synchronised on IPO: that is the first command
+        self._target_fresh = True
+        self._ready_since = self.time if new is SessionState.MONITORING_READY else None
+        if new is SessionState.COMMANDING_WAIT:
+            self._wait_left = max(1, round(self.config.commanding_wait
+                                           / self.config.send_period))
+        self.tracking = 1.0 if new is SessionState.COMMANDING_ACTIVE else 0.0
+
+    def _abort(self, new: SessionState, why: str) -> None:
+        if self.session in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE):
+            self.stats.aborts += 1
+            self._set_session(new, f"overlay aborted: {why}")
+        elif new is SessionState.MONITORING_WAIT and self.session is not SessionState.IDLE:
+            self._set_session(new, why)
+
+    # ------------------------------------------------------------------ one cycle
+    def cycle(self, answers: list[tuple[Command, float]] = ()) -> Monitoring | None:
+        """One send period.
+
+        Args:
+            answers: the command messages received since the last cycle, each with the
+                client's monotonic send time [s], in arrival order.
+
+        Returns:
+            The monitoring message of this cycle, or ``None`` with no session (IDLE).
+        """
+        c = self.config
+        m = c.receive_multiplier
+        self.k = k = self.k + 1  # this cycle's message, stamped k * send period
+        for cmd, client_time in answers:
+            self._digest(cmd, client_time, k, m)
+        if self.session is not SessionState.IDLE and k % m == 0 and k > 1:
+            self._deadline(self._fresh)
+            self._fresh = False
+        if self._cap is not None and self.time >= self._cap.end:
+            self._cap = None
+        self._update_safety()
+        self._update_session()
+        self._advance()
+        if self.session is SessionState.IDLE:
+            return None
+        return self._monitoring(k)
+
+    def _deadline(self, fresh: bool) -> None:
+        """An answer deadline passed: ``fresh`` = an on-time answer came in for it."""
+        w = self._window
+        if len(w) == w.maxlen and not w[0]:
+            self._window_bad -= 1
+        w.append(fresh)
+        if not fresh:
+            self._window_bad += 1
+            self.stats.missed += 1
+        quality = ConnectionQuality.POOR
+        if len(w) >= self.config.min_deadlines:
+            loss = self._window_bad / w.maxlen  # misses per window's worth of deadlines
+            excellent, good, fair = self.config.loss_limits
+            if loss <= excellent + 1e-12:
+                quality = ConnectionQuality.EXCELLENT
+            elif loss <= good + 1e-12:
+                quality = ConnectionQuality.GOOD
+            elif loss <= fair + 1e-12:
+                quality = ConnectionQuality.FAIR
+        self.quality_measured = quality
+
+    def _digest(self, cmd: Command, client_time: float, k: int, m: int) -> None:
+        st = self.stats
+        st.answers += 1
+        sent = self._sent_at[cmd.reflected_seq % 256]
+        if math.isfinite(sent) and cmd.reflected_seq <= k:
+            st.latency.append(client_time - sent)
+        on_time = cmd.reflected_seq >= k - m
+        if not on_time:
+            st.late += 1
+            return
+        self._fresh = True
+        if self.session is SessionState.COMMANDING_WAIT:
+            if cmd.q is None:
+                return  # no command: the wait does not progress
+            dev = float(np.max(np.abs(cmd.q - self._hold)))
+            if dev > self.config.ipo_tolerance:
+                st.wait_refused += 1
+                self._abort(SessionState.MONITORING_READY,
+                            f"client command in COMMANDING_WAIT {dev:.4f} rad from the IPO "
+                            f"position (max {self.config.ipo_tolerance})")
+                self._motion_stopped = True
+                return
+            self._wait_left -= 1
+        elif (self.session is SessionState.COMMANDING_ACTIVE and cmd.q is not None
+              and np.all(np.isfinite(cmd.q))):
+            self._target = np.array(cmd.q)
+            self._target_fresh = True
+            if cmd.tau is not None and np.all(np.isfinite(cmd.tau)):
+                self._tau_client[:] = np.clip(cmd.tau, -iiwa14.TAU_MAX, iiwa14.TAU_MAX)
+
+    def _update_safety(self) -> None:
+        dt = self.config.send_period
+        if self.drive is DriveState.TRANSITIONING:
+            self._drive_timer -= dt
+            if self._drive_timer <= 0.0:
+                if self.safety is SafetyState.NORMAL_OPERATION:
+                    self.drive = DriveState.ACTIVE
+                    self._event("drives ACTIVE")
+                else:
+                    self.drive = DriveState.OFF
+                    self._event("drives OFF (brakes)")
+
+    def _update_session(self) -> None:
+        s = self.session
+        if s is SessionState.IDLE:
+            return
+        q = self.quality
+        if q < ConnectionQuality.GOOD:
+            if s is not SessionState.MONITORING_WAIT:
+                self._abort(SessionState.MONITORING_WAIT, f"connection quality {q.name}")
+            return
+        if s is SessionState.MONITORING_WAIT:
+            self._set_session(SessionState.MONITORING_READY, f"connection quality {q.name}")
+            s = self.session
+        can_move = (self.safety is SafetyState.NORMAL_OPERATION
+                    and self.drive is DriveState.ACTIVE)
+        if s is SessionState.MONITORING_READY and can_move:
+            auto = (not self._motion_stopped and self._ready_since is not None
+                    and self.time - self._ready_since >= self.config.auto_start_delay - 1e-9)
+            if auto or self._start_requested:
+                self._start_requested = False
+                self._set_session(SessionState.COMMANDING_WAIT, "overlay motion started")
+        elif s is SessionState.COMMANDING_WAIT and self._wait_left <= 0:
+            self._set_session(SessionState.COMMANDING_ACTIVE, "client synchronised on IPO")
+
+    def _advance(self) -> None:
+        """Move the robot one send period (physics in 1 ms steps)."""
+        c = self.config
+        dt = c.send_period
+        sim = self.sim
+        if self.drive is DriveState.OFF:
+            for _ in range(self._substeps):
+                sim.step(self._hold, _BRAKE_STIFFNESS, 1.0)
+            return
+        if self.session is not SessionState.COMMANDING_ACTIVE:
+            for _ in range(self._substeps):
+                sim.step(self._hold, self._k_sunrise, self._zeta_sunrise)
+            return
+        # COMMANDING_ACTIVE: limit the client command, interpolate it over the period
+        q0 = self._q_applied.copy()
+        p = 1.0
+        if self._target is not None:
+            target = np.clip(self._target, self._q_lo, self._q_hi)
+            if not np.array_equal(target, self._target):
+                self.stats.joint_limited += 1
+            step = target - q0
+            vmax = self._qd_max * dt
+            limited = np.clip(step, -vmax, vmax)
+            if np.any(limited != step):
+                self.stats.velocity_limited += 1
+                p = min(p, float(np.linalg.norm(limited) / max(np.linalg.norm(step), 1e-12)))
+            v = limited / dt
+            acc = np.abs(v - self._v_applied) / dt
+            over = float(np.max(acc / self._qdd_max))
+            if over > 1.0:
+                p = min(p, 1.0 / over)
+            self._q_applied += limited
+            self._v_applied = v
+        if self.k % c.receive_multiplier == 0:  # an answer deadline
+            if not self._target_fresh:
+                p = 0.0  # no fresh command for it
+            self._target_fresh = False
+        alpha = min(1.0, dt / c.tracking_time_constant) if c.tracking_time_constant else 1.0
+        self.tracking += (p - self.tracking) * alpha
+        tau = self._tau_client if c.command_mode is ClientCommandMode.TORQUE else None
+        n = self._substeps
+        for i in range(1, n + 1):
+            sim.step(q0 + (self._q_applied - q0) * (i / n), self._k_sunrise, self._zeta_sunrise,
+                     tau)
+
+    def _monitoring(self, seq: int) -> Monitoring:
+        sim = self.sim
+        st = sim.state()
+        active = self.session is SessionState.COMMANDING_ACTIVE
+        return Monitoring(
+            seq=seq, time=self.time, sample_time=self.config.send_period,
+            receive_multiplier=self.config.receive_multiplier, session=self.session,
+            quality=self.quality, safety=self.safety,
+            operation_mode=self.config.operation_mode, drive=self.drive,
+            control_mode=self.config.control_mode, command_mode=self.config.command_mode,
+            q=st.q, q_ipo=self.q_ipo.copy(), q_commanded=self._q_applied.copy(),
+            tau_measured=st.tau_measured, tau_commanded=st.tau_measured.copy(),
+            tau_ext=st.tau_ext, tracking=float(self.tracking) if active else 0.0,
+        )
+
+    # ------------------------------------------------------------------ scripted events
+    def script(self, op: str, args: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Apply a scripted event between two cycles (see :data:`SCRIPT_OPS`).
+
+        It takes effect from the next message (``effective_time`` in the result, the robot
+        time of that message; ``time`` is the last one's).
+
+        - ``degrade``: ``{quality, at=0, duration=None}``: cap the link quality at
+          ``quality`` from ``at`` seconds from now for ``duration`` seconds (``None``:
+          until the next ``degrade``); replaces an earlier cap; ``EXCELLENT`` lifts it.
+        - ``stop_motion``: the application ends the overlay (-> MONITORING_READY); no
+          automatic restart until ``start_motion``.
+        - ``start_motion``: start an overlay motion (needs MONITORING_READY, no safety stop).
+        - ``safety_stop``: ``{level: 0|1|2}``; ``safety_release``.
+        - ``close_session`` (-> IDLE, nothing sent) / ``open_session``.
+        - ``wrench``: ``{body, wrench: [fx fy fz tx ty tz], duration}`` push (world frame);
+          ``clear_wrench``.
+        - ``info``: the fake's state and statistics.
+
+        Raises:
+            SimError: unknown op, bad arguments, or an event impossible in this state.
+        """
+        args = dict(args or {})
+        handler = getattr(self, f"_op_{op}", None)
+        if op not in SCRIPT_OPS or handler is None:
+            raise SimError(f"unknown fake FRI operation {op!r}", value=op,
+                           allowed=list(SCRIPT_OPS))
+        result = handler(args)
+        out = {"session": self.session.name, "quality": self.quality.name,
+               "safety": self.safety.name, "drive": self.drive.name, "time": self.time,
+               "effective_time": self.time + self.config.send_period}
+        out.update(result or {})
+        return out
+
+    def _op_degrade(self, args: dict) -> dict:
+        name = args.get("quality", "FAIR")
+        try:
+            quality = ConnectionQuality[name] if isinstance(name, str) else ConnectionQuality(name)
+        except (KeyError, ValueError):
+            raise SimError(f"unknown connection quality {name!r}", value=name,
+                           allowed=[q.name for q in ConnectionQuality]) from None
+        start = self.time + self.config.send_period + _seconds(args.get("at", 0.0), "at")
+        duration = args.get("duration")
+        end = math.inf if duration is None else start + _seconds(duration, "duration")
+        self._cap = _Cap(quality, start, end)
+        self._event(f"scripted: quality capped at {quality.name} from t={start:.3f}"
+                    + ("" if duration is None else f" for {float(duration):.3f} s"))
+        return {"cap": quality.name, "from": start, "until": end}
+
+    def _op_stop_motion(self, args: dict) -> dict:
+        self._motion_stopped = True
+        self._start_requested = False
+        self._abort(SessionState.MONITORING_READY, "motion stopped by the application")
+        return {}
+
+    def _op_start_motion(self, args: dict) -> dict:
+        if self.session is not SessionState.MONITORING_READY:
+            raise SimError(f"cannot start an overlay motion in {self.session.name} "
+                           "(needs MONITORING_READY)", value=self.session.name,
+                           allowed="MONITORING_READY")
+        if self.safety is not SafetyState.NORMAL_OPERATION or self.drive is not DriveState.ACTIVE:
+            raise SimError(f"cannot start an overlay motion: safety {self.safety.name}, "
+                           f"drives {self.drive.name}", value=self.safety.name)
+        self._motion_stopped = not self.config.auto_start
+        self._start_requested = True
+        return {}
+
+    def _op_safety_stop(self, args: dict) -> dict:
+        level = args.get("level", 1)
+        if level not in (0, 1, 2):
+            raise SimError(f"safety stop level {level!r} must be 0, 1 or 2", value=level,
+                           allowed=[0, 1, 2])
+        self.safety = SafetyState(int(level) + 1)
+        self._motion_stopped = True
+        self._start_requested = False
+        self._abort(SessionState.MONITORING_READY, f"safety stop {level}")
+        if level == 0:
+            self.drive = DriveState.OFF
+        elif level == 1:
+            self.drive = DriveState.TRANSITIONING
+            self._drive_timer = self.config.brake_time
+        self._event(f"scripted: {self.safety.name}, drives {self.drive.name}")
+        return {}
+
+    def _op_safety_release(self, args: dict) -> dict:
+        self.safety = SafetyState.NORMAL_OPERATION
+        if self.drive is not DriveState.ACTIVE:
+            self._hold = self.sim.q.copy()
+            self._q_applied[:] = self._hold
+            self.drive = DriveState.TRANSITIONING
+            self._drive_timer = self.config.release_time
+        self._event("scripted: safety released")
+        return {}
+
+    def _op_close_session(self, args: dict) -> dict:
+        self._abort(SessionState.MONITORING_WAIT, "session closed")
+        self._set_session(SessionState.IDLE, "session closed by the application")
+        return {}
+
+    def _op_open_session(self, args: dict) -> dict:
+        if self.session is SessionState.IDLE:
+            self._window.clear()
+            self._window_bad = 0
+            self.quality_measured = ConnectionQuality.POOR
+            self._set_session(SessionState.MONITORING_WAIT, "session opened")
+        return {}
+
+    def _op_wrench(self, args: dict) -> dict:
+        if "body" not in args or "wrench" not in args:
+            raise SimError("wrench needs 'body' and 'wrench'", value=sorted(args))
+        self.sim.apply_wrench(args["body"], args["wrench"], args.get("duration"))
+        return {}
+
+    def _op_clear_wrench(self, args: dict) -> dict:
+        self.sim.clear_wrenches()
+        return {}
+
+    def _op_info(self, args: dict) -> dict:
+        st = self.stats
+        lat = np.array(st.latency) * 1e6
+        p50, p99, pmax = (np.percentile(lat, (50, 99, 100)).tolist() if lat.size
+                          else (0.0, 0.0, 0.0))
+        return {
+            "seq": self.k, "tracking": self.tracking, "measured_quality":
+            self.quality_measured.name, "config": json.loads(self.config.to_json()),
+            "answers": st.answers, "late": st.late, "missed": st.missed,
+            "malformed": st.malformed, "aborts": st.aborts, "wait_refused": st.wait_refused,
+            "velocity_limited": st.velocity_limited, "joint_limited": st.joint_limited,
+            "answer_latency_us": {"p50": p50, "p99": p99, "max": pmax, "n": int(lat.size)},
+            "q": self.sim.q.tolist(), "q_ipo": self.q_ipo.tolist(),
+            "events": [list(e) for e in self.events],
+        }
+
+
+def _seconds(value: Any, what: str) -> float:
+    if not (isinstance(value, int | float) and not isinstance(value, bool)
+            and math.isfinite(value) and value >= 0):
+        raise SimError(f"{what} must be a number of seconds >= 0, got {value!r}", value=value)
+    return float(value)
+
+
+# ---------------------------------------------------------------------------- UDP shell
+class FakeController:
+    """Run a :class:`FakeRobot` on real UDP from its own thread, paced on absolute deadlines.
+
+    It sends each monitoring message to ``client`` (the FRI client's address: the robot
+    knows where its client runs, as the Sunrise FRI configuration does) from its own socket
+    bound to ``bind``, and takes the answers arriving on that socket.
+
+    Args:
+        config: the fake cell.
+        client: ``(host, port)`` the client listens on.
+        bind: ``(host, port)`` of the controller's socket (port 0: any free one).
+        spin: last part of each wait spent polling the clock [s]: better timing for CPU
+            (0 by default: the development machines here are shared).
+    """
+
+    def __init__(self, config: FakeRobotConfig | None = None, *,
+                 client: tuple[str, int] = ("127.0.0.1", 30200),
+                 bind: tuple[str, int] = ("127.0.0.1", 0), spin: float = 0.0) -> None:
+        self.config = config or FakeRobotConfig()
+        self._client = client
+        self._bind = bind
+        self._spin = min(spin, self.config.send_period / 2)
+        self.robot: FakeRobot | None = None
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._requests = RequestQueue()
+        self._rate: Rate | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The controller socket's address (where answers go)."""
+        if self._sock is None:
+            raise DriverError("the fake FRI controller is not started")
+        return self._sock.getsockname()
+
+    def start(self) -> FakeController:
+        self.robot = FakeRobot(self.config)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(self._bind)
+        self._sock.setblocking(False)
+        self._thread = threading.Thread(target=self._run, name="fake-fri", daemon=True)
+        self._thread.start()
+        self._ready.wait(5.0)
+        return self
+
+    def __enter__(self) -> FakeController:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        if self._sock is not None:
+            self._sock.close()
+        if self.robot is not None:
+            self.robot.sim.close()
+
+    def script(self, op: str, args: dict[str, Any] | None = None, *,
+               timeout: float = 2.0) -> dict[str, Any]:
+        """Apply a scripted event in the loop, between two cycles (thread-safe)."""
+        if self._thread is None or not self._thread.is_alive():
+            raise DriverError("the fake FRI controller is not running", value=op)
+        return self._requests.submit((op, args or {}), timeout=timeout)
+
+    def timing(self) -> dict[str, float]:
+        """Cycle timing of the loop so far (from its rate object) [us]."""
+        st = self._rate.stats() if self._rate is not None else None
+        if st is None:
+            return {}
+        return {"ticks": st.ticks, "overruns": st.overruns, "missed": st.missed,
+                "period_us_mean": st.period_us_mean, "jitter_us_p50": st.jitter_us_p50,
+                "jitter_us_p99": st.jitter_us_p99, "jitter_us_max": st.jitter_us_max}
+
+    def _apply(self, item: tuple[str, dict]) -> dict:
+        op, args = item
+        out = self.robot.script(op, args)
+        if op == "info":
+            out["timing"] = self.timing()
+        return out
+
+    def _drain(self) -> list[tuple[Command, float]]:
+        out = []
+        sock = self._sock
+        while True:
+            try:
+                data = sock.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # ICMP errors from a client that went away
+                return out
+            try:
+                out.append(wire.decode_command(data))
+            except DriverError:
+                self.robot.stats.malformed += 1
+
+    def _run(self) -> None:
+        robot, sock = self.robot, self._sock
+        self._rate = rate = Rate(1.0 / self.config.send_period, spin=self._spin)
+        self._ready.set()
+        try:
+            while not self._stop.is_set():
+                answers = self._drain()
+                self._requests.drain(self._apply)
+                msg = robot.cycle(answers)
+                if msg is not None:
+                    with contextlib.suppress(OSError):
+                        sock.sendto(wire.encode_monitoring(msg), self._client)
+                    robot.note_sent(msg.seq, time.monotonic())
+                rate.sleep()
+        except BaseException as e:  # keep the reason for the owner, then stop sending
+            self._error = e
+            log.exception("fake FRI controller loop failed")
+
+
+# ---------------------------------------------------------------------------- process
+class FakeControllerProcess:
+    """The fake controller as its own process (``python -m drivers.fri.fake_controller``).
+
+    Scripted events go over the child's stdin/stdout as JSON lines. The child stops when its
+    stdin closes, so it never outlives its owner.
+
+    Args:
+        config: the fake cell.
+        client: ``(host, port)`` the FRI client listens on.
+    """
+
+    def __init__(self, config: FakeRobotConfig | None = None, *,
+                 client: tuple[str, int] = ("127.0.0.1", 30200)) -> None:
+        self.config = config or FakeRobotConfig()
+        self.client = client
+        self.proc: subprocess.Popen | None = None
+        self._lines: queue.Queue[str] = queue.Queue()
+        self._lock = threading.Lock()
+
+    def start(self, timeout: float = 30.0) -> FakeControllerProcess:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "drivers.fri.fake_controller",
+             "--client-host", self.client[0], "--port", str(self.client[1]),
+             "--config", self.config.to_json()],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        threading.Thread(target=self._read, name="fake-fri-out", daemon=True).start()
+        reply = self._reply(timeout)
+        if not reply.get("ready"):
+            self.stop()
+            raise DriverError(f"the fake FRI controller did not start: {reply}", value=reply)
+        return self
+
+    def __enter__(self) -> FakeControllerProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self._lines.put(line)
+        self._lines.put("")
+
+    def _reply(self, timeout: float) -> dict:
+        try:
+            line = self._lines.get(timeout=timeout)
+        except queue.Empty:
+            raise DriverError(f"the fake FRI controller did not answer within {timeout} s",
+                              value=timeout) from None
+        if not line:
+            code = self.proc.poll() if self.proc else None
+            raise DriverError(f"the fake FRI controller exited (code {code})", value=code)
+        return json.loads(line)
+
+    def script(self, op: str, args: dict[str, Any] | None = None, *,
+               timeout: float = 3.0) -> dict[str, Any]:
+        """Send a scripted event and wait for the result.
+
+        Raises:
+            SimError: the fake refused it; DriverError: the process is gone or silent.
+        """
+        with self._lock:
+            if self.proc is None or self.proc.poll() is not None:
+                raise DriverError("the fake FRI controller process is not running", value=op)
+            self.proc.stdin.write(json.dumps({"op": op, "args": args or {}}) + "\n")
+            self.proc.stdin.flush()
+            reply = self._reply(timeout)
+        if not reply.get("ok"):
+            raise SimError(reply.get("error", "fake FRI controller error"), value=op)
+        return reply.get("data", {})
+
+    def stop(self, timeout: float = 5.0) -> None:
+        p = self.proc
+        if p is None:
+            return
+        if p.poll() is None:
+            with contextlib.suppress(OSError):
+                p.stdin.close()
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.terminate()
+                try:
+                    p.wait(timeout)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(timeout)
+        with contextlib.suppress(OSError):
+            p.stdout.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m drivers.fri.fake_controller``: a fake FRI controller on loopback.
+
+    Prints one JSON line ``{"ready": true, ...}`` once running, then answers each JSON line
+    ``{"op": ..., "args": {...}}`` read from stdin with ``{"ok": ..., "data"|"error": ...}``.
+    Stops on end of stdin, SIGINT or SIGTERM.
+    """
+    ap = argparse.ArgumentParser(prog="python -m drivers.fri.fake_controller",
+                                 description="A fake KUKA Sunrise FRI controller.")
+    ap.add_argument("--client-host", default="127.0.0.1", help="where the FRI client runs")
+    ap.add_argument("--port", type=int, default=30200, help="the client's FRI port")
+    ap.add_argument("--bind-host", default="127.0.0.1", help="the controller's own address")
+    ap.add_argument("--config", default=None, help="FakeRobotConfig as JSON")
+    ap.add_argument("--send-period", type=float, default=None, help="[s] (overrides config)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format="%(asctime)s fake-fri %(levelname)s %(message)s")
+    config = FakeRobotConfig.from_json(args.config) if args.config else FakeRobotConfig()
+    if args.send_period is not None:
+        config = FakeRobotConfig.from_json(
+            json.dumps({**json.loads(config.to_json()), "send_period": args.send_period}))
+    with contextlib.suppress(OSError):  # it stands in for a real-time controller
+        os.nice(-10)  # where permitted; the shared machines here are often oversubscribed
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    sys.setswitchinterval(0.0002)
+    out_lock = threading.Lock()
+
+    def say(obj: dict) -> None:
+        with out_lock:
+            sys.stdout.write(json.dumps(obj) + "\n")
+            sys.stdout.flush()
+
+    with FakeController(config, client=(args.client_host, args.port),
+                        bind=(args.bind_host, 0)) as ctl:
+        say({"ready": True, "address": list(ctl.address), "client": [args.client_host,
+                                                                      args.port]})
+
+        def serve_stdin() -> None:
+            for line in sys.stdin:
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    req = json.loads(line)
+                    data = ctl.script(str(req["op"]), req.get("args") or {})
+                    say({"ok": True, "data": data})
+                except Exception as e:  # every request gets an answer
+                    allowed = getattr(e, "allowed", None)
+                    say({"ok": False, "error": f"{e}" + (f" (allowed: {allowed})"
+                                                         if allowed is not None else "")})
+            stop.set()
+
+        threading.Thread(target=serve_stdin, name="fake-fri-stdin", daemon=True).start()
+        while not stop.is_set():
+            if ctl._error is not None:
+                raise ctl._error
+            with contextlib.suppress(InterruptedError):
+                select.select([], [], [], 0.1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
