@@ -35,6 +35,7 @@ import numpy as np
 from cdmp.bus import Bus, RequestQueue, install_stop_signals, tune_gil
 from cdmp.errors import BusError, CdmpError, ProtocolError, SupervisorError
 from cdmp.protocol import (
+    ClockMode,
     DriverState,
     DriverStatus,
     Event,
@@ -109,7 +110,7 @@ class _StepRun:
 class Supervisor:
     """The supervisor's logic, stepped by :meth:`tick` in the loop thread."""
 
-    def __init__(self, bus: Bus, *, stale_after: float = 0.5,
+    def __init__(self, bus: Bus, *, stale_after: float = 0.3,
                  require: tuple[str, ...] = ("driver", "generator")) -> None:
         self.bus = bus
         self.keys = bus.keys
@@ -227,7 +228,10 @@ class Supervisor:
             return f"process lost: {', '.join(missing)}"
         if self._driver is None:
             return "no driver state yet"
-        if now - self._driver_wall > self.stale_after:
+        bound = self.stale_after
+        if self._driver.clock is ClockMode.LOCKSTEP:
+            bound = max(bound, 2.0)  # a simulation may pause: only a long silence is a fault
+        if now - self._driver_wall > bound:
             return f"driver state stale for {now - self._driver_wall:.2f} s"
         if self._driver.status is DriverStatus.FAULT:
             return f"driver fault: {self._driver.reason}"
@@ -416,10 +420,10 @@ class Supervisor:
             task = Task.from_dict(self._library("get", "task", name)["body"], source=name)
         elif args.get("primitive"):
             name = args["primitive"]
-            task = Task.from_dict({"name": name, "steps": [{
-                "kind": "primitive", "primitive": name, **{k: args[k] for k in ("space", "goal", "tau",
-                                                           "threshold", "timeout", "retreat")
-                                      if k in args}}]}, source="request")
+            overrides = {k: args[k] for k in ("space", "goal", "tau", "threshold", "timeout",
+                                              "retreat") if k in args}
+            step = {"kind": "primitive", "primitive": name, **overrides}
+            task = Task.from_dict({"name": name, "steps": [step]}, source="request")
         else:
             raise SupervisorError("run needs a task, a task_body or a primitive")
         for p in task.primitives:

@@ -25,6 +25,9 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--viewer", action="store_true", help="open the MuJoCo passive viewer")
     sim.add_argument("--scene", default=None, help="scene MJCF (default: packaged scene.xml)")
     sim.add_argument("--q0", default=None, help="start joints as a JSON list [rad]")
+    sim.add_argument("--burndy", nargs="*", type=float, metavar="X Y Z [YAW]", default=None,
+                     help="the burndy-connector scene (thesis 5.8), optionally with the "
+                          "connector's position [m] and yaw [rad]")
     fri = sub.add_parser("fri", help="the Sunrise FRI driver (fake controller by default)")
     fri.add_argument("--host", default=None, help="FRI controller host")
     fri.add_argument("--port", type=int, default=None, help="FRI port (30200-30209)")
@@ -41,7 +44,14 @@ def main(argv: list[str] | None = None) -> int:
         from drivers.mujoco.driver import SIM_OPS, SimBackend
 
         q0 = json.loads(args.q0) if args.q0 else None
-        backend = SimBackend(args.scene, q0=q0, viewer=args.viewer)
+        burndy = None
+        if args.burndy is not None:
+            if len(args.burndy) not in (0, 3, 4):
+                raise ConfigError("--burndy takes nothing, X Y Z, or X Y Z YAW",
+                                  value=args.burndy)
+            burndy = {"pos": args.burndy[:3] or None,
+                      "yaw": args.burndy[3] if len(args.burndy) > 3 else None}
+        backend = SimBackend(args.scene, q0=q0, viewer=args.viewer, burndy=burndy)
         ops, lockstep = SIM_OPS, args.lockstep
     else:
         from drivers.fri.driver import make_backend

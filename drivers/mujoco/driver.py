@@ -12,7 +12,9 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
   pose (HOLD), so the generator re-adopts it without a jump;
 - ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``);
   returns the PNG bytes when no ``path`` is given;
-- ``info``: cameras, keyframes, wrench targets, obstacles, graspable bodies, time.
+- ``info``: cameras, keyframes, wrench targets, obstacles, graspable bodies, time;
+- ``burndy``: in the burndy-connector scene, the connector's state (angle, extension,
+  unlocked, disconnected, grasped) and the task's nominal TCP poses (approach, grasp, pulled).
 
 ``<ns>/driver/gripper``: ``{action: open|close|grasp|release, body}``.
 """
@@ -31,7 +33,7 @@ from drivers.mujoco.sim import IiwaSim
 
 __all__ = ["SimBackend", "SIM_OPS"]
 
-SIM_OPS = ("wrench", "clear_wrench", "hand", "obstacle", "reset", "snapshot", "info")
+SIM_OPS = ("wrench", "clear_wrench", "hand", "obstacle", "reset", "snapshot", "info", "burndy")
 
 
 class SimBackend:
@@ -40,8 +42,11 @@ class SimBackend:
     name = "sim"
     paced_by_robot = False
 
-    def __init__(self, scene: str | None = None, *, q0=None, viewer: bool = False) -> None:
+    def __init__(self, scene: str | None = None, *, q0=None, viewer: bool = False,
+                 burndy: dict | None = None) -> None:
         self._scene = scene
+        self._burndy = burndy
+        self.task = None
         self._q0 = q0
         self._viewer_wanted = viewer
         self._viewer = None
@@ -50,7 +55,13 @@ class SimBackend:
         self.reset_pending = False
 
     def open(self) -> Measured:
-        self.sim = IiwaSim.load(self._scene)
+        if self._burndy is not None:
+            from drivers.mujoco.burndy import BurndyTask
+
+            self.task = BurndyTask()
+            self.sim = self.task.make_sim(self._burndy.get("pos"), self._burndy.get("yaw"))
+        else:
+            self.sim = IiwaSim.load(self._scene)
         self.hand = ScriptedHand(self.sim)
         self.dt = self.sim.timestep
         if self._q0 is not None:
@@ -125,6 +136,14 @@ class SimBackend:
                 "obstacles": {n: o._asdict() for n, o in sim.obstacles.items()},
                 "obstacle_capacity": sim.obstacle_capacity,
             }
+        if op == "burndy":
+            if self.task is None:
+                raise SimError("no burndy connector in this scene (start the driver with "
+                               "--burndy)", value=op)
+            poses = {k: [*p.tolist(), *q.tolist()] for k, (p, q) in (
+                ("approach", self.task.approach_pose()), ("grasp", self.task.grasp_pose()),
+                ("pulled", self.task.pulled_pose()))}
+            return {**_plain(self.task.state(sim)), **poses}
         if op == "gripper":
             action = _req(args, "action", str)
             if action in ("open", "close"):
@@ -164,6 +183,12 @@ class SimBackend:
             self._viewer.close()
         if self.sim is not None:
             self.sim.close()
+
+
+def _plain(d: dict) -> dict:
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else
+                bool(v) if isinstance(v, np.bool_) else
+                float(v) if isinstance(v, np.floating) else v) for k, v in d.items()}
 
 
 def _req(args: dict, key: str, kind: type) -> Any:
