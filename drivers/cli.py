@@ -54,10 +54,10 @@ def main(argv: list[str] | None = None) -> int:
         backend = SimBackend(args.scene, q0=q0, viewer=args.viewer, burndy=burndy)
         ops, lockstep = SIM_OPS, args.lockstep
     else:
-        from drivers.fri.driver import make_backend
+        from drivers.fri.driver import FRI_OPS, make_backend
 
         backend = make_backend(args)
-        ops, lockstep = (), False
+        ops, lockstep = FRI_OPS, False
     tune_gil()
     stop = threading.Event()
     install_stop_signals(stop)

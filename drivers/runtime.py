@@ -209,11 +209,11 @@ class DriverRuntime:
                         self._record_latency(payload)
                     # commands overwritten before a cycle could look at them are counted too
                     counters["superseded"] = commands.received - examined
-                fault = self.backend.fault()
-                if fault:
-                    self.core.fault(fault)
                 setpoint = self.core.update(now, self._measured)
                 self._measured = self.backend.cycle(setpoint)
+                fault = self.backend.fault()
+                if fault:  # report a fault in the very state that shows it
+                    self.core.fault(fault)
                 if self._on_cycle is not None:
                     self._on_cycle(self._measured)
                 state = self.core.state(self._measured)
@@ -232,6 +232,7 @@ class DriverRuntime:
                     stats_seq += 1
                     report = dict(counters)
                     report.update(self._svc_counters)
+                    report.update(getattr(self.backend, "counters", {}))
                     if rate is not None:
                         st = rate.stats()
                         counters["overruns"] = report["overruns"] = st.overruns

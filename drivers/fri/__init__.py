@@ -1,1 +1,9 @@
+"""The KUKA Sunrise FRI driver stub: FRI semantics behind the driver contract.
 
+- :mod:`drivers.fri.session`: FRI enums and the client state machine (:class:`FriClient`);
+- :mod:`drivers.fri.transport`: the seam: ``pyfri`` (the real robot) or UDP to the fake;
+- :mod:`drivers.fri.fake_controller`: the fake Sunrise controller (the test double);
+- :mod:`drivers.fri.wire`: the fake link's datagram format;
+- :mod:`drivers.fri.driver`: :class:`FriBackend` and ``make_backend`` for ``cdmp driver fri``;
+- :mod:`drivers.fri.bench`: timing and latency measurements (``python -m drivers.fri.bench``).
+"""

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -54,6 +53,7 @@ from drivers.fri.fake_controller import (
     SUNRISE_STIFFNESS,
     FakeRobotConfig,
     check_send_period,
+    raise_priority,
 )
 from drivers.fri.session import (
     N_JOINTS,
@@ -220,7 +220,7 @@ class FriBackend:
         from controller.kinematics import Kinematics
 
         if self.config.nice is not None:
-            _raise_priority(self.config.nice)
+            raise_priority(self.config.nice)
         self._kin = Kinematics.from_mjcf()
         if self.transport is None:
             self.transport = self.config.make_transport()
@@ -384,13 +384,3 @@ def make_backend(args) -> FriBackend:
              config.port, config.send_period * 1e3)
     return FriBackend(config)
 
-
-def _raise_priority(nice: int) -> None:
-    """Set this process's nice value to ``nice`` if that raises its priority and is allowed."""
-    try:
-        now = os.getpriority(os.PRIO_PROCESS, 0)
-        if nice < now:
-            os.setpriority(os.PRIO_PROCESS, 0, nice)
-            log.info("FRI: process nice %d -> %d", now, nice)
-    except OSError as e:  # not permitted: run at the normal priority
-        log.info("FRI: cannot raise the process priority to nice %d: %s", nice, e)

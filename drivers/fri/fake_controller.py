@@ -95,6 +95,8 @@ __all__ = [
     "SEND_PERIODS",
     "SUNRISE_STIFFNESS",
     "SUNRISE_DAMPING",
+    "check_send_period",
+    "raise_priority",
     "main",
 ]
 
@@ -870,6 +872,28 @@ class FakeControllerProcess:
             p.stdout.close()
 
 
+def raise_priority(nice: int) -> None:
+    """Set this process's nice value to ``nice`` if that raises its priority and is allowed.
+
+    On Linux the nice value is per thread: every thread of the process gets it (the threads
+    started later inherit it).
+    """
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    changed = 0
+    for tid in tids:
+        try:
+            if nice < os.getpriority(os.PRIO_PROCESS, tid):
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+                changed += 1
+        except OSError as e:  # not permitted (or the thread is gone): normal priority
+            log.info("cannot raise thread %d to nice %d: %s", tid, nice, e)
+    if changed:
+        log.info("nice %d for %d threads", nice, changed)
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m drivers.fri.fake_controller``: a fake FRI controller on loopback.
 
@@ -891,8 +915,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.send_period is not None:
         config = FakeRobotConfig.from_json(
             json.dumps({**json.loads(config.to_json()), "send_period": args.send_period}))
-    with contextlib.suppress(OSError):  # it stands in for a real-time controller
-        os.nice(-10)  # where permitted; the shared machines here are often oversubscribed
+    raise_priority(-10)  # it stands in for a real-time controller (machines here are shared)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

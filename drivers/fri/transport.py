@@ -98,13 +98,15 @@ class FakeTransport:
         self._probe = probe
         self._start_timeout = start_timeout
         self._sock: socket.socket | None = None
-        self._peer: tuple[str, int] | None = None
+        self._peer: tuple[str, int] | None = None  # the controller's socket, once heard
+        self._peer_seen = 0.0
+        self._relock_after = 1.0  # silent this long: another controller may take over [s]
         self._host_ip = ""
         self._first: Monitoring | None = None  # the message the probe saw, answered next
         self.process = None  # the FakeControllerProcess this transport started, if any
         self.dropped = 0  # monitoring messages superseded before they could be answered
         self.malformed = 0
-        self.foreign = 0  # datagrams from another host
+        self.foreign = 0  # datagrams from another host or a second controller
 
     @property
     def started_controller(self) -> bool:
@@ -174,7 +176,11 @@ class FakeTransport:
                 if newest is not None or time.monotonic() >= deadline:
                     return newest
                 continue
-            if addr[0] != self._host_ip:
+            now = time.monotonic()
+            if addr[0] != self._host_ip or (
+                addr != self._peer and self._peer is not None
+                and now - self._peer_seen < self._relock_after
+            ):  # another host, or a second controller while ours is alive
                 self.foreign += 1
                 continue
             try:
@@ -185,7 +191,7 @@ class FakeTransport:
             if newest is not None:
                 self.dropped += 1
             newest = msg
-            self._peer = addr
+            self._peer, self._peer_seen = addr, now
 
     def exchange(self, decide: Decide, timeout: float) -> Monitoring | None:
         msg, self._first = self._first, None

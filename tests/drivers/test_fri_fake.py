@@ -1,0 +1,498 @@
+"""The fake FRI controller's own tests: session state machine, quality, timing, impedance
+motion, tracking performance, safety, scripting, the wire format and the process shell.
+
+Most run on the deterministic core (:class:`FakeRobot`, one ``cycle`` per send period) with
+the real :class:`FriClient` answering; timing runs on the real UDP shell.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from cdmp.errors import ConfigError, DriverError, SimError
+from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS, Setpoint
+from drivers.fri import wire
+from drivers.fri.fake_controller import (
+    FakeController,
+    FakeControllerProcess,
+    FakeRobot,
+    FakeRobotConfig,
+)
+from drivers.fri.session import (
+    ClientCommandMode,
+    Command,
+    CommandSource,
+    ConnectionQuality,
+    DriveState,
+    FriClient,
+    SafetyState,
+    SessionState,
+)
+from drivers.mujoco import iiwa14
+
+S = SessionState
+Q = ConnectionQuality
+P = 0.002
+# a strict link model (closer to a real controller) for the quality tests:
+# 50 deadlines per window, EXCELLENT = none lost, GOOD <= 5 (10 %), FAIR <= 15 (30 %)
+STRICT = dict(quality_window=0.1, loss_limits=(0.0, 0.1, 0.3), min_deadlines=10)
+
+
+class Loop:
+    """Step a FakeRobot with a FriClient answering, as the UDP link would (the answer to a
+    message reaches the robot at its next cycle)."""
+
+    def __init__(self, robot: FakeRobot, client: FriClient | None = None) -> None:
+        self.robot = robot
+        self.client = client or FriClient()
+        self.pending: list = []
+        self.msg = None
+        self.history: list = []
+        self.answers: list = []
+
+    def run(self, n: int, setpoint=None, *, answer=True, lag: int = 0):
+        for _ in range(n):
+            msg = self.robot.cycle(self._due(lag))
+            if msg is None:
+                continue
+            self.msg = msg
+            self.history.append(msg)
+            sp = setpoint(msg) if callable(setpoint) else setpoint
+            if sp is None:
+                sp = hold_at(msg.q_ipo)
+            cmd = self.client.step(msg, sp)
+            if cmd is not None and answer:
+                self.pending.append((cmd, 0.0))
+                self.answers.append(cmd)
+        return self.msg
+
+    def _due(self, lag: int) -> list:
+        if lag == 0:
+            due, self.pending = self.pending, []
+            return due
+        due = [a for a in self.pending if a[0].reflected_seq <= self.robot.k - lag]
+        self.pending = [a for a in self.pending if a not in due]
+        return due
+
+    def until(self, predicate, limit: int = 5000, setpoint=None, **kw):
+        for _ in range(limit):
+            msg = self.run(1, setpoint, **kw)
+            if msg is not None and predicate(msg):
+                return msg
+        raise AssertionError(f"not reached in {limit} cycles; last {self.msg}")
+
+    def active(self):
+        return self.until(lambda m: m.session is S.COMMANDING_ACTIVE)
+
+
+def hold_at(q) -> Setpoint:
+    return Setpoint(np.array(q, float), HOLD_STIFFNESS, HOLD_DAMPING)
+
+
+@pytest.fixture(scope="module")
+def shared_robot():
+    """One robot for the read-only motion tests (loading MuJoCo takes a moment)."""
+    return FakeRobot(FakeRobotConfig(send_period=P))
+
+
+def transitions(loop: Loop):
+    out, last = [], None
+    for m in loop.history:
+        if m.session is not last:
+            out.append((m.session, m.seq))
+            last = m.session
+    return out
+
+
+# ---------------------------------------------------------------------------- session
+def test_session_goes_wait_ready_commanding_wait_active_on_schedule():
+    cfg = FakeRobotConfig(send_period=P, auto_start_delay=0.02, commanding_wait=0.01,
+                          **STRICT)
+    loop = Loop(FakeRobot(cfg))
+    loop.active()
+    seen = transitions(loop)
+    assert [s for s, _ in seen] == [S.MONITORING_WAIT, S.MONITORING_READY, S.COMMANDING_WAIT,
+                                    S.COMMANDING_ACTIVE]
+    seq = dict(seen)
+    # quality is measured from message 2 on; READY once min_deadlines were all on time
+    assert seq[S.MONITORING_READY] == 1 + cfg.min_deadlines
+    assert seq[S.COMMANDING_WAIT] - seq[S.MONITORING_READY] == round(0.02 / P)
+    assert seq[S.COMMANDING_ACTIVE] - seq[S.COMMANDING_WAIT] == round(0.01 / P)
+    # every message is stamped seq x send period, with the send period and multiplier
+    assert all(m.time == pytest.approx(m.seq * P) for m in loop.history)
+    assert all(m.sample_time == P and m.receive_multiplier == 1 for m in loop.history)
+    assert loop.msg.quality is Q.EXCELLENT
+
+
+def test_without_a_client_the_session_stays_monitoring_wait_poor():
+    loop = Loop(FakeRobot(FakeRobotConfig(send_period=P, **STRICT)))
+    msg = loop.run(200, answer=False)
+    assert msg.session is S.MONITORING_WAIT and msg.quality is Q.POOR
+    assert loop.robot.stats.missed == 199
+
+
+def test_silent_client_mid_motion_aborts_the_overlay_on_quality():
+    loop = Loop(FakeRobot(FakeRobotConfig(send_period=P, **STRICT)))
+    loop.active()
+    loop.run(100)  # a full window of good answers
+    assert loop.msg.quality is Q.EXCELLENT
+    start = loop.msg.seq
+    dropped = loop.until(lambda m: m.session is not S.COMMANDING_ACTIVE, answer=False)
+    assert dropped.session is S.MONITORING_WAIT and dropped.quality is Q.FAIR
+    # 10 % of 50 deadlines may be lost and still be GOOD: the 6th loss drops it (the
+    # answer to message `start` was already on its way)
+    assert dropped.seq - start == 1 + 6
+    assert loop.robot.stats.aborts == 1
+    assert dropped.tracking == 0.0
+
+
+def test_late_answers_degrade_the_quality():
+    loop = Loop(FakeRobot(FakeRobotConfig(send_period=P, **STRICT)))
+    loop.active()
+    # every answer arrives two periods late: answered, but after its deadline
+    msg = loop.until(lambda m: m.session is not S.COMMANDING_ACTIVE, lag=2)
+    assert msg.quality < Q.GOOD
+    # 6 deadlines missed (the GOOD limit is 5), each answer arrived, but too late
+    assert loop.robot.stats.missed == 6 and loop.robot.stats.late >= 4
+    # answering on time again brings the quality back, the robot restarts its overlay
+    loop.until(lambda m: m.session is S.COMMANDING_ACTIVE)
+
+
+def test_scripted_degradation_caps_the_quality_for_its_duration():
+    loop = Loop(FakeRobot(FakeRobotConfig(send_period=P, **STRICT)))
+    loop.active()
+    loop.run(50)
+    out = loop.robot.script("degrade", {"quality": "FAIR", "at": 0.01, "duration": 0.02})
+    assert out["cap"] == "FAIR" and out["from"] == pytest.approx(loop.msg.time + P + 0.01)
+    loop.run(20)
+    capped = [m for m in loop.history if m.quality is Q.FAIR]
+    assert capped[0].time == pytest.approx(out["from"])
+    assert capped[0].session is S.MONITORING_WAIT  # aborted in the very first capped message
+    assert len(capped) == round(0.02 / P)
+    assert loop.history[-1].quality is Q.EXCELLENT  # the cap is over (answers were fine)
+    loop.active()  # and the application (auto_start) restarts the overlay
+
+
+def test_commanding_wait_answer_far_from_ipo_aborts():
+    robot = FakeRobot(FakeRobotConfig(send_period=P, **STRICT))
+    loop = Loop(robot)
+    loop.until(lambda m: m.session is S.COMMANDING_WAIT)
+    far = Command(loop.client.seq + 1, loop.msg.seq, CommandSource.SETPOINT,
+                  loop.msg.q_ipo + 0.05)
+    msg = robot.cycle([(far, 0.0)])
+    assert msg.session is S.MONITORING_READY
+    assert robot.stats.wait_refused == 1
+    assert "from the IPO position" in robot.events[-1][1]
+    loop.run(100)  # no automatic restart after a refused synchronisation
+    assert loop.msg.session is S.MONITORING_READY
+
+
+def test_receive_multiplier_expects_an_answer_every_nth_period():
+    cfg = FakeRobotConfig(send_period=P, receive_multiplier=2, **STRICT)
+    loop = Loop(FakeRobot(cfg))
+    msg = loop.active()
+    assert msg.receive_multiplier == 2
+    loop.run(200)
+    assert loop.msg.quality is Q.EXCELLENT and loop.msg.session is S.COMMANDING_ACTIVE
+    assert len(loop.answers) == pytest.approx(len(loop.history) / 2, abs=1)
+    # a client answering every 4th message misses every other deadline
+    slow = Loop(FakeRobot(cfg))
+    slow.client.step = _every_nth(slow.client.step, 2)
+    msg = slow.run(300)
+    assert msg.quality < Q.GOOD and msg.session is S.MONITORING_WAIT
+
+
+def _every_nth(step, n):
+    count = {"i": 0}
+
+    def wrapped(msg, sp):
+        cmd = step(msg, sp)
+        if cmd is None:
+            return None
+        count["i"] += 1
+        return cmd if count["i"] % n == 0 else None
+
+    return wrapped
+
+
+def test_stop_and_start_motion():
+    loop = Loop(FakeRobot(FakeRobotConfig(send_period=P, **STRICT)))
+    loop.active()
+    loop.robot.script("stop_motion")
+    loop.run(100)
+    assert loop.msg.session is S.MONITORING_READY  # no automatic restart
+    with pytest.raises(SimError, match="MONITORING_READY"):
+        Loop(FakeRobot(FakeRobotConfig(send_period=P))).robot.script("start_motion")
+    loop.robot.script("start_motion")
+    loop.active()
+
+
+def test_close_and_open_session():
+    loop = Loop(FakeRobot(FakeRobotConfig(send_period=P, **STRICT)))
+    loop.active()
+    loop.robot.script("close_session")
+    assert loop.robot.cycle([]) is None  # IDLE: no session, nothing is sent
+    assert loop.robot.session is S.IDLE
+    loop.robot.script("open_session")
+    msg = loop.run(1)
+    assert msg.session is S.MONITORING_WAIT and msg.quality is Q.POOR
+    loop.active()
+
+
+# ---------------------------------------------------------------------------- motion
+def test_joint_impedance_follows_commands_and_deflects_like_a_spring():
+    cfg = FakeRobotConfig(send_period=P)
+    robot = FakeRobot(cfg)
+    loop = Loop(robot)
+    msg = loop.active()
+    q0 = msg.q_ipo.copy()
+    goal = q0 + np.array([0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
+    t0 = msg.time
+
+    def ramp(m):  # 0.2 rad/s on A4, then hold the goal
+        return hold_at(q0 + (goal - q0) * min(1.0, (m.time - t0) / 0.5))
+
+    loop.run(1000, ramp)  # 2 s
+    msg = loop.msg
+    np.testing.assert_allclose(msg.q_commanded, goal, atol=1e-9)  # applied as commanded
+    np.testing.assert_allclose(msg.q, goal, atol=1e-3)  # and the arm is there
+    assert msg.tracking > 0.99
+    np.testing.assert_allclose(msg.q_ipo, msg.q_commanded)  # IPO = applied, in ACTIVE
+
+    # a push on the TCP: each joint deflects by tau_ext / K (Sunrise stiffness)
+    robot.script("wrench", {"body": "tcp", "wrench": [0.0, 0.0, -30.0, 0.0, 0.0, 0.0]})
+    loop.run(1500, hold_at(goal))  # 3 s to settle
+    msg = loop.msg
+    k = np.array(cfg.stiffness)
+    deflection = msg.q - goal
+    assert np.max(np.abs(msg.tau_ext)) > 5.0
+    np.testing.assert_allclose(deflection, msg.tau_ext / k, atol=2e-4)
+    robot.script("clear_wrench")
+
+
+def test_velocity_limit_lowers_tracking_performance_then_recovers():
+    robot = FakeRobot(FakeRobotConfig(send_period=P))
+    loop = Loop(robot)
+    loop.active()
+    loop.run(50)
+    assert loop.msg.tracking == pytest.approx(1.0, abs=1e-3)
+    goal = loop.msg.q_ipo + np.array([0.2, 0, 0, 0, 0, 0, 0])
+    msgs = []
+    for _ in range(300):  # the whole jump in every answer: the robot limits it
+        jump = Command(0, robot.k, CommandSource.SETPOINT, goal)
+        msgs.append(robot.cycle([(jump, 0.0)]))
+    step = np.diff([m.q_commanded[0] for m in msgs])
+    vmax = iiwa14.QD_MAX[0] * P
+    assert np.all(step <= vmax + 1e-12)
+    assert step[:50].min() == pytest.approx(vmax)  # moving at the velocity limit
+    assert robot.stats.velocity_limited > 50
+    assert min(m.tracking for m in msgs) < 0.5  # not executing as commanded
+    assert msgs[-1].q_commanded[0] == pytest.approx(goal[0])
+    assert msgs[-1].tracking > 0.95  # arrived: executing as commanded again
+    assert msgs[-1].session is S.COMMANDING_ACTIVE
+
+
+def test_tracking_drops_while_commands_are_missing(shared_robot):
+    loop = Loop(shared_robot)
+    loop.active()
+    loop.run(100)
+    assert loop.msg.tracking == pytest.approx(1.0, abs=1e-3)
+    loop.run(4, answer=False)  # three deadlines without a command (quality still GOOD)
+    # each counts 0, low-passed with 20 ms at a 2 ms period: (1 - 0.1) per cycle
+    assert loop.msg.tracking == pytest.approx(0.9**3, abs=1e-3)
+    assert loop.msg.session is S.COMMANDING_ACTIVE
+    loop.run(100)
+    assert loop.msg.tracking > 0.98
+
+
+def test_tracking_zero_and_ipo_at_hold_outside_commanding_active():
+    loop = Loop(FakeRobot(FakeRobotConfig(send_period=P)))
+    msg = loop.run(20)
+    assert msg.session is S.MONITORING_READY or msg.session is S.MONITORING_WAIT
+    hold = msg.q_ipo.copy()
+    for m in loop.history:
+        assert m.tracking == 0.0
+        np.testing.assert_array_equal(m.q_ipo, hold)
+        np.testing.assert_allclose(m.q, hold, atol=1e-4)  # the application holds it
+
+
+def test_measured_commanded_and_external_torques(shared_robot):
+    loop = Loop(shared_robot)
+    loop.active()
+    msg = loop.run(10)
+    # at rest, the drives hold gravity: measured = commanded torque, no external torque
+    np.testing.assert_allclose(msg.tau_measured, msg.tau_commanded)
+    assert abs(msg.tau_measured[1]) > 10.0  # A2 carries the arm
+    assert np.max(np.abs(msg.tau_ext)) < 0.5
+
+
+# ---------------------------------------------------------------------------- safety
+def test_safety_stop_0_drives_off_at_once_and_brakes():
+    robot = FakeRobot(FakeRobotConfig(send_period=P))
+    loop = Loop(robot)
+    loop.active()
+    out = robot.script("safety_stop", {"level": 0})
+    assert out["drive"] == "OFF" and out["safety"] == "SAFETY_STOP_LEVEL_0"
+    q_stop = loop.msg.q.copy()
+    msg = loop.run(200)
+    assert msg.session is S.MONITORING_READY and msg.drive is DriveState.OFF
+    np.testing.assert_allclose(msg.q, q_stop, atol=1e-3)  # brakes hold
+    with pytest.raises(SimError, match="SAFETY_STOP_LEVEL_0"):
+        robot.script("start_motion")
+    robot.script("safety_release")
+    loop.run(1)
+    assert loop.msg.drive is DriveState.TRANSITIONING
+    msg = loop.until(lambda m: m.drive is DriveState.ACTIVE)
+    assert msg.safety is SafetyState.NORMAL_OPERATION
+    robot.script("start_motion")
+    loop.active()
+
+
+def test_safety_stop_1_brakes_then_drives_off_stop_2_keeps_drives_on():
+    cfg = FakeRobotConfig(send_period=P, brake_time=0.05)
+    robot = FakeRobot(cfg)
+    loop = Loop(robot)
+    loop.active()
+    robot.script("safety_stop", {"level": 1})
+    msg = loop.run(1)
+    assert msg.drive is DriveState.TRANSITIONING and msg.session is S.MONITORING_READY
+    t0 = msg.time
+    msg = loop.until(lambda m: m.drive is DriveState.OFF)
+    assert msg.time - t0 == pytest.approx(0.05, abs=2 * P)
+    robot.script("safety_release")
+    loop.until(lambda m: m.drive is DriveState.ACTIVE)
+    robot.script("safety_stop", {"level": 2})
+    msg = loop.run(100)
+    assert msg.drive is DriveState.ACTIVE and msg.safety is SafetyState.SAFETY_STOP_LEVEL_2
+    assert msg.session is S.MONITORING_READY
+
+
+def test_script_errors_name_the_choices():
+    robot = FakeRobot(FakeRobotConfig(send_period=P))
+    with pytest.raises(SimError, match="unknown fake FRI operation") as e:
+        robot.script("explode")
+    assert "degrade" in e.value.allowed
+    with pytest.raises(SimError) as e:
+        robot.script("degrade", {"quality": "MEDIOCRE"})
+    assert e.value.allowed == ["POOR", "FAIR", "GOOD", "EXCELLENT"]
+    with pytest.raises(SimError, match="level"):
+        robot.script("safety_stop", {"level": 3})
+    with pytest.raises(SimError, match="seconds"):
+        robot.script("degrade", {"quality": "FAIR", "duration": -1})
+    info = robot.script("info")
+    assert info["session"] == "MONITORING_WAIT" and info["config"]["send_period"] == P
+
+
+# ---------------------------------------------------------------------------- config
+@pytest.mark.parametrize(("over", "text"), [
+    ({"send_period": 0.003}, "send period"),
+    ({"receive_multiplier": 0}, "receive multiplier"),
+    ({"stiffness": [6000.0] * 7}, "stiffness"),
+    ({"damping_ratio": 0.05}, "damping ratio"),
+    ({"control_mode": "FORCE"}, "control_mode"),
+    ({"loss_limits": (0.5, 0.1, 0.2)}, "loss_limits"),
+])
+def test_config_is_checked(over, text):
+    with pytest.raises(ConfigError, match=text):
+        FakeRobotConfig(**over)
+
+
+def test_config_json_roundtrip():
+    cfg = FakeRobotConfig(send_period=0.005, receive_multiplier=2,
+                          command_mode=ClientCommandMode.TORQUE, stiffness=[500.0] * 7,
+                          q0=tuple(iiwa14.Q_HOME))
+    assert FakeRobotConfig.from_json(cfg.to_json()) == cfg
+
+
+# ---------------------------------------------------------------------------- wire
+def test_wire_roundtrip_and_malformed_datagrams(shared_robot):
+    loop = Loop(shared_robot)
+    msg = loop.run(3)
+    back = wire.decode_monitoring(wire.encode_monitoring(msg))
+    assert back.seq == msg.seq and back.session is msg.session
+    np.testing.assert_array_equal(back.q, msg.q)
+    np.testing.assert_array_equal(back.tau_ext, msg.tau_ext)
+    cmd = Command(7, 42, CommandSource.SETPOINT, np.arange(7.0), np.ones(7))
+    got, t = wire.decode_command(wire.encode_command(cmd, 12.5))
+    assert (got.seq, got.reflected_seq, got.source, t) == (7, 42, CommandSource.SETPOINT, 12.5)
+    np.testing.assert_array_equal(got.tau, np.ones(7))
+    none, _ = wire.decode_command(wire.encode_command(Command(1, 2, CommandSource.NONE), 0.0))
+    assert none.q is None and none.tau is None
+    for bad in (b"", b"FM" + bytes(10), wire.encode_command(cmd, 0.0)):
+        with pytest.raises(DriverError):
+            wire.decode_monitoring(bad)
+    with pytest.raises(DriverError):
+        wire.decode_command(wire.encode_monitoring(msg))
+
+
+# ---------------------------------------------------------------------------- UDP shell
+def _udp_client(port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    s.settimeout(2.0)
+    return s
+
+
+def _free_port() -> int:
+    for port in range(30200, 30210):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    pytest.skip("no free FRI port")
+
+
+@pytest.mark.parametrize("period", [0.001, 0.005])
+def test_udp_cycle_timing(period):
+    port = _free_port()
+    sock = _udp_client(port)
+    client = FriClient()
+    arrivals, msgs = [], []
+    with FakeController(FakeRobotConfig(send_period=period), client=("127.0.0.1", port)) as fc:
+        t_start = time.monotonic()
+        t_end = t_start + 0.8
+        while time.monotonic() < t_end:
+            data, addr = sock.recvfrom(2048)
+            arrivals.append(time.monotonic())
+            msg = wire.decode_monitoring(data)
+            msgs.append(msg)
+            cmd = client.step(msg, None)
+            if cmd is not None:
+                sock.sendto(wire.encode_command(cmd, time.monotonic()), addr)
+        before = time.monotonic() - t_start
+        info = fc.script("info")
+        after = time.monotonic() - t_start
+    sock.close()
+    timing = info["timing"]
+    # absolute deadlines, no drift: every period of the run was either a tick or counted
+    # as missed (this shared VM stalls processes now and then; the fake skips the periods
+    # it missed rather than bursting)
+    grid = (timing["ticks"] + timing["missed"]) * period
+    assert before - 5 * period <= grid <= after + 5 * period, (before, grid, after)
+    assert np.median(np.diff(arrivals)) == pytest.approx(period, rel=0.5)
+    assert all(b.seq == a.seq + 1 for a, b in zip(msgs, msgs[1:], strict=False))
+    assert all(m.time == pytest.approx(m.seq * period) for m in msgs)
+    assert info["answers"] > 0 and info["answer_latency_us"]["n"] > 0
+    assert info["timing"]["ticks"] >= len(msgs)
+
+
+def test_fake_controller_process_is_scripted_over_its_pipes():
+    port = _free_port()
+    sock = _udp_client(port)
+    with FakeControllerProcess(FakeRobotConfig(send_period=0.005),
+                               client=("127.0.0.1", port)) as proc:
+        msg = wire.decode_monitoring(sock.recvfrom(2048)[0])
+        assert msg.sample_time == 0.005
+        info = proc.script("info")
+        assert info["session"] == "MONITORING_WAIT" and info["config"]["send_period"] == 0.005
+        assert proc.script("degrade", {"quality": "POOR"})["cap"] == "POOR"
+        with pytest.raises(SimError, match="unknown fake FRI operation"):
+            proc.script("explode")
+    assert proc.proc.poll() is not None  # stopped with its owner
+    sock.close()
