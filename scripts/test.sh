@@ -2,6 +2,6 @@
 # Install (into .venv) and run the whole test suite: lint, then pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/bootstrap.sh test
+bash scripts/bootstrap.sh test,tools
 .venv/bin/ruff check .
 exec .venv/bin/python -m pytest "$@"

@@ -7,6 +7,9 @@ reach the driver (COMMANDING)."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -32,10 +35,10 @@ def client_config(tmp_path: Path, endpoint: str, *, name: str = "client",
     return path
 
 
-def start_router(procs, *args: str) -> None:
-    procs.start("router", "router", *args)
+def start_router(procs, *args: str, verbose: bool = False) -> None:
+    procs.start("router", *(["-v"] if verbose else []), "router", *args)
     wait_for(lambda: "ready" in procs.log("router") or procs.procs["router"].poll() is not None,
-             20, "cdmp router to listen", show=lambda: procs.log("router"))
+             15, "cdmp router to listen", show=lambda: procs.log("router"))
     assert procs.procs["router"].poll() is None, procs.log("router")
 
 
@@ -54,7 +57,7 @@ def test_driver_and_generator_run_through_cdmp_router(procs, tmp_path):
         assert not list(bus.session.info.peers_zid())
         states = bus.latest(bus.keys.driver_state)
         s = wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING
-                     and s, 50, "the driver to follow the generator through the router",
+                     and s, 35, "the driver to follow the generator through the router",
                      show=lambda: (latest_state(states), procs.log("driver")[-2000:],
                                    procs.log("generator")[-2000:]))
         # DriverState flows at the robot's rate (1 kHz real time), through the router
@@ -63,12 +66,36 @@ def test_driver_and_generator_run_through_cdmp_router(procs, tmp_path):
         n1, t1 = states.received, time.monotonic()
         s1 = latest_state(states)
         rate = (n1 - n0) / (t1 - t0)
-        print(f"DriverState {rate:.0f} Hz, waited {t0:.1f}")
         assert 250.0 < rate < 1500.0, f"DriverState at {rate:.0f} Hz through the router"
-        assert s1.seq - seq0 >= 0.8 * (n1 - n0)
+        assert n1 - n0 >= 0.9 * (s1.seq - seq0), "more than 10 % of the states lost"
         # the generator's hold commands keep arriving: the driver keeps commanding
         assert s1.status is DriverStatus.COMMANDING, s1.reason
         assert s1.last_command_seq > s.last_command_seq
         wait_for(lambda: {"driver", "generator", "router"} <= bus.alive_processes(), 10,
                  "the liveliness tokens through the router", show=bus.alive_processes)
     assert procs.procs["router"].poll() is None, procs.log("router")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_cdmp_router_stops_cleanly_on_a_signal_with_clients_connected(procs, tmp_path, sig):
+    endpoint = f"tcp/127.0.0.1:{procs.port + ROLE_PORT_OFFSET['router']}"
+    start_router(procs, "--listen", endpoint, verbose=True)
+    with Bus(None, config=client_config(tmp_path, endpoint, timeout_ms=10_000)) as bus:
+        wait_for(lambda: "connected (client)" in procs.log("router"), 10,
+                 "the router to log the client", show=lambda: procs.log("router"))
+        router = procs.procs["router"]
+        t0 = time.monotonic()
+        router.send_signal(sig)
+        assert router.wait(10) == 0
+        assert time.monotonic() - t0 < 5.0
+        assert "cdmp router: stopped" in procs.log("router")
+        assert bus.session is not None
+
+
+def test_cdmp_router_says_why_it_cannot_listen(procs):
+    endpoint = f"tcp/127.0.0.1:{procs.port + ROLE_PORT_OFFSET['router']}"
+    start_router(procs, "--listen", endpoint)
+    second = subprocess.run([sys.executable, "-m", "cdmp.cli", "router", "--listen", endpoint],
+                            capture_output=True, text=True, timeout=30)
+    assert second.returncode == 1
+    assert "cdmp router: error: cannot open the router session" in second.stderr

@@ -40,6 +40,7 @@ class Cell:
         self.port = port
         self.tls = tmp_path / "tls"
         self.configs = tmp_path / "zenoh"
+        self._copies = 0
 
     def make(self, tls: Path, configs: Path, *names: str) -> None:
         argv = [sys.executable, str(CERTS), str(tls), "--configs", str(configs),
@@ -57,7 +58,8 @@ class Cell:
         cfg.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms}))
         for key, value in tls_overrides.items():
             cfg.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
-        path = self.tmp_path / f"test-{name}-{len(tls_overrides)}.json5"
+        self._copies += 1
+        path = self.tmp_path / f"test-{self._copies}-{name}.json5"
         path.write_text(str(cfg))
         return path
 
@@ -148,6 +150,7 @@ def test_only_the_generator_certificate_may_publish_commands(cell):
             for _ in range(20):
                 s.put(key, who.encode())  # no error: the router drops it silently
             s.put("iiwa/driver/state", b"forged by " + who.encode())
+        driver.put("iiwa/driver/state", b"state")
         generator.put(key, b"after")
         wait_for(lambda: b"after" in commands.seen(), 10, "the generator's last command")
         time.sleep(0.5)  # anything the router had let through would be here by now
@@ -201,13 +204,14 @@ def test_only_the_supervisor_certificate_may_control_the_generator(cell):
 def test_whole_system_runs_with_its_own_certificates(cell, procs):
     from controller.session import OperatorSession
 
-    for role in ("driver", "generator", "library", "supervisor"):
-        extra = {"driver": ["sim", "--lockstep"], "library": [], "generator": [],
-                 "supervisor": []}[role]
-        args = ["library", "serve", "--root", str(cell.tmp_path / "lib")] \
-            if role == "library" else [role]
-        args += ["--zenoh-config", str(cell.configs / f"{role}.json5"), *extra]
-        procs.start(role, *args)
+    argv = {"driver": ["driver", "{zenoh}", "sim", "--lockstep"],
+            "generator": ["generator", "{zenoh}"],
+            "library": ["library", "serve", "--root", str(cell.tmp_path / "lib"), "{zenoh}"],
+            "supervisor": ["supervisor", "{zenoh}"]}
+    for role, args in argv.items():  # driver first, supervisor last, as deploy/ orders them
+        zenoh_args = ["--zenoh-config", str(cell.configs / f"{role}.json5")]
+        i = args.index("{zenoh}")
+        procs.start(role, *args[:i], *zenoh_args, *args[i + 1:])
     with Bus(None, config=cell.config("operator")) as bus:
         op = OperatorSession(bus)
         states = bus.latest(bus.keys.driver_state)
