@@ -1,0 +1,180 @@
+"""Canonical system: the phase ``s`` that drives every DOF, and its coupling to the robot.
+
+Plain system (thesis eq. 3.5)::
+
+    tau * ds/dt = -alpha * rho * s,      s(0) = s0 = 1,  rho = 1
+
+``alpha`` [1/s] is chosen per primitive so that ``s`` falls from ``s0`` to ``phase_end`` over the
+demonstration (:func:`decay_rate`). The coupling multiplies ``alpha`` by a rate factor ``rho``
+computed from the squared Euclidean error ``e2`` between the measured robot state and the
+generated one over a chosen set of DOFs:
+
+- ``"error"`` (eq. 3.14, Umlauf 2014): ``rho = 1 / (1 + gamma * e2)``; slows, never stops,
+  except that an infinite error freezes the phase (eq. 3.15).
+- ``"log"`` (eq. 3.17 with the rules 3.18): ``rho = -a * log10(b * e2 + c)``. With
+  ``a = 1, c = 0.1`` the error-free rate is exactly the demonstration's (``rho(0) = 1``, the
+  thesis's "maximum decay rate 1.0"); ``rho`` crosses zero at ``e2 = (1 - c) / b`` (9 for the
+  thesis's ``b = 0.1``) and is floored at ``rate_min``. The logarithm is base 10: that is what
+  makes the thesis's numbers (max 1.0, zero at 9) come out.
+
+How the factor is used depends on ``mode`` (thesis 4.2.2 and 4.2.3):
+
+- ``"autonomous"``: the factor applies only while the contact force exceeds
+  ``force_threshold`` (otherwise ``rho = 1``: the impedance controller's normal tracking
+  error must not slow the motion). A zero crossing is a *collision*: the rate is latched
+  negative, the phase runs backwards (retreat) and the runner stops after ``retreat_time``
+  or when the phase is back at ``s0``.
+- ``"guidance"`` (robot-guidance): the phase only advances while a force above the threshold
+  is felt, and the factor is saturated at 0: a large deviation pauses, it never reverses.
+
+The state machine that applies these rules is :class:`generator.runner.Runner`; this module
+holds the configuration and the pure rate laws.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cdmp.errors import DmpError
+
+__all__ = ["Coupling", "decay_rate", "phase", "LAWS", "MODES"]
+
+LAWS = ("plain", "error", "log")
+MODES = ("autonomous", "guidance")
+
+
+def decay_rate(duration: float, phase_end: float, phase_start: float = 1.0) -> float:
+    """Decay rate alpha [1/s] so that the plain phase goes ``phase_start -> phase_end``
+    in ``duration`` seconds at ``tau = 1``."""
+    if not (duration > 0.0 and math.isfinite(duration)):
+        raise DmpError(f"duration must be > 0 s, got {duration!r}", value=duration)
+    if not (0.0 < phase_end < phase_start):
+        raise DmpError(f"phase_end must be in (0, {phase_start}), got {phase_end!r}",
+                       value=phase_end, allowed=(0.0, phase_start))
+    return math.log(phase_start / phase_end) / duration
+
+
+def phase(t, alpha: float, *, tau: float = 1.0, phase_start: float = 1.0):
+    """Closed-form plain phase ``s0 * exp(-alpha * t / tau)`` at time(s) ``t`` [s]."""
+    return phase_start * np.exp(-alpha * np.asarray(t, dtype=float) / tau)
+
+
+@dataclass(frozen=True)
+class Coupling:
+    """Configuration of the canonical coupling (see the module docstring).
+
+    Attributes:
+        law: ``"plain"`` (3.5, no coupling), ``"error"`` (3.14) or ``"log"`` (3.17).
+        dofs: group names and/or DOF names (``"position"``, ``"joints.3"``) whose error enters
+            ``e2``; empty means every DOF. A quaternion group contributes
+            ``2 - 2 |<q_measured, q>|`` (sign-invariant, ~ angle^2 / 4 for small angles).
+        gamma: error gain of 3.14 [1/unit^2].
+        a, b, c: parameters of 3.17, rules 3.18: ``0 < a <= 1``, ``b > 0`` [1/unit^2],
+            ``0 < c < 1`` (about 0.1).
+        force_threshold: contact force [N] above which the factor applies (autonomous) or
+            the phase may advance (guidance); ``None`` = no force gating.
+        mode: ``"autonomous"`` (latch and retreat on a zero crossing) or ``"guidance"``
+            (saturate at zero: pause, never reverse).
+        retreat_time: time [s] spent retreating before the runner stops; ``None`` = retreat
+            until the phase is back at its start.
+        retreat_min: smallest |rate factor| while retreating, so a retreat never stalls at
+            the crossing (the thesis's latched value starts there at 0).
+        rate_min: floor of the factor (the thesis's -1.0: retreat at most at the
+            demonstration's speed).
+    """
+
+    law: str = "plain"
+    dofs: tuple[str, ...] = field(default=())
+    gamma: float = 1.0
+    a: float = 1.0
+    b: float = 0.1
+    c: float = 0.1
+    force_threshold: float | None = None
+    mode: str = "autonomous"
+    retreat_time: float | None = 1.0
+    retreat_min: float = 0.2
+    rate_min: float = -1.0
+
+    def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise DmpError(f"unknown coupling law {self.law!r}", value=self.law, allowed=LAWS)
+        if self.mode not in MODES:
+            raise DmpError(f"unknown coupling mode {self.mode!r}", value=self.mode,
+                           allowed=MODES)
+        dofs = (self.dofs,) if isinstance(self.dofs, str) else tuple(self.dofs)
+        if not all(isinstance(d, str) for d in dofs):
+            raise DmpError(f"coupling dofs must be names, got {self.dofs!r}", value=self.dofs)
+        object.__setattr__(self, "dofs", dofs)
+        _positive("gamma", self.gamma, allow_zero=True)
+        if not (0.0 < self.a <= 1.0):
+            raise DmpError(f"coupling a must be in (0, 1] (rule 3.18), got {self.a!r}",
+                           value=self.a, allowed=(0.0, 1.0))
+        _positive("b", self.b)
+        if not (0.0 < self.c < 1.0):
+            raise DmpError(f"coupling c must be in (0, 1) (rule 3.18: about 0.1), got "
+                           f"{self.c!r}", value=self.c, allowed=(0.0, 1.0))
+        if self.force_threshold is not None:
+            _positive("force_threshold", self.force_threshold, allow_zero=True)
+        if self.retreat_time is not None:
+            _positive("retreat_time", self.retreat_time)
+        if not (0.0 <= self.retreat_min <= 1.0):
+            raise DmpError(f"retreat_min must be in [0, 1], got {self.retreat_min!r}",
+                           value=self.retreat_min, allowed=(0.0, 1.0))
+        if not (-1e6 < self.rate_min < 0.0):
+            raise DmpError(f"rate_min must be negative, got {self.rate_min!r}",
+                           value=self.rate_min)
+
+    @classmethod
+    def plain(cls) -> Coupling:
+        """No coupling: the phase follows eq. 3.5 whatever the robot does."""
+        return cls()
+
+    @classmethod
+    def autonomous(cls, *, dofs=(), force_threshold: float | None = 5.0, **kw) -> Coupling:
+        """Thesis autonomous mode: log law, force gated, collision -> retreat -> stop."""
+        return cls(law="log", dofs=dofs, force_threshold=force_threshold,
+                   mode="autonomous", **kw)
+
+    @classmethod
+    def guidance(cls, *, dofs=(), force_threshold: float | None = 2.0, **kw) -> Coupling:
+        """Thesis robot-guidance mode: log law saturated at 0, moves only while pushed."""
+        return cls(law="log", dofs=dofs, force_threshold=force_threshold, mode="guidance", **kw)
+
+    @property
+    def nominal_rate(self) -> float:
+        """The rate factor at zero error (1.0 for the plain and error laws)."""
+        return -self.a * math.log10(self.c) if self.law == "log" else 1.0
+
+    @property
+    def crossing_error(self) -> float:
+        """Error norm at which the log law crosses zero (``inf`` for the other laws)."""
+        if self.law != "log":
+            return math.inf
+        return math.sqrt((1.0 - self.c) / self.b)
+
+    def rate(self, e2: float) -> float:
+        """Rate factor ``rho`` for a squared error ``e2`` (before gating and latching).
+
+        A NaN error (a broken measurement) counts as an infinite error: it freezes (error
+        law) or collides (log law); it never speeds the motion up.
+        """
+        if self.law == "plain":
+            return 1.0
+        if e2 != e2:  # NaN
+            e2 = math.inf
+        if self.law == "error":
+            return 1.0 / (1.0 + self.gamma * e2) if e2 < math.inf else 0.0
+        if e2 == math.inf:
+            return self.rate_min
+        return max(-self.a * math.log10(self.b * e2 + self.c), self.rate_min)
+
+
+def _positive(name: str, value, *, allow_zero: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and math.isfinite(value) and (
+        value >= 0.0 if allow_zero else value > 0.0)
+    if not ok:
+        raise DmpError(f"coupling {name} must be {'>=' if allow_zero else '>'} 0, "
+                       f"got {value!r}", value=value)

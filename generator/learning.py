@@ -1,0 +1,523 @@
+"""Learning a primitive from demonstrations (thesis 3.4 and 4.1.2).
+
+Pipeline, per demonstration, all DOFs at once:
+
+1. global parameters: start, goal, duration, sample period (4.1.2.1); a jittery time vector is
+   resampled to a uniform grid;
+2. quaternion groups: unit norm, sign continuity (4.1.2.3), then linear coordinates
+   ``2 log(q * conj(goal))`` (default ``orientation="log"``) or the raw components (thesis);
+3. optional zero-phase low-pass (``lowpass=`` cutoff [Hz]);
+4. mean normalisation (4.1), pooled over all demonstrations;
+5. central differences (4.2, 4.3);
+6. time mapped to phase; ``f_target`` (3.10, or its classic counterpart);
+7. one regression for every kernel and every DOF at once;
+8. the reproduction RMSE of the Euler rollout against each demonstration, per DOF.
+
+Several demonstrations of one motion (:func:`fit_many`) are aligned in phase: demonstration k of
+duration ``T_k`` is treated as the primitive run at ``tau_k = T_k / mean(T)``, so all of them
+span the same phase interval; their targets are stacked into one regression. The primitive's
+start and goal are the demonstrations' means.
+
+Regressors (``regressor=``):
+
+- ``"lwr"``: batch locally weighted regression, eqs. 3.12/3.13, one closed form per kernel,
+  ``w_i = (S^T Gamma_i f) / (S^T Gamma_i S)``, for all kernels and DOFs in two matrix products;
+- ``"ridge"`` (default): one joint least-squares solve over the same normalised kernels,
+  ``min ||Phi W - F||^2 + lambda ||W||^2`` with ``Phi = s psi / sum psi`` the actual regressors
+  of 3.7 and ``lambda = regularization * trace(Phi^T Phi) / M``.
+
+Why ridge is the default: LWR fits every kernel as if it were alone, but the forcing term blends
+neighbouring kernels, so LWR's weights are biased wherever ``f`` curves; the joint solve fits
+the blended function itself. Measured on the thesis-size demonstration of
+:func:`generator.bench_dmp.demo_thesis` (14 DOF, 6.75 s at 1 kHz, 50 kernels, defaults
+otherwise), mean reproduction RMSE joints [rad] / position [m] / quaternion:
+
+- ridge: 6.1e-5 / 5.2e-5 / 6.3e-5;
+- LWR at its best bandwidth (overlap 0.1): 1.6e-3 / 5.9e-4 / 6.0e-4 (10-26x worse; at overlap
+  0.5: 5.0e-3 / 1.9e-3 / 1.9e-3);
+- with 1e-3 white noise and ``lowpass=5``: ridge at the noise floor (1.0e-3), LWR 1.9e-3.
+
+The cost is one 50x50 solve, assembled from banded products (the kernels are local), inside
+the 5 ms budget. LWR stays available as the thesis's method (``regressor="lwr"``);
+``tests/generator/test_learning.py`` keeps the comparison as a test.
+
+Other defaults, measured the same way:
+
+- ``stiffness=400, damping=40`` (critically damped, 20 rad/s) instead of the thesis's
+  overdamped ``K=50, D=80`` (Table 5.4, slowest pole 0.63 rad/s). On a 0.8 m reach blocked
+  half way, the thesis values keep the command moving 34 cm into the obstacle after the
+  collision is detected and end the latched retreat 0.69 m short of the start; the critically
+  damped attractor overshoots 6 cm (2 cm of it the crossing error) and ends back at the start.
+  Forward Euler (4.8) also stays stable up to ~100 ms steps instead of 25 ms. The price is a
+  slightly larger reproduction error on joints (6.1e-5 vs 3.7e-5 rad; position and quaternion
+  are better: 5.2e-5 vs 8.2e-5 m, 6.3e-5 vs 9.8e-5). Pass ``stiffness=50, damping=80`` for
+  the thesis's values.
+- automatic bandwidth with ``overlap=0.2``: RMSE 3x lower than at 0.1, and the kernels stay
+  local enough (10 of 50 carry all but 1e-12 of the weight) for banded products; 0.5 is another
+  2x more accurate on joints but needs dense products (~50 % slower). The thesis's fixed
+  ``h=1.0`` is far too wide in phase (ridge RMSE 3.6e-2) and stays available as
+  ``bandwidth=1.0``.
+- ``regularization=1e-6``: no measurable bias (1e-9..1e-6 give the same RMSE), guards
+  ill-conditioned bases.
+- no low-pass by default (it biases smooth data and costs time); a noisy recording needs
+  ``lowpass`` of 5-10 Hz (without it, 1e-3 noise gives an RMSE of 1.8e-2: central differences
+  amplify noise).
+
+Several demonstrations are averaged in the forcing term's absolute units (the modified form's
+``f`` is not scaled by ``g - x0``): they may differ in duration and position, not much in
+amplitude.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from cdmp.errors import DmpError
+
+from ._workspace import Workspace
+from .canonical import decay_rate
+from .forcing import DEFAULT_OVERLAP, Basis
+from .layout import QUATERNION, Layout
+from .orientation import exp_rows, log_rows, make_continuous, quat_conjugate, quat_matrix
+from .preprocess import central_differences, lowpass, uniform_time
+from .primitive import Primitive
+from .transformation import SAFE_FRACTION, check_form, euler_step_limit, lti_euler
+
+__all__ = ["fit", "fit_many", "REGRESSORS", "DEFAULTS", "lwr_weights", "ridge_weights"]
+
+REGRESSORS = ("ridge", "lwr")
+
+DEFAULTS: dict[str, object] = {
+    "stiffness": 400.0,
+    "damping": 40.0,
+    "bandwidth": None,
+    "overlap": DEFAULT_OVERLAP,
+    "phase_end": 0.01,
+    "form": "modified",
+    "orientation": "log",
+    "regressor": "ridge",
+    "regularization": 1e-6,
+    "lowpass": None,
+    "alpha_goal": 10.0,
+}
+
+_WS = Workspace()
+
+
+def fit(t, Y, *, n_kernels: int = 50, groups=None, **params) -> Primitive:
+    """Learn a primitive from one demonstration.
+
+    Args:
+        t: sample times [s], shape ``(N,)``, strictly increasing.
+        Y: samples, shape ``(N, D)`` in the column order of ``groups``.
+        n_kernels: kernels per DOF (the thesis uses 50).
+        groups: DOF layout, e.g. ``{"joints": 7, "position": 3, "quaternion": "quaternion"}``;
+            default one scalar group ``"dof"`` of D columns.
+        **params: any of :data:`DEFAULTS`: ``stiffness`` K, ``damping`` D, ``bandwidth``
+            (``None`` = automatic, or the thesis's h), ``overlap`` (automatic rule),
+            ``phase_end`` (phase at the end of the demonstration), ``form``
+            (``"modified"``/``"classic"``), ``orientation`` (``"log"``/``"components"``),
+            ``regressor`` (``"ridge"``/``"lwr"``), ``regularization``, ``lowpass`` (cutoff
+            [Hz] or ``None``), ``alpha_goal`` (goal dynamics rate [1/s]).
+
+    Returns:
+        The :class:`Primitive`, with ``rmse`` holding the per-DOF reproduction error.
+
+    Raises:
+        DmpError: bad data (shape, NaN, time), bad layout or an unknown/invalid parameter.
+    """
+    return fit_many([(t, Y)], n_kernels=n_kernels, groups=groups, **params)
+
+
+def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
+             **params) -> Primitive:
+    """Learn one primitive from several demonstrations of the same motion (see module doc).
+
+    Args:
+        demos: ``[(t1, Y1), (t2, Y2), ...]``, each as for :func:`fit`; same column layout.
+        n_kernels, groups, params: as for :func:`fit`.
+    """
+    p = _params(params)
+    if not isinstance(demos, Sequence) or isinstance(demos, (str, bytes)) or len(demos) == 0:
+        raise DmpError("demos must be a non-empty sequence of (t, Y) pairs", value=demos)
+    form = check_form(p["form"])
+    if p["regressor"] not in REGRESSORS:
+        raise DmpError(f"unknown regressor {p['regressor']!r}", value=p["regressor"],
+                       allowed=REGRESSORS)
+    k = _positive("stiffness", p["stiffness"])
+    d = _positive("damping", p["damping"], zero=True)
+    lam = _positive("regularization", p["regularization"], zero=True)
+    phase_end = float(p["phase_end"])
+    if not (0.0 < phase_end < 1.0):
+        raise DmpError(f"phase_end must be in (0, 1), got {phase_end!r}", value=phase_end,
+                       allowed=(0.0, 1.0))
+    layout = Layout(groups, n_dofs=_n_columns(demos[0]), orientation=p["orientation"])
+    prepared = [_prepare(i, t, y, layout, p) for i, (t, y) in enumerate(_pairs(demos))]
+    _align_quaternion_signs(prepared, layout)
+
+    duration = float(np.mean([pr.duration for pr in prepared]))
+    dt = float(np.mean([pr.dt for pr in prepared]))
+    alpha = decay_rate(duration, phase_end)
+    basis = Basis.in_time(n_kernels, alpha, duration, bandwidth=p["bandwidth"],
+                          overlap=p["overlap"])
+    m = basis.size
+    nf = layout.n_linear
+    offset, scale = _pooled_normalisation(prepared, nf)
+
+    n_all = sum(pr.n for pr in prepared)
+    if m >= n_all:
+        raise DmpError(f"n_kernels={m} needs more samples than kernels, got {n_all}: the "
+                       "kernels between samples would be unconstrained", value=m,
+                       allowed=f"< {n_all}")
+    targets = _WS.array("targets", (nf, n_all))  # coordinate-major: one row per coordinate
+    s_all = _WS.array("phase", (n_all,))
+    row = 0
+    for pr in prepared:
+        tau_k = pr.duration / duration
+        s = s_all[row:row + pr.n]
+        np.multiply(np.arange(pr.n), -alpha * pr.dt / tau_k, out=s)
+        np.exp(s, out=s)
+        for lin, x, _ in pr.blocks:
+            _targets(form, x, pr.dt, s, pr.g[lin], pr.x0[lin], scale[lin], k, d, tau_k,
+                     out=targets[lin, row:row + pr.n])
+        pr.rows = slice(row, row + pr.n)
+        row += pr.n
+    # banded products pay off on long demonstrations; short ones are cheaper dense
+    chunks = basis.chunks(s_all) if p["regressor"] == "ridge" and n_all * m > 100_000 else None
+    if chunks is None:
+        phi = basis.design(s_all, out=_WS.array("design", (n_all, m)))
+    else:  # local kernels: only the blocks of the banded design matrix
+        phi = basis.design_blocks(s_all, chunks)
+    if p["regressor"] == "ridge":
+        weights = ridge_weights(phi, targets.T, lam, chunks=chunks)
+    else:
+        weights = lwr_weights(basis.activations(s_all), s_all, targets.T)
+
+    prim = Primitive(
+        layout=layout, form=form, stiffness=k, damping=d, alpha=alpha, phase_end=phase_end,
+        duration=duration, dt=dt, alpha_goal=p["alpha_goal"], basis=basis, weights=weights,
+        offset=offset, scale=scale, start=_mean_pose([pr.start for pr in prepared], layout),
+        goal=_mean_pose([pr.goal for pr in prepared], layout), rmse=None,
+        regressor=p["regressor"], n_demos=len(prepared))
+    prim._store_rmse(_reproduction_rmse(prim, prepared, s_all, phi, chunks, duration))
+    return prim
+
+
+# ---------------------------------------------------------------------- regression
+def lwr_weights(psi: np.ndarray, s: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Batch LWR (3.12/3.13) for all kernels and DOFs: ``(M, F)`` from ``psi (N, M)``."""
+    num = psi.T @ (s[:, None] * f)
+    den = psi.T @ (s * s)
+    return num / np.maximum(den, 1e-300)[:, None]
+
+
+def ridge_weights(phi: np.ndarray, f: np.ndarray, regularization: float, *,
+                  chunks=None) -> np.ndarray:
+    """Joint regularised least squares over all kernels and DOFs at once: ``(M, F)``.
+
+    Args:
+        phi: design matrix ``(N, M)``, or with ``chunks`` the list of its blocks
+            (:meth:`Basis.design_blocks`).
+        f: targets ``(N, F)``.
+        regularization: relative ridge weight (see the module docstring).
+        chunks: row blocks ``(n0, n1, k0, k1)`` from :meth:`Basis.chunks`; the normal
+            equations are then assembled from the blocks only (they are banded).
+    """
+    if chunks is None:
+        m = phi.shape[1]
+        gram = phi.T @ phi
+        rhs = phi.T @ f
+    else:
+        m = max(k1 for _, _, _, k1 in chunks)
+        gram = np.zeros((m, m))
+        rhs = np.zeros((m, f.shape[1]))
+        for block, (n0, n1, k0, k1) in zip(phi, chunks, strict=True):
+            gram[k0:k1, k0:k1] += block.T @ block
+            rhs[k0:k1] += block.T @ f[n0:n1]
+    lam = regularization * np.trace(gram) / m
+    gram.flat[:: m + 1] += lam
+    try:
+        return np.linalg.solve(gram, rhs)
+    except np.linalg.LinAlgError as exc:
+        raise DmpError("the normal equations are singular; raise regularization or use "
+                       "fewer kernels", value=regularization) from exc
+
+
+def _targets(form, x, dt, s, g, x0, scale, k, d, tau, *, out) -> None:
+    """Normalised forcing targets of a block of coordinates, written into ``out`` (n, N).
+
+    ``x`` holds one coordinate per row. Equal to
+    :func:`generator.transformation.forcing_target` applied to the mean-normalised signal
+    (4.1) and its central differences (4.2, 4.3), fused into one three-point stencil per row:
+    the normalisation is affine, so its offset cancels and its scale folds into the stencil
+    weights. The end samples use second-order one-sided differences.
+    """
+    ta = tau * tau / (dt * dt)  # weight of the second difference
+    tv = tau * d / (2.0 * dt)  # weight of the first difference
+    if form == "modified":
+        wp, w0, wm = (ta + tv) / k, 1.0 - 2.0 * ta / k, (ta - tv) / k
+        denom = scale
+        const = -g
+        slope = g - x0
+    else:
+        wp, w0, wm = ta + tv, k - 2.0 * ta, ta - tv
+        span = g - x0
+        ok = np.abs(span) > 1e-12 * np.maximum(1.0, np.abs(g))
+        denom = np.where(ok, span, np.inf)  # a DOF with g == x0 gets target 0
+        const = -k * g
+        slope = np.zeros_like(g)
+    inner = out[:, 1:-1]
+    tmp = _WS.array("stencil", inner.shape)
+    if np.any(slope):
+        np.multiply(s[None, 1:-1], _col(slope / denom), out=inner)
+        inner += _col(const / denom)
+    else:
+        inner[...] = _col(const / denom)
+    for shift, weight in ((2, wp), (1, w0), (0, wm)):
+        np.multiply(x[:, shift:shift + inner.shape[1]], _col(weight / denom), out=tmp)
+        inner += tmp
+    ends = x[:, [0, 1, 2, 3, -4, -3, -2, -1]].T
+    xd, xdd = central_differences(ends, dt)
+    for i, j in ((0, 0), (-1, 7)):
+        f = tau * tau * xdd[j] + tau * d * xd[j]
+        if form == "modified":
+            out[:, i] = (f / k - (g - ends[j]) + (g - x0) * s[i]) / scale
+        else:
+            out[:, i] = (f - k * (g - ends[j])) / denom
+
+
+# ---------------------------------------------------------------------- reproduction error
+def _col(v: np.ndarray) -> np.ndarray:
+    """Per-row coefficients as a column, to broadcast along the samples."""
+    return v[:, None]
+
+
+def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, chunks, duration) -> np.ndarray:
+    """Per-DOF RMSE of the primitive's Euler rollout against each demonstration."""
+    layout = prim.layout
+    nf = layout.n_linear
+    wf = prim._forcing_weights()
+    sq = np.zeros(layout.n_dofs)
+    count = 0
+    for pr in prepared:
+        n = pr.n
+        r0 = pr.rows.start
+        x0, g, q_goal = pr.x0, pr.g, pr.goal  # the demonstration's own start and goal
+        tau = pr.duration / duration
+        if pr.dt / tau > SAFE_FRACTION * euler_step_limit(prim.stiffness, prim.damping):
+            # a coarse recording: the runner would sub-step, so does the rollout
+            y = prim.rollout(pr.dt, start=pr.start, goal=pr.goal, tau=tau,
+                             duration=pr.duration).y[:n].T
+            e = y - pr.yT
+            for sl in layout.quaternion_groups:
+                e[sl.dof] = np.where((e[sl.dof] ** 2).sum(0) <= ((y[sl.dof] + pr.quats[
+                    sl.dof.start]) ** 2).sum(0), y[sl.dof] - pr.quats[sl.dof.start],
+                    y[sl.dof] + pr.quats[sl.dof.start])
+            sq += np.einsum("ij,ij->i", e, e)
+            count += n
+            continue
+        u_t = _WS.array("forcing", (nf, n))
+        if chunks is None:
+            np.matmul(wf.T, phi[pr.rows].T, out=u_t)
+        else:
+            for block, (n0, n1, k0, k1) in zip(phi, chunks, strict=True):
+                a, b = max(n0, r0), min(n1, r0 + n)
+                if a < b:
+                    np.matmul(wf[k0:k1].T, block[a - n0:b - n0].T, out=u_t[:, a - r0:b - r0])
+        if prim.form == "modified":
+            coef = -prim.stiffness * (g - x0)  # the -K (g - x0) s term
+            tmp = _WS.array("slope", (nf, n))
+            np.multiply(coef[:, None], s_all[None, pr.rows], out=tmp)
+            u_t += tmp
+        else:
+            u_t *= (g - x0)[:, None]
+        xi, _ = lti_euler(x0 - g, u_t, pr.dt * duration / pr.duration, prim.stiffness,
+                          prim.damping, velocity=False, workspace=_WS)
+        for sl in layout.slices:
+            if sl.kind == QUATERNION:
+                ref = pr.quats[sl.dof.start]  # (4, n)
+                if layout.orientation == "log":
+                    q = quat_matrix(q_goal[sl.dof], side="right") @ exp_rows(0.5 * xi[sl.lin])
+                else:
+                    q = xi[sl.lin] + g[sl.lin, None]
+                    q = q / np.sqrt((q * q).sum(axis=0))
+                e = q - ref
+                alt = q + ref  # q and -q are the same orientation
+                flip = (alt * alt).sum(axis=0) < (e * e).sum(axis=0)
+                if np.any(flip):
+                    e[:, flip] = alt[:, flip]
+                sq[sl.dof] += np.einsum("ij,ij->i", e, e)
+            else:
+                e = _WS.array("error", (sl.lin.stop - sl.lin.start, n))
+                np.subtract(xi[sl.lin], pr.yT[sl.dof], out=e)
+                e += g[sl.lin, None]
+                sq[sl.dof] += np.einsum("ij,ij->i", e, e)
+        count += n
+    return np.sqrt(sq / count)
+
+
+# ---------------------------------------------------------------------- preparation
+class _Prepared:
+    """One demonstration ready for learning (internal)."""
+
+    __slots__ = ("dt", "duration", "n", "yT", "quats", "blocks", "x0", "g", "start", "goal",
+                 "rows")
+
+
+def _n_columns(pair) -> int:
+    try:
+        y = pair[1]
+    except (TypeError, IndexError, KeyError):
+        raise DmpError("demos must be (t, Y) pairs", value=type(pair).__name__) from None
+    shape = np.shape(y)
+    return 1 if len(shape) == 1 else (shape[1] if len(shape) == 2 else -1)
+
+
+def _pairs(demos):
+    for i, pair in enumerate(demos):
+        if not (isinstance(pair, (tuple, list)) and len(pair) == 2):
+            raise DmpError(f"demo {i} must be a (t, Y) pair", value=type(pair).__name__)
+        yield pair
+
+
+def _prepare(index: int, t, y, layout: Layout, p) -> _Prepared:
+    y = np.asarray(y, dtype=float)
+    if y.ndim == 1:
+        y = y[:, None]
+    if y.ndim != 2 or y.shape[1] != layout.n_dofs:
+        raise DmpError(f"demo {index}: Y must be (N, {layout.n_dofs}), got shape {y.shape!r}",
+                       value=y.shape, allowed=("N", layout.n_dofs))
+    if np.shape(t) != (y.shape[0],):
+        raise DmpError(f"demo {index}: t has shape {np.shape(t)!r} but Y has {y.shape[0]} rows",
+                       value=np.shape(t), allowed=(y.shape[0],))
+    dt, y = uniform_time(t, y)
+    pr = _Prepared()
+    pr.dt = dt
+    pr.n = y.shape[0]
+    pr.duration = dt * (pr.n - 1)
+    pr.yT = np.ascontiguousarray(y.T)  # coordinate-major from here on
+    if not math.isfinite(float(pr.yT.sum())) and not np.all(np.isfinite(pr.yT)):
+        bad = np.argwhere(~np.isfinite(y))[0]
+        raise DmpError(f"demo {index}: Y[{bad[0]}, {bad[1]}] is not finite", value=y[tuple(bad)])
+    pr.quats = {}
+    pr.start = y[0].copy()
+    pr.goal = y[-1].copy()
+    for s in layout.quaternion_groups:
+        q = pr.yT[s.dof]
+        norm = np.sqrt((q * q).sum(axis=0))
+        if not np.all(norm > 1e-6):
+            raise DmpError(f"demo {index}: quaternion group {s.name!r} has a zero quaternion",
+                           value=float(norm.min()))
+        q = q / norm
+        dots = (q[:, 1:] * q[:, :-1]).sum(axis=0)
+        if np.any(dots < 0.0):  # sign continuity, 4.1.2.3 (see orientation.make_continuous)
+            q = make_continuous(q.T).T
+        pr.quats[s.dof.start] = q
+        pr.start[s.dof] = q[:, 0]
+        pr.goal[s.dof] = q[:, -1]
+    _linearize(pr, layout)
+    if p["lowpass"] is not None:
+        pr.blocks = [(lin, np.ascontiguousarray(lowpass(x.T, dt, float(p["lowpass"])).T), dof)
+                     for lin, x, dof in pr.blocks]
+    return pr
+
+
+def _linearize(pr: _Prepared, layout: Layout) -> None:
+    """Blocks of linear coordinates (one per row), with the linear start ``x0`` and goal ``g``."""
+    pr.blocks = []
+    pr.x0 = np.empty(layout.n_linear)
+    pr.g = np.empty(layout.n_linear)
+    for s in layout.slices:
+        if s.kind == QUATERNION:
+            q = pr.quats[s.dof.start]
+            if layout.orientation == "log":
+                x = 2.0 * log_rows(quat_matrix(quat_conjugate(q[:, -1]), side="right") @ q)
+                pr.x0[s.lin] = x[:, 0]
+                pr.g[s.lin] = 0.0
+            else:
+                x = q
+                pr.x0[s.lin] = q[:, 0]
+                pr.g[s.lin] = q[:, -1]
+        else:
+            x = pr.yT[s.dof]
+            pr.x0[s.lin] = x[:, 0]
+            pr.g[s.lin] = x[:, -1]
+            prev = pr.blocks[-1] if pr.blocks else None
+            if prev is not None and prev[2] is not None and prev[2].stop == s.dof.start \
+                    and prev[0].stop == s.lin.start:  # adjacent scalar groups: one block
+                dof = slice(prev[2].start, s.dof.stop)
+                pr.blocks[-1] = (slice(prev[0].start, s.lin.stop), pr.yT[dof], dof)
+                continue
+            pr.blocks.append((s.lin, x, s.dof))
+            continue
+        pr.blocks.append((s.lin, x, None))
+
+
+def _pooled_normalisation(prepared, nf: int) -> tuple[np.ndarray, np.ndarray]:
+    """Offset (mean) and scale (max - min) of eq. 4.1 per linear coordinate, over all demos."""
+    total = np.zeros(nf)
+    hi = np.full(nf, -np.inf)
+    lo = np.full(nf, np.inf)
+    count = 0
+    for pr in prepared:
+        for lin, x, _ in pr.blocks:
+            total[lin] += x.sum(axis=1)
+            hi[lin] = np.maximum(hi[lin], x.max(axis=1))
+            lo[lin] = np.minimum(lo[lin], x.min(axis=1))
+        count += pr.n
+    scale = hi - lo
+    return total / count, np.where(scale > 0.0, scale, 1.0)
+
+
+def _align_quaternion_signs(prepared: list[_Prepared], layout: Layout) -> None:
+    """Make every demonstration's quaternions share the first one's hemisphere."""
+    if len(prepared) < 2:
+        return
+    for s in layout.quaternion_groups:
+        ref = prepared[0].start[s.dof]
+        for pr in prepared[1:]:
+            if float(np.dot(pr.start[s.dof], ref)) < 0.0:
+                pr.quats[s.dof.start] = -pr.quats[s.dof.start]  # (4, N)
+                pr.start[s.dof] *= -1.0
+                pr.goal[s.dof] *= -1.0
+                if layout.orientation == "components":
+                    _linearize(pr, layout)
+
+
+def _mean_pose(values: list[np.ndarray], layout: Layout) -> np.ndarray:
+    if len(values) == 1:
+        return values[0]
+    out = np.mean(values, axis=0)
+    for s in layout.quaternion_groups:
+        out[s.dof] /= np.linalg.norm(out[s.dof])
+    return out
+
+
+def _params(params: Mapping) -> dict:
+    unknown = sorted(set(params) - set(DEFAULTS))
+    if unknown:
+        raise DmpError(f"unknown fit parameter(s) {unknown!r}", value=unknown,
+                       allowed=sorted(DEFAULTS))
+    p = dict(DEFAULTS)
+    p.update(params)
+    try:
+        ok = float(p["alpha_goal"]) > 0.0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise DmpError(f"alpha_goal must be > 0, got {p['alpha_goal']!r}", value=p["alpha_goal"])
+    return p
+
+
+def _positive(name: str, value, *, zero: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise DmpError(f"{name} must be a number, got {value!r}", value=value) from None
+    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not zero):
+        raise DmpError(f"{name} must be finite and {'>=' if zero else '>'} 0, got {value!r}",
+                       value=value)
+    return v

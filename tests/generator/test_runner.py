@@ -1,0 +1,337 @@
+"""Runner: online stepping, canonical coupling, collision/retreat/stop, pause, goal dynamics."""
+
+from __future__ import annotations
+
+import math
+import time
+import tracemalloc
+
+import numpy as np
+import pytest
+from dmp_testdata import reach_demo
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cdmp.errors import DmpError
+from generator import Coupling, RunnerState, fit
+from generator.orientation import euler_to_quat, quat_multiply
+
+DT = 0.001
+CROSSING = 0.02  # log law crosses zero at 2 cm of error in these tests
+
+
+@pytest.fixture(scope="module")
+def reach():
+    t, y = reach_demo()
+    return fit(t, y)
+
+
+def _autonomous(**kw):
+    kw.setdefault("force_threshold", 5.0)
+    return Coupling.autonomous(b=0.9 / CROSSING**2, **kw)
+
+
+def _run(runner, n, **step):
+    ys, yds, ydds, phases, states = [], [], [], [], []
+    for _ in range(n):
+        y, yd, ydd = runner.step(DT, **step)
+        ys.append(y.copy())
+        yds.append(yd.copy())
+        ydds.append(ydd.copy())
+        phases.append(runner.phase)
+        states.append(runner.state)
+    return np.array(ys), np.array(yds), np.array(ydds), np.array(phases), states
+
+
+def test_runner_without_coupling_is_the_rollout(thesis_primitive):
+    p = thesis_primitive
+    r = p.rollout()
+    runner = p.runner()
+    np.testing.assert_allclose(runner.y, r.y[0], atol=1e-15)
+    ys, yds, ydds, phases, _ = _run(runner, len(r.t) - 1)
+    np.testing.assert_allclose(ys, r.y[1:], atol=1e-10)
+    np.testing.assert_allclose(yds, r.yd[1:], atol=1e-9)
+    np.testing.assert_allclose(ydds[:, :10], r.ydd[1:, :10], atol=1e-7)
+    np.testing.assert_allclose(phases, r.phase[1:], rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(ys[:, 10:], axis=1), 1.0, atol=1e-12)
+
+
+def test_substeps_follow_the_finer_rollout(reach):
+    r = reach.rollout(DT / 4)
+    runner = reach.runner(max_dt=DT / 4)
+    ys, *_ = _run(runner, 400)
+    np.testing.assert_allclose(ys, r.y[4:1601:4], atol=1e-10)
+
+
+def test_outputs_are_read_only_views(reach):
+    runner = reach.runner()
+    y, yd, ydd = runner.step(DT)
+    for a in (y, yd, ydd, runner.y):
+        with pytest.raises(ValueError):
+            a[0] = 1.0
+    assert y is runner.step(DT)[0]  # the same buffer every tick: copy to keep
+
+
+def test_infinite_or_nan_error_freezes_the_phase(reach):
+    runner = reach.runner(coupling=Coupling(law="error", gamma=10.0))
+    _run(runner, 100)
+    s = runner.phase
+    for bad in (np.full(2, np.inf), np.array([np.nan, 0.0])):
+        *_, phases, states = _run(runner, 50, measured=bad)
+        np.testing.assert_array_equal(phases, s)
+        assert set(states) == {RunnerState.RUNNING}
+
+
+def test_error_coupling_slows_the_phase(reach):
+    plain, coupled = reach.runner(), reach.runner(coupling=Coupling(law="error", gamma=1e4))
+    for _ in range(300):
+        plain.step(DT)
+        coupled.step(DT, measured=coupled.y + 0.01)  # 1 cm behind: rate 1 / (1 + 2)
+    assert math.log(coupled.phase) == pytest.approx(math.log(plain.phase) / 3.0, rel=1e-3)
+
+
+def test_force_gating_ignores_errors_without_contact(reach):
+    plain = reach.runner()
+    gated = reach.runner(coupling=_autonomous())
+    for _ in range(500):
+        plain.step(DT)
+        gated.step(DT, measured=gated.y + 0.05, force=1.0)  # big error, light touch
+    assert gated.phase == plain.phase and gated.state is RunnerState.RUNNING
+    gated.step(DT, measured=gated.y + 0.05, force=10.0)  # now the force is felt
+    assert gated.state is RunnerState.COLLIDED and gated.collisions == 1
+
+
+def _blocked_run(runner, block_at=1.0, n=6000):
+    """Robot tracks the command until ``block_at`` s, then is held by an obstacle; once the
+    runner retreats the robot follows again and the contact force is gone."""
+    blocked = None
+    out = {"y": [], "phase": [], "state": [], "alpha": []}
+    for i in range(n):
+        if i * DT < block_at:
+            meas, force = runner.y.copy(), 0.0
+        elif runner.state in (RunnerState.RUNNING, RunnerState.COLLIDED) and blocked is None \
+                or runner.collisions == 0:
+            blocked = runner.y.copy() if blocked is None else blocked
+            meas, force = blocked, 12.0
+        else:
+            meas, force = runner.y.copy(), 0.0
+        runner.step(DT, measured=meas, force=force)
+        for k, v in (("y", runner.y.copy()), ("phase", runner.phase), ("state", runner.state),
+                     ("alpha", runner.alpha)):
+            out[k].append(v)
+        if runner.state is RunnerState.STOPPED and runner.speed == 0.0:
+            break
+    return {k: (np.array(v) if k != "state" else v) for k, v in out.items()}, blocked
+
+
+def test_collision_latches_a_retreat_back_to_the_start_then_stops(reach):
+    runner = reach.runner(coupling=_autonomous(retreat_time=None))
+    out, blocked = _blocked_run(runner)
+    states = out["state"]
+    i_col = states.index(RunnerState.COLLIDED)
+    assert states.count(RunnerState.COLLIDED) == 1 and runner.collisions == 1
+    assert states[i_col + 1] is RunnerState.RETREATING
+    assert out["alpha"][i_col] < 0.0  # negative decay rate: backwards in phase
+    # it runs back along the phase all the way to the start and stops there
+    assert np.all(np.diff(out["phase"][i_col:]) >= 0.0)
+    assert out["phase"][-1] == 1.0 and states[-1] is RunnerState.STOPPED
+    np.testing.assert_allclose(out["y"][-1], reach.start, atol=0.03)
+    assert np.abs(out["y"][-1] - reach.start).max() < 0.1 * np.abs(blocked - reach.start).max()
+    # and it never pushed far into the obstacle
+    direction = (reach.goal - reach.start) / np.linalg.norm(reach.goal - reach.start)
+    into = (out["y"][i_col:] - blocked) @ direction
+    assert into.max() < 4 * CROSSING  # (the thesis's overdamped K=50, D=80 goes ~17x that)
+
+
+def test_retreat_stops_after_retreat_time(reach):
+    runner = reach.runner(coupling=_autonomous(retreat_time=0.3))
+    out, _ = _blocked_run(runner)
+    states = out["state"]
+    i_col = states.index(RunnerState.COLLIDED)
+    i_stop = states.index(RunnerState.STOPPED)
+    assert (i_stop - i_col) * DT == pytest.approx(0.3, abs=2 * DT)
+    assert out["phase"][i_stop] < 1.0
+    with pytest.raises(DmpError, match="cannot resume"):
+        runner.resume()
+
+
+def test_guidance_saturates_never_reverses(reach):
+    cp = Coupling.guidance(b=0.9 / CROSSING**2, force_threshold=2.0)
+    runner = reach.runner(coupling=cp)
+    _run(runner, 200, force=5.0)
+    s = runner.phase
+    *_, phases, states = _run(runner, 300, measured=runner.y + 0.2, force=5.0)  # pulled away
+    np.testing.assert_array_equal(phases, s)  # pauses...
+    assert runner.alpha == 0.0 and RunnerState.RETREATING not in states  # ...never reverses
+    *_, phases, _ = _run(runner, 100)  # no force: no motion either
+    np.testing.assert_array_equal(phases, s)
+    *_, phases, _ = _run(runner, 100, force=5.0)  # pushed along the path: moves on
+    assert phases[-1] < s
+
+
+def test_pause_and_resume_are_smooth(reach):
+    ref = reach.runner()
+    ys_ref, yds_ref, ydds_ref, *_ = _run(ref, 3000)
+    runner = reach.runner(ramp_time=0.2)
+    ys1, yds1, *_ = _run(runner, 600)
+    runner.pause()
+    ys2, yds2, *_, states = _run(runner, 600)
+    assert set(states) == {RunnerState.PAUSED}
+    np.testing.assert_array_equal(yds2[-200:], 0.0)  # held still...
+    assert np.all(ys2[-200:] == ys2[-1])
+    runner.resume()
+    ys3, yds3, *_, states = _run(runner, 4000)
+    ys = np.concatenate([ys1, ys2, ys3])
+    yds = np.concatenate([yds1, yds2, yds3])
+    max_step = np.abs(np.diff(ys_ref, axis=0)).max()
+    assert np.abs(np.diff(ys, axis=0)).max() <= max_step * 1.01  # no jump in position
+    max_acc = np.abs(ydds_ref).max()
+    assert np.abs(np.diff(yds, axis=0)).max() <= 1.5 * max_acc * DT  # no velocity step
+    assert runner.done
+
+
+def test_goal_dynamics_keep_the_acceleration_continuous(reach):
+    def jerk_and_peak(alpha_goal):
+        runner = reach.runner(alpha_goal=alpha_goal)
+        _, _, a1, *_ = _run(runner, 500)
+        runner.set_goal(reach.goal + np.array([0.3, 0.3]))
+        _, _, a2, *_ = _run(runner, 4500)
+        acc = np.concatenate([a1, a2])
+        np.testing.assert_allclose(runner.y, reach.goal + 0.3, atol=1e-3)
+        return np.abs(np.diff(acc, axis=0)).max(), np.abs(a2).max()
+
+    jerk_step, peak_step = jerk_and_peak(math.inf)
+    jerk_dyn, peak_dyn = jerk_and_peak(None)  # the primitive's alpha_goal
+    assert jerk_dyn < jerk_step / 5  # no acceleration step
+    assert peak_dyn < peak_step / 2  # and a bounded acceleration peak
+
+
+def test_set_goal_on_a_quaternion_group(thesis_primitive):
+    p = thesis_primitive.select("position", "quaternion")
+    runner = p.runner()
+    _run(runner, 2000)
+    goal = p.goal.copy()
+    goal[3:] = quat_multiply(euler_to_quat(0.3, 0.2, -0.4), p.goal[3:])
+    runner.set_goal(-goal)  # sign does not matter
+    ys, *_ = _run(runner, 12000)
+    np.testing.assert_allclose(np.linalg.norm(ys[:, 3:], axis=1), 1.0, atol=1e-12)
+    assert abs(abs(np.dot(ys[-1, 3:], goal[3:])) - 1.0) < 1e-6
+    np.testing.assert_allclose(runner.goal[3:], goal[3:], atol=1e-9)
+    assert np.abs(np.diff(ys, axis=0)).max() < 0.01
+
+
+def test_done_after_the_duration(reach):
+    runner = reach.runner(tau=1.5)
+    *_, states = _run(runner, int(1.5 * reach.duration / DT) - 5)
+    assert RunnerState.DONE not in states and not runner.done
+    *_, states = _run(runner, 3000)
+    assert runner.done and runner.state is RunnerState.DONE
+    np.testing.assert_allclose(runner.y, reach.goal, atol=1e-3)
+
+
+def test_forced_retreat_and_stop(reach):
+    runner = reach.runner()
+    _run(runner, 800)
+    s = runner.phase
+    runner.retreat()
+    *_, phases, states = _run(runner, 200)
+    assert states[-1] is RunnerState.RETREATING and np.all(np.diff(phases) > 0) and phases[0] > s
+    runner.stop()
+    *_, states = _run(runner, 300)
+    assert states[-1] is RunnerState.STOPPED and runner.speed == 0.0
+    with pytest.raises(DmpError):
+        runner.retreat()
+
+
+def test_bad_step_arguments(reach):
+    runner = reach.runner(coupling=_autonomous())
+    for dt in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(DmpError, match="dt"):
+            runner.step(dt)
+    with pytest.raises(DmpError, match="measured"):
+        runner.step(DT, measured=np.zeros(3), force=10.0)
+    with pytest.raises(DmpError, match="goal"):
+        runner.set_goal([1.0])
+    with pytest.raises(DmpError, match="coupling"):
+        reach.runner(coupling={"law": "log"})
+    with pytest.raises(DmpError, match="unknown DOF"):
+        reach.runner(coupling=Coupling(law="log", dofs=("elbow",)))
+    with pytest.raises(DmpError, match="tau"):
+        reach.runner(tau=-1.0)
+
+
+ops = st.lists(st.tuples(
+    st.sampled_from(["step", "step", "step", "pause", "resume", "retreat", "goal", "stop"]),
+    st.floats(1e-4, 0.05), st.floats(-0.5, 0.5), st.floats(0.0, 20.0)), max_size=60)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(ops=ops, mode=st.sampled_from(["autonomous", "guidance", "error", "plain"]))
+def test_phase_stays_in_range_whatever_happens(thesis_primitive, ops, mode):
+    p = thesis_primitive.select("position", "quaternion")
+    cp = {"plain": Coupling(), "error": Coupling(law="error", gamma=100.0),
+          "autonomous": _autonomous(dofs=("position",), retreat_time=0.05),
+          "guidance": Coupling.guidance(dofs=("position",), b=0.9 / CROSSING**2)}[mode]
+    runner = p.runner(coupling=cp, max_dt=0.01)
+    commanded_retreat = False
+    for op, dt, err, force in ops:
+        if op == "step":
+            meas = runner.y.copy()
+            meas[:3] += err
+            runner.step(dt, measured=meas, force=force)
+        elif op == "goal":
+            g = p.goal.copy()
+            g[:3] += err
+            runner.set_goal(g)
+        elif op == "resume":
+            if runner.state is not RunnerState.STOPPED:
+                runner.resume()
+        elif op == "retreat":
+            if runner.state is not RunnerState.STOPPED:
+                runner.retreat()  # an explicit command: allowed even in guidance
+                commanded_retreat = True
+        else:
+            getattr(runner, op)()
+        assert 0.0 <= runner.phase <= 1.0
+        assert np.all(np.isfinite(runner.y))
+        assert abs(np.linalg.norm(runner.y[3:]) - 1.0) < 1e-9
+        if mode == "guidance" and not commanded_retreat:
+            assert runner.alpha >= 0.0  # the coupling itself never reverses
+
+
+def test_no_allocation_storm_per_step(thesis_primitive):
+    runner = thesis_primitive.runner(coupling=_autonomous(dofs=("position",)))
+    meas = thesis_primitive.start.copy()
+    for _ in range(200):
+        runner.step(DT, measured=meas, force=1.0)
+    tracemalloc.start()
+    try:
+        before, _ = tracemalloc.get_traced_memory()
+        for _ in range(2000):
+            runner.step(DT, measured=meas, force=1.0)
+        after, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert after - before < 4096 and peak - before < 16384
+
+
+def test_step_cost_smoke(thesis_primitive):
+    """Real figures come from ``python -m generator.bench_dmp``; this only catches a
+    regression by an order of magnitude (shared CI machines are noisy)."""
+    runner = thesis_primitive.runner(coupling=_autonomous(dofs=("position",)))
+    meas = thesis_primitive.start.copy()
+    times = []
+    for _ in range(2000):
+        t0 = time.perf_counter()
+        runner.step(DT, measured=meas, force=1.0)
+        times.append(time.perf_counter() - t0)
+    assert np.median(times) < 300e-6
+
+
+def test_a_too_long_dt_is_split_so_setpoints_never_diverge(reach):
+    fine = reach.rollout(0.001, duration=4.0)
+    runner = reach.runner()
+    for i in range(20):  # 0.2 s per call: twice forward Euler's stability limit
+        runner.step(0.2)
+        np.testing.assert_allclose(runner.y, fine.y[200 * (i + 1)], atol=0.05)
+    np.testing.assert_allclose(runner.y, reach.goal, atol=2e-3)
