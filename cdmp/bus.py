@@ -312,9 +312,12 @@ class Service:
         query.reply(query.key_expr, body)
 
     def close(self) -> None:
+        """Undeclare; the serving thread ends when the session closes (see Bus.close)."""
         with contextlib.suppress(Exception):
             self._queryable.undeclare()
-        self._thread.join(timeout=1.0)
+
+    def join(self, timeout: float) -> None:
+        self._thread.join(timeout=max(timeout, 0.0))
 
 
 @dataclass
@@ -341,6 +344,7 @@ class Bus:
         self._config = config
         self.session: zenoh.Session | None = None
         self._closers: list[Callable[[], None]] = []
+        self._services: list[Service] = []
 
     def open(self) -> Bus:
         cfg = make_config(self.role, config=self._config)
@@ -365,6 +369,10 @@ class Bus:
             with contextlib.suppress(Exception):
                 self.session.close()
             self.session = None
+        deadline = time.monotonic() + 1.0  # one shared bound for every serving thread
+        for svc in self._services:
+            svc.join(deadline - time.monotonic())
+        self._services.clear()
 
     def _s(self) -> zenoh.Session:
         if self.session is None:
@@ -428,6 +436,7 @@ class Bus:
     def serve(self, key: str, request_type: type, handler, counters: dict[str, int]) -> Service:
         svc = Service(self._s(), key, request_type, handler, counters)
         self._closers.append(svc.close)
+        self._services.append(svc)
         return svc
 
     def request(self, key: str, message: Any, *, timeout: float = 3.0) -> Reply:

@@ -105,6 +105,7 @@ class _StepRun:
     started_robot_time: float
     started_wall: float
     data: dict = field(default_factory=dict)
+    started_epoch: float = field(default_factory=time.time)
 
 
 class Supervisor:
@@ -126,7 +127,7 @@ class Supervisor:
         self._driver: DriverState | None = None
         self._driver_wall = -math.inf
         self._gen: GeneratorStatus | None = None
-        self._gen_latest = None
+        self._gen_statuses: collections.deque = collections.deque(maxlen=10_000)
         self._recorder: Recorder | None = None
         self._recording = False
         self._recording_name = ""
@@ -148,8 +149,11 @@ class Supervisor:
         bus = self.bus
         self._state_latest = bus.latest(self.keys.driver_state)
         bus.subscribe(self.keys.driver_state, self._on_state)
-        self._gen_latest = bus.latest(self.keys.generator_status)
+        bus.subscribe(self.keys.generator_status, self._on_gen_status)
         bus.watch_alive(lambda name, up: self._alive_events.append((name, up)))
+
+    def _on_gen_status(self, sample) -> None:  # every status: no transition may be missed
+        self._gen_statuses.append(sample.payload.to_bytes())
 
     def _on_state(self, sample) -> None:  # Zenoh callback: store only, and only to record
         if self._recording:
@@ -270,10 +274,10 @@ class Supervisor:
                 self.message = f"bad driver state dropped: {e}"
         # freshness from the arrival time, so a busy supervisor never calls the driver stale
         self._driver_wall = now - self._state_latest.age
-        payload = self._gen_latest.take() if self._gen_latest is not None else None
-        if payload is not None:
+        statuses = []
+        while self._gen_statuses:
             try:
-                self._gen = decode(payload, GeneratorStatus)
+                statuses.append(decode(self._gen_statuses.popleft(), GeneratorStatus))
             except ProtocolError:
                 self.bump("bad_generator_status")
         problem = self._health(now)
@@ -287,8 +291,11 @@ class Supervisor:
                 self.event("ready", "driver and generator up, driver state fresh")
         elif problem and self.modes.mode is not Mode.FAULT:
             self._to_fault(problem)
-        if self.modes.mode is Mode.AUTONOMOUS or self.modes.mode is Mode.RETREAT:
-            self._sequence()
+        for status in statuses or [None]:
+            if status is not None:
+                self._gen = status
+            if self.modes.mode is Mode.AUTONOMOUS or self.modes.mode is Mode.RETREAT:
+                self._sequence()
         if self.modes.mode is Mode.ROBOT_GUIDANCE and self._gen is not None and (
             self._gen.state is GeneratorState.DONE
         ):
@@ -319,6 +326,8 @@ class Supervisor:
                                   "collision logic)", value=mode.value)
         if self.modes.mode is Mode.FAULT:
             raise SupervisorError(f"in FAULT ({self.fault}): acknowledge it first (ack)")
+        if mode is self.modes.mode and mode is not Mode.ROBOT_GUIDANCE:
+            return self.summary()  # already there: nothing to change
         if not self.modes.can(mode):
             raise SupervisorError(
                 f"cannot go from {self.modes.mode.value} to {mode.value}", value=mode.value,
@@ -491,6 +500,11 @@ class Supervisor:
             if self._robot_time() >= step.data["until"]:
                 self._start_step(step.index + 1)
             return
+        fresh = gen.stamp > step.started_epoch and gen.primitive == step.data["primitive"]
+        if not fresh:
+            if elapsed > step.data["timeout"]:
+                self._timeout(step, gen)
+            return  # a status from before this step's RUN: nothing to judge yet
         state = gen.state
         if state in (GeneratorState.COLLIDED, GeneratorState.RETREATING):
             if self.modes.mode is Mode.AUTONOMOUS:
@@ -517,11 +531,14 @@ class Supervisor:
             self._start_step(step.index + 1)
             return
         if elapsed > step.data["timeout"]:
-            self.event("step_timeout", f"step {step.index + 1}: {step.data['primitive']!r} "
-                       f"did not reach its goal within {step.data['timeout']} s "
-                       f"(distance {gen.goal_distance:.4f})", Severity.ERROR)
-            self._gen_request(GeneratorOp.HOLD)
-            self._go(Mode.HOLD, "step timed out: waiting for the operator")
+            self._timeout(step, gen)
+
+    def _timeout(self, step: _StepRun, gen: GeneratorStatus) -> None:
+        self.event("step_timeout", f"step {step.index + 1}: {step.data['primitive']!r} "
+                   f"did not reach its goal within {step.data['timeout']} s "
+                   f"(distance {gen.goal_distance:.4f})", Severity.ERROR)
+        self._gen_request(GeneratorOp.HOLD)
+        self._go(Mode.HOLD, "step timed out: waiting for the operator")
 
     def _op_goal(self, args) -> dict:
         if self.modes.mode not in (Mode.AUTONOMOUS, Mode.ROBOT_GUIDANCE):

@@ -13,6 +13,7 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
 - ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``);
   returns the PNG bytes when no ``path`` is given;
 - ``info``: cameras, keyframes, wrench targets, obstacles, graspable bodies, time;
+- ``contacts``: the active contacts (body/geom pairs and normal force [N]);
 - ``burndy``: in the burndy-connector scene, the connector's state (angle, extension,
   unlocked, disconnected, grasped) and the task's nominal TCP poses (approach, grasp, pulled).
 
@@ -33,7 +34,8 @@ from drivers.mujoco.sim import IiwaSim
 
 __all__ = ["SimBackend", "SIM_OPS"]
 
-SIM_OPS = ("wrench", "clear_wrench", "hand", "obstacle", "reset", "snapshot", "info", "burndy")
+SIM_OPS = ("wrench", "clear_wrench", "hand", "obstacle", "reset", "snapshot", "info", "burndy",
+           "contacts")
 
 
 class SimBackend:
@@ -136,6 +138,8 @@ class SimBackend:
                 "obstacles": {n: o._asdict() for n, o in sim.obstacles.items()},
                 "obstacle_capacity": sim.obstacle_capacity,
             }
+        if op == "contacts":
+            return {"contacts": self._contacts()}
         if op == "burndy":
             if self.task is None:
                 raise SimError("no burndy connector in this scene (start the driver with "
@@ -149,7 +153,7 @@ class SimBackend:
             if action in ("open", "close"):
                 sim.set_gripper(action)
             elif action == "grasp":
-                sim.grasp(args.get("body", "block"))
+                sim.grasp(args.get("body") or self._nearest_graspable())
             elif action == "release":
                 sim.release()
             else:
@@ -157,6 +161,33 @@ class SimBackend:
                                allowed=["open", "close", "grasp", "release"])
             return {"opening": sim.gripper_opening, "grasped": sim.grasped or ""}
         raise SimError(f"unknown sim operation {op!r}", value=op, allowed=list(SIM_OPS))
+
+    def _contacts(self) -> list[dict[str, Any]]:
+        """Active contacts: the two geoms (and their bodies) and the normal force [N]."""
+        import mujoco
+
+        m, d = self.sim.model, self.sim.data
+        out, force = [], np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            mujoco.mj_contactForce(m, d, i, force)
+            names = []
+            for g in (c.geom1, c.geom2):
+                gname = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
+                bname = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])
+                names.append(f"{bname}/{gname}")
+            out.append({"a": names[0], "b": names[1], "force": float(abs(force[0]))})
+        return out
+
+    def _nearest_graspable(self) -> str:
+        """The graspable body closest to the TCP (what closing the gripper would hold)."""
+        sim = self.sim
+        tcp = sim.tcp_pose[:3]
+        names = list(sim.graspable)
+        if not names:
+            raise SimError("nothing graspable in this scene")
+        dist = [float(np.linalg.norm(sim.data.body(n).xpos - tcp)) for n in names]
+        return names[int(np.argmin(dist))]
 
     def _obstacle(self, args: dict[str, Any]) -> dict[str, Any]:
         sim = self.sim

@@ -1,0 +1,256 @@
+"""``cdmp demo``: the whole product, headless, in one command (thesis 5.8, in simulation).
+
+1. Launch driver (MuJoCo iiwa 14 with the burndy-connector scene, lockstep clock), generator,
+   library (a temporary folder) and supervisor as separate processes on a private loopback bus.
+2. Teach the three primitives of the thesis's validation task by scripted hand guidance:
+   ``reach-object-vicinity`` (taught towards another goal, as in the thesis),
+   ``go-down-extended-pose`` and ``turn-and-pull``; learn each into a labelled primitive.
+3. Run the task: open, reach (with its goal moved to above the connector, Table 5.11's change),
+   go down, grasp, turn and pull. Success: the connector is out of its socket.
+4. Run it again with an obstacle in the reach path: the robot slows, detects the collision,
+   retreats and holds; the obstacle is removed and the operator resumes: the task completes.
+5. Print a summary table and write a report (markdown, PNG figures, offscreen MuJoCo renders).
+
+Exits 0 only if both task runs succeeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cdmp.bus import Bus, free_base_port
+from cdmp.errors import CdmpError
+from cdmp.launch import ProcessGroup, Spec, _cdmp
+from cdmp.protocol import Mode
+from controller.session import OperatorSession
+
+__all__ = ["main", "run_demo"]
+
+PRIMITIVES = ("reach-object-vicinity", "go-down-extended-pose", "turn-and-pull")
+
+
+def _say(msg: str) -> None:
+    print(f"[demo] {msg}", flush=True)
+
+
+def _pose(v) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(v, float)
+    return v[:3], v[3:7]
+
+
+def _ik_q(pos, quat, q0=None) -> list[float]:
+    from controller.kinematics import Kinematics
+
+    kin = Kinematics.from_mjcf()
+    q, _ = kin.ik(kin.q_home if q0 is None else np.asarray(q0), pos, quat)
+    return np.asarray(q).tolist()
+
+
+def _teach_all(op: OperatorSession, poses: dict) -> dict:
+    """Hand-guide the three demonstrations and learn them. Returns per-primitive reports."""
+    approach_p, approach_q = _pose(poses["approach"])
+    grasp_p, grasp_q = _pose(poses["grasp"])
+    pulled_p, pulled_q = _pose(poses["pulled"])
+    reports = {}
+    home = np.array(op.state().tcp_pose)
+
+    # 1. reach-object-vicinity, taught to a point in front of the device (not the object
+    #    itself, as in the thesis): up and back from home first, clear of the housing
+    taught_goal = approach_p + np.array([-0.10, 0.14, 0.06])
+    lift = np.array([home[0] - 0.14, home[1] + 0.02, approach_p[2] + 0.16])
+    way = np.array([
+        [0.0, *home[:3], *home[3:]],
+        [2.0, *lift, *approach_q],
+        [4.5, *taught_goal, *approach_q],
+    ])
+    reports[PRIMITIVES[0]] = _teach_one(op, PRIMITIVES[0], way, "reach the connector's area")
+
+    # 2. go-down-extended-pose: the operator puts the arm above the connector and goes down
+    op.sup("mode", mode="IDLE")
+    op.sim("reset", q=_ik_q(approach_p, approach_q))
+    op.wait_robot(0.3)
+    way = np.array([[0.0, *approach_p, *approach_q],
+                    [1.5, *(approach_p + 0.55 * (grasp_p - approach_p)), *grasp_q],
+                    [3.0, *grasp_p, *grasp_q]])
+    reports[PRIMITIVES[1]] = _teach_one(op, PRIMITIVES[1], way, "go down to the connector")
+
+    # 3. turn-and-pull: turn about the connector axis, then pull (taught slowly, thesis 5.8)
+    turned_p = grasp_p
+    turned_q = pulled_q
+    way = np.array([[0.0, *grasp_p, *grasp_q],
+                    [3.0, *turned_p, *turned_q],
+                    [3.6, *turned_p, *turned_q],
+                    [5.6, *pulled_p, *pulled_q]])
+    reports[PRIMITIVES[2]] = _teach_one(op, PRIMITIVES[2], way, "turn and pull")
+    op.sup("mode", mode="IDLE")
+    return reports
+
+
+def _teach_one(op: OperatorSession, name: str, way: np.ndarray, label: str) -> dict:
+    op.sup("mode", mode="HAND_GUIDANCE")
+    demo = op.teach(name, way, label=label, hold=0.4)
+    learned = op.sup("learn", demo=name, name=name, label=label)
+    end = np.array(op.state().tcp_pose[:3])
+    _say(f"taught {name!r}: {demo['duration']:.2f} s, mean hand force "
+         f"{demo['mean_tcp_force']:.2f} N; learned in {learned['learn_ms']:.1f} ms, "
+         f"max RMSE {max(learned['rmse']):.2e}; TCP reached {np.round(end, 3).tolist()}")
+    return {"demo": demo, "learned": learned, "demo_end": end.tolist()}
+
+
+def _task(poses: dict) -> dict:
+    approach_p, _ = _pose(poses["approach"])
+    return {"name": "burndy", "description": "thesis 5.8 in simulation", "steps": [
+        {"kind": "gripper", "action": "open"},
+        {"kind": "primitive", "primitive": PRIMITIVES[0], "space": "task",
+         "goal": approach_p.tolist(), "threshold": 0.006, "timeout": 40.0},
+        {"kind": "primitive", "primitive": PRIMITIVES[1], "space": "task",
+         "goal": list(poses["grasp"]), "threshold": 0.004, "timeout": 30.0},
+        {"kind": "gripper", "action": "grasp"},
+        {"kind": "wait", "seconds": 0.3},
+        {"kind": "primitive", "primitive": PRIMITIVES[2], "space": "task",
+         "goal": list(poses["pulled"]), "threshold": 0.008, "timeout": 60.0,
+         "retreat": "retrace"},
+    ]}
+
+
+def _run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -> dict:
+    op.sup("mode", mode="IDLE")
+    op.sim("reset")
+    op.wait_robot(0.3)
+    if obstacle is not None:
+        op.sim("obstacle", action="add", **obstacle)
+    op.new_events()
+    marks = op.marks()
+    t0 = op.robot_time()
+    op.sup("run", task_body=task)
+    op.wait_mode(Mode.AUTONOMOUS, Mode.RETREAT, Mode.HOLD, Mode.IDLE, timeout=30)
+    collision = None
+    result_extra: dict = {}
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        st = op.supervisor()
+        if st is not None and st.mode is Mode.RETREAT and "contacts" not in result_extra:
+            result_extra["contacts"] = op.sim("contacts")["contacts"]
+        if st is not None and st.mode is Mode.HOLD and obstacle is not None and collision is None:
+            collision = {"t": op.robot_time() - t0, "step": st.step}
+            _say(f"collision detected in step {st.step + 1}: the robot slowed, retreated and "
+                 "holds; the operator removes the obstacle and resumes")
+            op.sim("obstacle", action="remove", name=obstacle["name"])
+            op.wait_robot(0.2)
+            op.sup("resume")
+            op.wait_mode(Mode.AUTONOMOUS)
+        elif st is not None and st.mode is Mode.HOLD:
+            break  # timed out step without a collision
+        if st is not None and st.mode in (Mode.IDLE, Mode.FAULT) and op.robot_time() > t0 + 0.5:
+            break
+        time.sleep(0.05)
+    events = op.new_events()
+    states, telem = op.recorded(*marks)
+    burndy = op.sim("burndy")
+    done = [e for e in events if e.kind == "step_done"]
+    ok = any(e.kind == "task_done" for e in events) and bool(burndy["disconnected"])
+    result = {"ok": ok, "events": events, "states": states, "telemetry": telem,
+              "burndy": burndy, "steps": [(e.message, (e.data or {}).get("duration"))
+                                          for e in done],
+              "duration": op.robot_time() - t0, "collision": collision, **result_extra}
+    if collision is not None:
+        force = np.array([np.linalg.norm(s.wrench_tcp[:3]) for s in states])
+        t = np.array([s.robot_time for s in states])
+        window = t <= t0 + collision["t"]  # from the start to the hold after the retreat
+        contact = (force > 5.0) & window
+        result["peak_contact_force"] = float(force[window].max()) if window.any() else 0.0
+        result["contact_duration"] = float(np.sum(np.diff(t)[contact[1:]])) if t.size > 1 else 0.0
+    return result
+
+
+def _snapshot(op: OperatorSession, out: Path, name: str) -> str | None:
+    try:
+        op.sim("snapshot", camera="burndy", width=640, height=480, path=str(out / name),
+               timeout=30)
+        return name
+    except CdmpError as e:
+        _say(f"no render ({e})")
+        return None
+
+
+def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-"))
+    port = free_base_port()
+    env = {**os.environ, "CDMP_BUS_PORT": str(port), "MUJOCO_GL": os.environ.get(
+        "MUJOCO_GL", "egl")}
+    os.environ.update({"CDMP_BUS_PORT": str(port)})
+    specs = [Spec("driver", _cdmp("driver", "sim", "--lockstep", "--burndy")),
+             Spec("generator", _cdmp("generator")),
+             Spec("library", _cdmp("library", "serve", "--root", str(libdir))),
+             Spec("supervisor", _cdmp("supervisor"))]
+    group = ProcessGroup(specs, env=env)
+    _say(f"launching driver (sim, lockstep, burndy scene), generator, library ({libdir}), "
+         f"supervisor on loopback port {port}")
+    t_wall = time.monotonic()
+    group.start(stagger=0.2)
+    try:
+        with Bus(None) as bus:
+            op = OperatorSession(bus, record=True)
+            op.wait_ready(timeout=90)
+            poses = op.sim("burndy")
+            _say("system ready; connector at "
+                 f"{np.round(poses['position'], 3).tolist()}")
+            renders = [_snapshot(op, out, "scene_start.png")]
+            reports = _teach_all(op, poses)
+            task = _task(poses)
+            _say("running the task with reach-object-vicinity's goal moved to the connector")
+            run1 = _run_task(op, task)
+            renders.append(_snapshot(op, out, "scene_task_done.png"))
+            if not run1["ok"]:
+                for e in run1["events"]:
+                    _say(f"  event {e.source}/{e.kind}: {e.message}")
+                _say(f"  contacts at the collision: {run1.get('contacts')}")
+            _say(f"task run: {'SUCCESS' if run1['ok'] else 'FAILED'} in "
+                 f"{run1['duration']:.1f} s (connector disconnected: "
+                 f"{run1['burndy']['disconnected']})")
+            start_p = np.array(run1["states"][0].tcp_pose[:3]) if run1["states"] else None
+            approach_p = np.asarray(poses["approach"][:3])
+            mid = 0.5 * (start_p + approach_p) if start_p is not None else approach_p
+            obstacle = {"name": "crate", "shape": "box", "size": [0.05, 0.05, 0.05],
+                        "pos": (mid + [0.0, 0.0, 0.02]).tolist()}
+            _say(f"running again with an obstacle at {np.round(mid, 3).tolist()}")
+            run2 = _run_task(op, task, obstacle=obstacle)
+            renders.append(_snapshot(op, out, "scene_after_collision_run.png"))
+            _say(f"obstacle run: {'SUCCESS' if run2['ok'] else 'FAILED'}"
+                 + (f", peak contact force {run2.get('peak_contact_force', 0):.1f} N, contact "
+                    f"{run2.get('contact_duration', 0):.3f} s" if run2["collision"] else
+                    " (no collision happened)"))
+    finally:
+        codes = group.stop()
+        if not keep_library:
+            shutil.rmtree(libdir, ignore_errors=True)
+    from cdmp.report import write_demo_report
+
+    summary = write_demo_report(out, reports=reports, runs={"task": run1, "obstacle": run2},
+                                renders=[r for r in renders if r], wall=time.monotonic() - t_wall)
+    print(summary, flush=True)
+    _say(f"report: {out / 'report.md'}; processes stopped: {codes}")
+    ok = run1["ok"] and run2["ok"] and run2["collision"] is not None
+    return 0 if ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="cdmp demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("demo-report"),
+                    help="report folder (default ./demo-report)")
+    ap.add_argument("--keep-library", action="store_true", help="keep the temporary library")
+    args = ap.parse_args(argv)
+    return run_demo(args.out, keep_library=args.keep_library)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
