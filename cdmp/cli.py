@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
 from cdmp.errors import CdmpError
@@ -72,6 +73,8 @@ def _parser(commands, benches) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # one BLAS thread: on a 2-core robot PC a second one only fights the 1 kHz loops
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     argv = list(sys.argv[1:] if argv is None else argv)
     commands, benches = _available(_COMMANDS), _available(_BENCHES)
     ap = _parser(commands, benches)

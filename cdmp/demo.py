@@ -171,10 +171,25 @@ def _run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) 
     return result
 
 
+def _reach_midpoint(run: dict, poses: dict) -> np.ndarray:
+    """Where the TCP was halfway through the reach step of a run (else halfway from the
+    start pose to the approach pose): the place for an obstacle in the path."""
+    starts = [e.stamp for e in run["events"] if e.kind == "step_start" and "step 2/" in e.message]
+    dones = [e.stamp for e in run["events"] if e.kind == "step_done" and "step 2:" in e.message]
+    states = run["states"]
+    if starts and dones and states:
+        t_mid = 0.5 * (starts[0] + dones[0])
+        stamps = np.array([s.stamp for s in states])
+        return np.array(states[int(np.argmin(np.abs(stamps - t_mid)))].tcp_pose[:3])
+    start = np.array(states[0].tcp_pose[:3]) if states else np.zeros(3)
+    return 0.5 * (start + np.asarray(poses["approach"][:3]))
+
+
 def _snapshot(op: OperatorSession, out: Path, name: str) -> str | None:
     try:
         op.sim("snapshot", camera="burndy", width=640, height=480, path=str(out / name),
                timeout=30)
+        op.wait_robot(0.2)  # the render paused the simulation: let the loop settle
         return name
     except CdmpError as e:
         _say(f"no render ({e})")
@@ -217,11 +232,9 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
             _say(f"task run: {'SUCCESS' if run1['ok'] else 'FAILED'} in "
                  f"{run1['duration']:.1f} s (connector disconnected: "
                  f"{run1['burndy']['disconnected']})")
-            start_p = np.array(run1["states"][0].tcp_pose[:3]) if run1["states"] else None
-            approach_p = np.asarray(poses["approach"][:3])
-            mid = 0.5 * (start_p + approach_p) if start_p is not None else approach_p
-            obstacle = {"name": "crate", "shape": "box", "size": [0.05, 0.05, 0.05],
-                        "pos": (mid + [0.0, 0.0, 0.02]).tolist()}
+            mid = _reach_midpoint(run1, poses)
+            obstacle = {"name": "crate", "shape": "box", "size": [0.04, 0.04, 0.04],
+                        "pos": mid.tolist()}
             _say(f"running again with an obstacle at {np.round(mid, 3).tolist()}")
             run2 = _run_task(op, task, obstacle=obstacle)
             renders.append(_snapshot(op, out, "scene_after_collision_run.png"))

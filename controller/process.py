@@ -204,11 +204,15 @@ class Supervisor:
 
     # ------------------------------------------------------------------ bus helpers
     def _gen_request(self, op: GeneratorOp, **kw) -> dict:
-        reply = self.bus.request(self.keys.generator_control, GeneratorControl(
-            op=op, stamp=time.time(), **kw), timeout=5.0)
-        if not reply.ok:
-            raise SupervisorError(f"generator refused {op.value}: {reply.error}")
-        return reply.data or {}
+        for attempt in range(4):
+            reply = self.bus.request(self.keys.generator_control, GeneratorControl(
+                op=op, stamp=time.time(), **kw), timeout=5.0)
+            if reply.ok:
+                return reply.data or {}
+            if "no fresh driver state" not in reply.error or attempt == 3:
+                break
+            time.sleep(0.2)  # a simulation that paused (a render, a reset) resumes at once
+        raise SupervisorError(f"generator refused {op.value}: {reply.error}")
 
     def _library(self, op: str, kind: str = "", name: str = "", body=None, label="") -> dict:
         reply = self.bus.request(self.keys.library(op), LibraryRequest(
