@@ -167,6 +167,9 @@ def _run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) 
         window = t <= t0 + collision["t"]  # from the start to the hold after the retreat
         contact = (force > 5.0) & window
         result["peak_contact_force"] = float(force[window].max()) if window.any() else 0.0
+        # the impact itself is a spike of a few cycles; the 10 ms mean says what was pressed
+        smooth = np.convolve(force, np.ones(10) / 10.0, mode="same")
+        result["peak_contact_force_10ms"] = float(smooth[window].max()) if window.any() else 0.0
         result["contact_duration"] = float(np.sum(np.diff(t)[contact[1:]])) if t.size > 1 else 0.0
     return result
 
@@ -239,7 +242,8 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
             run2 = _run_task(op, task, obstacle=obstacle)
             renders.append(_snapshot(op, out, "scene_after_collision_run.png"))
             _say(f"obstacle run: {'SUCCESS' if run2['ok'] else 'FAILED'}"
-                 + (f", peak contact force {run2.get('peak_contact_force', 0):.1f} N, contact "
+                 + (f", peak contact force {run2.get('peak_contact_force', 0):.1f} N ("
+                    f"{run2.get('peak_contact_force_10ms', 0):.1f} N over 10 ms), contact "
                     f"{run2.get('contact_duration', 0):.3f} s" if run2["collision"] else
                     " (no collision happened)"))
     finally:

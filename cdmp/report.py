@@ -113,7 +113,8 @@ def write_demo_report(out: Path, *, reports: dict, runs: dict, renders: list[str
         steps = "; ".join(f"{d:.2f} s" for _, d in run["steps"] if d is not None)
         extra = ""
         if run.get("collision"):
-            extra = (f"peak {run['peak_contact_force']:.1f} N, contact "
+            extra = (f"peak {run['peak_contact_force']:.1f} N "
+                     f"({run['peak_contact_force_10ms']:.1f} N over 10 ms), contact "
                      f"{run['contact_duration']:.3f} s")
         run_rows.append([tag, "yes" if run["ok"] else "NO", run["duration"], steps,
                          "yes" if run["burndy"].get("disconnected") else "no", extra])

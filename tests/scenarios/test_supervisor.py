@@ -157,6 +157,8 @@ def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     op.sim("reset", q=q.tolist())
     op.wait_robot(0.3)
     op.sup("mode", mode="HAND_GUIDANCE")
+    # (commands in flight for the pre-reset pose were refused as far from the held pose)
+    rejected_before = op.state().counters.get("rejected", 0)
     # the operator pushes the arm round A1 towards +170 deg, hard, for 3 s
     pose = np.array(op.state().tcp_pose)
     r = np.hypot(pose[0], pose[1])
@@ -169,7 +171,7 @@ def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     blocking_edge = iiwa14.Q_MAX[0] - 0.02 * span
     assert a1.max() > math.radians(136), "the push never reached the restricted zone"
     assert a1.max() < blocking_edge, f"A1 reached {math.degrees(a1.max()):.1f} deg"
-    assert op.state().counters.get("rejected", 0) == 0
+    assert op.state().counters.get("rejected", 0) == rejected_before  # nothing refused
     op.sup("mode", mode="IDLE")
 
 
@@ -179,7 +181,7 @@ def test_bad_requests_are_refused_with_clear_errors(system):
         op.sup("mode", mode="DANCE")
     with pytest.raises(SupervisorError, match="resume needs HOLD"):
         op.sup("resume")
-    with pytest.raises(SupervisorError, match="unknown|no entry|not found|No "):
+    with pytest.raises(SupervisorError, match="no primitive named .no-such-primitive."):
         op.sup("run", primitive="no-such-primitive")
     op.sup("mode", mode="HAND_GUIDANCE")
     with pytest.raises(SupervisorError, match="name"):
