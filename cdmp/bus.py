@@ -16,6 +16,7 @@ The rules (see ``shared/reference/zenoh.md`` for the measurements behind them):
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import logging
 import os
@@ -48,6 +49,7 @@ __all__ = [
     "install_stop_signals",
     "free_base_port",
     "tune_gil",
+    "freeze_heap",
 ]
 
 log = logging.getLogger(__name__)
@@ -136,6 +138,14 @@ def _empty(cfg: zenoh.Config, key: str) -> bool:
 def tune_gil(interval_s: float = 0.0002) -> None:
     """Short GIL switch interval for compute-heavy processes (zenoh.md: GIL pitfall)."""
     sys.setswitchinterval(interval_s)
+
+
+def freeze_heap() -> None:
+    """Before a hot loop: collect once, then move every object alive now (the imported
+    MuJoCo, Pinocchio, numpy modules) out of the garbage collector's reach, so a full
+    collection no longer stalls the loop for tens of milliseconds."""
+    gc.collect()
+    gc.freeze()
 
 
 def install_stop_signals(stop: threading.Event) -> None:
@@ -407,12 +417,17 @@ class Bus:
         self._closers.append(pub.undeclare)
         return pub
 
-    def event_publisher(self, key: str):
-        """Publisher for events and status: reliable (BLOCK) but not on the hot loop."""
+    def event_publisher(self, key: str, *, hot_loop: bool = False):
+        """Publisher for events and status, at interactive priority.
+
+        Off the hot loops it blocks under congestion (nothing is lost); from a hot loop
+        (``hot_loop=True``) it drops instead, so a congested peer never stalls the loop.
+        """
         pub = self._s().declare_publisher(
             key,
             priority=zenoh.Priority.INTERACTIVE_HIGH,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP if hot_loop
+            else zenoh.CongestionControl.BLOCK,
         )
         self._closers.append(pub.undeclare)
         return pub

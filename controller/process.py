@@ -521,6 +521,11 @@ class Supervisor:
                                               "force": float(np.linalg.norm(force))})
                 self._go(Mode.RETREAT, f"collision in {step.data['primitive']!r}")
             return
+        if state is GeneratorState.STOPPED and self.modes.mode is Mode.AUTONOMOUS:
+            # the runner stopped without finishing (its collision statuses were lost)
+            self.event("collision", f"{step.data['primitive']!r} stopped at phase "
+                       f"{gen.phase:.3f} without finishing", Severity.WARNING)
+            self._go(Mode.RETREAT, f"{step.data['primitive']!r} stopped")
         if self.modes.mode is Mode.RETREAT:
             if state in (GeneratorState.STOPPED, GeneratorState.IDLE):
                 self._go(Mode.HOLD, "retreat finished: waiting for the operator "

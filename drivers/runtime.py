@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cdmp.bus import Bus, RequestQueue
+from cdmp.bus import Bus, RequestQueue, freeze_heap
 from cdmp.errors import CdmpError, SimError
 from cdmp.protocol import (
     ClockMode,
@@ -170,7 +170,7 @@ class DriverRuntime:
     def run(self, stop: threading.Event) -> None:
         keys, bus = self.bus.keys, self.bus
         state_pub = bus.control_publisher(keys.driver_state)
-        self._events_pub = bus.event_publisher(keys.events_of("driver"))
+        self._events_pub = bus.event_publisher(keys.events_of("driver"), hot_loop=True)
         stats_pub = bus.telemetry_publisher(keys.telemetry("driver"))
         commands = bus.latest(keys.driver_command)
         for op in self._sim_ops:
@@ -180,6 +180,7 @@ class DriverRuntime:
 
         self._measured = self.backend.open()
         self.core.start(self._measured)
+        freeze_heap()
         bus.declare_alive("driver")
         paced = self.lockstep or self.backend.paced_by_robot
         rate = None if paced else Rate(1.0 / self.backend.dt)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdmp.bus import Bus, RequestQueue, install_stop_signals, tune_gil
+from cdmp.bus import Bus, RequestQueue, freeze_heap, install_stop_signals, tune_gil
 from cdmp.errors import CdmpError, DmpError, ProtocolError, SupervisorError
 from cdmp.protocol import (
     N_JOINTS,
@@ -523,10 +523,10 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
     keys = bus.keys
     core = core or GeneratorCore(rate_hz=rate_hz)
     cmd_pub = bus.control_publisher(keys.driver_command)
-    status_pub = bus.event_publisher(keys.generator_status)
+    status_pub = bus.event_publisher(keys.generator_status, hot_loop=True)
     telem_pub = bus.telemetry_publisher(keys.telemetry("generator"))
     stats_pub = bus.telemetry_publisher(keys.telemetry("generator_stats"))
-    events_pub = bus.event_publisher(keys.events_of("generator"))
+    events_pub = bus.event_publisher(keys.events_of("generator"), hot_loop=True)
     states = bus.latest(keys.driver_state)
     requests = RequestQueue()
     svc_counters: dict[str, int] = {}
@@ -618,5 +618,6 @@ def main(argv: list[str] | None = None) -> int:
     with Bus("generator", ns=args.ns, config=args.zenoh_config) as bus:
         core = GeneratorCore(rate_hz=args.rate)
         core.kinematics  # load Pinocchio before the loop starts, not in a tick  # noqa: B018
+        freeze_heap()
         run(bus, stop, rate_hz=args.rate, core=core)
     return 0

@@ -69,8 +69,10 @@ def test_driver_and_generator_run_through_cdmp_router(procs, tmp_path):
         assert 250.0 < rate < 1500.0, f"DriverState at {rate:.0f} Hz through the router"
         assert n1 - n0 >= 0.9 * (s1.seq - seq0), "more than 10 % of the states lost"
         # the generator's hold commands keep arriving: the driver keeps commanding
-        assert s1.status is DriverStatus.COMMANDING, s1.reason
-        assert s1.last_command_seq > s.last_command_seq
+        # (under load a single 20 ms gap can trip the watchdog; it must recover at once)
+        wait_for(lambda: (x := latest_state(states)).status is DriverStatus.COMMANDING
+                 and x.last_command_seq > s.last_command_seq, 2.0,
+                 "the driver commanding through the router", show=lambda: latest_state(states))
         wait_for(lambda: {"driver", "generator", "router"} <= bus.alive_processes(), 10,
                  "the liveliness tokens through the router", show=bus.alive_processes)
     assert procs.procs["router"].poll() is None, procs.log("router")

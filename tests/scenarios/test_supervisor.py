@@ -157,8 +157,6 @@ def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     op.sim("reset", q=q.tolist())
     op.wait_robot(0.3)
     op.sup("mode", mode="HAND_GUIDANCE")
-    # (commands in flight for the pre-reset pose were refused as far from the held pose)
-    rejected_before = op.state().counters.get("rejected", 0)
     # the operator pushes the arm round A1 towards +170 deg, hard, for 3 s
     pose = np.array(op.state().tcp_pose)
     r = np.hypot(pose[0], pose[1])
@@ -171,7 +169,8 @@ def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     blocking_edge = iiwa14.Q_MAX[0] - 0.02 * span
     assert a1.max() > math.radians(136), "the push never reached the restricted zone"
     assert a1.max() < blocking_edge, f"A1 reached {math.degrees(a1.max()):.1f} deg"
-    assert op.state().counters.get("rejected", 0) == rejected_before  # nothing refused
+    c = op.state().counters  # the zones, not the command guard, kept the arm off the limit
+    assert c.get("rejected_joint_limit", 0) == 0 and c.get("rejected_step", 0) == 0, c
     op.sup("mode", mode="IDLE")
 
 
