@@ -28,8 +28,8 @@ SWING = np.array([0.3, -0.2, 0.2, 0.25, 0.2, -0.2, 0.3])
 def _driver_args(kind: str) -> list[str]:
     # a 100 ms watchdog for both: this test is about swapping drivers, not about the
     # watchdog (tests/scenarios/test_driver_safety.py holds the 20 ms one to account)
-    if kind == "sim":
-        return ["driver", "--command-timeout", "0.1", "sim"]
+    if kind == "sim":  # lockstep: deterministic (the FRI side is paced by its controller)
+        return ["driver", "--command-timeout", "0.1", "sim", "--lockstep"]
     for port in FRI_PORTS:  # the fake FRI controller needs a free UDP port of the FRI range
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:

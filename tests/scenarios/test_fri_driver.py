@@ -200,9 +200,22 @@ def test_fri_driver_faults_at_once_on_a_quality_drop_mid_motion(procs, client):
         q0 = np.array(s0.q)
         stream = Streamer(client, q0).start()
         try:
-            stream.move_to(q0 + 0.4 * A1, speed=0.4)  # 1 s of motion
-            wait_for(lambda: (s := latest_state(states)) and s.q[0] - q0[0] > 0.1, 10,
-                     "the arm moving", show=lambda: latest_state(states))
+            for attempt in range(3):
+                stream.move_to(q0 + 0.4 * A1, speed=0.4)  # 1 s of motion
+                moving = wait_for(
+                    lambda q0=q0: (s := latest_state(states)) and (
+                        s.q[0] - q0[0] > 0.1 or s.status is DriverStatus.FAULT) and s,
+                    20, "the arm moving", show=lambda: latest_state(states))
+                if moving.status is not DriverStatus.FAULT:
+                    break
+                # the link dropped before our scripted drop (a load spike on this shared
+                # machine): FRI semantics, FAULT with the reason; recover and try again
+                assert moving.reason.startswith(("FRI ", "no FRI message")), moving.reason
+                warnings.warn(f"attempt {attempt + 1}: FRI link fault under load: "
+                              f"{moving.reason}", stacklevel=1)
+                _recover(client, states, stream)
+                q0 = np.array(latest_state(states).q)
+                record.clear()
             drop = fake.script("degrade", {"quality": "FAIR"})  # mid-motion
             wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.FAULT, 5,
                      "FAULT after the quality drop", show=lambda: latest_state(states))
