@@ -44,7 +44,9 @@ class HandGuidance:
     Args:
         restricted: start of the restricted zone, fraction of the joint range (0.10).
         blocking: start of the blocking zone, fraction of the joint range (0.02).
-        k_free, k_block, k_hold: per-joint stiffness vectors [N m / rad] (see module doc).
+        k_free, k_hold: per-joint stiffness vectors [N m / rad]; tau_block: per-joint
+            pushback torque at the blocking edge [N m] (see the module doc).
+        cycle: the period of :meth:`step` calls [s]; bounds the setpoint's speed.
     """
 
     def __init__(
@@ -57,6 +59,7 @@ class HandGuidance:
         k_hold=None,
         q_min=None,
         q_max=None,
+        cycle: float = 0.001,
     ) -> None:
         if not 0.0 < blocking < restricted < 0.5:
             raise SupervisorError(
@@ -79,6 +82,8 @@ class HandGuidance:
         self._span = span
         self.k_block = np.maximum(tau_block / ((restricted - blocking) * span), self.k_free)
         self._q_des = np.zeros(7)
+        self._target = np.zeros(7)
+        self._max_step = 0.75 * IIWA14_LIMITS.qd_max * cycle  # per call [rad]
         self._k = self.k_free.copy()
         self.blocked = False
         self.zones = np.zeros(7, dtype=int)  # 0 free, 1 restricted, 2 blocking
@@ -111,8 +116,13 @@ class HandGuidance:
             np.maximum(self._k, np.where(limit, 0.0, self.k_hold), out=self._k)
             return self._q_des, self._k
         self.blocked = False
-        # free and restricted: follow, but never set a point beyond the free zone's edge
-        np.clip(q, self._edge_lo, self._edge_hi, out=self._q_des)
+        # free and restricted: follow, but never set a point beyond the free zone's edge, and
+        # never faster than 0.75 x the joint's maximum velocity (after a block the setpoint
+        # catches up with the arm smoothly instead of jumping to it)
+        np.clip(q, self._edge_lo, self._edge_hi, out=self._target)
+        self._target -= self._q_des
+        np.clip(self._target, -self._max_step, self._max_step, out=self._target)
+        self._q_des += self._target
         return self._q_des, self._k
 
 

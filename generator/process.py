@@ -341,7 +341,7 @@ class GeneratorCore:
 
         opts = dict(req.options or {})
         self._runner = None
-        self._follow = HandGuidance(**opts)
+        self._follow = HandGuidance(cycle=1.0 / self.rate_hz, **opts)
         self._follow.reset(self._q_des)
         self._set_impedance(req)
         self.state = GeneratorState.FOLLOW
