@@ -43,14 +43,17 @@ class Procs:
         if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
             p.wait(10)
 
-    def stop_all(self) -> dict[str, int]:
+    def stop_all(self, grace: float = 10.0) -> dict[str, int]:
+        """SIGTERM every child, SIGKILL what is left after ``grace`` seconds in all, then
+        close the logs."""
         codes = {}
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
         for name, p in self.procs.items():
             try:
-                codes[name] = p.wait(10)
+                codes[name] = p.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 codes[name] = p.wait(5)

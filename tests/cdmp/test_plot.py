@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -27,18 +24,8 @@ PUSH_S = 1.0  # [s] of simulation time
 
 
 def _stop(procs: Procs, grace: float = 2.0) -> None:
-    """SIGTERM everyone, SIGKILL what is left after ``grace`` seconds (the driver's shutdown
-    can take ~10 s: each of its services waits 1 s for its thread), then close the logs."""
-    for p in procs.procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + grace
-    for p in procs.procs.values():
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(max(0.0, deadline - time.monotonic()))
-        if p.poll() is None:
-            p.kill()
-    procs.stop_all()
+    """Stop the children: SIGKILL what has not exited ``grace`` seconds after SIGTERM."""
+    procs.stop_all(grace=grace)
 
 
 def _cdmp(env, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
-import signal
-import subprocess
 import time
 
 import msgpack
@@ -59,18 +56,8 @@ def system(tmp_path_factory):
 
 
 def _stop(procs: Procs, grace: float = 2.0) -> None:
-    """SIGTERM everyone, SIGKILL what is left after ``grace`` seconds (the driver's shutdown
-    can take ~10 s: each of its services waits 1 s for its thread), then close the logs."""
-    for p in procs.procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    deadline = time.monotonic() + grace
-    for p in procs.procs.values():
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(max(0.0, deadline - time.monotonic()))
-        if p.poll() is None:
-            p.kill()
-    procs.stop_all()
+    """Stop the children: SIGKILL what has not exited ``grace`` seconds after SIGTERM."""
+    procs.stop_all(grace=grace)
 
 
 def _nan_state() -> bytes:
