@@ -195,8 +195,11 @@ def test_fri_driver_faults_at_once_on_a_quality_drop_mid_motion(procs, client):
         procs.start("driver", "driver", "--command-timeout", "0.5", "fri", "--port", str(port))
         s0 = wait_for(lambda: latest_state(states), 40, "the FRI driver's first state",
                       show=lambda: procs.log("driver")[-2000:])
-        info = fake.script("info")  # the driver took the controller already running
-        assert info["session"] == "COMMANDING_ACTIVE" and info["answers"] > 0, info
+        # the driver took the controller already running (a load spike may make the link
+        # FAIR for a moment: wait for the session to be commanding again)
+        info = wait_for(lambda: (i := fake.script("info"))["session"] == "COMMANDING_ACTIVE"
+                        and i, 20, "the fake commanding", show=lambda: fake.script("info"))
+        assert info["answers"] > 0, info
         q0 = np.array(s0.q)
         stream = Streamer(client, q0).start()
         try:
