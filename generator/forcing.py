@@ -16,10 +16,18 @@ The default ``overlap = 0.2`` was chosen by measurement (see :mod:`generator.lea
 
 Locality: with the automatic rule only a few neighbouring kernels matter at any phase
 (:meth:`Basis.band_width`: 10 of 50 carry all but ``BAND_TOL = 1e-12`` of the weight), so the
-learning products are assembled from row blocks that skip the far kernels
-(:meth:`Basis.chunks`, :meth:`Basis.design_blocks`); the result equals the dense products to
-that tolerance. Exponentials below ``exp(-230)`` are flushed to zero so that no subnormal number
-ever enters a product (they are ~100x slower on x86).
+learning products skip the far kernels: the samples are cut into equal blocks, each with one
+window of kernels (:meth:`Basis.band_layout`), and the design matrix is computed only inside
+the windows, as one ``(blocks, window, rows)`` array (:meth:`Basis.design_banded`) that batched
+matrix products consume; the result equals the dense products to that tolerance.
+(:meth:`Basis.chunks` and :meth:`Basis.design_blocks` are the older list-of-blocks form.)
+Exponentials below ``exp(-230)`` are flushed to zero (:meth:`Basis.design`) or clamped at
+``exp(-230) ~ 1e-100`` (:meth:`Basis.design_banded`, one pass fewer; irrelevant next to the
+O(1) nearest kernel) so that no subnormal number ever enters a product (they are ~100x slower
+on x86).
+
+A :class:`Basis` is immutable; :meth:`Basis.in_time` returns one shared instance for equal
+parameters, so repeated fits reuse its kernels and band width.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ __all__ = ["Basis", "DEFAULT_OVERLAP", "BAND_TOL"]
 DEFAULT_OVERLAP = 0.2
 BAND_TOL = 1e-12
 _BAND_CACHE: dict[tuple, int | None] = {}  # bases from the automatic rule repeat across fits
+_BASIS_CACHE: dict[tuple, Basis] = {}
 
 
 class Basis:
@@ -86,6 +95,15 @@ class Basis:
                 or n_kernels < 2:
             raise DmpError(f"n_kernels must be an int >= 2, got {n_kernels!r}",
                            value=n_kernels, allowed=">= 2")
+        key = None
+        if bandwidth is None or isinstance(bandwidth, (int, float)):
+            key = (int(n_kernels), alpha, duration, bandwidth, overlap, phase_start)
+            try:
+                hit = _BASIS_CACHE.get(key)
+            except TypeError:  # unhashable parameters: no sharing
+                key = hit = None
+            if hit is not None:  # a Basis is immutable: equal parameters share one
+                return hit
         t = np.linspace(0.0, duration, int(n_kernels))
         c = phase_start * np.exp(-alpha * t)
         if bandwidth is None:
@@ -98,7 +116,12 @@ class Basis:
             h[-1] = h[-2]
         else:
             h = np.broadcast_to(np.asarray(bandwidth, dtype=float), c.shape).copy()
-        return cls(c, h)
+        basis = cls(c, h)
+        if key is not None:
+            if len(_BASIS_CACHE) > 64:
+                _BASIS_CACHE.clear()
+            _BASIS_CACHE[key] = basis
+        return basis
 
     @property
     def size(self) -> int:
@@ -125,6 +148,8 @@ class Basis:
         Found numerically on a grid of phases between and below the centres, so it holds for
         any bandwidth. Used to skip far-away kernels in products (:meth:`chunks`).
         """
+        if tol == BAND_TOL and "_band" in self.__dict__:
+            return self.__dict__["_band"]
         key = (self.centres.tobytes(), self.widths.tobytes(), tol)
         if key in _BAND_CACHE:
             return _BAND_CACHE[key]
@@ -148,12 +173,23 @@ class Basis:
         if len(_BAND_CACHE) > 64:
             _BAND_CACHE.clear()
         _BAND_CACHE[key] = result
+        if tol == BAND_TOL:
+            self.__dict__["_band"] = result
         return result
 
     def segments(self, s) -> np.ndarray:
         """Index ``i`` of the centre at or above each phase (``c_{i+1} < s <= c_i``)."""
-        idx = np.searchsorted(-self.centres, -np.asarray(s, dtype=float), side="right") - 1
-        return np.clip(idx, 0, self.size - 1)
+        idx = np.searchsorted(self._neg_centres(), -np.asarray(s, dtype=float), side="right")
+        idx -= 1
+        return np.minimum(np.maximum(idx, 0, out=idx), self.size - 1, out=idx)
+
+    def _neg_centres(self) -> np.ndarray:
+        c = self.__dict__.get("_negc")
+        if c is None:
+            c = -self.centres
+            c.setflags(write=False)
+            self.__dict__["_negc"] = c
+        return c
 
     def chunks(self, s, *, rows: int = 512, tol: float = BAND_TOL):
         """Row blocks ``(n0, n1, k0, k1)`` covering phases ``s``: outside kernels ``k0:k1`` every
@@ -195,6 +231,66 @@ class Basis:
             e *= (ss / e.sum(axis=1))[:, None]
             out.append(e)
         return out
+
+    def band_layout(self, s, rows: int, *, tol: float = BAND_TOL):
+        """Kernel windows for phases ``s`` cut into equal blocks of ``rows`` samples.
+
+        Args:
+            s: phases, ``(nc * rows,)``, non-increasing inside each block (one demonstration
+                per block, padded with its last phase).
+
+        Returns:
+            ``(k0, width)``: block ``j`` uses kernels ``k0[j]:k0[j] + width``, outside which
+            every one of its rows has less than ``tol`` of its normalised weight; or ``None``
+            when banding does not pay (few or very wide kernels).
+        """
+        w = self.band_width(tol)
+        n = np.size(s)
+        if w is None or n == 0 or rows < 2 or n % rows:
+            return None
+        m = self.size
+        ends = np.asarray(s, dtype=float).reshape(-1, rows)[:, ::rows - 1]  # phases only fall
+        start = self.segments(ends.ravel())
+        start += 1 - w // 2
+        start = np.minimum(np.maximum(start, 0, out=start), m - w, out=start).reshape(-1, 2)
+        width = int((start[:, 1] - start[:, 0]).max()) + w
+        if 2 * width > m:
+            return None
+        return np.minimum(start[:, 0], m - width), width
+
+    def design_banded(self, s, k0: np.ndarray, width: int, *,
+                      out: np.ndarray | None = None) -> np.ndarray | None:
+        """The design matrix (3.7) in banded blocks, from :meth:`band_layout`.
+
+        Returns:
+            ``(nc, width, rows)``: ``out[j, i, r]`` is regressor ``k0[j] + i`` at phase
+            ``s[j * rows + r]``, normalised over the block's kernels (equal to the dense design
+            to ``BAND_TOL``); ``None`` if a row's kernels all underflow (use :meth:`design`).
+        """
+        nc = k0.size
+        s2 = np.asarray(s, dtype=float).reshape(nc, -1)
+        kk = k0[:, None] + np.arange(width)
+        powers = np.empty((nc, 3, s2.shape[1]))
+        powers[:, 0] = 1.0
+        powers[:, 1] = s2
+        np.multiply(s2, s2, out=powers[:, 2])
+        e = np.matmul(self._quadratic_t()[kk], powers, out=out)  # exponents (nc, width, rows)
+        np.maximum(e, EXP_FLOOR, out=e)  # no subnormals (see module doc)
+        np.exp(e, out=e)
+        total = e.sum(axis=1)  # (nc, rows)
+        if not total.min() > 1e-250:
+            return None
+        np.divide(s2, total, out=total)
+        e *= total[:, None, :]
+        return e
+
+    def _quadratic_t(self) -> np.ndarray:
+        """:meth:`quadratic` transposed, ``(M, 3)``, computed once per basis."""
+        q = self.__dict__.get("_qt")
+        if q is None:
+            q = self.__dict__["_qt"] = np.ascontiguousarray(self.quadratic().T)
+            q.setflags(write=False)
+        return q
 
     def design(self, s, out: np.ndarray | None = None) -> np.ndarray:
         """Regressors of the forcing term, ``s * psi_i / sum_j psi_j`` (3.7), shape ``(N, M)``.

@@ -37,9 +37,24 @@ otherwise), mean reproduction RMSE joints [rad] / position [m] / quaternion:
   0.5: 5.0e-3 / 1.9e-3 / 1.9e-3);
 - with 1e-3 white noise and ``lowpass=5``: ridge at the noise floor (1.0e-3), LWR 1.9e-3.
 
-The cost is one 50x50 solve, assembled from banded products (the kernels are local), inside
-the 5 ms budget. LWR stays available as the thesis's method (``regressor="lwr"``);
+The cost is one 50x50 solve of normal equations assembled from banded products (the kernels
+are local). LWR stays available as the thesis's method (``regressor="lwr"``);
 ``tests/generator/test_learning.py`` keeps the comparison as a test.
+
+Speed (``cdmp bench dmp``, one BLAS thread, interleaved with ``movement_primitives`` on the
+same data), measured on the shared 2-core VM under load 17-23 (no quiet window): 2-D, 1000
+samples 7.7-11.8x faster (the previous dense/list-of-blocks version: 4.0-5.5x in the same
+hour), thesis size 8.3-32x (previous 3.0-13.8x); in CPU time, interleaved, 7.3x and 10.6x
+(previous 4.0x and 7.7x). The 2-D fit is nearly all fixed per-call cost (200 samples cost
+94 % of 1000), the thesis-size fit is memory-bound (the RMSE rollout is ~40 % of it).
+How: the samples of each demonstration are padded to whole blocks of 64..512 rows, each block
+with one window of kernels, so the design matrix is one ``(blocks, window, rows)`` array
+(:meth:`generator.forcing.Basis.design_banded`: windows of 12-14 of 50 kernels); the normal
+equations are two batched products scattered with ``bincount``; the RMSE rollout's input is one
+more batched product (the ``-K (g - x0) s`` term is folded into the weights, since the
+regressors of a row sum to ``s``) and :func:`generator.transformation.lti_euler` with cached
+step matrices. Equal kernel parameters share one cached :class:`~generator.forcing.Basis`. The
+RMSE is that of the dense Euler rollout to ~1e-9 relative.
 
 Other defaults, measured the same way:
 
@@ -54,8 +69,8 @@ Other defaults, measured the same way:
   the thesis's values.
 - automatic bandwidth with ``overlap=0.2``: RMSE 3x lower than at 0.1, and the kernels stay
   local enough (10 of 50 carry all but 1e-12 of the weight) for banded products; 0.5 is another
-  2x more accurate on joints but needs dense products (~50 % slower). The thesis's fixed
-  ``h=1.0`` is far too wide in phase (ridge RMSE 3.6e-2) and stays available as
+  2x more accurate on joints but needs dense products (about twice the fit time). The thesis's
+  fixed ``h=1.0`` is far too wide in phase (ridge RMSE 3.6e-2) and stays available as
   ``bandwidth=1.0``.
 - ``regularization=1e-6``: no measurable bias (1e-9..1e-6 give the same RMSE), guards
   ill-conditioned bases.
@@ -82,7 +97,7 @@ from .canonical import decay_rate
 from .forcing import DEFAULT_OVERLAP, Basis
 from .layout import QUATERNION, Layout
 from .orientation import exp_rows, log_rows, make_continuous, quat_conjugate, quat_matrix
-from .preprocess import central_differences, lowpass, uniform_time
+from .preprocess import lowpass, uniform_time
 from .primitive import Primitive
 from .transformation import SAFE_FRACTION, check_form, euler_step_limit, lti_euler
 
@@ -158,8 +173,9 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
     prepared = [_prepare(i, t, y, layout, p) for i, (t, y) in enumerate(_pairs(demos))]
     _align_quaternion_signs(prepared, layout)
 
-    duration = float(np.mean([pr.duration for pr in prepared]))
-    dt = float(np.mean([pr.dt for pr in prepared]))
+    n_demos = len(prepared)
+    duration = sum(pr.duration for pr in prepared) / n_demos
+    dt = sum(pr.dt for pr in prepared) / n_demos
     alpha = decay_rate(duration, phase_end)
     basis = Basis.in_time(n_kernels, alpha, duration, bandwidth=p["bandwidth"],
                           overlap=p["overlap"])
@@ -172,10 +188,16 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
         raise DmpError(f"n_kernels={m} needs more samples than kernels, got {n_all}: the "
                        "kernels between samples would be unconstrained", value=m,
                        allowed=f"< {n_all}")
-    targets = _WS.array("targets", (nf, n_all))  # coordinate-major: one row per coordinate
-    s_all = _WS.array("phase", (n_all,))
+    ridge = p["regressor"] == "ridge"
+    # ridge on local kernels: every demonstration padded to whole blocks of `rows` samples,
+    # so the design matrix is computed and used in banded blocks (Basis.band_layout)
+    rows = _block_rows(n_all, m) if ridge and basis.band_width() is not None else None
+    padded = [pr.n if rows is None else -(-pr.n // rows) * rows for pr in prepared]
+    n_pad = sum(padded)
+    targets = _WS.array("targets", (nf, n_pad))  # coordinate-major: one row per coordinate
+    s_all = _WS.array("phase", (n_pad,))
     row = 0
-    for pr in prepared:
+    for pr, size in zip(prepared, padded, strict=True):
         tau_k = pr.duration / duration
         s = s_all[row:row + pr.n]
         np.multiply(np.arange(pr.n), -alpha * pr.dt / tau_k, out=s)
@@ -184,26 +206,60 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
             _targets(form, x, pr.dt, s, pr.g[lin], pr.x0[lin], scale[lin], k, d, tau_k,
                      out=targets[lin, row:row + pr.n])
         pr.rows = slice(row, row + pr.n)
-        row += pr.n
-    # banded products pay off on long demonstrations; short ones are cheaper dense
-    chunks = basis.chunks(s_all) if p["regressor"] == "ridge" and n_all * m > 100_000 else None
-    if chunks is None:
-        phi = basis.design(s_all, out=_WS.array("design", (n_all, m)))
-    else:  # local kernels: only the blocks of the banded design matrix
-        phi = basis.design_blocks(s_all, chunks)
-    if p["regressor"] == "ridge":
-        weights = ridge_weights(phi, targets.T, lam, chunks=chunks)
+        if size > pr.n:  # padding: the last phase again, zero targets (rows zeroed below)
+            s_all[row + pr.n:row + size] = s[-1]
+            targets[:, row + pr.n:row + size] = 0.0
+        row += size
+    band = None
+    if rows is not None:
+        lay = basis.band_layout(s_all, rows)
+        if lay is not None:
+            k0, width = lay
+            values = basis.design_banded(s_all, k0, width,
+                                         out=_WS.array("design", (k0.size, width, rows)))
+            if values is not None:
+                for pr in prepared:  # padding rows carry no weight
+                    stop = pr.rows.stop
+                    if stop % rows:
+                        values[stop // rows, :, stop % rows:] = 0.0
+                band = (values, k0)
+    phi = None
+    if band is not None:
+        weights = _ridge_banded(band[0], band[1], targets, lam, m)
     else:
-        weights = lwr_weights(basis.activations(s_all), s_all, targets.T)
+        if n_pad > n_all:  # banding was refused after all: drop the padding
+            s_all, targets = _unpad(prepared, s_all, targets)
+        phi = basis.design(s_all, out=_WS.array("design", (s_all.size, m)))
+        if ridge:
+            weights = ridge_weights(phi, targets.T, lam)
+        else:
+            weights = lwr_weights(basis.activations(s_all), s_all, targets.T)
 
-    prim = Primitive(
+    prim = Primitive._trusted(
         layout=layout, form=form, stiffness=k, damping=d, alpha=alpha, phase_end=phase_end,
-        duration=duration, dt=dt, alpha_goal=p["alpha_goal"], basis=basis, weights=weights,
-        offset=offset, scale=scale, start=_mean_pose([pr.start for pr in prepared], layout),
-        goal=_mean_pose([pr.goal for pr in prepared], layout), rmse=None,
-        regressor=p["regressor"], n_demos=len(prepared))
-    prim._store_rmse(_reproduction_rmse(prim, prepared, s_all, phi, chunks, duration))
+        duration=duration, dt=dt, alpha_goal=float(p["alpha_goal"]), basis=basis,
+        weights=weights, offset=offset, scale=scale,
+        start=_mean_pose([pr.start for pr in prepared], layout),
+        goal=_mean_pose([pr.goal for pr in prepared], layout),
+        regressor=p["regressor"], n_demos=n_demos)
+    prim._store_rmse(_reproduction_rmse(prim, prepared, s_all, phi, band, duration))
     return prim
+
+
+def _block_rows(n: int, m: int) -> int:
+    """Rows per block of the banded design: about two kernels' worth of samples, 64..512."""
+    per_kernel = n / max(m - 1, 1)
+    return int(min(512, max(64, 64 * round(2.0 * per_kernel / 64))))
+
+
+def _unpad(prepared, s_all, targets):
+    """Compact padded phases and targets (and ``rows`` of each demonstration) again."""
+    keep = np.concatenate([np.arange(pr.rows.start, pr.rows.stop) for pr in prepared])
+    row = 0
+    for pr in prepared:
+        pr.rows = slice(row, row + pr.n)
+        row += pr.n
+    return s_all[keep], np.ascontiguousarray(targets[:, keep])
 
 
 # ---------------------------------------------------------------------- regression
@@ -237,6 +293,36 @@ def ridge_weights(phi: np.ndarray, f: np.ndarray, regularization: float, *,
         for block, (n0, n1, k0, k1) in zip(phi, chunks, strict=True):
             gram[k0:k1, k0:k1] += block.T @ block
             rhs[k0:k1] += block.T @ f[n0:n1]
+    return _solve(gram, rhs, regularization)
+
+
+def _ridge_banded(values: np.ndarray, k0: np.ndarray, targets: np.ndarray,
+                  regularization: float, m: int) -> np.ndarray:
+    """:func:`ridge_weights` from the banded design of :meth:`Basis.design_banded`.
+
+    Args:
+        values: ``(nc, width, rows)`` blocks; k0: first kernel of each block.
+        targets: ``(F, nc * rows)``, coordinate-major (padding rows 0).
+
+    The normal equations are two batched products over the blocks, scattered into the
+    ``(M, M)`` and ``(M, F)`` sums with one ``bincount`` each.
+    """
+    nc, width, rows = values.shape
+    nf = targets.shape[0]
+    vt = values.transpose(0, 2, 1)
+    g3 = np.matmul(values, vt)  # (nc, width, width)
+    r3 = np.matmul(targets.reshape(nf, nc, rows).transpose(1, 0, 2), vt)  # (nc, F, width)
+    kk = k0[:, None] + np.arange(width)
+    gram = np.bincount((kk[:, :, None] * m + kk[:, None, :]).ravel(), g3.ravel(),
+                       minlength=m * m).reshape(m, m)
+    rhs = np.bincount((kk[:, None, :] + m * np.arange(nf)[:, None]).ravel(), r3.ravel(),
+                      minlength=m * nf).reshape(nf, m)
+    return _solve(gram, rhs.T, regularization)
+
+
+def _solve(gram: np.ndarray, rhs: np.ndarray, regularization: float) -> np.ndarray:
+    """Solve the regularised normal equations (``gram`` is modified)."""
+    m = gram.shape[0]
     lam = regularization * np.trace(gram) / m
     gram.flat[:: m + 1] += lam
     try:
@@ -253,40 +339,69 @@ def _targets(form, x, dt, s, g, x0, scale, k, d, tau, *, out) -> None:
     :func:`generator.transformation.forcing_target` applied to the mean-normalised signal
     (4.1) and its central differences (4.2, 4.3), fused into one three-point stencil per row:
     the normalisation is affine, so its offset cancels and its scale folds into the stencil
-    weights. The end samples use second-order one-sided differences.
+    weights. The end samples use second-order one-sided differences (one small product).
     """
     ta = tau * tau / (dt * dt)  # weight of the second difference
     tv = tau * d / (2.0 * dt)  # weight of the first difference
     if form == "modified":
         wp, w0, wm = (ta + tv) / k, 1.0 - 2.0 * ta / k, (ta - tv) / k
-        denom = scale
-        const = -g
-        slope = g - x0
+        inv = 1.0 / scale
+        const = -g * inv
+        slope = (g - x0) * inv
+        gain = 1.0 / k  # of the derivative stencils; the position enters with weight 1
+        pos = 1.0
     else:
         wp, w0, wm = ta + tv, k - 2.0 * ta, ta - tv
         span = g - x0
         ok = np.abs(span) > 1e-12 * np.maximum(1.0, np.abs(g))
-        denom = np.where(ok, span, np.inf)  # a DOF with g == x0 gets target 0
-        const = -k * g
-        slope = np.zeros_like(g)
+        inv = np.where(ok, 1.0 / np.where(ok, span, 1.0), 0.0)  # g == x0: target 0
+        const = -k * g * inv
+        slope = None
+        gain = 1.0
+        pos = k
     inner = out[:, 1:-1]
     tmp = _WS.array("stencil", inner.shape)
-    if np.any(slope):
-        np.multiply(s[None, 1:-1], _col(slope / denom), out=inner)
-        inner += _col(const / denom)
-    else:
-        inner[...] = _col(const / denom)
-    for shift, weight in ((2, wp), (1, w0), (0, wm)):
-        np.multiply(x[:, shift:shift + inner.shape[1]], _col(weight / denom), out=tmp)
+    np.multiply(x[:, 2:], wp, out=inner)
+    np.multiply(x[:, 1:-1], w0, out=tmp)
+    inner += tmp
+    np.multiply(x[:, :-2], wm, out=tmp)
+    inner += tmp
+    inner *= inv[:, None]
+    if slope is not None and slope.any():
+        np.multiply(s[None, 1:-1], slope[:, None], out=tmp)
         inner += tmp
-    ends = x[:, [0, 1, 2, 3, -4, -3, -2, -1]].T
-    xd, xdd = central_differences(ends, dt)
-    for i, j in ((0, 0), (-1, 7)):
-        f = tau * tau * xdd[j] + tau * d * xd[j]
-        if form == "modified":
-            out[:, i] = (f / k - (g - ends[j]) + (g - x0) * s[i]) / scale
-        else:
-            out[:, i] = (f - k * (g - ends[j])) / denom
+    inner += const[:, None]
+    # ends: tau^2 xdd + tau D xd by the one-sided stencils of preprocess.central_differences
+    ends = x[:, _END_SAMPLES] @ _end_stencils(ta, tv, gain, pos)
+    ends *= inv[:, None]
+    ends += const[:, None]
+    if slope is not None:
+        ends += slope[:, None] * s[[0, -1]]
+    out[:, 0] = ends[:, 0]
+    out[:, -1] = ends[:, 1]
+
+
+_END_SAMPLES = [0, 1, 2, 3, -4, -3, -2, -1]
+_STENCILS: dict[tuple, np.ndarray] = {}
+
+
+def _end_stencils(ta: float, tv: float, gain: float, pos: float) -> np.ndarray:
+    """``(8, 2)`` weights of samples ``0..3, N-4..N-1`` for the first and last target:
+    ``gain * (tau^2 xdd + tau D xd) + pos * x`` (``ta``, ``tv`` as in :func:`_targets`)."""
+    key = (ta, tv, gain, pos)
+    w = _STENCILS.get(key)
+    if w is not None:
+        return w
+    if len(_STENCILS) > 64:
+        _STENCILS.clear()
+    w = _STENCILS[key] = np.zeros((8, 2))
+    w[0:4, 0] = gain * (ta * np.array([2.0, -5.0, 4.0, -1.0])
+                        + tv * np.array([-3.0, 4.0, -1.0, 0.0]))
+    w[4:8, 1] = gain * (ta * np.array([-1.0, 4.0, -5.0, 2.0])
+                        + tv * np.array([0.0, 1.0, -4.0, 3.0]))
+    w[0, 0] += pos
+    w[7, 1] += pos
+    return w
 
 
 # ---------------------------------------------------------------------- reproduction error
@@ -295,16 +410,16 @@ def _col(v: np.ndarray) -> np.ndarray:
     return v[:, None]
 
 
-def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, chunks, duration) -> np.ndarray:
+def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, band, duration) -> np.ndarray:
     """Per-DOF RMSE of the primitive's Euler rollout against each demonstration."""
     layout = prim.layout
     nf = layout.n_linear
     wf = prim._forcing_weights()
+    modified = prim.form == "modified"
     sq = np.zeros(layout.n_dofs)
     count = 0
     for pr in prepared:
         n = pr.n
-        r0 = pr.rows.start
         x0, g, q_goal = pr.x0, pr.g, pr.goal  # the demonstration's own start and goal
         tau = pr.duration / duration
         if pr.dt / tau > SAFE_FRACTION * euler_step_limit(prim.stiffness, prim.damping):
@@ -319,23 +434,23 @@ def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, chunks, duration) 
             sq += np.einsum("ij,ij->i", e, e)
             count += n
             continue
-        u_t = _WS.array("forcing", (nf, n))
-        if chunks is None:
-            np.matmul(wf.T, phi[pr.rows].T, out=u_t)
+        # the input u = -K (g - x0) s + K f(s) (modified) or (g - x0) f(s) (classic) in one
+        # product: the regressors of a row sum to s (3.7), so the slope term is a constant
+        # added to every kernel's weight
+        wk = wf + (-prim.stiffness * (g - x0)) if modified else wf * (g - x0)
+        if band is None:
+            u_t = np.matmul(wk.T, phi[pr.rows].T, out=_WS.array("forcing", (nf, n)))
         else:
-            for block, (n0, n1, k0, k1) in zip(phi, chunks, strict=True):
-                a, b = max(n0, r0), min(n1, r0 + n)
-                if a < b:
-                    np.matmul(wf[k0:k1].T, block[a - n0:b - n0].T, out=u_t[:, a - r0:b - r0])
-        if prim.form == "modified":
-            coef = -prim.stiffness * (g - x0)  # the -K (g - x0) s term
-            tmp = _WS.array("slope", (nf, n))
-            np.multiply(coef[:, None], s_all[None, pr.rows], out=tmp)
-            u_t += tmp
-        else:
-            u_t *= (g - x0)[:, None]
+            values, k0 = band
+            nc, width, rows = values.shape
+            c0, c1 = pr.rows.start // rows, -(-pr.rows.stop // rows)
+            u_t = _WS.array("forcing", (nf, (c1 - c0) * rows))
+            wg = wk[k0[c0:c1, None] + np.arange(width)]  # (chunks, width, F)
+            np.matmul(wg.transpose(0, 2, 1), values[c0:c1],
+                      out=u_t.reshape(nf, c1 - c0, rows).transpose(1, 0, 2))
         xi, _ = lti_euler(x0 - g, u_t, pr.dt * duration / pr.duration, prim.stiffness,
                           prim.damping, velocity=False, workspace=_WS)
+        xi = xi[:, :n]  # the padding runs after the demonstration: causal, no effect
         for sl in layout.slices:
             if sl.kind == QUATERNION:
                 ref = pr.quats[sl.dof.start]  # (4, n)
@@ -344,11 +459,12 @@ def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, chunks, duration) 
                 else:
                     q = xi[sl.lin] + g[sl.lin, None]
                     q = q / np.sqrt((q * q).sum(axis=0))
-                e = q - ref
-                alt = q + ref  # q and -q are the same orientation
-                flip = (alt * alt).sum(axis=0) < (e * e).sum(axis=0)
-                if np.any(flip):
-                    e[:, flip] = alt[:, flip]
+                # q and -q are the same orientation: compare with the nearer of ref, -ref
+                # (|q + ref| < |q - ref| iff q . ref < 0 for unit quaternions)
+                flip = np.einsum("ij,ij->j", q, ref) < 0.0
+                e = np.subtract(q, ref, out=q)
+                if flip.any():
+                    e[:, flip] += 2.0 * ref[:, flip]
                 sq[sl.dof] += np.einsum("ij,ij->i", e, e)
             else:
                 e = _WS.array("error", (sl.lin.stop - sl.lin.start, n))
@@ -408,12 +524,12 @@ def _prepare(index: int, t, y, layout: Layout, p) -> _Prepared:
     for s in layout.quaternion_groups:
         q = pr.yT[s.dof]
         norm = np.sqrt((q * q).sum(axis=0))
-        if not np.all(norm > 1e-6):
+        if not norm.min() > 1e-6:
             raise DmpError(f"demo {index}: quaternion group {s.name!r} has a zero quaternion",
                            value=float(norm.min()))
         q = q / norm
         dots = (q[:, 1:] * q[:, :-1]).sum(axis=0)
-        if np.any(dots < 0.0):  # sign continuity, 4.1.2.3 (see orientation.make_continuous)
+        if dots.min() < 0.0:  # sign continuity, 4.1.2.3 (see orientation.make_continuous)
             q = make_continuous(q.T).T
         pr.quats[s.dof.start] = q
         pr.start[s.dof] = q[:, 0]
@@ -458,18 +574,25 @@ def _linearize(pr: _Prepared, layout: Layout) -> None:
 
 def _pooled_normalisation(prepared, nf: int) -> tuple[np.ndarray, np.ndarray]:
     """Offset (mean) and scale (max - min) of eq. 4.1 per linear coordinate, over all demos."""
-    total = np.zeros(nf)
-    hi = np.full(nf, -np.inf)
-    lo = np.full(nf, np.inf)
+    total = np.empty(nf)
+    hi = np.empty(nf)
+    lo = np.empty(nf)
     count = 0
-    for pr in prepared:
+    for i, pr in enumerate(prepared):
         for lin, x, _ in pr.blocks:
-            total[lin] += x.sum(axis=1)
-            hi[lin] = np.maximum(hi[lin], x.max(axis=1))
-            lo[lin] = np.minimum(lo[lin], x.min(axis=1))
+            if i == 0:
+                np.add.reduce(x, axis=1, out=total[lin])
+                np.maximum.reduce(x, axis=1, out=hi[lin])
+                np.minimum.reduce(x, axis=1, out=lo[lin])
+            else:
+                total[lin] += x.sum(axis=1)
+                np.maximum(hi[lin], x.max(axis=1), out=hi[lin])
+                np.minimum(lo[lin], x.min(axis=1), out=lo[lin])
         count += pr.n
-    scale = hi - lo
-    return total / count, np.where(scale > 0.0, scale, 1.0)
+    scale = np.subtract(hi, lo, out=hi)
+    scale[scale <= 0.0] = 1.0  # a coordinate that does not move
+    total /= count
+    return total, scale
 
 
 def _align_quaternion_signs(prepared: list[_Prepared], layout: Layout) -> None:

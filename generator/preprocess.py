@@ -31,17 +31,20 @@ def uniform_time(t, y) -> tuple[float, np.ndarray]:
     if t.ndim != 1 or t.size < MIN_SAMPLES:
         raise DmpError(f"t must be 1-D with at least {MIN_SAMPLES} samples, got shape "
                        f"{t.shape!r}", value=t.shape)
-    if not np.all(np.isfinite(t)):
+    steps = t[1:] - t[:-1]
+    lo = float(steps.min())
+    hi = float(steps.max())
+    # finite steps from a finite start: every t is finite (one check instead of N)
+    if not (math.isfinite(float(t[0])) and math.isfinite(hi) and lo == lo):
         raise DmpError("t contains NaN or inf", value="t")
-    steps = np.diff(t)
-    if np.any(steps <= 0.0):
+    if lo <= 0.0:
         i = int(np.argmin(steps))
         raise DmpError(f"t must be strictly increasing; t[{i + 1}] - t[{i}] = {steps[i]!r}",
                        value=float(steps[i]))
     n = t.size
-    dt = (t[-1] - t[0]) / (n - 1)
-    if np.max(np.abs(steps - dt)) <= _UNIFORM_TOL * dt:
-        return float(dt), y
+    dt = float(t[-1] - t[0]) / (n - 1)
+    if max(hi - dt, dt - lo) <= _UNIFORM_TOL * dt:
+        return dt, y
     grid = t[0] + dt * np.arange(n)
     grid[-1] = t[-1]
     out = np.empty_like(y)

@@ -103,6 +103,39 @@ class Primitive:
                     raise DmpError(f"{name} of quaternion group {s.name!r} has norm {n:.6g}, "
                                    "not 1", value=n, allowed=1.0)
 
+    @classmethod
+    def _trusted(cls, *, layout: Layout, form: str, stiffness: float, damping: float,
+                 alpha: float, phase_end: float, duration: float, dt: float,
+                 alpha_goal: float, basis: Basis, weights: np.ndarray, offset: np.ndarray,
+                 scale: np.ndarray, start: np.ndarray, goal: np.ndarray, regressor: str,
+                 n_demos: int) -> Primitive:
+        """A primitive from values :mod:`generator.learning` has already validated (internal).
+
+        The arrays must be fresh float arrays of the right shapes owned by nobody else; they are
+        made read-only, not copied. The RMSE follows with :meth:`_store_rmse`.
+        """
+        self = cls.__new__(cls)
+        self._layout = layout
+        self._form = form
+        self._k = stiffness
+        self._d = damping
+        self._alpha = alpha
+        self._phase_end = phase_end
+        self._duration = duration
+        self._dt = dt
+        self._alpha_goal = _pos("alpha_goal", alpha_goal)
+        self._basis = basis
+        if not math.isfinite(float(weights.sum())):
+            raise DmpError("weights contain NaN or inf", value="weights")
+        for name, a in (("_weights", weights), ("_offset", offset), ("_scale", scale),
+                        ("_start", start), ("_goal", goal)):
+            a.setflags(write=False)
+            setattr(self, name, a)
+        self._rmse = None
+        self._regressor = regressor
+        self._n_demos = n_demos
+        return self
+
     def _store_rmse(self, rmse) -> None:
         """Attach the fit's reproduction error (used once, by :mod:`generator.learning`)."""
         self._rmse = _frozen("rmse", rmse, (self.n_dofs,))

@@ -126,14 +126,60 @@ def _block_lower(p: np.ndarray, n: int, row: int | None = None) -> np.ndarray:
 
 
 def _block_size(n: int) -> int:
-    """Block length for :func:`lti_euler`: a divisor of ``n`` in [16, 64] if there is one (no
-    padding), else 32. Costs are flat between about 20 and 45."""
+    """Block length for :func:`lti_euler`: 32, or a divisor of ``n`` in [24, 40] (no ragged
+    last block). The in-block product costs ``b + 2`` multiply-adds per sample and the scan
+    ``log2(n / b)`` passes; 32 is the measured optimum (thesis size: 13 x 6751)."""
     if n <= 32:
         return max(n, 1)
-    for b in (*range(32, 15, -1), *range(33, 65)):
+    if n % 32 == 0:
+        return 32
+    for b in (*range(31, 23, -1), *range(33, 41)):
         if n % b == 0:
             return b
     return 32
+
+
+_LTI_CACHE: dict[tuple, tuple] = {}  # step matrices per (c, K, D, b, rows): fits reuse them
+
+
+def _lti_constants(c: float, stiffness: float, damping: float, b: int, velocity: bool):
+    """``(T, g_in, steps)`` of :func:`lti_euler`, cached: they depend only on the parameters.
+
+    ``T`` maps a block's inputs and start state to its outputs, ``g_in`` the inputs to the next
+    block's start state, ``steps`` holds ``A^b, A^2b, A^4b, ...`` for the scan (grown on use).
+    """
+    key = (c, stiffness, damping, b, velocity)
+    hit = _LTI_CACHE.get(key)
+    if hit is None:
+        rows = [0, 1] if velocity else [0]
+        a = np.array([[1.0, c], [-c * stiffness, 1.0 - c * damping]])
+        p = _powers(a, b)
+        t = np.empty((b + 2, b * len(rows)))
+        for i, r in enumerate(rows):
+            t[:b, i * b:(i + 1) * b] = _block_lower(p, b, r).T * c
+            t[b:, i * b:(i + 1) * b] = p[:b, r, :].T
+        g_in = np.ascontiguousarray(c * p[b - 1 - np.arange(b), :, 1])  # (b, 2)
+        if len(_LTI_CACHE) > 32:
+            _LTI_CACHE.clear()
+        hit = _LTI_CACHE[key] = (t, g_in, [p[b]])
+    return hit
+
+
+_DIRECT_BLOCKS = 64  # up to this many blocks, the block-start states are one product
+
+
+def _start_states(step: np.ndarray, nb: int) -> np.ndarray:
+    """``(2 nb, 2 nb)`` map from ``e_0..e_{nb-1}`` (state-major) to the block-start states
+    ``z_j = sum_{i <= j} step^(j - i) e_i``; cached with the other constants."""
+    key = (step.tobytes(), nb)
+    hit = _LTI_CACHE.get(key)
+    if hit is None:
+        pw = _powers(step, nb - 1)  # (nb, 2, 2)
+        lag = np.arange(nb)[:, None] - np.arange(nb)[None, :]
+        blocks = np.where((lag >= 0)[:, :, None, None], pw[np.maximum(lag, 0)], 0.0)
+        hit = _LTI_CACHE[key] = np.ascontiguousarray(
+            blocks.transpose(2, 0, 3, 1).reshape(2 * nb, 2 * nb))
+    return hit
 
 
 def lti_euler(xi0, u_t, c: float, stiffness: float, damping: float, *, velocity: bool = True,
@@ -142,7 +188,7 @@ def lti_euler(xi0, u_t, c: float, stiffness: float, damping: float, *, velocity:
 
     Args:
         xi0: ``x_0 - g``, shape ``(F,)``; ``v_0 = 0``.
-        u_t: inputs, shape ``(F, N)``.
+        u_t: inputs, shape ``(F, N)`` (any strides).
         workspace: optional :class:`generator._workspace.Workspace` for the large temporaries;
             the results are then views into it, valid until its next use.
 
@@ -151,49 +197,50 @@ def lti_euler(xi0, u_t, c: float, stiffness: float, damping: float, *, velocity:
 
     Two levels of blocks: inside a block of ``b`` steps the response is one matrix product with
     a Toeplitz matrix of powers of ``A``; the states at block starts follow the same recursion
-    with ``A^b`` and are solved by a prefix scan, so nothing loops over samples in Python.
+    with ``A^b`` and are solved by a prefix scan, so nothing loops over samples in Python. The
+    matrices depend only on ``c, K, D`` and are cached.
     """
     nf, n = u_t.shape
     b = _block_size(n)
     nb = -(-n // b)
-    rows = [0, 1] if velocity else [0]
-    a = np.array([[1.0, c], [-c * stiffness, 1.0 - c * damping]])
-    p = _powers(a, b)
+    nr = 2 if velocity else 1
+    t, g_in, steps = _lti_constants(float(c), float(stiffness), float(damping), b, velocity)
     # inputs in blocks, plus two columns for the state at the block start
     wa = _scratch(workspace, "lti_in", (nf, nb, b + 2))
-    if nb * b == n:
-        wa[:, :, :b] = u_t.reshape(nf, nb, b)
-    else:
-        pad = _scratch(workspace, "lti_pad", (nf, nb * b))
-        pad[:, :n] = u_t
-        pad[:, n:] = 0.0
-        wa[:, :, :b] = pad.reshape(nf, nb, b)
-    w = wa[:, :, :b]
+    full = n // b
+    wa[:, :full, :b] = u_t[:, :full * b].reshape(nf, full, b)
+    if full < nb:  # ragged last block: zero inputs past the end
+        r = n - full * b
+        wa[:, full, :r] = u_t[:, full * b:]
+        wa[:, full, r:b] = 0.0
     # states at block starts: z_{j+1} = A^b z_j + sum_k A^(b-1-k) [0, c u_k], solved with a
     # prefix scan (log2(nb) vectorised passes) on e_0 = z_0, e_j = that sum for block j-1
-    g_in = c * p[b - 1 - np.arange(b), :, 1]  # (b, 2)
-    scan = np.empty((2, nb, nf))
+    scan = _scratch(workspace, "lti_scan", (2, nb, nf))
     scan[:, 0, :] = 0.0
     scan[0, 0, :] = xi0
     if nb > 1:
-        agg = w[:, :-1, :] @ g_in  # (nf, nb-1, 2): block j -> contribution to z_{j+1}
+        agg = np.matmul(wa[:, :-1, :b], g_in, out=_scratch(workspace, "lti_agg",
+                                                          (nf, nb - 1, 2)))
         scan[:, 1:, :] = agg.transpose(2, 1, 0)
-        step = p[b]
+    if 1 < nb <= _DIRECT_BLOCKS:  # few blocks: the scan as one product (cached matrix)
+        scan = (_start_states(steps[0], nb) @ scan.reshape(2 * nb, nf)).reshape(2, nb, nf)
+    elif nb > 1:
         d = 1
+        i = 0
         while d < nb:
-            shifted = step @ scan[:, :-d, :].reshape(2, -1)
+            if i == len(steps):  # a new list, never mutated: safe across threads
+                steps = [*steps, steps[-1] @ steps[-1]]
+                _LTI_CACHE[(float(c), float(stiffness), float(damping), b, velocity)] = (
+                    t, g_in, steps)
+            shifted = steps[i] @ scan[:, :-d, :].reshape(2, -1)
             scan[:, d:, :] += shifted.reshape(2, nb - d, nf)
-            step = step @ step
             d *= 2
+            i += 1
     wa[:, :, b:] = scan.transpose(2, 1, 0)
     # within a block: x[m] = sum_k c P[m-1-k][r,1] u_k + P[m][r,:] z_start
-    t = np.empty((b + 2, b * len(rows)))
-    for i, r in enumerate(rows):
-        t[:b, i * b:(i + 1) * b] = _block_lower(p, b, r).T * c
-        t[b:, i * b:(i + 1) * b] = p[:b, r, :].T
-    out = _scratch(workspace, "lti_out", (nf * nb, b * len(rows)))
+    out = _scratch(workspace, "lti_out", (nf * nb, b * nr))
     np.matmul(wa.reshape(nf * nb, b + 2), t, out=out)
-    out = out.reshape(nf, nb, len(rows), b)
+    out = out.reshape(nf, nb, nr, b)
     xi = out[:, :, 0, :].reshape(nf, nb * b)[:, :n]
     v = out[:, :, 1, :].reshape(nf, nb * b)[:, :n] if velocity else None
     return xi, v

@@ -75,6 +75,41 @@ def test_banded_blocks_equal_the_dense_design():
     assert np.all(covered == 1)
 
 
+@pytest.mark.parametrize("n, duration, rows", [(1000, 1.0, 64), (6751, 6.75, 256),
+                                               (3001, 6.75, 128)])
+def test_banded_layout_equals_the_dense_design(n, duration, rows):
+    alpha = decay_rate(duration, 0.01)
+    b = Basis.in_time(50, alpha, duration)
+    s = np.exp(-alpha * np.linspace(0, duration, n))
+    padded = np.full(-(-n // rows) * rows, s[-1])  # the learning pads with the last phase
+    padded[:n] = s
+    k0, width = b.band_layout(padded, rows)
+    assert k0.shape == (padded.size // rows,) and width < 25
+    assert np.all(np.diff(k0) >= 0) and k0.min() >= 0 and k0.max() + width <= b.size
+    values = b.design_banded(padded, k0, width)
+    dense = b.design(padded)
+    for j, first in enumerate(k0):
+        block = dense[j * rows:(j + 1) * rows]
+        np.testing.assert_allclose(values[j].T, block[:, first:first + width], rtol=1e-10,
+                                   atol=1e-60)
+        outside = block.sum(1) - block[:, first:first + width].sum(1)
+        assert np.all(outside <= 2e-12 * padded[j * rows:(j + 1) * rows])
+
+
+def test_banded_layout_is_refused_when_it_does_not_pay():
+    s = np.exp(-ALPHA * np.linspace(0, 6.75, 1024))
+    assert Basis.in_time(50, ALPHA, 6.75, bandwidth=1.0).band_layout(s, 64) is None
+    assert Basis.in_time(8, ALPHA, 6.75).band_layout(s, 64) is None  # window ~ all kernels
+    assert Basis.in_time(50, ALPHA, 6.75).band_layout(s[:1000], 64) is None  # not whole blocks
+
+
+def test_equal_parameters_share_one_basis():
+    a = Basis.in_time(50, ALPHA, 6.75)
+    assert Basis.in_time(50, ALPHA, 6.75) is a
+    assert Basis.in_time(50, ALPHA, 6.75, overlap=0.3) is not a
+    assert not a.centres.flags.writeable and not a.widths.flags.writeable
+
+
 def test_bad_bases():
     with pytest.raises(DmpError):
         Basis.in_time(1, ALPHA, 1.0)

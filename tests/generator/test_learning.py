@@ -10,7 +10,7 @@ from cdmp.errors import DmpError
 from generator import fit, fit_many
 from generator.canonical import decay_rate
 from generator.forcing import Basis
-from generator.learning import _targets, lwr_weights, ridge_weights
+from generator.learning import _ridge_banded, _targets, lwr_weights, ridge_weights
 from generator.preprocess import central_differences, normalize
 from generator.transformation import forcing_target
 
@@ -80,6 +80,40 @@ def test_banded_ridge_equals_dense_ridge():
     dense = ridge_weights(basis.design(s), f, 1e-6)
     banded = ridge_weights(basis.design_blocks(s, chunks), f, 1e-6, chunks=chunks)
     np.testing.assert_allclose(banded, dense, rtol=1e-7, atol=1e-9 * np.abs(dense).max())
+
+
+@pytest.mark.parametrize("n, rows", [(1000, 64), (6751, 256)])
+def test_banded_normal_equations_equal_dense_ridge(n, rows):
+    alpha = decay_rate(6.75, 0.01)
+    basis = Basis.in_time(50, alpha, 6.75)
+    s = np.exp(-alpha * np.linspace(0, 6.75, n))
+    f = np.column_stack([np.sin(3 * s), s**2, np.cos(20 * s)])
+    padded = np.full(-(-n // rows) * rows, s[-1])
+    padded[:n] = s
+    targets = np.zeros((3, padded.size))
+    targets[:, :n] = f.T
+    k0, width = basis.band_layout(padded, rows)
+    values = basis.design_banded(padded, k0, width)
+    values[-1, :, n - (k0.size - 1) * rows:] = 0.0  # padding rows carry no weight
+    dense = ridge_weights(basis.design(s), f, 1e-6)
+    banded = _ridge_banded(values, k0, targets, 1e-6, basis.size)
+    np.testing.assert_allclose(banded, dense, rtol=1e-7, atol=1e-9 * np.abs(dense).max())
+
+
+def test_stored_rmse_is_the_rollout_error_for_2d_and_several_demos():
+    t, y = reach_demo(n=1000, duration=1.0)
+    p = fit(t, y)
+    r = p.rollout()
+    np.testing.assert_allclose(np.sqrt(np.mean((r.y - y) ** 2, axis=0)), p.rmse, rtol=1e-6)
+    # demonstrations of lengths that are not whole blocks: the pooled error of both rollouts
+    t2, y2 = reach_demo(n=1301, duration=1.3, start=(0.3, -0.3), goal=(1.1, 0.4))
+    q = fit_many([(t, y), (t2, y2)])
+    sq = np.zeros(2)
+    for tt, yy in ((t, y), (t2, y2)):
+        r = q.rollout(tt[1] - tt[0], start=yy[0], goal=yy[-1], tau=tt[-1] / q.duration,
+                      duration=tt[-1])
+        sq += ((r.y[:len(yy)] - yy) ** 2).sum(axis=0)
+    np.testing.assert_allclose(np.sqrt(sq / (len(t) + len(t2))), q.rmse, rtol=1e-6)
 
 
 @pytest.mark.parametrize("form", ["modified", "classic"])

@@ -22,7 +22,7 @@ def _loop(x0, g, u, c, k, d):
     return np.array(xs), np.array(vs), np.array(acc)
 
 
-@pytest.mark.parametrize("n", [1, 2, 5, 64, 97, 1000, 6751])
+@pytest.mark.parametrize("n", [1, 2, 5, 64, 97, 1000, 2048, 2080, 6751])  # direct + scan
 @pytest.mark.parametrize("k, d, c", [(50.0, 80.0, 1e-3), (100.0, 20.0, 4e-3), (25.0, 2.0, 1e-2)])
 def test_vectorised_rollout_equals_the_euler_loop(n, k, d, c):
     rng = np.random.default_rng(n)
