@@ -13,6 +13,7 @@ Prints p50/p99/p99.9/max round trip in microseconds; asserts nothing.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -22,7 +23,7 @@ import time
 
 import numpy as np
 
-from cdmp.bus import Bus, tune_gil
+from cdmp.bus import Bus, realtime_priority, tune_gil
 from cdmp.errors import BusError
 from cdmp.protocol import ClockMode, DriverState, DriverStatus, decode, encode
 
@@ -54,9 +55,10 @@ def _sample_state(seq: int) -> DriverState:
     )
 
 
-def _echo(duration: float) -> int:
+def _echo(duration: float, rt_priority: int = 0) -> int:
     """The echo side: answers raw pings untouched and state pings after a full decode."""
     tune_gil()
+    realtime_priority(rt_priority)
     import collections
 
     inbox: collections.deque = collections.deque()
@@ -90,18 +92,23 @@ def percentiles(us: np.ndarray) -> dict[str, float]:
             "p999": round(float(p999), 1), "max": round(float(us.max()), 1)}
 
 
-def probe(n: int, rate: float, *, state: bool = True) -> dict:
+def probe(n: int, rate: float, *, state: bool = True, rt_priority: int = 0) -> dict:
     """Round trips to a fresh echo process: ``{"raw": [us...], "state": [us...], "lost": k}``.
 
     Raw pings (the reference) and, if ``state``, DriverState pings alternate in one run.
+    ``rt_priority`` runs both ends under SCHED_FIFO (the prober for the probe only), for a
+    reference comparable to a loop run that way.
     """
     kinds = 2 if state else 1
     expected_s = kinds * n / rate + 30.0
     echo = subprocess.Popen(
-        [sys.executable, "-m", "cdmp.bench_bus", "--echo", str(expected_s)],
+        [sys.executable, "-m", "cdmp.bench_bus", "--echo", str(expected_s),
+         "--rt-priority", str(rt_priority)],
         env=dict(os.environ),
     )
     tune_gil()
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    realtime_priority(rt_priority)
     got = threading.Event()
     box: list[bytes] = []
 
@@ -154,6 +161,9 @@ def probe(n: int, rate: float, *, state: bool = True) -> dict:
                 if slack > 0:
                     time.sleep(slack)
     finally:
+        if rt_priority > 0:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy, param)
         echo.terminate()
         try:
             echo.wait(10)
@@ -168,13 +178,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0, help="pings per second (default 1000)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--echo", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="both ends under SCHED_FIFO at priority N (default 0: normal)")
     args = ap.parse_args(argv)
     if args.echo is not None:
-        return _echo(args.echo)
+        return _echo(args.echo, args.rt_priority)
     if args.n < 10:
         ap.error("-n must be at least 10")
 
-    result = probe(args.n, args.rate)
+    result = probe(args.n, args.rate, rt_priority=args.rt_priority)
     raw_rtt, state_rtt, lost = result["raw"], result["state"], result["lost"]
     raw_s = percentiles(np.array(raw_rtt))
     state_s = percentiles(np.array(state_rtt))

@@ -4,14 +4,21 @@ For each rate (1 kHz and 500 Hz by default) it starts a real-time sim driver and
 separate processes on a private bus port, lets the generator run a joint-space primitive back
 and forth for ``--duration`` seconds, and reads:
 
-- state-to-command latency: from the driver publishing a DriverState to it accepting the
-  command that answers it (the driver measures both ends on its own clock);
-- generator tick jitter (wake-up lateness p99) and deadline misses (ticks that ran over);
+- state-to-command latency: from the driver publishing a DriverState to the arrival of the
+  command that answers it (stamped in the driver's subscription callback; both ends on the
+  driver's clock): the bus both ways plus the generator's tick, what the raw round trip is the
+  reference for;
+- the driver's sample-and-hold wait, apart: from that arrival to the driver cycle that takes
+  the command (up to one driver cycle; it belongs to the driver's clock, not to the answer);
+- generator tick jitter (wake-up lateness p99), deadline misses (ticks that ran over) and the
+  share of ticks started by a state's arrival (the generator is phase-locked to the driver);
 - driver overruns (physics cycles that ran over their 1 ms);
 - peak resident memory of each process.
 
-Then a lockstep pair runs for ``--lockstep-duration`` seconds: simulated seconds per wall
-second. A raw Zenoh round trip (200 B, two processes) is measured in the same run as the
+Then lockstep pairs run for ``--lockstep-duration`` seconds each: simulated seconds per wall
+second with one command per 1 ms physics step, and with one command per ``--lockstep-cycle-ms``
+of physics (sample-and-hold over the cycle's 1 ms steps, as an FRI sample time of 1-5 ms
+does). A raw Zenoh round trip (200 B, two processes) is measured in the same run as the
 reference. Prints figures; asserts nothing.
 """
 
@@ -43,8 +50,14 @@ from cdmp.protocol import (
 __all__ = ["main"]
 
 
+_RT = {"priority": 0}  # --rt-priority: the driver and generator run under SCHED_FIFO
+
+
 def _spawn(args: list[str], env: dict) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "cdmp.cli", *args], env=env,
+    kind, rest = args[0], args[1:]
+    if _RT["priority"] > 0:  # an option of ``cdmp driver`` / ``cdmp generator`` themselves
+        rest = ["--rt-priority", str(_RT["priority"]), *rest]
+    return subprocess.Popen([sys.executable, "-m", "cdmp.cli", kind, *rest], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -82,6 +95,15 @@ def _wait_state(states, predicate, timeout: float) -> DriverState:
     raise BusError(f"the driver did not reach the expected state within {timeout} s")
 
 
+def _wait_status(gen, timeout: float) -> GeneratorStatus:
+    deadline = time.monotonic() + timeout
+    while gen.peek() is None:
+        if time.monotonic() > deadline:
+            raise BusError(f"no GeneratorStatus within {timeout} s")
+        time.sleep(0.02)
+    return decode(gen.peek(), GeneratorStatus)
+
+
 def _run_rate(rate: float, duration: float, motion: bool) -> dict:
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port)}
@@ -105,8 +127,9 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
             q0 = np.array(st.q)
             if motion:
                 bus.request(bus.keys.generator_control, GeneratorControl(
-                    op=GeneratorOp.LOAD, name="swing", primitive=_swing_primitive(q0)))
-            g0 = decode(gen.peek(), GeneratorStatus) if gen.peek() else None
+                    op=GeneratorOp.LOAD, name="swing", primitive=_swing_primitive(q0)),
+                    timeout=10.0)
+            g0 = _wait_status(gen, 10.0)
             end = time.monotonic() + duration
             forward = True
             runs = 0
@@ -116,24 +139,33 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
                     if g.state.value in ("IDLE", "DONE") or runs == 0:
                         goal = None if forward else q0
                         reply = bus.request(bus.keys.generator_control, GeneratorControl(
-                            op=GeneratorOp.RUN, name="swing", goal=goal))
+                            op=GeneratorOp.RUN, name="swing", goal=goal), timeout=10.0)
                         if reply.ok:
                             runs += 1
                             forward = not forward
                 time.sleep(0.3)
             g1 = decode(gen.peek(), GeneratorStatus)
-            loop = bus.request(bus.keys.driver("loop_stats"), SimRequest(op="loop_stats"))
+            loop = bus.request(bus.keys.driver("loop_stats"), SimRequest(op="loop_stats"),
+                               timeout=10.0)
             time.sleep(1.2)  # one more ProcessStats from each
     finally:
         _stop(procs)
     lat = np.asarray(loop.data["latency_us"])
-    ticks = g1.ticks - (g0.ticks if g0 else 0)
-    misses = g1.overruns - (g0.overruns if g0 else 0)
+    hold = np.asarray(loop.data.get("hold_us", []))
+    ticks = g1.ticks - g0.ticks
+    misses = g1.overruns - g0.overruns
     drv = stats.get("driver")
     return {
         "rate_hz": rate,
         "latency_us": percentiles(lat) if lat.size else {},
         "latency_samples": int(lat.size),
+        "hold_us": percentiles(hold) if hold.size else {},
+        # the two together: state published -> taken by a driver cycle (the figure this
+        # bench reported as the latency before the two were told apart)
+        "state_to_cycle_us": percentiles(lat + hold) if hold.size == lat.size and lat.size
+        else {},
+        "woken_pct": round(100.0 * (g1.counters.get("woken", 0) - g0.counters.get(
+            "woken", 0)) / ticks, 1) if ticks else None,
         "deadline_miss_pct": round(100.0 * misses / ticks, 3) if ticks else None,
         "jitter_us_p99": round(g1.jitter_us_p99, 1),
         "driver_overruns": int(drv.counters.get("overruns", 0)) if drv else None,
@@ -143,11 +175,16 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
     }
 
 
-def _run_lockstep(duration: float) -> float:
+def _run_lockstep(duration: float, cycle_ms: float = 1.0) -> tuple[float, dict]:
+    """Simulated seconds per wall second of a lockstep pair, and where a cycle's wall time
+    goes (p50 over the run, us): the bus both ways plus the generator's tick (``answer``),
+    the driver's wake-up on the command (``wake``), and its cycle (``work``: guard, physics,
+    state encoding)."""
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port)}
     os.environ["CDMP_BUS_PORT"] = str(port)
-    procs = [_spawn(["driver", "sim", "--lockstep"], env), _spawn(["generator"], env)]
+    procs = [_spawn(["driver", "sim", "--lockstep", "--cycle-ms", f"{cycle_ms:g}"], env),
+             _spawn(["generator"], env)]
     try:
         with Bus(None) as bus:
             states = bus.latest(bus.keys.driver_state)
@@ -156,9 +193,21 @@ def _run_lockstep(duration: float) -> float:
             time.sleep(duration)
             s1 = decode(states.peek(), DriverState)
             wall = time.monotonic() - t0
+            loop = bus.request(bus.keys.driver("loop_stats"), SimRequest(op="loop_stats"),
+                               timeout=10.0)
+            gen = bus.latest(bus.keys.generator_status)
+            try:
+                g = _wait_status(gen, 2.0)
+            except BusError:
+                g = None
     finally:
         _stop(procs)
-    return (s1.robot_time - s0.robot_time) / wall
+    parts = {"resent": g.counters.get("resent_commands", 0) if g else None}
+    for key, name in (("latency_us", "answer"), ("hold_us", "wake"), ("work_us", "work")):
+        v = np.asarray(loop.data.get(key, []))
+        parts[name] = round(float(np.median(v)), 1) if v.size else None
+    parts["cycle"] = round(wall / max(s1.seq - s0.seq, 1) * 1e6, 1)
+    return (s1.robot_time - s0.robot_time) / wall, parts
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,40 +215,70 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="seconds per rate (30)")
     ap.add_argument("--rates", default="1000,500", help="generator rates [Hz] (1000,500)")
     ap.add_argument("--lockstep-duration", type=float, default=10.0)
+    ap.add_argument("--lockstep-cycle-ms", type=float, default=4.0,
+                    help="driver cycle of the second lockstep run [ms] (4)")
     ap.add_argument("--idle", action="store_true", help="hold still instead of moving")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="run the driver, the generator and both ends of the raw round trip "
+                         "under SCHED_FIFO at priority N (default 0: normal scheduling)")
     args = ap.parse_args(argv)
+    _RT["priority"] = args.rt_priority
     rates = [float(r) for r in args.rates.split(",")]
     saved = os.environ.get("CDMP_BUS_PORT")
     try:
         os.environ["CDMP_BUS_PORT"] = str(free_base_port())
-        raw = probe(3000, 1000.0, state=False)["raw"]
+        raw = probe(3000, 1000.0, state=False, rt_priority=args.rt_priority)["raw"]
         per_rate = {str(int(r)): _run_rate(r, args.duration, not args.idle) for r in rates}
         os.environ["CDMP_BUS_PORT"] = str(free_base_port())
-        raw += probe(3000, 1000.0, state=False)["raw"]
-        rtf = _run_lockstep(args.lockstep_duration)
+        raw += probe(3000, 1000.0, state=False, rt_priority=args.rt_priority)["raw"]
+        rtf, parts = _run_lockstep(args.lockstep_duration)
+        rtf_n, parts_n = _run_lockstep(args.lockstep_duration, args.lockstep_cycle_ms)
     finally:
         if saved is None:
             os.environ.pop("CDMP_BUS_PORT", None)
         else:
             os.environ["CDMP_BUS_PORT"] = saved
     raw_s = percentiles(np.asarray(raw))
-    result = {"raw_rtt_us": raw_s, **per_rate, "lockstep_rtf": round(rtf, 2)}
+    cyc = f"{args.lockstep_cycle_ms:g}"
+    result = {"raw_rtt_us": raw_s, "rt_priority": args.rt_priority, **per_rate,
+              "lockstep_rtf": round(rtf, 2),
+              "lockstep_rtf_by_cycle_ms": {"1": round(rtf, 2), cyc: round(rtf_n, 2)},
+              "lockstep_cycle_us_p50": {"1": parts, cyc: parts_n}}
     if args.json:
         print(json.dumps(result))
         return 0
+    if args.rt_priority > 0:
+        print(f"every process of the loop and of the raw round trip under SCHED_FIFO "
+              f"{args.rt_priority}")
     print(f"raw zenoh round trip (200 B, 2 processes): p50 {raw_s['p50']:.0f}  p99 "
           f"{raw_s['p99']:.0f}  p99.9 {raw_s['p999']:.0f} us")
-    hdr = (f"{'rate':>6} {'lat p50':>8} {'p99':>7} {'p99.9':>7} {'p99/raw':>8} {'miss %':>7} "
-           f"{'jit p99':>8} {'drv ovr':>8} {'RSS MB (drv/gen)':>17}")
+    hdr = (f"{'rate':>6} {'lat p50':>8} {'p99':>7} {'p99.9':>7} {'p99/raw':>8} "
+           f"{'hold p50':>9} {'p99':>6} {'miss %':>7} {'jit p99':>8} {'woken %':>8} "
+           f"{'drv ovr':>8} {'RSS MB (drv/gen)':>17}")
     print(hdr)
     for key, r in per_rate.items():
-        lat = r["latency_us"]
+        lat, hold = r["latency_us"], r["hold_us"]
         rss = r["rss_mb"]
         print(f"{key:>6} {lat.get('p50', 0):>8.0f} {lat.get('p99', 0):>7.0f} "
               f"{lat.get('p999', 0):>7.0f} {lat.get('p99', 0) / raw_s['p99']:>8.2f} "
+              f"{hold.get('p50', 0):>9.0f} {hold.get('p99', 0):>6.0f} "
               f"{r['deadline_miss_pct']:>7.3f} {r['jitter_us_p99']:>8.0f} "
-              f"{r['driver_overruns']:>8} "
+              f"{r['woken_pct'] or 0:>8.1f} {r['driver_overruns']:>8} "
               f"{rss.get('driver', 0):>8.0f}/{rss.get('generator', 0):.0f}")
-    print(f"lockstep: {rtf:.2f} simulated s per wall s")
+    print("latency: state published -> answering command arrived (driver's clock); hold: "
+          "arrived -> taken by the driver's next cycle")
+    for key, r in per_rate.items():
+        both = r["state_to_cycle_us"]
+        if both:
+            print(f"  {key} Hz, the two together (published -> taken by a cycle): p50 "
+                  f"{both['p50']:.0f}  p99 {both['p99']:.0f}  p99.9 {both['p999']:.0f} us")
+    print(f"lockstep, one command per 1 ms physics step: {rtf:.2f} simulated s per wall s")
+    print(f"lockstep, one command per {cyc} ms (sample-and-hold over {cyc} physics steps of "
+          f"1 ms): {rtf_n:.2f} simulated s per wall s")
+    for label, p in (("1", parts), (cyc, parts_n)):
+        print(f"  {label} ms cycle, p50 [us]: {p['cycle']:.0f} per cycle = answer (bus both ways "
+              f"+ generator) {p['answer'] or 0:.0f} + driver wake {p['wake'] or 0:.0f} + driver "
+              f"work {p['work'] or 0:.0f}; {p['resent']} commands re-sent after a lost "
+              f"message")
     return 0

@@ -49,6 +49,7 @@ __all__ = [
     "install_stop_signals",
     "free_base_port",
     "tune_gil",
+    "realtime_priority",
     "freeze_heap",
 ]
 
@@ -140,6 +141,25 @@ def tune_gil(interval_s: float = 0.0002) -> None:
     sys.setswitchinterval(interval_s)
 
 
+def realtime_priority(priority: int) -> bool:
+    """Run this thread, and every thread it starts from now on (Zenoh's, if called before the
+    session opens), under ``SCHED_FIFO`` at ``priority`` (1-99; 0 leaves the scheduling as
+    it is). Opt-in, for the hot loops of a deployment (``--rt-priority``): on a shared machine
+    it keeps other processes from delaying the 1 kHz wake-ups; the kernel's real-time
+    throttling still leaves the CPU to them for part of every second. Returns False, with a
+    warning, when the system refuses (no CAP_SYS_NICE)."""
+    if priority <= 0:
+        return False
+    if priority > 99:
+        raise CdmpError(f"real-time priority {priority} outside [1, 99]", value=priority)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as e:
+        log.warning("cannot run under SCHED_FIFO %d (%s): normal scheduling", priority, e)
+        return False
+    return True
+
+
 def freeze_heap() -> None:
     """Before a hot loop: collect once, then move every object alive now (the imported
     MuJoCo, Pinocchio, numpy modules) out of the garbage collector's reach, so a full
@@ -164,7 +184,10 @@ class Latest:
     """A latest-value subscription: the callback only stores the newest payload.
 
     ``take()`` returns the newest payload once (``None`` when nothing new arrived);
-    ``peek()`` returns it without consuming. Counters: ``received``.
+    ``take_stamped()`` returns it with its arrival time; ``peek()`` returns it without
+    consuming. The callback stamps each arrival with ``time.monotonic()`` (one clock read, no
+    decoding), so a loop can tell the bus latency of a sample from its own wait for its next
+    cycle. Counters: ``received``.
     """
 
     __slots__ = ("_sub", "_payload", "_stamp", "_count", "_taken", "_lock", "_event")
@@ -180,15 +203,26 @@ class Latest:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
+        stamp = time.monotonic()
         with self._lock:
             self._payload = payload
-            self._stamp = time.monotonic()
+            self._stamp = stamp
             self._count += 1
         self._event.set()
 
     @property
     def received(self) -> int:
         return self._count
+
+    @property
+    def fresh(self) -> bool:
+        """A sample newer than the last ``take()`` is waiting."""
+        return self._taken != self._count
+
+    @property
+    def stamp(self) -> float:
+        """Monotonic arrival time of the newest sample (0 if none) [s]."""
+        return self._stamp
 
     @property
     def age(self) -> float:
@@ -201,6 +235,14 @@ class Latest:
                 return None
             self._taken = self._count
             return self._payload
+
+    def take_stamped(self) -> tuple[bytes | None, float]:
+        """Like :meth:`take`, with the payload's monotonic arrival time [s] (0 if none)."""
+        with self._lock:
+            if self._taken == self._count:
+                return None, 0.0
+            self._taken = self._count
+            return self._payload, self._stamp
 
     def peek(self) -> bytes | None:
         return self._payload
@@ -301,19 +343,20 @@ class Service:
                 raise ProtocolError(f"request to {self.key} has no payload")
             request = decode(payload, self._type)
         except ProtocolError as e:
-            self._counters["bad_requests"] = self._counters.get("bad_requests", 0) + 1
-            query.reply(query.key_expr, encode(Reply(ok=False, error=str(e), stamp=time.time())))
+            _bump(self._counters, "bad_requests")
+            query.reply(query.key_expr, encode(Reply(ok=False, error=_error_text(str(e)),
+                                                     stamp=time.time())))
             return
         try:
             data = self._handler(request)
             reply = Reply(ok=True, stamp=time.time(), data=data)
         except CdmpError as e:
-            self._counters["refused_requests"] = self._counters.get("refused_requests", 0) + 1
-            reply = Reply(ok=False, error=str(e), stamp=time.time())
+            _bump(self._counters, "refused_requests")
+            reply = Reply(ok=False, error=_error_text(str(e)), stamp=time.time())
         except Exception as e:
             log.exception("handler for %s failed", self.key)
-            self._counters["internal_errors"] = self._counters.get("internal_errors", 0) + 1
-            reply = Reply(ok=False, error=f"internal error: {type(e).__name__}: {e}",
+            _bump(self._counters, "internal_errors")
+            reply = Reply(ok=False, error=_error_text(f"internal error: {type(e).__name__}: {e}"),
                           stamp=time.time())
         try:
             body = encode(reply)
@@ -328,6 +371,22 @@ class Service:
 
     def join(self, timeout: float) -> None:
         self._thread.join(timeout=max(timeout, 0.0))
+
+
+_COUNTERS_LOCK = threading.Lock()
+
+
+def _bump(counters: dict[str, int], key: str) -> None:
+    """Count one request. The services of a process share one dict from their own threads,
+    so the read-modify-write is locked (unlocked, concurrent bumps were lost)."""
+    with _COUNTERS_LOCK:
+        counters[key] = counters.get(key, 0) + 1
+
+
+def _error_text(text: str, limit: int = 2000) -> str:
+    """An error message short enough for a Reply (a bad request quoting a huge value must
+    still get its answer, not a timeout)."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} chars)"
 
 
 @dataclass

@@ -23,6 +23,7 @@ import dataclasses
 import enum
 import math
 import re
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
@@ -561,6 +562,8 @@ for _cls in MESSAGE_TYPES.values():
 # Encoding
 
 _LE_F64 = np.dtype("<f8")
+_F64_STRUCTS = {n: struct.Struct(f"<{n}d") for n in range(1, 65)}
+"""Unpackers of small little-endian float64 vectors (the hot-loop decode path)."""
 
 
 def _encode_value(cls_name: str, name: str, spec: _Spec, value: Any) -> Any:
@@ -701,6 +704,20 @@ def _check_counters(cls_name: str, name: str, v: Any) -> None:
             )
 
 
+def _check_values(cls_name: str, name: str, spec: _Spec, values, a: Any) -> None:
+    """Finite and in range, for the values of a small array as Python floats."""
+    if not math.isfinite(sum(values)):
+        raise ProtocolError(f"{cls_name}.{name}: contains NaN or inf", value=a)
+    lo_v, hi_v = min(values), max(values)
+    if (spec.lo is not None and lo_v < spec.lo) or (spec.hi is not None and hi_v > spec.hi):
+        raise ProtocolError(
+            f"{cls_name}.{name}: values [{lo_v:.6g}, {hi_v:.6g}] out of range "
+            f"[{spec.lo}, {spec.hi}]",
+            value=a,
+            allowed=(spec.lo, spec.hi),
+        )
+
+
 def _check_array(cls_name: str, name: str, spec: _Spec, a: np.ndarray) -> None:
     if spec.shape is not None and a.shape != spec.shape and (a.ndim != len(spec.shape) or any(
         s is not None and s != n for s, n in zip(spec.shape, a.shape, strict=True)
@@ -733,6 +750,20 @@ def _check_array(cls_name: str, name: str, spec: _Spec, a: np.ndarray) -> None:
 
 
 def _decode_array(cls_name: str, name: str, spec: _Spec, raw: Any) -> np.ndarray:
+    # fast path for the hot-loop messages: a well-formed vector of a fixed small size, checked
+    # from its unpacked floats (same checks as below, without building lists and arrays twice)
+    if type(raw) is list and len(raw) == 2:
+        shape, buf = raw
+        want = spec.shape
+        if (type(shape) is list and len(shape) == 1 and type(buf) is bytes
+                and want is not None and len(want) == 1):
+            n = shape[0]
+            unpack = _F64_STRUCTS.get(n) if type(n) is int and n == want[0] else None
+            if unpack is not None and len(buf) == 8 * n:
+                values = unpack.unpack(buf)
+                a = np.frombuffer(buf, dtype=_LE_F64)
+                _check_values(cls_name, name, spec, values, a)
+                return a
     if not (isinstance(raw, list) and len(raw) == 2):
         raise ProtocolError(f"{cls_name}.{name}: expected [shape, bytes] for an array", value=raw)
     shape, buf = raw

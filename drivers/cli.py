@@ -6,7 +6,7 @@ import argparse
 import json
 import threading
 
-from cdmp.bus import Bus, install_stop_signals, tune_gil
+from cdmp.bus import Bus, install_stop_signals, realtime_priority, tune_gil
 from cdmp.errors import ConfigError
 
 __all__ = ["main"]
@@ -18,10 +18,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
     ap.add_argument("--command-timeout", type=float, default=0.02,
                     help="watchdog: hold after this long without a valid command [s]")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="run under SCHED_FIFO at priority N (1-99; default 0: normal)")
     sub = ap.add_subparsers(dest="kind", required=True, metavar="KIND")
     sim = sub.add_parser("sim", help="the MuJoCo-simulated iiwa 14")
     sim.add_argument("--lockstep", action="store_true",
-                     help="one physics cycle per received command (deterministic, fast)")
+                     help="one driver cycle per received command (deterministic, fast)")
+    sim.add_argument("--cycle-ms", type=float, default=1.0,
+                     help="driver cycle: one command and one state per this many ms of "
+                          "physics (whole 1 ms steps, sample-and-hold; default 1)")
     sim.add_argument("--viewer", action="store_true", help="open the MuJoCo passive viewer")
     sim.add_argument("--scene", default=None, help="scene MJCF (default: packaged scene.xml)")
     sim.add_argument("--q0", default=None, help="start joints as a JSON list [rad]")
@@ -51,7 +56,11 @@ def main(argv: list[str] | None = None) -> int:
                                   value=args.burndy)
             burndy = {"pos": args.burndy[:3] or None,
                       "yaw": args.burndy[3] if len(args.burndy) > 3 else None}
-        backend = SimBackend(args.scene, q0=q0, viewer=args.viewer, burndy=burndy)
+        if args.command_timeout <= 2e-3 * args.cycle_ms:
+            raise ConfigError(f"--command-timeout {args.command_timeout} s must exceed two "
+                              f"driver cycles ({args.cycle_ms:g} ms)")
+        backend = SimBackend(args.scene, q0=q0, viewer=args.viewer, burndy=burndy,
+                             cycle_ms=args.cycle_ms)
         ops, lockstep = SIM_OPS, args.lockstep
     else:
         from drivers.fri.driver import FRI_OPS, make_backend
@@ -59,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         backend = make_backend(args)
         ops, lockstep = FRI_OPS, False
     tune_gil()
+    realtime_priority(args.rt_priority)  # before the session: Zenoh's threads inherit it
     stop = threading.Event()
     install_stop_signals(stop)
     with Bus("driver", ns=args.ns, config=args.zenoh_config) as bus:

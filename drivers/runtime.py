@@ -9,8 +9,15 @@ One loop, on the robot clock:
 
 Each cycle: take the freshest command payload (the subscription callback only stores it),
 offer it to the guard, run the watchdog, apply the setpoint, publish the DriverState.
+
 Control-surface requests (sim queryables, gripper) are served from a service thread and
 applied inside the loop between cycles, never concurrently with physics.
+
+Loop latency (``loop_stats``, for ``cdmp bench loop``) is measured on this process's clock in
+two parts: from publishing a state to the arrival of the command answering it (stamped by the
+subscription callback: bus both ways plus the generator's tick, comparable to a raw Zenoh
+round trip), and from that arrival to the cycle that takes it (the sample-and-hold wait for
+the driver's own clock, up to one cycle).
 """
 
 from __future__ import annotations
@@ -108,6 +115,8 @@ class DriverRuntime:
         self._requests = RequestQueue()
         self._sent_at = np.zeros(_RING_MASK + 1)
         self._latency = np.zeros(_RING_MASK + 1)
+        self._hold = np.zeros(_RING_MASK + 1)
+        self._work = np.zeros(_RING_MASK + 1)
         self._lat_n = 0
         self._svc_counters: dict[str, int] = {}
         self._event_seq = 0
@@ -117,25 +126,44 @@ class DriverRuntime:
     # ------------------------------------------------------------------ requests
     def _submit(self, op: str) -> Callable[[SimRequest], dict]:
         def handler(req: SimRequest) -> dict:
+            if req.op != op:  # the key names the operation; a request naming another is bad
+                raise SimError(f"a {req.op!r} request sent to the {op!r} queryable",
+                               value=req.op, allowed=[op])
             return self._requests.submit((op, dict(req.args or {})), timeout=5.0)
 
         return handler
 
-    def _record_latency(self, payload: bytes) -> None:
-        """State-to-command latency: from publishing the state a command answers to
-        accepting that command [us] (both on this process's monotonic clock)."""
+    def _record_latency(self, arrived: float, taken: float) -> int:
+        """Account the command just accepted, on this process's monotonic clock [us]:
+
+        - latency: from handing the state it answers to the bus (encoded, just before the
+          ``put``) to the command's arrival (stamped by the subscription callback): the bus
+          both ways plus the generator's tick, what the raw Zenoh round trip is the
+          reference for;
+        - hold: from its arrival to this cycle taking it: the sample-and-hold wait for the
+          driver's own clock (up to one cycle), reported apart because it belongs to the
+          driver's cycle, not to the loop's answer;
+        - work (filled in by the loop once the cycle published its state): from taking the
+          command to handing the state it produced to the bus (guard, physics, encoding).
+
+        Returns the sample's ring index, or -1 if the command answered no known state.
+        """
         seq = self.core.last_state_seq
         if seq <= 0 or seq > self.core.state_seq or self.core.state_seq - seq > _RING_MASK:
-            return
-        self._latency[self._lat_n & _RING_MASK] = (time.monotonic() - self._sent_at[
-            seq & _RING_MASK]) * 1e6
+            return -1
+        i = self._lat_n & _RING_MASK
+        self._latency[i] = (arrived - self._sent_at[seq & _RING_MASK]) * 1e6
+        self._hold[i] = (taken - arrived) * 1e6
+        self._work[i] = 0.0
         self._lat_n += 1
+        return i
 
     def loop_stats(self) -> dict:
-        """Latency samples of the last ``_RING`` accepted commands and counters."""
+        """Latency, hold and work samples of the last 65536 accepted commands [us], and
+        counters."""
         n = min(self._lat_n, _RING_MASK + 1)
-        return {"latency_us": self._latency[:n].copy(), "counters": dict(
-            self.core.counters.values)}
+        return {"latency_us": self._latency[:n].copy(), "hold_us": self._hold[:n].copy(),
+                "work_us": self._work[:n].copy(), "counters": dict(self.core.counters.values)}
 
     def _apply_request(self, item: tuple[str, dict]) -> dict:
         op, args = item
@@ -179,6 +207,7 @@ class DriverRuntime:
             bus.serve(keys.driver(op), SimRequest, self._submit(op), self._svc_counters)
 
         self._measured = self.backend.open()
+        self.core.dt = self.backend.dt  # the backend knows its cycle once open
         self.core.start(self._measured)
         freeze_heap()
         bus.declare_alive("driver")
@@ -202,12 +231,14 @@ class DriverRuntime:
                     state_pub.put(last_payload)
                     self._requests.drain(self._apply_request)
                     continue
-                payload = commands.take()
-                now = self._measured.robot_time if self.lockstep else time.monotonic()
+                payload, arrived = commands.take_stamped()
+                taken = time.monotonic()
+                now = self._measured.robot_time if self.lockstep else taken
+                sample = -1
                 if payload is not None:
                     examined += 1
                     if self.core.offer(payload, now, self._measured):
-                        self._record_latency(payload)
+                        sample = self._record_latency(arrived, taken)
                     # commands overwritten before a cycle could look at them are counted too
                     counters["superseded"] = commands.received - examined
                 setpoint = self.core.update(now, self._measured)
@@ -218,10 +249,12 @@ class DriverRuntime:
                 if self._on_cycle is not None:
                     self._on_cycle(self._measured)
                 state = self.core.state(self._measured)
-                self._sent_at[state.seq & _RING_MASK] = time.monotonic()
                 last_payload = encode(state)
+                handed = self._sent_at[state.seq & _RING_MASK] = time.monotonic()
                 state_pub.put(last_payload)
                 last_publish = time.monotonic()
+                if sample >= 0:
+                    self._work[sample] = (handed - taken) * 1e6
                 self._requests.drain(self._apply_request)
                 for reason, message in self.core.drain_rejections():
                     self._event(f"command_rejected:{reason.value}", message)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cdmp.protocol import ClockMode, DriverState, DriverStatus, JointCommand, decode, encode
-from drivers.contract import IIWA14_LIMITS, DriverCore, Measured
+from drivers.contract import IIWA14_LIMITS, DriverCore, Measured, Setpoint
 
 HOME = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, 0.0, 0.0])
 
@@ -154,3 +154,22 @@ def test_state_message_carries_contract_fields(core):
     assert s.counters["rejected"] == 1
     assert s.seq == 1 and s.last_command_seq == -1
     assert np.array_equal(s.q_cmd, HOME)
+
+
+def test_sim_backend_cycle_is_a_whole_number_of_physics_steps():
+    from cdmp.errors import ConfigError
+    from drivers.mujoco.driver import SimBackend
+
+    with pytest.raises(ConfigError, match="outside"):
+        SimBackend(cycle_ms=20.0)
+    with pytest.raises(ConfigError, match="whole number"):
+        SimBackend(cycle_ms=2.5).open()
+    backend = SimBackend(cycle_ms=3.0)
+    m0 = backend.open()
+    try:
+        assert backend.dt == pytest.approx(0.003) and backend.substeps == 3
+        hold = Setpoint(m0.q.copy(), np.full(7, 300.0), np.full(7, 0.7))
+        m1 = backend.cycle(hold)
+        assert m1.robot_time == pytest.approx(m0.robot_time + 0.003)  # three 1 ms steps
+    finally:
+        backend.close()

@@ -156,3 +156,37 @@ def test_generator_refuses_to_start_without_a_driver(procs, client):
     assert not reply.ok
     time.sleep(0.2)
     assert procs.procs["generator"].poll() is None
+
+
+def test_a_4_ms_driver_cycle_holds_each_command_over_four_physics_steps(procs, client):
+    """``--cycle-ms 4``: one command and one state per 4 ms of 1 ms physics (as an FRI sample
+    time of 4 ms); the generator integrates the driver's cycle and the primitive still ends at
+    its goal without a rejected command or a jump."""
+    states = client.latest(client.keys.driver_state)
+    gen = client.latest(client.keys.generator_status)
+    log = StateLog(client)
+    procs.start("driver", "driver", "sim", "--lockstep", "--cycle-ms", "4")
+    procs.start("generator", "generator")
+    s0 = wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING
+                  and s, 60, "the lockstep loop to run")
+    q0 = np.array(s0.q_cmd)
+    t = np.linspace(0.0, 1.5, 1501)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / 1.5)
+    prim = fit(t, q0 + s[:, None] * SWING, n_kernels=30, groups={"joints": 7})
+    key = client.keys.generator_control
+    request_ok(client, key, GeneratorControl(op=GeneratorOp.LOAD, name="swing",
+                                             primitive=prim.to_dict()))
+    mark = log.mark()
+    request_ok(client, key, GeneratorControl(op=GeneratorOp.RUN, name="swing"))
+    wait_for(lambda: (g := _gen_status(gen)) and g.state is GeneratorState.DONE, 60,
+             "the primitive to finish", show=lambda: _gen_status(gen))
+    t_done = latest_state(states).robot_time
+    wait_for(lambda: latest_state(states).robot_time > t_done + 0.5, 30, "settling")
+    run = log.states(mark)
+    steps = np.diff([s.robot_time for s in run])
+    steps = steps[steps > 0]
+    assert np.allclose(steps, 0.004, atol=1e-9), np.unique(np.round(steps, 6))
+    final = run[-1]
+    assert np.max(np.abs(np.array(final.q) - (q0 + SWING))) < 5e-3
+    assert np.all(_max_setpoint_step(run) < iiwa14.QD_MAX * 0.004)
+    assert final.counters.get("rejected", 0) == 0
