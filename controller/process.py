@@ -109,7 +109,28 @@ class _StepRun:
 
 
 class Supervisor:
-    """The supervisor's logic, stepped by :meth:`tick` in the loop thread."""
+    """The supervisor's logic, stepped by :meth:`tick` in the loop thread.
+
+    Faults (what each lost part makes it do; tests/scenarios/test_faults.py holds it):
+
+    - the driver or the generator lost (liveliness token gone, or driver state stale for
+      ``stale_after``, 2 s in lockstep), or a driver FAULT: FAULT at once; the generator is
+      told to stop (its runner ramps to zero speed; with no driver it stops commanding).
+    - the library lost (after it was up once): the primitive in flight is loaded in the
+      generator and needs no library, so it finishes (stopping halfway would leave the arm
+      at an arbitrary pose, possibly in a fixture; a primitive ends at a demonstrated one),
+      and the supervisor faults at the step boundary, before starting anything else; with
+      no primitive in flight it faults at once.
+    - the driver held the arm during an autonomous step (its watchdog: a stalled link, a
+      stalled VM): HOLD, the task kept, waiting for the operator (``resume``).
+    - a (re)start while the generator holds a motion it halted because the supervisor was
+      lost (see ``generator.process.GeneratorCore``): FAULT, commanding nothing.
+
+    A FAULT keeps the interrupted task; ``ack`` (refused while anything is still missing)
+    holds it at its step (``resume`` re-runs that step from where the arm is, or continues a
+    paused primitive), or goes IDLE when there is none. Nothing moves before the operator
+    asks.
+    """
 
     def __init__(self, bus: Bus, *, stale_after: float = 0.3,
                  require: tuple[str, ...] = ("driver", "generator")) -> None:
@@ -143,6 +164,11 @@ class Supervisor:
         self._collisions = 0
         self._paused = False
         self._healthy_once = False
+        self._states_examined = 0
+        self._seen: set[str] = set()  # processes whose token was there once
+        self._adopted: dict | None = None  # a motion halted while no supervisor watched
+        self._library_wait = False  # the library is lost; a primitive step is finishing
+        self._driver_trips = 0  # the driver's watchdog trips seen so far
 
     # ------------------------------------------------------------------ wiring
     def open(self) -> None:
@@ -232,6 +258,8 @@ class Supervisor:
     # ------------------------------------------------------------------ health
     def _health(self, now: float) -> str:
         missing = [p for p in self.require if p not in self.alive]
+        if "library" in self._seen and "library" not in self.alive:
+            missing.append("library")
         if missing:
             return f"process lost: {', '.join(missing)}"
         if self._driver is None:
@@ -245,20 +273,58 @@ class Supervisor:
             return f"driver fault: {self._driver.reason}"
         return ""
 
-    def _to_fault(self, why: str) -> None:
+    def _to_fault(self, why: str, *, resume_at: int | None = None,
+                  stop_generator: bool = True) -> None:
+        """Enter FAULT. A task in progress is kept, to be resumed after ``ack`` at step
+        ``resume_at`` (default: the step that was interrupted); the generator is told to
+        stop (its runner ramps its speed to zero, so the stop itself never jumps)."""
         if self.modes.mode is Mode.FAULT:
             return
         self.fault = why
         self.bump("faults")
         self._set_recorder(None)
-        self._step = None
-        self._task = None
-        if "generator" in self.alive:
+        self._library_wait = False
+        self._paused = False
+        if self._task is not None and self._step is not None:
+            index = self._step.index if resume_at is None else resume_at
+            if index < len(self._task["task"].steps):
+                self._step = _StepRun(index, "interrupted", self._robot_time(),
+                                      time.monotonic())
+            else:
+                self._task = self._step = None
+        else:
+            self._task = self._step = None
+        if stop_generator and "generator" in self.alive:
             try:
                 self._gen_request(GeneratorOp.STOP)
             except CdmpError as e:
                 log.warning("could not stop the generator on fault: %s", e)
         self._go(Mode.FAULT, why)
+
+    def _primitive_in_flight(self) -> bool:
+        return self.modes.mode in (Mode.AUTONOMOUS, Mode.RETREAT) and (
+            self._step is not None and self._step.kind == "PrimitiveStep")
+
+    def _adopt(self) -> None:
+        """A (re)started supervisor adopts what the generator is doing. A motion the
+        generator halted because its supervisor was lost is a fault to acknowledge; after
+        ``ack`` the halted primitive is held as a one-step task (``resume`` continues it where
+        it paused, ``run`` starts anew from the current setpoint, ``abort`` drops it).
+        Nothing is commanded here: the generator holds its own setpoint, so nothing jumps."""
+        try:
+            gen = self._gen_request(GeneratorOp.STATUS)
+        except CdmpError as e:
+            log.warning("could not read the generator's status: %s", e)
+            return
+        self._loaded.update(gen.get("loaded") or [])
+        why = gen.get("interrupted") or ""
+        if not why:
+            return
+        self._adopted = {"primitive": gen.get("primitive") or "",
+                         "space": gen.get("space") or "joint",
+                         "paused": gen.get("state") == GeneratorState.PAUSED.value}
+        self._to_fault(f"supervisor restarted after a supervisor loss; the generator halted "
+                       f"the motion ({why})", stop_generator=False)
 
     # ------------------------------------------------------------------ the loop tick
     def tick(self) -> None:
@@ -266,11 +332,18 @@ class Supervisor:
         while self._alive_events:
             name, up = self._alive_events.popleft()
             (self.alive.add if up else self.alive.discard)(name)
+            if up:
+                self._seen.add(name)
+            if name == "generator":
+                self._loaded.clear()  # a (re)started generator has nothing loaded
             self.event("liveliness", f"{name} {'up' if up else 'lost'}",
                        Severity.INFO if up else Severity.ERROR)
         self._drain_recording()
         payload = self._state_latest.take()
         if payload is not None:
+            self._states_examined += 1  # the others were overwritten unread: count them too
+            self.counters["superseded_driver_state"] = (self._state_latest.received
+                                                        - self._states_examined)
             try:
                 self._driver = decode(payload, DriverState)
             except ProtocolError as e:
@@ -293,8 +366,18 @@ class Supervisor:
                 self._healthy_once = True
                 self.message = "ready"
                 self.event("ready", "driver and generator up, driver state fresh")
+                self._adopt()
         elif problem and self.modes.mode is not Mode.FAULT:
-            self._to_fault(problem)
+            if problem == "process lost: library" and self._primitive_in_flight():
+                # the loaded primitive does not need the library: let it finish (it ends at
+                # a demonstrated pose), then fault at the step boundary (_start_step)
+                if not self._library_wait:
+                    self._library_wait = True
+                    self.message = "library lost: finishing the current primitive, then FAULT"
+                    self.event("library_lost", self.message, Severity.ERROR)
+            else:
+                self._to_fault(problem)
+        self._watch_driver_hold()
         for status in statuses or [None]:
             if status is not None:
                 self._gen = status
@@ -399,7 +482,7 @@ class Supervisor:
         if not demo:
             raise SupervisorError("learn needs a demo name")
         name = args.get("name") or demo
-        params = {k: args[k] for k in ("regressor", "stiffness", "damping", "lowpass",
+        params = {k: args[k] for k in ("regressor", "stiffness", "damping", "bandwidth", "lowpass",
                                        "orientation", "form", "overlap") if k in args}
         n_kernels = int(args.get("n_kernels", 50))
         body = self._library("get", "demo", demo)["body"]
@@ -450,10 +533,41 @@ class Supervisor:
     def _robot_time(self) -> float:
         return self._driver.robot_time if self._driver is not None else 0.0
 
+    def _watch_driver_hold(self) -> None:
+        """The driver held the arm (its watchdog, its guard) during an autonomous step: the
+        generator dropped the motion, so hold the task and wait for the operator instead of
+        waiting for the step's timeout. A watchdog trip counts even if no HOLD state was seen
+        (a stalled link delivers only its newest state)."""
+        st = self._driver
+        if st is None:
+            return
+        trips = st.counters.get("watchdog_trips", 0)
+        tripped = trips > self._driver_trips
+        self._driver_trips = trips
+        if self.modes.mode is not Mode.AUTONOMOUS or self._step is None:
+            return
+        held = st.status is DriverStatus.HOLD and (
+            st.robot_time >= self._step.started_robot_time + 0.05)  # (a hold from before
+        if not (held or tripped):  # the step: its first commands lift it)
+            return
+        reason = st.reason if st.status is DriverStatus.HOLD else "watchdog trip"
+        self.bump("driver_holds")
+        self.event("driver_hold", f"the driver held the arm during step "
+                   f"{self._step.index + 1}: {reason}", Severity.WARNING)
+        try:
+            self._gen_request(GeneratorOp.HOLD)
+        except CdmpError as e:
+            log.warning("could not hold the generator: %s", e)
+        self._go(Mode.HOLD, f"driver held the arm ({reason}): resume, skip or abort")
+
     def _start_step(self, index: int) -> None:
         from library.task import GripperStep, PrimitiveStep, WaitStep
 
         task = self._task["task"]
+        if self._library_wait and index < len(task.steps):
+            self._to_fault("process lost: library (the task is held before step "
+                           f"{index + 1})", resume_at=index)
+            return
         if index >= len(task.steps):
             self._step = None
             self._task = None
@@ -464,6 +578,7 @@ class Supervisor:
         step = task.steps[index]
         self._step = _StepRun(index, type(step).__name__, self._robot_time(), time.monotonic())
         if isinstance(step, PrimitiveStep):
+            self._ensure_loaded(step.primitive)
             goal = None if step.goal is None else np.asarray(step.goal, float)
             if goal is not None and step.space == "task" and goal.size == 3:
                 prim = self._library("get", "primitive", step.primitive)["body"]
@@ -475,6 +590,9 @@ class Supervisor:
                 tau=step.tau, stiffness=np.array(AUTONOMOUS_STIFFNESS),
                 damping_ratio=np.array(DAMPING),
                 coupling=autonomous_coupling(step.space), options=options)
+            # only statuses stamped after the generator took the RUN belong to this run: a
+            # STOPPED left over from a retreat of the same primitive must not end the step
+            self._step.started_epoch = time.time()
             self._step.data = {"threshold": step.threshold, "timeout": step.timeout,
                                "primitive": step.primitive}
             self.event("step_start", f"step {index + 1}/{len(task.steps)}: primitive "
@@ -510,6 +628,15 @@ class Supervisor:
                 self._timeout(step, gen)
             return  # a status from before this step's RUN: nothing to judge yet
         state = gen.state
+        if state is GeneratorState.PAUSED and self.modes.mode is Mode.AUTONOMOUS and (
+            "supervisor lost" in gen.message
+        ):
+            # the generator lost sight of us for a moment (a starved link) and paused
+            self._paused = True
+            self.event("generator_paused", gen.message, Severity.WARNING)
+            self._go(Mode.HOLD, f"the generator paused the motion ({gen.message}): resume, "
+                     "skip or abort")
+            return
         if state in (GeneratorState.COLLIDED, GeneratorState.RETREATING):
             if self.modes.mode is Mode.AUTONOMOUS:
                 self._collisions += 1
@@ -606,15 +733,37 @@ class Supervisor:
         return self.summary()
 
     def _op_ack(self, args) -> dict:
+        """Clear a fault once the system is healthy. The robot keeps holding; a task that
+        the fault interrupted is held at its step (mode HOLD: ``resume`` re-runs that step
+        from where the robot is, ``skip``, ``abort``); otherwise the mode is IDLE."""
         if self.modes.mode is not Mode.FAULT:
             raise SupervisorError("no fault to acknowledge")
         problem = self._health(time.monotonic())
         if problem:
             raise SupervisorError(f"cannot clear the fault yet: {problem}")
-        self._gen_request(GeneratorOp.HOLD, stiffness=np.array(AUTONOMOUS_STIFFNESS),
-                          damping_ratio=np.array(DAMPING))
+        adopted, self._adopted = self._adopted, None
+        if adopted is not None and adopted["primitive"]:
+            from library.task import Task
+
+            name = adopted["primitive"]
+            task = Task.from_dict({"name": name, "steps": [
+                {"kind": "primitive", "primitive": name, "space": adopted["space"]}]},
+                source="adopted")
+            self._task = {"task": task, "name": name}
+            self._task_name = name
+            step = task.steps[0]
+            self._step = _StepRun(0, "PrimitiveStep", self._robot_time(), time.monotonic(),
+                                  {"threshold": step.threshold, "timeout": step.timeout,
+                                   "primitive": name})
+            self._paused = adopted["paused"]
+        if not self._paused:  # a paused runner is kept for resume; else hold the setpoint
+            self._gen_request(GeneratorOp.HOLD, stiffness=np.array(AUTONOMOUS_STIFFNESS),
+                              damping_ratio=np.array(DAMPING))
         self.fault = ""
         self._go(Mode.IDLE, "fault acknowledged by the operator")
+        if self._task is not None and self._step is not None:
+            self._go(Mode.HOLD, f"fault acknowledged: task {self._task_name!r} held at step "
+                     f"{self._step.index + 1} (resume, skip, abort)")
         return self.summary()
 
     # ------------------------------------------------------------------ outputs
@@ -643,6 +792,14 @@ class Supervisor:
             message=self.message[:256], fault=self.fault[:256], counters=dict(self.counters))
 
 
+def _for_op(req: SupervisorRequest, op: str) -> SupervisorRequest:
+    """The request, if its ``op`` is the operation of the key it arrived on."""
+    if req.op != op:
+        raise SupervisorError(f"a {req.op!r} request sent to the supervisor {op!r} queryable",
+                              value=req.op, allowed=[op])
+    return req
+
+
 def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 100.0) -> None:
     sup = Supervisor(bus)
     sup.open()
@@ -650,7 +807,8 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 100.0) -> None:
     svc_counters: dict[str, int] = {}
     for op in OPS:
         bus.serve(bus.keys.supervisor(op), SupervisorRequest,
-                  lambda req: requests.submit(req, timeout=30.0), svc_counters)
+                  lambda req, op=op: requests.submit(_for_op(req, op), timeout=30.0),
+                  svc_counters)
     status_pub = bus.event_publisher(bus.keys.supervisor_status)
     events_pub = bus.event_publisher(bus.keys.supervisor_events)
     bus.declare_alive("supervisor")
@@ -667,7 +825,7 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 100.0) -> None:
         if now - last_status >= 0.1:
             last_status = now
             seq += 1
-            sup.counters.update({f"svc_{k}": v for k, v in svc_counters.items()})
+            sup.counters.update({f"svc_{k}": v for k, v in dict(svc_counters).items()})
             status_pub.put(encode(sup.status(seq)))
         next_t += period
         delay = next_t - time.monotonic()

@@ -13,6 +13,7 @@ stiffness is blended over ``blend_time``; every motion starts from the current s
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import logging
 import math
@@ -23,7 +24,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdmp.bus import Bus, RequestQueue, freeze_heap, install_stop_signals, tune_gil
+from cdmp.bus import (
+    Bus,
+    RequestQueue,
+    freeze_heap,
+    install_stop_signals,
+    realtime_priority,
+    tune_gil,
+)
 from cdmp.errors import CdmpError, DmpError, ProtocolError, SupervisorError
 from cdmp.protocol import (
     N_JOINTS,
@@ -51,6 +59,9 @@ log = logging.getLogger(__name__)
 DEFAULT_STIFFNESS = np.array([300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0])
 """The thesis's autonomous joint stiffness (Table 5.6) [N m / rad]."""
 DEFAULT_DAMPING = np.full(N_JOINTS, 0.9)
+
+LOCKSTEP_STALE = 2.0
+"""A lockstep driver silent for this long is gone [s] (the supervisor uses the same bound)."""
 
 RETREAT_POLICIES = ("phase", "retrace")
 """``phase``: the thesis's latched negative decay rate (3.17), the DMP runs backwards in phase;
@@ -109,6 +120,16 @@ class _Blend:
 class GeneratorCore:
     """The generator's logic. Not thread-safe: drive it from the loop thread only.
 
+    Faults: a stale driver (``stale_after``; ``LOCKSTEP_STALE`` in lockstep) stops the motion
+    and the commands (NO_DRIVER), and RUN/HOLD/FOLLOW are refused until a fresh state comes;
+    a driver that restarted (its seq began again, later stamps) or held the arm (watchdog,
+    also when only a trip counter shows it) is re-adopted at its own setpoint; commands
+    continue above the driver's last accepted ``seq`` (``seq_floor``), so a restarted
+    generator is not refused as stale; the supervisor's liveliness token is watched
+    (:meth:`on_alive`): losing it during a motion it started pauses that motion smoothly
+    (``interrupted`` says so, for a restarted supervisor to adopt). HOLD and STOP ramp a
+    moving primitive's speed to zero (its ``ramp_time``) instead of stopping it dead.
+
     Args:
         rate_hz: nominal tick rate [Hz] (the DMP step in real time).
         kinematics: a :class:`controller.kinematics.Kinematics` for task-space primitives
@@ -160,13 +181,58 @@ class GeneratorCore:
         self._hist_n = 0
         self._retrace_i = -1
         self._retrace_t = 0.0
+        self.seq_floor = -1  # commands continue above the driver's last accepted seq
+        self._alive_events: collections.deque = collections.deque()
+        self._supervisor_up = False
+        self._supervised = False  # the running motion was started under a live supervisor
+        self.interrupted = ""  # why a supervised motion was halted (supervisor lost), or ""
+        self._halting = ""  # a stop ramping the runner's speed to zero, then idle (why)
 
     # --------------------------------------------------------------- inputs
     def bump(self, key: str) -> None:
         self.counters[key] = self.counters.get(key, 0) + 1
 
+    def on_alive(self, process: str, up: bool) -> None:
+        """Liveliness change of another process (Zenoh callback: only stores it)."""
+        self._alive_events.append((process, up))
+
+    def _drain_alive(self) -> None:
+        """Apply liveliness changes (loop thread). Losing the supervisor during a motion it
+        started halts that motion smoothly: the supervisor is the safety monitor (collisions,
+        stale state, faults), so nothing runs on unwatched. A primitive pauses (its speed
+        ramps to zero, no jump, and it can be resumed by a restarted supervisor). Hand guidance
+        goes on (the operator's hand moves the arm; stiffening it now would fight the hand),
+        and so does a retreat under way (it moves away from contact and stops by itself). A
+        token can also vanish for a moment on a starved machine (a link lease expiring): the
+        pause is then resumed through the supervisor, which sees it and holds the task."""
+        while self._alive_events:
+            process, up = self._alive_events.popleft()
+            if process != "supervisor":
+                continue
+            self._supervisor_up = up
+            if up or not self._supervised:
+                continue
+            self._supervised = False
+            runner = self._runner
+            if runner is not None and self._halting == "" and (
+                self.state is GeneratorState.RUNNING
+            ):
+                runner.pause()
+                self.interrupted = (f"supervisor lost: {self._motion_name!r} paused at phase "
+                                    f"{runner.phase:.3f}")
+            else:
+                continue
+            self.message = self.interrupted
+            self.bump("supervisor_lost_halts")
+            self.events.append(("supervisor_lost", self.interrupted, Severity.ERROR))
+
     def on_state_payload(self, payload: bytes, now: float) -> DriverState | None:
-        """Decode a DriverState payload; a bad one is counted and dropped."""
+        """Decode a DriverState payload; a bad one is counted and dropped.
+
+        A state with an older ``seq`` is a reordered one (dropped, ``stale_state``) unless it
+        was published later than the last one: then the driver restarted (its seq began
+        again) and the generator stops any motion and re-adopts the new driver's setpoint.
+        """
         try:
             st = decode(payload, DriverState)
         except ProtocolError as e:
@@ -179,15 +245,22 @@ class GeneratorCore:
             self.heartbeat = True
             self.bump("repeated_state")
             return None
-        if self._driver is not None and st.seq < self._driver.seq and (
-            st.robot_time >= self._driver.robot_time
-        ):
-            self.bump("stale_state")
-            return None
+        if self._driver is not None and st.seq < self._driver.seq:
+            if st.stamp <= self._driver.stamp:
+                self.bump("stale_state")
+                return None
+            self.bump("driver_restarts")
+            self._lose_driver("driver restarted: re-adopting its setpoint")
         prev = self._driver.status if self._driver is not None else None
         if st.status in (DriverStatus.HOLD, DriverStatus.FAULT) and prev not in (
             DriverStatus.HOLD, DriverStatus.FAULT
         ):
+            self._driver_dropped = True
+        elif prev is not None and st.counters.get("watchdog_trips", 0) > (
+            self._driver.counters.get("watchdog_trips", 0)
+        ):
+            # a hold we never saw (a stalled link delivers only its newest state): the
+            # driver dropped our commands all the same
             self._driver_dropped = True
         self._driver = st
         self._driver_t = now
@@ -198,7 +271,14 @@ class GeneratorCore:
         return self._driver
 
     def driver_fresh(self, now: float) -> bool:
-        return self._driver is not None and now - self._driver_t <= self.stale_after
+        """A state arrived within ``stale_after`` (in lockstep within ``LOCKSTEP_STALE``:
+        a simulation may pause for a render or a reset, or the VM for a while)."""
+        st = self._driver
+        if st is None:
+            return False
+        bound = self.stale_after if st.clock is not ClockMode.LOCKSTEP else max(
+            self.stale_after, LOCKSTEP_STALE)
+        return now - self._driver_t <= bound
 
     @property
     def kinematics(self):
@@ -211,6 +291,7 @@ class GeneratorCore:
     # --------------------------------------------------------------- control requests
     def handle(self, req: GeneratorControl, now: float) -> dict:
         """Apply one control request (loop thread). Raises CdmpError with a clear message."""
+        self._drain_alive()
         op = req.op
         if op is GeneratorOp.STATUS:
             return self.summary()
@@ -222,26 +303,30 @@ class GeneratorCore:
             raise SupervisorError(
                 "refusing to start: no fresh driver state (driver absent or stale)"
             )
+        if op in (GeneratorOp.RUN, GeneratorOp.FOLLOW, GeneratorOp.RESUME):
+            self._supervised = self._supervisor_up
+            self.interrupted = ""
         if op is GeneratorOp.RUN:
             return self._run(req)
         if op is GeneratorOp.HOLD:
-            self._to_idle("hold requested")
+            self._halt("hold requested")
             self._set_impedance(req)
             return self.summary()
         if op is GeneratorOp.FOLLOW:
             return self._start_follow(req)
         runner = self._runner
         if op is GeneratorOp.STOP:
-            if runner is not None:
-                runner.stop()
-            self._to_idle("stopped by request")
+            self._halt("stopped by request")
             return self.summary()
         if runner is None:
             raise SupervisorError(f"{op.value}: no primitive is running", value=op.value)
         if op is GeneratorOp.PAUSE:
             runner.pause()
         elif op is GeneratorOp.RESUME:
+            if self._halting:
+                raise SupervisorError(f"RESUME: the motion is stopping ({self._halting})")
             runner.resume()
+            self.message = f"running {self._motion_name!r} in {self._space} space"
         elif op is GeneratorOp.GOAL:
             if req.goal is None:
                 raise SupervisorError("GOAL needs a goal")
@@ -340,8 +425,12 @@ class GeneratorCore:
         from controller.handguide import HandGuidance
 
         opts = dict(req.options or {})
+        try:  # build it first: a bad request must leave the running motion alone
+            follow = HandGuidance(cycle=1.0 / self.rate_hz, **opts)
+        except (TypeError, ValueError) as e:
+            raise SupervisorError(f"bad FOLLOW options {sorted(opts)}: {e}") from None
         self._runner = None
-        self._follow = HandGuidance(cycle=1.0 / self.rate_hz, **opts)
+        self._follow = follow
         self._follow.reset(self._q_des)
         self._set_impedance(req)
         self.state = GeneratorState.FOLLOW
@@ -363,8 +452,38 @@ class GeneratorCore:
     def _to_idle(self, why: str) -> None:
         self._runner = None
         self._follow = None
+        self._halting = ""
         self.state = GeneratorState.IDLE
         self.message = why
+
+    def _halt(self, why: str) -> None:
+        """Stop the motion without a velocity step: a moving runner's speed ramps to zero
+        (its ``ramp_time``) and the generator goes idle once it is still; anything else goes
+        idle at once, holding the current setpoint."""
+        runner = self._runner
+        if runner is None or runner.speed == 0.0 or self._retrace_i >= 0 or (
+            self.state is GeneratorState.DONE
+        ):
+            self._to_idle(why)  # still, at its goal, or retracing recorded setpoints
+            return
+        runner.stop()
+        self._halting = why
+        self.state = GeneratorState.STOPPED
+        self.message = f"{why}: stopping"
+
+    def _lose_driver(self, why: str) -> None:
+        """No usable driver (stale, or a new instance): stop commanding and forget the sync."""
+        if self.state is not GeneratorState.NO_DRIVER:
+            self.events.append(("driver_lost", f"{why}: not commanding", Severity.ERROR))
+            if self._runner is not None:
+                self._runner.stop()
+        self._runner = None
+        self._follow = None
+        self._halting = ""
+        self.state = GeneratorState.NO_DRIVER
+        self.message = why
+        self._synced = False
+        self._driver_dropped = False
 
     def summary(self) -> dict:
         r = self._runner
@@ -375,23 +494,33 @@ class GeneratorCore:
             "alpha": float(r.alpha) if r is not None else 0.0,
             "loaded": sorted(self.primitives),
             "message": self.message,
+            "space": self._space,
+            "interrupted": self.interrupted,
         }
 
     # --------------------------------------------------------------- the tick
-    def tick(self, dt: float, now: float) -> Tick | None:
-        """One generator tick. Returns the setpoint to publish, or None (no driver)."""
+    def idle(self, now: float) -> Tick | None:
+        """A loop pass with no new state to integrate (lockstep): watch the driver's freshness
+        and, for a driver that is fresh but not yet adopted (started or restarted), return
+        the hold setpoint that adopts it (a lockstep driver advances only on a command)."""
+        self._drain_alive()
         st = self._driver
         if st is None or not self.driver_fresh(now):
             if self.state is not GeneratorState.NO_DRIVER:
-                self.events.append(("driver_lost", "no fresh driver state: not commanding",
-                                    Severity.ERROR))
-                if self._runner is not None:
-                    self._runner.stop()
-            self._runner = None
-            self._follow = None
-            self.state = GeneratorState.NO_DRIVER
+                self._lose_driver("no fresh driver state")
+            return None
+        if self._synced:
+            return None
+        return self.tick(0.0, now)
+
+    def tick(self, dt: float, now: float) -> Tick | None:
+        """One generator tick. Returns the setpoint to publish, or None (no driver)."""
+        self._drain_alive()
+        st = self._driver
+        if st is None or not self.driver_fresh(now):
+            if self.state is not GeneratorState.NO_DRIVER:
+                self._lose_driver("no fresh driver state")
             self.message = "waiting for the driver"
-            self._synced = False
             return None
         held = st.status in (DriverStatus.HOLD, DriverStatus.FAULT)
         if not self._synced:
@@ -399,6 +528,7 @@ class GeneratorCore:
             self._q_des[:] = st.q_cmd
             self._to_idle("holding the driver's setpoint")
             self._synced = True
+            self.seq_floor = st.last_command_seq
         elif self._driver_dropped:
             # the driver stopped following us (watchdog, guard, FRI): stop and adopt its hold
             if self._runner is not None or self._follow is not None:
@@ -420,8 +550,10 @@ class GeneratorCore:
             self._q_des[:] = q
             if k_override is not None:
                 k = k_override
-        elif self._runner is not None:
+        elif self._runner is not None and dt > 0.0:
             self._step_runner(dt, st)
+            if self._halting and self._runner.speed == 0.0:
+                self._to_idle(self._halting)
         return Tick(self._q_des, k, d)
 
     def _step_retrace(self, dt: float) -> None:
@@ -519,6 +651,14 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
 
     The clock follows the driver: in real time a :class:`~cdmp.rate.Rate` at ``rate_hz``;
     with a lockstep driver, one tick per new DriverState (dt = the driver's cycle).
+
+    In real time the loop keeps its fixed-rate grid of absolute deadlines (dt is always the
+    nominal period) but is phase-locked to the driver: each tick starts as soon as a new
+    DriverState arrives within its slot, or at its deadline when none came
+    (``Rate.sleep(wake=states)``). Each command then answers the newest state at once instead
+    of waiting up to a period for the next grid point; the loop still never waits for the bus
+    past its deadline, so a silent driver changes nothing but the wake-up reason (and the
+    driver's watchdog and the staleness check work as before).
     """
     keys = bus.keys
     core = core or GeneratorCore(rate_hz=rate_hz)
@@ -542,15 +682,18 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
     last_status = last_stats = 0.0
     last_state_enum = None
     last_cmd: JointCommand | None = None
+    examined = 0
     telem_every = max(1, int(rate_hz / 100))
     try:
         while not stop.is_set():
             now = time.monotonic()
             lockstep = core.driver is not None and core.driver.clock is ClockMode.LOCKSTEP
-            if lockstep and core.driver_fresh(now):
+            if lockstep:  # (stale too: never spin while a lockstep driver is gone)
                 states.wait(0.05)
             payload = states.take()
             if payload is not None:
+                examined += 1  # states overwritten before a pass could look at them count too
+                core.counters["superseded_state"] = states.received - examined
                 core.on_state_payload(payload, time.monotonic())
             now = time.monotonic()
             requests.drain(lambda req, now=now: core.handle(req, now))
@@ -563,7 +706,7 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
             else:
                 dt = period
                 last_robot_time = st.robot_time if st is not None else None
-            tick = core.tick(dt, now) if dt is not None else None
+            tick = core.tick(dt, now) if dt is not None else core.idle(now)
             if tick is None and lockstep and core.heartbeat and last_cmd is not None:
                 # the lockstep driver is still waiting: our command was lost; send it again
                 seq += 1
@@ -571,7 +714,7 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
                 core.bump("resent_commands")
             core.heartbeat = False
             if tick is not None:
-                seq += 1
+                seq = max(seq, core.seq_floor) + 1  # a restarted generator is not "stale"
                 last_cmd = JointCommand(
                     seq=seq, stamp=time.time(), q_des=tick.q_des.copy(),
                     stiffness=tick.stiffness.copy(), damping_ratio=tick.damping_ratio.copy(),
@@ -591,7 +734,9 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
                 last_status = wall
                 last_state_enum = core.state
                 status_seq += 1
-                status_pub.put(encode(core.status(status_seq, rate.stats())))
+                rate_stats = rate.stats()
+                core.counters["woken"] = rate_stats.woken  # ticks started by a state
+                status_pub.put(encode(core.status(status_seq, rate_stats)))
             if wall - last_stats >= 1.0:
                 last_stats = wall
                 stats_seq += 1
@@ -600,7 +745,7 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0, core=None) 
                     seq=stats_seq, stamp=time.time(), process="generator", counters=counters,
                     rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)))
             if not lockstep:
-                rate.sleep()
+                rate.sleep(wake=states)
     except CdmpError:
         log.exception("generator loop failed")
         raise
@@ -611,13 +756,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1000.0, help="tick rate [Hz] (default 1000)")
     ap.add_argument("--ns", default="iiwa", help="robot namespace (default iiwa)")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="run under SCHED_FIFO at priority N (1-99; default 0: normal)")
     args = ap.parse_args(argv)
     tune_gil()
+    realtime_priority(args.rt_priority)  # before the session: Zenoh's threads inherit it
     stop = threading.Event()
     install_stop_signals(stop)
     with Bus("generator", ns=args.ns, config=args.zenoh_config) as bus:
         core = GeneratorCore(rate_hz=args.rate)
         core.kinematics  # load Pinocchio before the loop starts, not in a tick  # noqa: B018
+        bus.watch_alive(core.on_alive)  # the supervisor's token (see GeneratorCore)
         freeze_heap()
         run(bus, stop, rate_hz=args.rate, core=core)
     return 0
