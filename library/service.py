@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from cdmp.bus import Bus, install_stop_signals
-from cdmp.errors import LibraryError
+from cdmp.errors import CdmpError, LibraryError
 from cdmp.protocol import LibraryRequest, ProcessStats, encode
 from library.store import KINDS, EntryInfo, Library, default_root
 
@@ -42,8 +42,13 @@ class LibraryService:
         self._lock = threading.Lock()
         self.counters: dict[str, int] = {}
 
-    def handle(self, req: LibraryRequest) -> dict[str, Any]:
+    def handle(self, req: LibraryRequest, queryable: str | None = None) -> dict[str, Any]:
+        """Answer one request; ``queryable`` is the operation of the key it arrived on (a
+        request whose ``op`` names another operation is refused)."""
         op = req.op
+        if queryable is not None and op != queryable:
+            raise LibraryError(f"a {op!r} request sent to the library {queryable!r} queryable",
+                               value=op, allowed=[queryable])
         if op not in self.OPS:
             raise LibraryError(f"unknown library operation {op!r}", value=op,
                                allowed=list(self.OPS))
@@ -67,11 +72,25 @@ class LibraryService:
             if op == "put":
                 if req.body is None:
                     raise LibraryError("put needs a body")
+                if req.kind == "primitive":
+                    self.library.path(req.kind, req.name)  # a bad name is named first
+                    _check_primitive(req.name, req.body)
                 info = self.library.put(req.kind, req.name, _plain(req.body),
                                         label=req.label or None)
                 return {"info": info_dict(info)}
             self.library.delete(req.kind, req.name)
             return {"deleted": f"{req.kind}/{req.name}"}
+
+
+def _check_primitive(name: str, body: dict[str, Any]) -> None:
+    """A primitive body must load (its ``meta`` aside), so the library never hands out one
+    that the generator would refuse."""
+    from generator import Primitive
+
+    try:
+        Primitive.from_dict({k: v for k, v in body.items() if k != "meta"})
+    except (CdmpError, TypeError, ValueError) as e:
+        raise LibraryError(f"primitive {name!r} does not load: {e}", value=name) from None
 
 
 def _plain(value: Any) -> Any:
@@ -93,7 +112,8 @@ def serve(root: Path, *, ns: str = "iiwa", config=None, stop: threading.Event) -
     with Bus("library", ns=ns, config=config) as bus:
         svc_counters: dict[str, int] = {}
         for op in LibraryService.OPS:
-            bus.serve(bus.keys.library(op), LibraryRequest, service.handle, svc_counters)
+            bus.serve(bus.keys.library(op), LibraryRequest,
+                      lambda req, op=op: service.handle(req, op), svc_counters)
         stats_pub = bus.telemetry_publisher(bus.keys.telemetry("library"))
         bus.declare_alive("library")
         seq = 0

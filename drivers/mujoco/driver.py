@@ -1,5 +1,11 @@
 """The MuJoCo driver backend: :class:`~drivers.mujoco.sim.IiwaSim` behind the driver contract.
 
+Physics always steps at the model's time step (1 ms). The driver cycle (one command taken,
+one DriverState published) is ``cycle_ms`` long, a whole number of physics steps: 1 ms by
+default; a longer cycle holds each command over its steps (sample-and-hold, as the FRI's
+1-5 ms sample times do on the real robot), so a lockstep pair pays one bus round trip per
+cycle instead of per physics step.
+
 Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
 
 - ``wrench``: ``{body, wrench: [fx fy fz tx ty tz], duration}`` push (world frame, N / N m);
@@ -10,7 +16,8 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
 - ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``;
 - ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
   pose (HOLD), so the generator re-adopts it without a jump;
-- ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``);
+- ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``; ``path``
+  a ``.png`` in an existing folder, no ``..``);
   returns the PNG bytes when no ``path`` is given;
 - ``info``: cameras, keyframes, wrench targets, obstacles, graspable bodies, time;
 - ``contacts``: the active contacts (body/geom pairs and normal force [N]);
@@ -23,11 +30,13 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cdmp.errors import SimError
+from cdmp.errors import ConfigError, SimError
 from drivers.contract import Measured, Setpoint
 from drivers.mujoco.hand import ScriptedHand
 from drivers.mujoco.sim import IiwaSim
@@ -45,7 +54,10 @@ class SimBackend:
     paced_by_robot = False
 
     def __init__(self, scene: str | None = None, *, q0=None, viewer: bool = False,
-                 burndy: dict | None = None) -> None:
+                 burndy: dict | None = None, cycle_ms: float = 1.0) -> None:
+        if not 1.0 <= cycle_ms <= 10.0:
+            raise ConfigError(f"cycle {cycle_ms!r} ms outside [1, 10] ms", value=cycle_ms,
+                              allowed=(1.0, 10.0))
         self._scene = scene
         self._burndy = burndy
         self.task = None
@@ -53,7 +65,9 @@ class SimBackend:
         self._viewer_wanted = viewer
         self._viewer = None
         self.sim: IiwaSim | None = None
-        self.dt = 0.001
+        self._cycle = cycle_ms * 1e-3
+        self.dt = self._cycle  # the driver cycle [s]; physics steps within it
+        self.substeps = 1
         self.reset_pending = False
 
     def open(self) -> Measured:
@@ -65,7 +79,13 @@ class SimBackend:
         else:
             self.sim = IiwaSim.load(self._scene)
         self.hand = ScriptedHand(self.sim)
-        self.dt = self.sim.timestep
+        step = self.sim.timestep
+        n = round(self._cycle / step)
+        if n < 1 or abs(n * step - self._cycle) > 1e-9:
+            raise ConfigError(f"cycle {self._cycle * 1e3:g} ms is not a whole number of "
+                              f"{step * 1e3:g} ms physics steps", value=self._cycle * 1e3)
+        self.substeps = n
+        self.dt = n * step
         if self._q0 is not None:
             self.sim.reset(np.asarray(self._q0, float))
         if self._viewer_wanted:
@@ -84,9 +104,10 @@ class SimBackend:
         )
 
     def cycle(self, setpoint: Setpoint) -> Measured:
-        self.hand.update()
-        self.sim.step(setpoint.q_des, setpoint.stiffness, setpoint.damping_ratio,
-                      setpoint.tau_ff)
+        for _ in range(self.substeps):  # sample-and-hold over the cycle's physics steps
+            self.hand.update()
+            self.sim.step(setpoint.q_des, setpoint.stiffness, setpoint.damping_ratio,
+                          setpoint.tau_ff)
         if self._viewer is not None and int(self.sim.time * 1000) % 16 == 0:
             self._viewer.sync()
         return self.measure()
@@ -107,9 +128,9 @@ class SimBackend:
         if op == "hand":
             action = args.get("action", "start")
             if action == "start":
-                params = {k: float(args[k]) for k in ("kp", "kd", "kr", "dr", "max_force",
-                                                      "max_torque", "hold", "release")
-                          if k in args}
+                params = {k: args[k] for k in ("kp", "kd", "kr", "dr", "max_force",
+                                               "max_torque", "hold", "release")
+                          if k in args}  # start() checks each is a finite number in range
                 return self.hand.start(args.get("waypoints"), **params)
             if action == "stop":
                 self.hand.stop()
@@ -120,17 +141,22 @@ class SimBackend:
         if op == "obstacle":
             return self._obstacle(args)
         if op == "reset":
-            q = args.get("q")
-            sim.reset(None if q is None else np.asarray(q, float),
-                      keyframe=args.get("keyframe", "home"),
+            keyframe = args.get("keyframe", "home")
+            if not isinstance(keyframe, str):
+                raise SimError(f"keyframe must be a name, got {keyframe!r}", value=keyframe)
+            q = None if args.get("q") is None else _req(args, "q", list)  # flat numbers only
+            sim.reset(q, keyframe=keyframe,  # reset checks there are 7, within the limits
                       clear_obstacles=bool(args.get("clear_obstacles", False)))
             self.reset_pending = True
             return {"q": sim.q.tolist()}
         if op == "snapshot":
-            png = sim.render_png(args.get("path"), camera=args.get("camera", "front"),
-                                 width=int(args.get("width", 640)),
-                                 height=int(args.get("height", 480)))
-            return {"path": args["path"]} if args.get("path") else {"png": png}
+            path = _png_path(args.get("path"))
+            camera = args.get("camera", "front")
+            if not isinstance(camera, str):
+                raise SimError(f"camera must be a name, got {camera!r}", value=camera)
+            png = sim.render_png(path, camera=camera, width=_whole(args, "width", 640),
+                                 height=_whole(args, "height", 480))
+            return {"path": path} if path is not None else {"png": png}
         if op == "info":
             return {
                 "time": sim.time, "cameras": list(sim.cameras), "keyframes": list(sim.keyframes),
@@ -198,7 +224,7 @@ class SimBackend:
         if action == "add":
             o = sim.add_obstacle(name, shape=args.get("shape", "box"),
                                  size=_req(args, "size", list), pos=_req(args, "pos", list),
-                                 quat=args.get("quat"))
+                                 quat=args.get("quat"), time_constant=args.get("time_constant"))
             return {"obstacle": o._asdict()}
         if action == "move":
             o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"))
@@ -220,6 +246,28 @@ def _plain(d: dict) -> dict:
     return {k: (v.tolist() if isinstance(v, np.ndarray) else
                 bool(v) if isinstance(v, np.bool_) else
                 float(v) if isinstance(v, np.floating) else v) for k, v in d.items()}
+
+
+def _png_path(path: Any) -> str | None:
+    """A snapshot's file: a ``.png`` path in an existing folder, without ``..`` (the driver may
+    run as a privileged user: a bus request must not name any other file to write)."""
+    if path is None:
+        return None
+    if not isinstance(path, str) or "\x00" in path or not path.endswith(".png") or (
+        ".." in Path(path).parts
+    ) or not os.path.isdir(os.path.dirname(path) or ".") or os.path.islink(path):
+        raise SimError(f"snapshot path must be a .png file in an existing folder (no '..'), "
+                       f"got {path!r}", value=path)
+    return path
+
+
+def _whole(args: dict, key: str, default: int) -> int:
+    v = args.get(key, default)
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise SimError(f"{key!r} must be a whole number, got {v!r}", value=v)
+    return v
 
 
 def _req(args: dict, key: str, kind: type) -> Any:
