@@ -17,11 +17,13 @@ Exits 0 only if both task runs succeeded.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +34,8 @@ from cdmp.launch import ProcessGroup, Spec, _cdmp
 from cdmp.protocol import Mode
 from controller.session import OperatorSession
 
-__all__ = ["main", "run_demo"]
+__all__ = ["main", "run_demo", "launch_system", "teach_all", "teach_one", "task_for",
+           "run_task", "reach_waypoints", "PRIMITIVES"]
 
 PRIMITIVES = ("reach-object-vicinity", "go-down-extended-pose", "turn-and-pull")
 
@@ -54,24 +57,32 @@ def _ik_q(pos, quat, q0=None) -> list[float]:
     return np.asarray(q).tolist()
 
 
-def _teach_all(op: OperatorSession, poses: dict) -> dict:
+def reach_waypoints(op: OperatorSession, poses: dict) -> np.ndarray:
+    """The hand's path for ``reach-object-vicinity`` from the current TCP pose: up and back,
+    clear of the housing, to a point in front of the device (not the object itself, as in
+    the thesis). Rows ``[t, x, y, z, qw, qx, qy, qz]``."""
+    approach_p, approach_q = _pose(poses["approach"])
+    home = np.array(op.state().tcp_pose)
+    taught_goal = approach_p + np.array([-0.10, 0.14, 0.06])
+    lift = np.array([home[0] - 0.14, home[1] + 0.02, approach_p[2] + 0.16])
+    return np.array([
+        [0.0, *home[:3], *home[3:]],
+        [2.0, *lift, *approach_q],
+        [4.5, *taught_goal, *approach_q],
+    ])
+
+
+def teach_all(op: OperatorSession, poses: dict, *, say: Callable[[str], None] = _say) -> dict:
     """Hand-guide the three demonstrations and learn them. Returns per-primitive reports."""
     approach_p, approach_q = _pose(poses["approach"])
     grasp_p, grasp_q = _pose(poses["grasp"])
     pulled_p, pulled_q = _pose(poses["pulled"])
     reports = {}
-    home = np.array(op.state().tcp_pose)
 
-    # 1. reach-object-vicinity, taught to a point in front of the device (not the object
-    #    itself, as in the thesis): up and back from home first, clear of the housing
-    taught_goal = approach_p + np.array([-0.10, 0.14, 0.06])
-    lift = np.array([home[0] - 0.14, home[1] + 0.02, approach_p[2] + 0.16])
-    way = np.array([
-        [0.0, *home[:3], *home[3:]],
-        [2.0, *lift, *approach_q],
-        [4.5, *taught_goal, *approach_q],
-    ])
-    reports[PRIMITIVES[0]] = _teach_one(op, PRIMITIVES[0], way, "reach the connector's area")
+    # 1. reach-object-vicinity, taught to a point in front of the device
+    way = reach_waypoints(op, poses)
+    reports[PRIMITIVES[0]] = teach_one(op, PRIMITIVES[0], way, "reach the connector's area",
+                                       say=say)
 
     # 2. go-down-extended-pose: the operator puts the arm above the connector and goes down
     op.sup("mode", mode="IDLE")
@@ -80,7 +91,8 @@ def _teach_all(op: OperatorSession, poses: dict) -> dict:
     way = np.array([[0.0, *approach_p, *approach_q],
                     [1.5, *(approach_p + 0.55 * (grasp_p - approach_p)), *grasp_q],
                     [3.0, *grasp_p, *grasp_q]])
-    reports[PRIMITIVES[1]] = _teach_one(op, PRIMITIVES[1], way, "go down to the connector")
+    reports[PRIMITIVES[1]] = teach_one(op, PRIMITIVES[1], way, "go down to the connector",
+                                       say=say)
 
     # 3. turn-and-pull: turn about the connector axis, then pull (taught slowly, thesis 5.8)
     turned_p = grasp_p
@@ -89,23 +101,26 @@ def _teach_all(op: OperatorSession, poses: dict) -> dict:
                     [3.0, *turned_p, *turned_q],
                     [3.6, *turned_p, *turned_q],
                     [5.6, *pulled_p, *pulled_q]])
-    reports[PRIMITIVES[2]] = _teach_one(op, PRIMITIVES[2], way, "turn and pull")
+    reports[PRIMITIVES[2]] = teach_one(op, PRIMITIVES[2], way, "turn and pull", say=say)
     op.sup("mode", mode="IDLE")
     return reports
 
 
-def _teach_one(op: OperatorSession, name: str, way: np.ndarray, label: str) -> dict:
+def teach_one(op: OperatorSession, name: str, way: np.ndarray, label: str, *,
+              say: Callable[[str], None] = _say, **learn_params) -> dict:
+    """Hand-guide one demonstration along ``way`` and learn it (``learn_params``: the
+    supervisor's fit parameters)."""
     op.sup("mode", mode="HAND_GUIDANCE")
     demo = op.teach(name, way, label=label, hold=0.4)
-    learned = op.sup("learn", demo=name, name=name, label=label)
+    learned = op.sup("learn", demo=name, name=name, label=label, **learn_params)
     end = np.array(op.state().tcp_pose[:3])
-    _say(f"taught {name!r}: {demo['duration']:.2f} s, mean hand force "
-         f"{demo['mean_tcp_force']:.2f} N; learned in {learned['learn_ms']:.1f} ms, "
-         f"max RMSE {max(learned['rmse']):.2e}; TCP reached {np.round(end, 3).tolist()}")
+    say(f"taught {name!r}: {demo['duration']:.2f} s, mean hand force "
+        f"{demo['mean_tcp_force']:.2f} N; learned in {learned['learn_ms']:.1f} ms, "
+        f"max RMSE {max(learned['rmse']):.2e}; TCP reached {np.round(end, 3).tolist()}")
     return {"demo": demo, "learned": learned, "demo_end": end.tolist()}
 
 
-def _task(poses: dict) -> dict:
+def task_for(poses: dict) -> dict:
     approach_p, _ = _pose(poses["approach"])
     return {"name": "burndy", "description": "thesis 5.8 in simulation", "steps": [
         {"kind": "gripper", "action": "open"},
@@ -121,7 +136,7 @@ def _task(poses: dict) -> dict:
     ]}
 
 
-def _run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -> dict:
+def run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -> dict:
     op.sup("mode", mode="IDLE")
     op.sim("reset")
     op.wait_robot(0.3)
@@ -199,34 +214,59 @@ def _snapshot(op: OperatorSession, out: Path, name: str) -> str | None:
         return None
 
 
-def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
-    out.mkdir(parents=True, exist_ok=True)
-    libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-"))
+@contextlib.contextmanager
+def launch_system(*, burndy: list[float] | None = None, libdir: Path | None = None,
+                  say: Callable[[str], None] = _say, record: bool = True,
+                  ready_timeout: float = 90.0) -> Iterator[OperatorSession]:
+    """Launch driver (sim, lockstep, burndy scene at ``burndy`` = ``[x, y, z(, yaw)]`` or the
+    nominal pose), generator, library (``libdir``, else a temporary folder removed on exit) and
+    supervisor on a free loopback port; yield a ready :class:`OperatorSession`; stop all."""
+    own_lib = libdir is None
+    libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-")) if own_lib else libdir
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port), "MUJOCO_GL": os.environ.get(
         "MUJOCO_GL", "egl")}
-    os.environ.update({"CDMP_BUS_PORT": str(port)})
-    specs = [Spec("driver", _cdmp("driver", "sim", "--lockstep", "--burndy")),
+    old_port = os.environ.get("CDMP_BUS_PORT")
+    os.environ["CDMP_BUS_PORT"] = str(port)
+    pose = [] if burndy is None else [f"{v:.6f}" for v in burndy]
+    specs = [Spec("driver", _cdmp("driver", "sim", "--lockstep", "--burndy", *pose)),
              Spec("generator", _cdmp("generator")),
              Spec("library", _cdmp("library", "serve", "--root", str(libdir))),
              Spec("supervisor", _cdmp("supervisor"))]
     group = ProcessGroup(specs, env=env)
-    _say(f"launching driver (sim, lockstep, burndy scene), generator, library ({libdir}), "
-         f"supervisor on loopback port {port}")
-    t_wall = time.monotonic()
+    say(f"launching driver (sim, lockstep, burndy scene), generator, library ({libdir}), "
+        f"supervisor on loopback port {port}")
     group.start(stagger=0.2)
     try:
         with Bus(None) as bus:
-            op = OperatorSession(bus, record=True)
-            op.wait_ready(timeout=90)
+            op = OperatorSession(bus, record=record)
+            op.wait_ready(timeout=ready_timeout)
+            yield op
+    finally:
+        codes = group.stop()
+        say(f"processes stopped: {codes}")
+        if own_lib:
+            shutil.rmtree(libdir, ignore_errors=True)
+        if old_port is None:
+            os.environ.pop("CDMP_BUS_PORT", None)
+        else:
+            os.environ["CDMP_BUS_PORT"] = old_port
+
+
+def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-"))
+    t_wall = time.monotonic()
+    try:
+        with launch_system(libdir=libdir) as op:
             poses = op.sim("burndy")
             _say("system ready; connector at "
                  f"{np.round(poses['position'], 3).tolist()}")
             renders = [_snapshot(op, out, "scene_start.png")]
-            reports = _teach_all(op, poses)
-            task = _task(poses)
+            reports = teach_all(op, poses)
+            task = task_for(poses)
             _say("running the task with reach-object-vicinity's goal moved to the connector")
-            run1 = _run_task(op, task)
+            run1 = run_task(op, task)
             renders.append(_snapshot(op, out, "scene_task_done.png"))
             if not run1["ok"]:
                 for e in run1["events"]:
@@ -239,7 +279,7 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
             obstacle = {"name": "crate", "shape": "box", "size": [0.04, 0.04, 0.04],
                         "pos": mid.tolist()}
             _say(f"running again with an obstacle at {np.round(mid, 3).tolist()}")
-            run2 = _run_task(op, task, obstacle=obstacle)
+            run2 = run_task(op, task, obstacle=obstacle)
             renders.append(_snapshot(op, out, "scene_after_collision_run.png"))
             _say(f"obstacle run: {'SUCCESS' if run2['ok'] else 'FAILED'}"
                  + (f", peak contact force {run2.get('peak_contact_force', 0):.1f} N ("
@@ -247,7 +287,6 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
                     f"{run2.get('contact_duration', 0):.3f} s" if run2["collision"] else
                     " (no collision happened)"))
     finally:
-        codes = group.stop()
         if not keep_library:
             shutil.rmtree(libdir, ignore_errors=True)
     from cdmp.report import write_demo_report
@@ -255,7 +294,7 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
     summary = write_demo_report(out, reports=reports, runs={"task": run1, "obstacle": run2},
                                 renders=[r for r in renders if r], wall=time.monotonic() - t_wall)
     print(summary, flush=True)
-    _say(f"report: {out / 'report.md'}; processes stopped: {codes}")
+    _say(f"report: {out / 'report.md'}")
     ok = run1["ok"] and run2["ok"] and run2["collision"] is not None
     return 0 if ok else 1
 

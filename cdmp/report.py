@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["write_demo_report", "table"]
+__all__ = ["write_demo_report", "table", "pyplot"]
 
 
 def table(rows: list[list[Any]], header: list[str]) -> str:
@@ -28,7 +28,8 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the headless Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -44,7 +45,7 @@ def _segments(states, events) -> list[tuple[float, str]]:
 
 
 def _run_figures(out: Path, tag: str, run: dict) -> list[str]:
-    plt = _plt()
+    plt = pyplot()
     states, telem, events = run["states"], run["telemetry"], run["events"]
     if not states:
         return []

@@ -21,8 +21,11 @@ from cdmp.errors import BusError, SupervisorError
 from cdmp.protocol import (
     DriverState,
     Event,
+    GeneratorControl,
+    GeneratorOp,
     GeneratorStatus,
     GeneratorTelemetry,
+    LibraryRequest,
     Mode,
     SimRequest,
     SupervisorRequest,
@@ -191,3 +194,38 @@ class OperatorSession:
                 row += list(quats[i])
             rows.append(row)
         return np.array(rows)
+
+    # ------------------------------------------------------------------ experiments
+    def generator_request(self, op: GeneratorOp, *, timeout: float = 5.0, **fields) -> dict:
+        """A GeneratorControl request straight to the generator (bypassing the supervisor:
+        for experiments that set what the supervisor does not expose, e.g. a stiffness)."""
+        reply = self.bus.request(self.keys.generator_control, GeneratorControl(
+            op=op, stamp=time.time(), **fields), timeout=timeout)
+        if not reply.ok:
+            raise SupervisorError(f"generator {op.value}: {reply.error}", value=reply.error)
+        return reply.data or {}
+
+    def library_get(self, kind: str, name: str, *, timeout: float = 10.0) -> dict:
+        """The stored body of a library item (``kind`` demo / primitive / task)."""
+        reply = self.bus.request(self.keys.library("get"), LibraryRequest(
+            op="get", kind=kind, name=name, stamp=time.time()), timeout=timeout)
+        if not reply.ok:
+            raise SupervisorError(f"library get {kind}/{name}: {reply.error}",
+                                  value=reply.error)
+        return (reply.data or {})["body"]
+
+    def run_primitive(self, name: str, *, timeout: float = 300.0, **step) -> dict:
+        """Run one primitive in AUTONOMOUS (``step``: space, goal, tau, threshold, timeout,
+        retreat) and wait until the supervisor is IDLE or HOLD again. Returns the events,
+        and (if recording) the states and telemetry of the run, and the final mode."""
+        marks = self.marks()
+        self.new_events()
+        self.sup("run", primitive=name, **step)
+        after = time.time()  # a status stamped later was made after the run began
+        status = self.wait_until(
+            lambda: (s := self.supervisor()) is not None and s.stamp > after and s.mode in (
+                Mode.IDLE, Mode.HOLD, Mode.FAULT) and s, timeout=timeout,
+            what=f"the run of {name!r} to end")
+        states, telem = self.recorded(*marks)
+        return {"events": self.new_events(), "states": states, "telemetry": telem,
+                "mode": status.mode}

@@ -201,6 +201,7 @@ class IiwaSim:
         self._push_sites = {iiwa14.TCP_SITE: self._tcp_id, iiwa14.FLANGE_SITE: self._flange_id}
         self._push_bodies = self._pushable_bodies(m)
         self._slots = self._obstacle_slots(m)
+        self._solref_default = m.geom_solref.copy()  # obstacles may be made softer per add
         self._free_slots = {shape: pool[::-1] for shape, pool in self._slots.items()}
         self._obstacles: dict[str, tuple[Obstacle, _Slot]] = {}
         self._welds = {
@@ -601,6 +602,7 @@ class IiwaSim:
         size: Any,
         pos: Any,
         quat: Any = None,
+        time_constant: float | None = None,
     ) -> Obstacle:
         """Place a static obstacle (it collides with the robot and free objects, not the table).
 
@@ -611,6 +613,9 @@ class IiwaSim:
                 ``(radius, half_height)``.
             pos: centre in the world frame [m].
             quat: orientation ``w x y z`` in the world frame (normalised); default identity.
+            time_constant: contact time constant [s] (MuJoCo ``solref``, critically damped),
+                in [0.002, 0.5]: how soft the obstacle is. Default the scene's (0.02 s: a
+                hard object); ~0.1 s gives way like an operator's stopping hand (thesis 5.7).
 
         Returns:
             The obstacle as placed.
@@ -635,6 +640,14 @@ class IiwaSim:
             )
         position = _vector(pos, 3, "pos")
         orientation = _unit_quat(quat)
+        if time_constant is not None:
+            try:
+                tc = float(time_constant)
+            except (TypeError, ValueError):
+                tc = math.nan
+            if not 0.002 <= tc <= 0.5:  # NaN fails too
+                raise SimError(f"obstacle time_constant must be in [0.002, 0.5] s, got "
+                               f"{time_constant!r}", value=time_constant, allowed=(0.002, 0.5))
         free = self._free_slots[shape]
         if not free:
             raise SimError(
@@ -657,6 +670,8 @@ class IiwaSim:
         if slot.bvh >= 0:
             m.bvh_aabb[slot.bvh] = (0.0, 0.0, 0.0, *extent)
         m.geom_rgba[gid, 3] = 1.0
+        m.geom_solref[gid] = (self._solref_default[gid] if time_constant is None
+                              else (tc, 1.0))
         d.mocap_pos[slot.mocap] = position
         d.mocap_quat[slot.mocap] = orientation
         obstacle = Obstacle(
@@ -695,6 +710,7 @@ class IiwaSim:
         """
         _, slot = self._lookup_obstacle(name)
         self._model.geom_rgba[slot.geom, 3] = 0.0
+        self._model.geom_solref[slot.geom] = self._solref_default[slot.geom]
         self._data.mocap_pos[slot.mocap] = slot.park
         self._data.mocap_quat[slot.mocap] = (1.0, 0.0, 0.0, 0.0)
         del self._obstacles[name]

@@ -281,6 +281,29 @@ def test_contact_with_an_obstacle_produces_tau_ext(sim: IiwaSim, shape: str, siz
     assert np.abs(sim.tau_ext).max() < 1e-3
 
 
+def test_a_soft_obstacle_gives_way_and_its_slot_is_hard_again_after_removal(sim: IiwaSim) -> None:
+    tcp = sim.tcp_pose[:3]
+    q0 = sim.q
+    q_des = q0.copy()
+    q_des[1] += 0.15  # lean forward: the gripper presses down on the plate
+    pos = (tcp[0], tcp[1], tcp[2] - 0.07)
+    sunk = {}
+    for tc in (None, 0.15):
+        sim.reset(q0)
+        sim.add_obstacle("plate", size=(0.12, 0.12, 0.02), pos=pos, time_constant=tc)
+        run(sim, q_des, 1500)
+        assert sim.wrench_tcp[2] > 5.0  # pressed on either way
+        sunk[tc] = float(sim.tcp_pose[2])
+        slot = sim._obstacles["plate"][1].geom  # noqa: SLF001 - check the contact parameters
+        sim.remove_obstacle("plate")
+        assert sim.model.geom_solref[slot][0] == pytest.approx(0.02)  # the default is back
+    assert sunk[0.15] < sunk[None] - 0.002  # the soft plate lets the gripper sink further
+    for bad in (0.0, 1.0, float("nan"), "soft"):
+        with pytest.raises(SimError):
+            sim.add_obstacle("plate", size=(0.1, 0.1, 0.1), pos=pos, time_constant=bad)
+    assert sim.obstacles == {}
+
+
 # ---------------------------------------------------------------------- gripper
 
 

@@ -1,0 +1,155 @@
+"""``cdmp experiments`` in its reduced form: each chapter-5 experiment over the real system
+(lockstep MuJoCo driver with the burndy scene, generator, supervisor, library; real Zenoh on
+loopback), asserting its headline figure against a physically justified bound.
+
+One launched system is shared by the module (the experiments reset the robot between them);
+5.8 closes it and launches its own system per task run, as ``cdmp experiments`` does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+
+import numpy as np
+import pytest
+
+from cdmp.experiments import EXPERIMENTS, _module, main
+from cdmp.experiments.common import THESIS, Lab
+
+pytestmark = pytest.mark.scenario
+
+
+class _Shared:
+    def __init__(self, out, libdir) -> None:
+        from cdmp.demo import launch_system
+
+        self.stack = contextlib.ExitStack()
+        op = self.stack.enter_context(launch_system(libdir=libdir, say=print))
+        self.lab = Lab(op, out, quick=True, runs=1, seed=3, say=print, libdir=libdir)
+
+    def close(self) -> None:
+        self.lab.op = None
+        self.stack.close()
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory):
+    out = tmp_path_factory.mktemp("experiments")
+    lib = tmp_path_factory.mktemp("library")
+    s = _Shared(out, lib)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def _run(shared, key: str):
+    lab = shared.lab
+    if lab.op is None:
+        pytest.skip("the shared system was closed by an earlier test")
+    res = lab.attempt(_module(key).run)  # one retry after a load-induced supervisor FAULT
+    for f in res.figures:
+        assert (lab.out / f).stat().st_size > 5000, f
+    return res
+
+
+def test_5_2_hand_guidance_needs_less_force_than_the_thesis(shared):
+    res = _run(shared, "5.2")
+    forces = res.data["forces"]
+    assert len(forces) == 2
+    # the hand really moved the arm (it needs some force), yet less than a person needed
+    assert all(f > 0.3 for f in forces), forces
+    assert res.data["mean_force"] < THESIS["5.3_mean"], forces
+
+
+def test_5_3_learning_reproduces_the_demonstration(shared):
+    res = _run(shared, "5.3")
+    d = res.data
+    # our defaults reproduce the demonstration far better than the thesis's 0.0351 rad /
+    # 3.369 mm; the thesis's own parameters (K 50 overdamped by D 80) still within 0.1 rad
+    assert d["joint_rmse"] < THESIS["5.4_joint_rmse"] / 10, d
+    assert d["cart_rmse_mm"] < THESIS["5.4_cart_rmse_mm"] / 10, d
+    assert d["joint_rmse"] < d["joint_rmse_t54"] < 0.1, d
+
+
+def test_5_4_goal_change_settles_and_online_change_has_no_acceleration_step(shared):
+    res = _run(shared, "5.4")
+    static = res.data["static"]
+    assert [round(s["offset"], 3) for s in static] == [0.05, 0.0]
+    for s in static:
+        assert math.isfinite(s["settle_s"]) and s["settle_s"] < 20.0, s  # it converged
+        assert s["final_err_mm"] < 2.0, s  # the DMP reached the moved goal
+        assert s["robot_final_err_mm"] < 10.0, s  # and the compliant robot got close to it
+    moved = static[0]
+    assert moved["err_x_T_mm"] > static[1]["err_x_T_mm"]  # a moved goal lags, as in Table 5.5
+    on = res.data["online"]
+    assert on["final_err_mm"] < 2.0, on
+    # goal dynamics: the change mid-motion must not kick the setpoint. An instantaneous goal
+    # jump would step the acceleration by K (1 - s) dg within one sample; goal dynamics
+    # (alpha_g 10 /s) spread it over ~0.1 s, so one 10 ms sample sees a fraction of it
+    d = res.data
+    assert d["acc_jump_online"] < 0.3 * d["acc_step_equivalent"], d
+
+
+def test_5_5_robot_guidance_phase_saturates_and_never_reverses(shared):
+    res = _run(shared, "5.5")
+    d = res.data
+    assert d["max_phase_rise"] <= 1e-6, d  # the phase never went back
+    assert d["min_alpha"] >= 0.0, d  # saturated at 0, never negative (unlike autonomous)
+    assert d["advance_along"] > 0.1, d  # pushing along the path advanced the primitive
+    assert d["advance_away"] < 0.5 * d["advance_along"], d
+    assert d["peak_force_away"] > 5.0, d  # the impedance pulled back towards the path
+    assert d["advance_rest"] > 0.02, d  # pushing along again resumed it
+
+
+def test_5_6_half_stiffness_tracks_worse_than_normal(shared):
+    res = _run(shared, "5.6")
+    d = res.data
+    assert d["half_norm"] > d["normal_norm"], d  # precision traded for compliance
+    # no feed-forward: the joint impedance lags by about v 2 zeta / omega_n (~0.15 m/s x
+    # ~0.3 s at 150 N m/rad on the arm's inertia), a few centimetres on this fast reach
+    assert d["normal_norm"] < 50.0 and d["half_norm"] < 80.0, d  # [mm]
+    assert max(d["half_joint_deg"]) < 5.0, d
+
+
+def test_5_7_collision_stops_and_retreats_with_both_policies(shared):
+    res = _run(shared, "5.7")
+    for policy in ("phase", "retrace"):
+        r = res.data[policy]
+        assert r["collided"], r
+        assert r["mode"] == "HOLD", r
+        # short contact (thesis: 0.9 s with a hand), then backed off and free of the box:
+        # pressing on for longer than half the thesis's contact means the stop did not work.
+        # The box is rigid and met at speed, so the impact peak is a spike of a few cycles
+        # whose height depends on where the box lands (measured 180-870 N over 10 ms): it is
+        # reported, not bounded here; what the controller governs is how long it presses
+        assert r["contact_s"] < 0.45, r
+        assert r["force_end"] < 5.0, r
+        assert r["to_start_at_end"] < r["to_start_farthest"] - 0.002, r  # it backed off
+
+
+def test_5_8_burndy_task_succeeds_at_a_random_connector_pose(shared):
+    lab = shared.lab
+    if lab.op is None:
+        pytest.skip("the shared system was closed")
+    mod = _module("5.8")
+    lab.attempt(mod.prepare)
+    shared.close()  # one system at a time on a 2-core machine
+    res = mod.run(lab)
+    assert res.data["runs"] == 1
+    assert res.data["successes"] == 1, res.text
+    steps = res.data["steps"][0]
+    assert set(steps) == {"reach-object-vicinity", "go-down-extended-pose", "turn-and-pull"}
+    assert all(0.5 < d < 60.0 for d in steps.values()), steps
+
+
+def test_cli_refuses_an_unknown_experiment(tmp_path, capsys):
+    from cdmp.errors import ConfigError
+
+    assert set(EXPERIMENTS) == {"5.2", "5.3", "5.4", "5.5", "5.6", "5.7", "5.8"}
+    with pytest.raises(ConfigError, match="unknown experiment"):
+        main(["--only", "5.9", "--out", str(tmp_path)])
+    with pytest.raises(ConfigError, match="--runs"):
+        main(["--runs", "0", "--out", str(tmp_path)])
+    assert not np.any([p.suffix == ".png" for p in tmp_path.iterdir()])
