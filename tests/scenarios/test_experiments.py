@@ -115,7 +115,9 @@ def test_5_6_half_stiffness_tracks_worse_than_normal(shared):
 
 @pytest.mark.xfail(reason="known defect, open: in some runs the arm ends HOLDing against the "
                    "rigid box (877 N in the last 50 states, fresh-clone run of 2026-12-13); "
-                   "the box placement can overlap link 5 at the start pose", strict=False)
+                   "the box placement can overlap link 5 at the start pose; a fresh-clone "
+                   "run also spent over 10 min in it, so it is not run until fixed",
+                   run=False)
 def test_5_7_collision_stops_and_retreats_with_both_policies(shared):
     res = _run(shared, "5.7")
     for policy in ("phase", "retrace"):
