@@ -8,7 +8,9 @@ apply this cycle and the :class:`~cdmp.protocol.DriverState` to publish. It owns
   out of range, a stale or out-of-order ``seq`` — each is refused, counted by reason, reported
   in the state's ``reason`` and as an event, and the robot keeps its current setpoint;
 - the **watchdog**: no valid command for ``command_timeout`` -> HOLD at the measured position
-  with the current impedance; leaving HOLD needs a command close to the held pose;
+  with the current impedance; leaving HOLD needs a command close to the held pose and
+  computed from a state that showed the HOLD (its ``state_seq``), so a backlog a stalled link
+  releases cannot take the arm out of HOLD on its own;
 - the status (IDLE before the first command, COMMANDING, HOLD, FAULT) and counters.
 
 No I/O here: the process shells (``drivers.runtime``) wire it to the bus and a backend.
@@ -164,6 +166,7 @@ class DriverCore:
         self._damping = HOLD_DAMPING.copy()
         self._tau_ff: np.ndarray | None = None
         self._q_hold = np.zeros(N_JOINTS)
+        self._hold_seq = 0  # the first DriverState seq that showed the current HOLD
         self._started = False
         self._fault = ""
         self._lo = limits.q_min + limits.margin
@@ -280,6 +283,14 @@ class DriverCore:
                     reason="far_from_hold", value=float(step[j]),
                     allowed=lim.resume_tolerance,
                 )
+            if cmd.state_seq < self._hold_seq:
+                # computed before the generator could see the hold: a backlog released by a
+                # stalled link, which must not take the arm out of HOLD on its own
+                raise CommandRejected(
+                    f"command {cmd.seq} answers state {cmd.state_seq}, from before the HOLD "
+                    f"(state {self._hold_seq}); leaving HOLD needs a command computed from "
+                    "a state that shows it", reason="stale", value=cmd.state_seq,
+                )
             return
         elapsed = min(max(now - self._last_cmd_time, self.dt), self.command_timeout)
         allowed = lim.step_slack * lim.qd_max * elapsed
@@ -324,6 +335,7 @@ class DriverCore:
     def _enter_hold(self, q: np.ndarray, reason: str) -> None:
         self._q_hold[:] = q
         self._q_cmd[:] = q
+        self._hold_seq = self._seq + 1
         self._tau_ff = None
         self.status = DriverStatus.HOLD
         self.reason = reason

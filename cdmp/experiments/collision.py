@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cdmp.errors import SupervisorError
 from cdmp.experiments.common import REACH, THESIS, Lab, Result, track, versus
 from cdmp.report import pyplot, table
 
@@ -22,24 +23,26 @@ CONTACT_N = 5.0  # |F| TCP above this counts as contact [N]
 BOX = [0.04, 0.04, 0.04]  # half sizes [m]
 
 
+CLEARANCE = 0.02  # the box is placed this far from every link of the arm at the start [m]
+
+
 def _place(lab: Lab, path: np.ndarray) -> np.ndarray:
-    """Add the box on the path, from halfway on, at the first point where it does not touch
-    the arm standing at the start (a box overlapping a link would push the arm away at once,
-    not be run into: then it is removed, the arm reset and the next point tried). Returns its
-    centre."""
+    """Add the box on the path, from halfway on, at the first point at least ``CLEARANCE``
+    from every collision geom of the arm standing at the start (the simulation measures the
+    distance before the next physics step: a box overlapping a link would push the arm away
+    at once, not be run into). Returns its centre."""
     op = lab.op
+    tried = []
     for frac in (0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8):
         where = path[int(round(frac * (len(path) - 1)))]
-        op.sim("obstacle", action="add", name="hand", shape="box", size=BOX,
-               pos=where.tolist())
-        op.wait_robot(0.05)
-        if not any("obstacle_" in c["a"] or "obstacle_" in c["b"]
-                   for c in op.sim("contacts")["contacts"]):
+        try:
+            op.sim("obstacle", action="add", name="hand", shape="box", size=BOX,
+                   pos=where.tolist(), clearance=CLEARANCE)
             return where
-        op.sim("obstacle", action="remove", name="hand")
-        op.sim("reset")
-        op.wait_robot(0.3)
-    raise RuntimeError("no place on the path's second half keeps the box off the arm")
+        except SupervisorError as e:
+            tried.append(f"{frac:.2f}: {e}")
+    raise RuntimeError("no place on the path's second half keeps the box off the arm: "
+                       + "; ".join(tried))
 
 
 def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:

@@ -225,6 +225,15 @@ class SimBackend:
             o = sim.add_obstacle(name, shape=args.get("shape", "box"),
                                  size=_req(args, "size", list), pos=_req(args, "pos", list),
                                  quat=args.get("quat"), time_constant=args.get("time_constant"))
+            need = args.get("clearance")
+            if need is not None:  # placed only where it does not touch the arm as it stands
+                dist, geom = sim.clearance(name)
+                if isinstance(need, bool) or not isinstance(need, (int, float)) or not dist >= need:
+                    sim.remove_obstacle(name)
+                    raise SimError(f"obstacle {name!r} would be {dist:.4f} m from {geom} "
+                                   f"(clearance {need!r} m asked): not placed", value=dist,
+                                   allowed=need)
+                return {"obstacle": o._asdict(), "clearance": dist, "geom": geom}
             return {"obstacle": o._asdict()}
         if action == "move":
             o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"))
@@ -232,8 +241,11 @@ class SimBackend:
         if action == "remove":
             sim.remove_obstacle(name)
             return {}
+        if action == "clearance":
+            dist, geom = sim.clearance(name)
+            return {"clearance": dist, "geom": geom}
         raise SimError(f"unknown obstacle action {action!r}", value=action,
-                       allowed=["add", "move", "remove", "list"])
+                       allowed=["add", "move", "remove", "list", "clearance"])
 
     def close(self) -> None:
         if self._viewer is not None:

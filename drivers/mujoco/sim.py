@@ -163,6 +163,9 @@ class IiwaSim:
         # Diagonal of the joint-space inertia in MjData.M (CSR rows, diagonal last in each row).
         self._mdiag_index = np.array((m.M_rowadr + m.M_rownnz - 1)[:_N])
         self._gripper_body = m.body("gripper").id
+        root = m.body_rootid[m.body(iiwa14.ARM_BODIES[1]).id]
+        self._robot_geoms = [g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == root
+                             and (m.geom_contype[g] or m.geom_conaffinity[g])]
 
         # Views into MjData (fixed memory for the life of the MjData).
         self._q = d.qpos[:_N]
@@ -716,6 +719,23 @@ class IiwaSim:
         del self._obstacles[name]
         self._free_slots[slot.shape].append(slot)
         self._refresh()
+
+    def clearance(self, name: str, distmax: float = 1.0) -> tuple[float, str]:
+        """How far an obstacle is from the robot now: the smallest signed distance [m] between
+        its geom and any collision geom of the arm and gripper (negative: they overlap), and
+        that geom's name. Distances above ``distmax`` are reported as ``distmax``.
+
+        Raises:
+            SimError: unknown obstacle.
+        """
+        _, slot = self._lookup_obstacle(name)
+        m, d = self._model, self._data
+        best, which = float(distmax), ""
+        for g in self._robot_geoms:
+            dist = mujoco.mj_geomDistance(m, d, slot.geom, g, float(distmax), None)
+            if dist < best:
+                best, which = float(dist), m.geom(g).name or f"geom{g}"
+        return best, which
 
     def _lookup_obstacle(self, name: str) -> tuple[Obstacle, _Slot]:
         try:

@@ -21,10 +21,11 @@ def _measured(q=HOME, t=0.0):
                     wrench_tcp=np.zeros(6), tcp_pose=np.array([0.5, 0, 0.6, 1, 0, 0, 0.0]))
 
 
-def _cmd(seq, q, *, stamp=None, k=300.0, d=0.9, tau_ff=None):
+def _cmd(seq, q, *, stamp=None, k=300.0, d=0.9, tau_ff=None, state_seq=-1):
     return encode(JointCommand(seq=seq, stamp=time.time() if stamp is None else stamp,
                                q_des=np.asarray(q, float), stiffness=np.full(7, k),
-                               damping_ratio=np.full(7, d), tau_ff=tau_ff))
+                               damping_ratio=np.full(7, d), tau_ff=tau_ff,
+                               state_seq=state_seq))
 
 
 @pytest.fixture
@@ -129,10 +130,31 @@ def test_resume_from_hold_only_close_to_held_pose(core):
     core.offer(_cmd(1, HOME), 0.0, m)
     core.update(0.05, m)
     assert core.status is DriverStatus.HOLD
-    assert not core.offer(_cmd(2, HOME + 0.02), 0.06, m)
+    seen = core.state(m).seq  # the generator sees the HOLD in this state
+    assert not core.offer(_cmd(2, HOME + 0.02, state_seq=seen), 0.06, m)
     assert core.counters.values["rejected_far_from_hold"] == 1
     assert core.status is DriverStatus.HOLD
-    assert core.offer(_cmd(3, HOME + 0.005), 0.07, m)
+    assert core.offer(_cmd(3, HOME + 0.005, state_seq=seen), 0.07, m)
+    assert core.status is DriverStatus.COMMANDING
+
+
+def test_a_backlog_from_before_the_hold_does_not_leave_it(core):
+    """A stalled link releases commands computed before the generator saw the HOLD: close
+    to the held pose or not, they are refused as stale; the first computed from a state that
+    showed the HOLD resumes."""
+    m = _measured()
+    before = core.state(m).seq
+    core.offer(_cmd(1, HOME, state_seq=before), 0.0, m)
+    core.update(0.05, m)
+    assert core.status is DriverStatus.HOLD
+    for seq in (2, 3):  # within the resume tolerance, but from before the hold
+        assert not core.offer(_cmd(seq, HOME + 0.001, state_seq=before), 0.05 + seq * 1e-3, m)
+    assert core.counters.values["rejected_stale"] == 2
+    assert "before the HOLD" in core.reason and core.status is DriverStatus.HOLD
+    assert not core.offer(_cmd(4, HOME), 0.055, m)  # answering no state at all: refused too
+    seen = core.state(m)
+    assert seen.status is DriverStatus.HOLD
+    assert core.offer(_cmd(5, HOME + 0.001, state_seq=seen.seq), 0.056, m)
     assert core.status is DriverStatus.COMMANDING
 
 
@@ -143,7 +165,7 @@ def test_fault_refuses_everything_until_cleared(core):
     assert core.status is DriverStatus.FAULT
     core.clear_fault(m)
     assert core.status is DriverStatus.HOLD
-    assert core.offer(_cmd(2, HOME), 0.001, m)
+    assert core.offer(_cmd(2, HOME, state_seq=core.state(m).seq), 0.001, m)
 
 
 def test_state_message_carries_contract_fields(core):

@@ -304,6 +304,23 @@ def test_a_soft_obstacle_gives_way_and_its_slot_is_hard_again_after_removal(sim:
     assert sim.obstacles == {}
 
 
+def test_clearance_is_the_distance_from_the_obstacle_to_the_nearest_link(sim: IiwaSim) -> None:
+    tcp = sim.tcp_pose[:3]
+    sim.add_obstacle("plate", size=(0.12, 0.12, 0.02), pos=(tcp[0], tcp[1], tcp[2] - 0.3))
+    far, geom = sim.clearance("plate")
+    assert 0.15 < far < 0.3 and geom  # below the gripper, well clear of it
+    sim.move_obstacle("plate", (tcp[0], tcp[1], tcp[2] - 0.2))
+    nearer, _ = sim.clearance("plate")
+    assert nearer == pytest.approx(far - 0.1, abs=0.01)  # distance, not a yes/no
+    sim.move_obstacle("plate", tuple(tcp))  # through the gripper: negative, overlapping
+    inside, geom = sim.clearance("plate")
+    assert inside < 0.0 and ("finger" in geom or "palm" in geom or "link7" in geom), geom
+    sim.move_obstacle("plate", (tcp[0] + 3.0, tcp[1], tcp[2]))
+    assert sim.clearance("plate", distmax=0.5)[0] == 0.5  # beyond distmax: capped
+    with pytest.raises(SimError):
+        sim.clearance("nothing")
+
+
 # ---------------------------------------------------------------------- gripper
 
 

@@ -98,9 +98,15 @@ def test_obstacle_in_the_path_triggers_stop_and_retreat(system, policy):
     op.sim("reset")
     op.wait_robot(0.3)
     p = np.array(op.state().tcp_pose[:3])
-    # a box across the path, halfway along
-    op.sim("obstacle", action="add", name="wall", shape="box", size=[0.1, 0.02, 0.15],
-           pos=[p[0], p[1] + 0.14, p[2]])
+    # a box across the path, halfway along, placed only clear of the arm: one through the
+    # gripper is refused and not left in the scene
+    with pytest.raises(SupervisorError, match="not placed"):
+        op.sim("obstacle", action="add", name="wall", shape="box", size=[0.1, 0.02, 0.15],
+               pos=p.tolist(), clearance=0.02)
+    assert op.sim("obstacle", action="list")["obstacles"] == {}
+    placed = op.sim("obstacle", action="add", name="wall", shape="box",
+                    size=[0.1, 0.02, 0.15], pos=[p[0], p[1] + 0.14, p[2]], clearance=0.02)
+    assert placed["clearance"] >= 0.02, placed
     marks = op.marks()
     op.new_events()
     op.sup("run", primitive="reach", space="task", retreat=policy)
