@@ -214,18 +214,25 @@ class OperatorSession:
                                   value=reply.error)
         return (reply.data or {})["body"]
 
-    def run_primitive(self, name: str, *, timeout: float = 300.0, **step) -> dict:
+    def run_primitive(self, name: str, *, timeout: float = 300.0,
+                      during: Callable[[], object] | None = None, **step) -> dict:
         """Run one primitive in AUTONOMOUS (``step``: space, goal, tau, threshold, timeout,
-        retreat) and wait until the supervisor is IDLE or HOLD again. Returns the events,
-        and (if recording) the states and telemetry of the run, and the final mode."""
+        retreat) and wait until the supervisor is IDLE or HOLD again; ``during`` is called
+        on every poll while it runs (to change the scene mid-motion, say). Returns the
+        events, and (if recording) the states and telemetry of the run, and the final mode."""
         marks = self.marks()
         self.new_events()
         self.sup("run", primitive=name, **step)
         after = time.time()  # a status stamped later was made after the run began
-        status = self.wait_until(
-            lambda: (s := self.supervisor()) is not None and s.stamp > after and s.mode in (
-                Mode.IDLE, Mode.HOLD, Mode.FAULT) and s, timeout=timeout,
-            what=f"the run of {name!r} to end")
+
+        def ended():
+            if during is not None:
+                during()
+            s = self.supervisor()
+            return s is not None and s.stamp > after and s.mode in (
+                Mode.IDLE, Mode.HOLD, Mode.FAULT) and s
+
+        status = self.wait_until(ended, timeout=timeout, what=f"the run of {name!r} to end")
         states, telem = self.recorded(*marks)
         return {"events": self.new_events(), "states": states, "telemetry": telem,
                 "mode": status.mode}

@@ -23,7 +23,9 @@ How the factor is used depends on ``mode`` (thesis 4.2.2 and 4.2.3):
   ``force_threshold`` (otherwise ``rho = 1``: the impedance controller's normal tracking
   error must not slow the motion). A zero crossing is a *collision*: the rate is latched
   negative, the phase runs backwards (retreat) and the runner stops after ``retreat_time``
-  or when the phase is back at ``s0``.
+  or when the phase is back at ``s0``. So is a factor held below ``stall_rate`` under contact
+  for ``stall_time``: blocked by an obstacle met slowly, the phase would otherwise creep
+  towards the crossing for good.
 - ``"guidance"`` (robot-guidance): the phase only advances while a force above the threshold
   is felt, and the factor is saturated at 0: a large deviation pauses, it never reverses.
 
@@ -84,6 +86,11 @@ class Coupling:
             the crossing (the thesis's latched value starts there at 0).
         rate_min: floor of the factor (the thesis's -1.0: retreat at most at the
             demonstration's speed).
+        stall_rate, stall_time: autonomous log law only: a factor that stays below
+            ``stall_rate`` under contact for ``stall_time`` [s] is a collision too. Met
+            slowly, a rigid obstacle makes the phase creep towards the zero crossing without
+            ever reaching it (the error grows only as fast as the slowed phase advances), and
+            the arm would press on it for good; ``None`` = only the zero crossing counts.
     """
 
     law: str = "plain"
@@ -97,6 +104,8 @@ class Coupling:
     retreat_time: float | None = 1.0
     retreat_min: float = 0.2
     rate_min: float = -1.0
+    stall_rate: float = 0.1  # with a = 1, c = 0.1: an error above 88 % of the crossing
+    stall_time: float | None = 0.25
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -123,6 +132,11 @@ class Coupling:
         if not (0.0 <= self.retreat_min <= 1.0):
             raise DmpError(f"retreat_min must be in [0, 1], got {self.retreat_min!r}",
                            value=self.retreat_min, allowed=(0.0, 1.0))
+        if not (0.0 <= self.stall_rate < 1.0):
+            raise DmpError(f"stall_rate must be in [0, 1), got {self.stall_rate!r}",
+                           value=self.stall_rate, allowed=(0.0, 1.0))
+        if self.stall_time is not None:
+            _positive("stall_time", self.stall_time)
         if not (-1e6 < self.rate_min < 0.0):
             raise DmpError(f"rate_min must be negative, got {self.rate_min!r}",
                            value=self.rate_min)

@@ -185,6 +185,7 @@ class Runner:
         self._u = 1.0  # ramp progress; kappa = smoothstep(u)
         self._dir = 1.0
         self._retreat_clock = 0.0
+        self._stall_clock = 0.0  # time under contact with the factor below stall_rate
         self._t = 0.0
         self._goal_moving = False
         self._collisions = 0
@@ -555,9 +556,15 @@ class Runner:
             # a NaN force counts as contact: the safe side is to let the coupling act
             gated = thr is None or (force is not None and not force <= thr)
             if not gated:
+                self._stall_clock = 0.0
                 return 1.0
             rho = cp.rate(0.0 if measured is None else self._error2(measured))
-            if cp.law == "log" and rho <= 0.0:
+            if cp.law != "log":
+                return rho
+            self._stall_clock = self._stall_clock + dt if rho < cp.stall_rate else 0.0
+            if rho <= 0.0 or (cp.stall_time is not None
+                              and self._stall_clock >= cp.stall_time):
+                self._stall_clock = 0.0
                 self._collisions += 1
                 self._state = _COLLIDED
                 self._retreat_clock = 0.0

@@ -1,8 +1,9 @@
 """5.7 Enhanced canonical system: stop and retreat on a collision (Tables 5.9-5.10, Figures
 5.22-5.35).
 
-A box is put in the reach primitive's path, halfway along; the primitive runs in AUTONOMOUS
-with each retreat policy in turn: ``phase`` (the thesis's latched negative decay rate, the DMP
+A box (the operator's stopping hand) appears in the reach primitive's path while it runs,
+10 cm ahead of the TCP once it is 30 % along; the primitive runs in AUTONOMOUS with each
+retreat policy in turn: ``phase`` (the thesis's latched negative decay rate, the DMP
 runs backwards in phase) and ``retrace`` (back along the executed setpoints). Figures: the
 maximum DMP-vs-robot errors from the contact on (TCP position [mm], quaternion, joints [deg]),
 the contact duration and peak contact force, and how far the retreat brought the TCP back.
@@ -23,41 +24,67 @@ CONTACT_N = 5.0  # |F| TCP above this counts as contact [N]
 BOX = [0.04, 0.04, 0.04]  # half sizes [m]
 
 
-CLEARANCE = 0.02  # the box is placed this far from every link of the arm at the start [m]
+CLEARANCE = 0.01  # the box appears at least this far from every link of the arm [m]
+LEAD = 0.10  # ... and this far ahead of the TCP along the path [m]
+WINDOW = (0.3, 0.8)  # the part of the path, by arc length, where the hand may appear
 
 
-def _place(lab: Lab, path: np.ndarray) -> np.ndarray:
-    """Add the box on the path, from halfway on, at the first point at least ``CLEARANCE``
-    from every collision geom of the arm standing at the start (the simulation measures the
-    distance before the next physics step: a box overlapping a link would push the arm away
-    at once, not be run into). Returns its centre."""
-    op = lab.op
-    tried = []
-    for frac in (0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8):
-        where = path[int(round(frac * (len(path) - 1)))]
+class _Hand:
+    """The operator's stopping hand of thesis 5.7, as a box that appears in the path while
+    the reach runs: on each poll, once the TCP is ``WINDOW[0]`` along the path, a box is put
+    on the path ``LEAD`` ahead of the TCP, where it is at least ``CLEARANCE`` from every link
+    (the simulation measures the distance before its next physics step, so a box that would
+    overlap the arm is refused, never pushes it). The reach folds the arm back, so no point
+    on it is clear of the arm standing at the start: the box can only come mid-motion."""
+
+    def __init__(self, lab: Lab, path: np.ndarray) -> None:
+        self.op = lab.op
+        self.path = path
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        self.arc = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-9)
+        self.where: np.ndarray | None = None
+        self.at = float("nan")  # arc fraction of the TCP when the box appeared
+        self.refused: list[str] = []
+
+    def __call__(self) -> None:
+        if self.where is not None:
+            return
+        tcp = np.array(self.op.state().tcp_pose[:3])
+        i = int(np.argmin(np.linalg.norm(self.path - tcp, axis=1)))
+        if not WINDOW[0] <= self.arc[i] <= WINDOW[1]:
+            return
+        ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - tcp, axis=1) >= LEAD)
+        if not ahead.size:
+            return
+        where = self.path[i + int(ahead[0])]
         try:
-            op.sim("obstacle", action="add", name="hand", shape="box", size=BOX,
-                   pos=where.tolist(), clearance=CLEARANCE)
-            return where
+            self.op.sim("obstacle", action="add", name="hand", shape="box", size=BOX,
+                        pos=where.tolist(), clearance=CLEARANCE)
         except SupervisorError as e:
-            tried.append(f"{frac:.2f}: {e}")
-    raise RuntimeError("no place on the path's second half keeps the box off the arm: "
-                       + "; ".join(tried))
+            if len(self.refused) < 5:
+                self.refused.append(f"{self.arc[i]:.2f}: {e}")
+            return
+        self.where, self.at = where, float(self.arc[i])
 
 
 def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
     op = lab.op
     lab.reset()
     start = np.array(op.state().tcp_pose[:3])
-    where = _place(lab, path)
-    res = op.run_primitive(REACH, space="task", retreat=policy, threshold=0.002, timeout=40.0)
+    hand = _Hand(lab, path)
+    res = op.run_primitive(REACH, space="task", retreat=policy, threshold=0.002, timeout=40.0,
+                           during=hand)
+    if hand.where is None:
+        raise RuntimeError("the box found no place in the path clear of the arm: "
+                           + "; ".join(hand.refused or ["the TCP never got into the window"]))
+    where = hand.where
     states, events = res["states"], res["events"]
     f = np.linalg.norm(np.array([s.wrench_tcp[:3] for s in states]), axis=1)
     t = np.array([s.robot_time for s in states])
     contact = f > CONTACT_N
     collided = any(e.kind == "collision" for e in events)
     out = {"policy": policy, "collided": collided, "mode": res["mode"].value,
-           "box": where.tolist(),
+           "box": where.tolist(), "box_at": hand.at,
            "peak_force": float(f.max()) if f.size else 0.0,
            # the impact is a spike of a few cycles; the 10 ms mean says what was pressed
            "peak_force_10ms": float(np.convolve(f, np.ones(10) / 10.0, mode="same").max())
@@ -99,7 +126,8 @@ def run(lab: Lab) -> Result:
                 f"{r.get('to_start_at_contact', 0):.3f} m from start at contact, "
                 f"{r.get('to_start_farthest', 0):.3f} m farthest, "
                 f"{r.get('to_start_at_end', 0):.3f} m when holding (box at "
-                f"{np.round(r['box'], 3).tolist()})")
+                f"{np.round(r['box'], 3).tolist()}, appeared with the TCP "
+                f"{r['box_at']:.0%} along)")
     lab.reset()
     names = ["X [mm]", "Y [mm]", "Z [mm]", "qw", "qx", "qy", "qz"]
     rows = [[n] + [f"{results[p].get('max_cart', [np.nan] * 7)[i]:.4g}" for p in POLICIES]

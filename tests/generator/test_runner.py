@@ -143,6 +143,41 @@ def test_collision_latches_a_retreat_back_to_the_start_then_stops(reach):
     assert into.max() < 4 * CROSSING  # (the thesis's overdamped K=50, D=80 goes ~17x that)
 
 
+def _pressed_run(runner, n=3000, hold_error=0.9 * CROSSING):
+    """From 0.5 s on the robot presses on something that gives way only as far as keeps the
+    tracking error at ``hold_error``: the log rate stays just above its zero crossing."""
+    y0 = np.asarray(runner.y, float)
+    e = np.full(y0.shape, hold_error / np.sqrt(y0.size))  # an error of norm hold_error
+    first = None
+    for i in range(n):
+        pressed = i * DT >= 0.5
+        meas = runner.y - e if pressed else runner.y.copy()
+        runner.step(DT, measured=meas, force=12.0 if pressed else 0.0)
+        if runner.collisions and first is None:
+            first = i * DT
+    return first
+
+
+def test_a_phase_held_just_short_of_the_crossing_under_contact_is_a_collision(reach):
+    """Against an obstacle met slowly the log law creeps: without the stall rule the arm
+    would press on for good; with it, a rate below stall_rate under contact for stall_time
+    latches the retreat."""
+    creeping = reach.runner(coupling=_autonomous(stall_time=None))
+    assert _pressed_run(creeping) is None and creeping.state is RunnerState.RUNNING
+    assert 0.0 < creeping.alpha < 0.1 * reach.runner().alpha  # crawling, not stopped
+    stalled = reach.runner(coupling=_autonomous(stall_time=0.25))
+    t = _pressed_run(stalled)
+    assert t is not None and 0.5 + 0.25 - 2 * DT <= t < 0.5 + 0.25 + 0.05, t
+    assert stalled.collisions == 1 and stalled.state in (RunnerState.RETREATING,
+                                                        RunnerState.STOPPED)
+    lighter = reach.runner(coupling=_autonomous(stall_time=0.25))
+    assert _pressed_run(lighter, hold_error=0.5 * CROSSING) is None  # a rate of ~0.5: slowed only
+    with pytest.raises(DmpError):
+        _autonomous(stall_time=0.0)
+    with pytest.raises(DmpError):
+        _autonomous(stall_rate=1.0)
+
+
 def test_retreat_stops_after_retreat_time(reach):
     runner = reach.runner(coupling=_autonomous(retreat_time=0.3))
     out, _ = _blocked_run(runner)
