@@ -74,7 +74,8 @@ def autonomous_coupling(space: str, *, force_threshold: float = 5.0,
     """Canonical coupling for autonomous runs (3.17 with force gating, rules 3.18).
 
     The log rate crosses zero (collision) at an error of ``crossing``: 2 cm of TCP position
-    in task space, 0.05 rad in joint space, unless given.
+    in task space, 0.05 rad in joint space, unless given; a rate held under 0.1 (an error
+    above 88 % of it) under contact for 0.25 s is a collision too (``Coupling.stall_rate``).
     """
     e = crossing if crossing is not None else (0.02 if space == "task" else 0.05)
     c = 0.1

@@ -230,7 +230,8 @@ class Runner:
 
     @property
     def collisions(self) -> int:
-        """How many collisions (zero crossings of the log rate) were detected."""
+        """How many collisions were detected (zero crossings of the log rate, and stalls under
+        contact: see ``Coupling.stall_rate``)."""
         return self._collisions
 
     @property
