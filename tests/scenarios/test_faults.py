@@ -503,7 +503,9 @@ def _clean_run(client: Bus, name: str, other: str, log: StateLog, relay, attempt
         prof = _loss_profile(states) if clean else None
         if clean and prof["stalls"] < 0.3 * prof["cycles"]:  # enough unspoiled cycles
             return states, {k: after[k] - before[k] for k in after}
-        warnings.warn(f"{name}: attempt {attempt + 1} spoiled by a VM stall; again",
+        why = (f"{prof['stalls']} of {prof['cycles']} cycles spoiled ({prof['bursts']} "
+               f"command bursts, {prof['late']} late driver cycles)" if prof else "not clean")
+        warnings.warn(f"{name}: attempt {attempt + 1} spoiled by a VM stall ({why}); again",
                       stacklevel=1)
         _run_swing(client, other, log)
     pytest.skip(f"the loaded VM stalled the real-time loop in all {attempts} runs of {name}")
@@ -601,7 +603,9 @@ def _loss_profile(states: list[DriverState]) -> dict:
     """Setpoint and measured accelerations of a real-time run, leaving out the cycles a VM
     stall spoiled: a stalled generator catches up in a burst, and the driver applies the
     newest of it, a step of many commands at once (loss alone makes 6 in a row with
-    probability 1e-5 per cycle at 10 %). The accepted-seq gaps give the loss runs."""
+    probability 1e-5 per cycle at 10 %), or a driver late by more than 5 cycles. A cycle or
+    a few missed (the VM misses ~7 % of 1 kHz deadlines) spoil nothing: the accelerations
+    use the cycles' own robot times. The accepted-seq gaps give the loss runs."""
     cyc = _cycles(_commanding_only(states))
     t = np.array([s.robot_time for s in cyc])
     q_cmd = np.array([s.q_cmd for s in cyc])
@@ -612,7 +616,8 @@ def _loss_profile(states: list[DriverState]) -> dict:
     v_step = np.median(step[step > 0]) if np.any(step > 0) else 0.0
     w = ACC_WINDOW
     spoiled = np.zeros(len(cyc), bool)
-    for i in np.flatnonzero((gap >= 6) | (np.diff(t) > 1.5 * DT)):
+    burst, late = gap >= 6, np.diff(t) > 5.5 * DT
+    for i in np.flatnonzero(burst | late):
         spoiled[max(0, i - 2 * w):i + 2 * w + 100] = True  # and the arm's response, 0.1 s
     acc_sp = np.zeros(0)
     if len(cyc) > 2 * w:
@@ -628,7 +633,8 @@ def _loss_profile(states: list[DriverState]) -> dict:
     return {"acc_setpoint": float(acc_sp.max(initial=0.0)),
             "acc_measured": float(acc_q.max(initial=0.0)), "k": k,
             "bound": 2.0 * k * max(v_max, v_step / DT) * DT / (w * DT) ** 2,
-            "stalls": int(spoiled.sum()), "cycles": len(cyc)}
+            "stalls": int(spoiled.sum()), "cycles": len(cyc), "bursts": int(burst.sum()),
+            "late": int(late.sum())}
 
 
 def _resume_until_done(op: OperatorSession, goal: np.ndarray, attempts: int = 4) -> None:
