@@ -45,7 +45,13 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from cdmp.bus import ROLE_PORT_OFFSET, Bus, base_port, install_stop_signals  # noqa: E402
+from cdmp.bus import (  # noqa: E402
+    ROLE_PORT_OFFSET,
+    Bus,
+    base_port,
+    install_stop_signals,
+    tune_gil,
+)
 from cdmp.errors import CdmpError  # noqa: E402
 from cdmp.protocol import Keys  # noqa: E402
 
@@ -277,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--state", default="", help="state impairments, same form")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
+    tune_gil()  # the worker thread must not hold up the callbacks that stamp arrivals
     stop = threading.Event()
     install_stop_signals(stop)
     signal.signal(signal.SIGHUP, lambda *_: stop.set())
