@@ -655,8 +655,10 @@ def _raw_rtt(quiet: bool) -> dict | None:
 
 def run_soak(duration: float, *, warmup: float = 60.0, collide_every: int = 3,
              rate: float = 1000.0, rtt: bool = True, quiet: bool = False,
-             keep_logs: bool = False, lockstep: bool = False) -> dict:
-    """Run the soak and return its figures (see the module docstring).
+             keep_logs: bool = False, lockstep: bool = False,
+             command_timeout: float | None = None) -> dict:
+    """Run the soak and return its figures (see the module docstring); ``command_timeout``
+    is the driver's watchdog [s] (default the driver's, 20 ms).
 
     Raises:
         CdmpError: the system did not start (or the task could not be prepared).
@@ -667,6 +669,7 @@ def run_soak(duration: float, *, warmup: float = 60.0, collide_every: int = 3,
     procs: dict[str, subprocess.Popen] = {}
     result: dict[str, Any] = {"duration_s": duration, "rate_hz": rate,
                               "clock": "lockstep" if lockstep else "real time",
+                              "command_timeout_s": command_timeout,
                               "loadavg_start": [round(v, 2) for v in os.getloadavg()]}
     try:
         os.environ["CDMP_BUS_PORT"] = str(free_base_port())
@@ -675,7 +678,9 @@ def run_soak(duration: float, *, warmup: float = 60.0, collide_every: int = 3,
         os.environ["CDMP_BUS_PORT"] = str(port)
         result["port"] = port
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        argvs = {"driver": ["driver", "sim"] + (["--lockstep"] if lockstep else []),
+        watchdog = [] if command_timeout is None else ["--command-timeout",
+                                                       str(command_timeout)]
+        argvs = {"driver": ["driver", *watchdog, "sim"] + (["--lockstep"] if lockstep else []),
                  "generator": ["generator", "--rate", str(rate)],
                  "library": ["library", "serve", "--root", str(libdir)],
                  "supervisor": ["supervisor"]}
@@ -835,7 +840,8 @@ def format_table(r: dict) -> str:
     lines = [f"cdmp bench soak: {r['wall_s']:.0f} s {r['clock']} at {r['rate_hz']:.0f} Hz "
              f"(asked {r['duration_s']:.0f} s; system ready in {r['ready_s']:.0f} s)"]
     lines.append(f"machine load average (1/5/15 min) at the start {r['loadavg_start']}, at the "
-                 f"end {r['loadavg_end']} on {os.cpu_count()} cores")
+                 f"end {r['loadavg_end']} on {os.cpu_count()} cores; driver watchdog "
+                 f"{(r.get('command_timeout_s') or 0.02) * 1e3:.0f} ms")
     if r.get("aborted"):
         lines.append(f"ABORTED: {r['aborted']}")
     raw = r.get("raw_rtt_us")
@@ -903,15 +909,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lockstep", action="store_true",
                     help="lockstep driver clock: checks the soak's task loop on a loaded "
                     "machine; its timing figures are then not real-time figures")
+    ap.add_argument("--command-timeout", type=float, default=None, metavar="S",
+                    help="the driver's watchdog [s] (default the driver's 0.02)")
     ap.add_argument("--keep-logs", action="store_true", help="keep the processes' logs")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.collide_every < 0:
         ap.error("--duration must be positive and --collide-every not negative")
+    if args.command_timeout is not None and not 0.002 <= args.command_timeout <= 1.0:
+        ap.error("--command-timeout must be in [0.002, 1] s")
     result = run_soak(args.duration, warmup=args.warmup, collide_every=args.collide_every,
                       rate=args.rate, rtt=not args.no_rtt, quiet=args.quiet,
-                      keep_logs=args.keep_logs, lockstep=args.lockstep)
+                      keep_logs=args.keep_logs, lockstep=args.lockstep,
+                      command_timeout=args.command_timeout)
     if args.json:
         print(json.dumps(result, default=str))
     else:

@@ -50,10 +50,11 @@ def test_memory_growth_is_measured_after_the_warm_up():
 def test_soak_runs_task_and_wall_cycles_and_reports_every_figure():
     proc = subprocess.run(
         [sys.executable, "-m", "cdmp.cli", "bench", "soak", "--duration", "40", "--json",
-         "--quiet"], capture_output=True, text=True, timeout=400)
+         "--quiet", "--command-timeout", "0.1"], capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(proc.stdout)
     assert r["aborted"] is None, r["aborted"]
+    assert r["command_timeout_s"] == 0.1
     assert r["exit_codes"] == dict.fromkeys(bench_soak.PROCESSES, 0)  # clean shutdown
     assert set(r["raw_rtt_us"]) >= {"p50", "p99", "p999"} and r["raw_rtt_us"]["p50"] > 0
 
