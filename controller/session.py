@@ -137,10 +137,20 @@ class OperatorSession:
         raise SupervisorError(f"timed out waiting for {what}")
 
     def wait_robot(self, seconds: float, *, timeout: float = 120.0) -> None:
-        """Let ``seconds`` of robot time pass."""
-        t_end = self.robot_time() + seconds
-        self.wait_until(lambda: self.robot_time() >= t_end, timeout=timeout,
-                        what=f"{seconds} s of robot time")
+        """Let ``seconds`` of robot time pass. A simulation reset starts the robot clock
+        again: time seen going backwards restarts the count from there (the newest state may
+        still be the one from before a reset that was just answered)."""
+        start = last = self.robot_time()
+
+        def passed() -> bool:
+            nonlocal start, last
+            now = self.robot_time()
+            if now < last:
+                start = now
+            last = now
+            return now - start >= seconds
+
+        self.wait_until(passed, timeout=timeout, what=f"{seconds} s of robot time")
 
     def wait_mode(self, *modes: Mode, timeout: float = 120.0) -> SupervisorStatus:
         return self.wait_until(
