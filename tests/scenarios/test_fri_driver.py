@@ -44,10 +44,13 @@ def free_fri_port() -> int:
 
 
 class Streamer:
-    """A client publishing JointCommands at a fixed rate from a thread (a tiny generator)."""
+    """A client publishing JointCommands at a fixed rate from a thread (a tiny generator).
+    Like the generator, each command names the newest driver state it has seen (``states``):
+    the driver leaves HOLD only for a command computed from a state that showed the HOLD."""
 
-    def __init__(self, client: Bus, q0: np.ndarray, *, rate: float = 250.0) -> None:
+    def __init__(self, client: Bus, q0: np.ndarray, states, *, rate: float = 250.0) -> None:
         self.pub = client.control_publisher(client.keys.driver_command)
+        self.states = states
         self.q = np.array(q0, dtype=float)
         self.rate = rate
         self.seq = 0
@@ -84,8 +87,10 @@ class Streamer:
                     rest = self.goal - self.q
                     self.q = np.where(np.abs(step) >= np.abs(rest), self.goal, self.q + step)
                 self.seq += 1
+                seen = latest_state(self.states)
                 cmd = JointCommand(seq=self.seq, stamp=time.time(), q_des=self.q.copy(),
-                                   stiffness=HOLD_STIFFNESS, damping_ratio=HOLD_DAMPING)
+                                   stiffness=HOLD_STIFFNESS, damping_ratio=HOLD_DAMPING,
+                                   state_seq=seen.seq if seen is not None else -1)
             self.pub.put(encode(cmd))
             next_t += period
             delay = next_t - time.monotonic()
@@ -159,7 +164,7 @@ def test_fri_driver_publishes_states_and_follows_a_command_stream(procs, client)
     q0 = np.array(latest_state(states).q)
     goal = q0 + 0.15 * A1
 
-    stream = Streamer(client, q0).start()
+    stream = Streamer(client, q0, states).start()
     try:
         for attempt in range(3):
             stream.move_to(goal, speed=0.3)  # 0.5 s of motion
@@ -201,7 +206,7 @@ def test_fri_driver_faults_at_once_on_a_quality_drop_mid_motion(procs, client):
                         and i, 20, "the fake commanding", show=lambda: fake.script("info"))
         assert info["answers"] > 0, info
         q0 = np.array(s0.q)
-        stream = Streamer(client, q0).start()
+        stream = Streamer(client, q0, states).start()
         try:
             for attempt in range(3):
                 stream.move_to(q0 + 0.4 * A1, speed=0.4)  # 1 s of motion
