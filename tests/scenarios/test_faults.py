@@ -603,9 +603,13 @@ def test_ten_percent_command_loss_keeps_the_motion_smooth(linked, client):
               f"{lossy['k']} in a row; {base['stalls']} / {lossy['stalls']} stall cycles left "
               f"out; setpoint acc {base['acc_setpoint']:.2f} -> {lossy['acc_setpoint']:.2f} "
               f"rad/s^2 (bound {lossy['bound']:.2f}); measured acc "
-              f"{base['acc_measured']:.2f} -> {lossy['acc_measured']:.2f} rad/s^2")
+              f"{base['acc_measured']:.2f} -> {lossy['acc_measured']:.2f} rad/s^2; refused "
+              f"{base['refused']} / {lossy['refused']}")
         assert base["lost"] == 0 and 0.06 < lossy["lost"] / lossy["received"] < 0.14, lossy
-        assert lossy["refused"] == 0, "a lost command made the guard refuse the next one"
+        # a lost command never makes the guard refuse the next one (with bursts, the guard
+        # may rightly refuse a burst's catch-up, a velocity step: reported only)
+        if not bursty:
+            assert lossy["refused"] == 0, "a lost command made the guard refuse the next one"
         # sample and hold: a lost command leaves the previous setpoint applied one cycle
         # longer, so at ACC_WINDOW resolution k lost in a row move the setpoint's
         # acceleration by at most 2 k v_max dt / (W dt)^2 over the lossless motion
