@@ -658,7 +658,7 @@ def run_soak(duration: float, *, warmup: float = 60.0, collide_every: int = 3,
              keep_logs: bool = False, lockstep: bool = False,
              command_timeout: float | None = None) -> dict:
     """Run the soak and return its figures (see the module docstring); ``command_timeout``
-    is the driver's watchdog [s] (default the driver's, 20 ms).
+    is the driver's watchdog [s] (default: the driver's own).
 
     Raises:
         CdmpError: the system did not start (or the task could not be prepared).
@@ -841,7 +841,8 @@ def format_table(r: dict) -> str:
              f"(asked {r['duration_s']:.0f} s; system ready in {r['ready_s']:.0f} s)"]
     lines.append(f"machine load average (1/5/15 min) at the start {r['loadavg_start']}, at the "
                  f"end {r['loadavg_end']} on {os.cpu_count()} cores; driver watchdog "
-                 f"{(r.get('command_timeout_s') or 0.02) * 1e3:.0f} ms")
+                 + (f"{r['command_timeout_s'] * 1e3:.0f} ms" if r.get("command_timeout_s")
+                    else "the driver's default"))
     if r.get("aborted"):
         lines.append(f"ABORTED: {r['aborted']}")
     raw = r.get("raw_rtt_us")
@@ -910,7 +911,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="lockstep driver clock: checks the soak's task loop on a loaded "
                     "machine; its timing figures are then not real-time figures")
     ap.add_argument("--command-timeout", type=float, default=None, metavar="S",
-                    help="the driver's watchdog [s] (default the driver's 0.02)")
+                    help="the driver's watchdog [s] (default: the driver's own)")
     ap.add_argument("--keep-logs", action="store_true", help="keep the processes' logs")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

@@ -61,7 +61,7 @@ from cdmp.protocol import (
     decode,
 )
 from controller.session import OperatorSession
-from drivers.contract import GuardLimits
+from drivers.contract import IIWA14_LIMITS
 from drivers.mujoco import iiwa14
 from generator import fit
 
@@ -740,7 +740,7 @@ def test_a_stalled_link_holds_the_arm_and_motion_resumes_only_through_the_operat
         assert np.all(step < 1.5 * iiwa14.QD_MAX * 0.02), steps
         # ... and each way out of HOLD (the resume, and any resume after a VM stall held the
         # arm again) starts within the guard's resume tolerance of the held setpoint
-        assert steps["reentry"] <= GuardLimits.resume_tolerance + 1e-9, steps
+        assert steps["reentry"] <= IIWA14_LIMITS.resume_tolerance + 1e-9, steps
         print(f"stall {stall} s: driver held after {silence_ms:.1f} ms of silence, "
               f"supervisor {status.mode.value} ({status.fault or status.message}); "
               f"drift {drift * 1e3:.4f} mrad; {refused} late commands refused; max "

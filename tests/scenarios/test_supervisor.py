@@ -104,6 +104,11 @@ def test_obstacle_in_the_path_triggers_stop_and_retreat(system, policy):
         op.sim("obstacle", action="add", name="wall", shape="box", size=[0.1, 0.02, 0.15],
                pos=p.tolist(), clearance=0.02)
     assert op.sim("obstacle", action="list")["obstacles"] == {}
+    for bad in ("far", -0.1, 5.0, True):  # refused before anything is placed (NaN: protocol)
+        with pytest.raises(SupervisorError, match="clearance must be"):
+            op.sim("obstacle", action="add", name="wall", shape="box", size=[0.1, 0.02, 0.15],
+                   pos=[p[0], p[1] + 0.14, p[2]], clearance=bad)
+    assert op.sim("obstacle", action="list")["obstacles"] == {}
     placed = op.sim("obstacle", action="add", name="wall", shape="box",
                     size=[0.1, 0.02, 0.15], pos=[p[0], p[1] + 0.14, p[2]], clearance=0.02)
     assert placed["clearance"] >= 0.02, placed
