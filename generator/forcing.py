@@ -179,9 +179,8 @@ class Basis:
 
     def segments(self, s) -> np.ndarray:
         """Index ``i`` of the centre at or above each phase (``c_{i+1} < s <= c_i``)."""
-        idx = np.searchsorted(self._neg_centres(), -np.asarray(s, dtype=float), side="right")
-        idx -= 1
-        return np.minimum(np.maximum(idx, 0, out=idx), self.size - 1, out=idx)
+        # the count of centres c_1..c_{M-1} at or above s: the index above, clamped to 0..M-1
+        return self._neg_centres()[1:].searchsorted(-np.asarray(s, dtype=float), side="right")
 
     def _neg_centres(self) -> np.ndarray:
         c = self.__dict__.get("_negc")
@@ -277,7 +276,7 @@ class Basis:
         e = np.matmul(self._quadratic_t()[kk], powers, out=out)  # exponents (nc, width, rows)
         np.maximum(e, EXP_FLOOR, out=e)  # no subnormals (see module doc)
         np.exp(e, out=e)
-        total = e.sum(axis=1)  # (nc, rows)
+        total = np.matmul(_ones(width), e)  # (nc, rows): the sums over kernels, as a product
         if not total.min() > 1e-250:
             return None
         np.divide(s2, total, out=total)
@@ -328,6 +327,21 @@ class Basis:
         """Coefficients ``(3, M)`` so that ``exponents(s) = [1, s, s^2] @ Q`` (runner fast path)."""
         c, h = self.centres, self.widths
         return np.stack([-h * c * c, 2.0 * h * c, -h])
+
+
+_ONES: dict[int, np.ndarray] = {}
+
+
+def _ones(n: int) -> np.ndarray:
+    """A read-only vector of ``n`` ones (cached): sums along a middle axis as one product."""
+    v = _ONES.get(n)
+    if v is None:
+        v = np.ones(n)
+        v.setflags(write=False)
+        if len(_ONES) > 64:
+            _ONES.clear()
+        _ONES[n] = v
+    return v
 
 
 EXP_FLOOR = -230.0

@@ -169,7 +169,7 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
     if not (0.0 < phase_end < 1.0):
         raise DmpError(f"phase_end must be in (0, 1), got {phase_end!r}", value=phase_end,
                        allowed=(0.0, 1.0))
-    layout = Layout(groups, n_dofs=_n_columns(demos[0]), orientation=p["orientation"])
+    layout = _layout(groups, _n_columns(demos[0]), p["orientation"])
     prepared = [_prepare(i, t, y, layout, p) for i, (t, y) in enumerate(_pairs(demos))]
     _align_quaternion_signs(prepared, layout)
 
@@ -246,6 +246,25 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
     return prim
 
 
+_LAYOUTS: dict[tuple, Layout] = {}
+
+
+def _layout(groups, n_dofs: int, orientation) -> Layout:
+    """:class:`Layout` of the fit, shared between fits with equal (hashable) arguments: a
+    layout is immutable, and parsing one is a noticeable share of a small fit."""
+    try:
+        key = (None if groups is None else tuple(groups.items()), n_dofs, orientation)
+        hit = _LAYOUTS.get(key)
+    except (TypeError, AttributeError):  # unhashable or not a mapping: Layout says why
+        return Layout(groups, n_dofs=n_dofs, orientation=orientation)
+    if hit is None:
+        hit = Layout(groups, n_dofs=n_dofs, orientation=orientation)
+        if len(_LAYOUTS) > 64:
+            _LAYOUTS.clear()
+        _LAYOUTS[key] = hit
+    return hit
+
+
 def _block_rows(n: int, m: int) -> int:
     """Rows per block of the banded design: about two kernels' worth of samples, 64..512."""
     per_kernel = n / max(m - 1, 1)
@@ -312,12 +331,29 @@ def _ridge_banded(values: np.ndarray, k0: np.ndarray, targets: np.ndarray,
     vt = values.transpose(0, 2, 1)
     g3 = np.matmul(values, vt)  # (nc, width, width)
     r3 = np.matmul(targets.reshape(nf, nc, rows).transpose(1, 0, 2), vt)  # (nc, F, width)
-    kk = k0[:, None] + np.arange(width)
-    gram = np.bincount((kk[:, :, None] * m + kk[:, None, :]).ravel(), g3.ravel(),
+    in_gram, in_rhs = _scatter_patterns(width, m, nf)
+    gram = np.bincount(np.add.outer(k0 * (m + 1), in_gram).ravel(), g3.ravel(),
                        minlength=m * m).reshape(m, m)
-    rhs = np.bincount((kk[:, None, :] + m * np.arange(nf)[:, None]).ravel(), r3.ravel(),
+    rhs = np.bincount(np.add.outer(k0, in_rhs).ravel(), r3.ravel(),
                       minlength=m * nf).reshape(nf, m)
     return _solve(gram, rhs.T, regularization)
+
+
+_PATTERNS: dict[tuple, tuple] = {}
+
+
+def _scatter_patterns(width: int, m: int, nf: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat offsets of a block's ``(width, width)`` gram and ``(F, width)`` right-hand side
+    inside the ``(M, M)`` and ``(F, M)`` sums, relative to its first kernel (cached)."""
+    key = (width, m, nf)
+    hit = _PATTERNS.get(key)
+    if hit is None:
+        w = np.arange(width)
+        if len(_PATTERNS) > 64:
+            _PATTERNS.clear()
+        hit = _PATTERNS[key] = ((w[:, None] * m + w).ravel(),
+                                (m * np.arange(nf)[:, None] + w).ravel())
+    return hit
 
 
 def _solve(gram: np.ndarray, rhs: np.ndarray, regularization: float) -> np.ndarray:
@@ -325,11 +361,22 @@ def _solve(gram: np.ndarray, rhs: np.ndarray, regularization: float) -> np.ndarr
     m = gram.shape[0]
     lam = regularization * np.trace(gram) / m
     gram.flat[:: m + 1] += lam
+    if _GUFUNC_SOLVE is not None:  # np.linalg.solve without its wrapper (a third of a
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):  # small fit)
+            x = _GUFUNC_SOLVE(gram, rhs, signature="dd->d")
+        if math.isfinite(float(x.sum())):
+            return x
     try:
         return np.linalg.solve(gram, rhs)
     except np.linalg.LinAlgError as exc:
         raise DmpError("the normal equations are singular; raise regularization or use "
                        "fewer kernels", value=regularization) from exc
+
+
+try:  # the LAPACK gufunc behind np.linalg.solve (stable since numpy 1.8)
+    from numpy.linalg._umath_linalg import solve as _GUFUNC_SOLVE
+except ImportError:  # pragma: no cover - a numpy without it: the public wrapper
+    _GUFUNC_SOLVE = None
 
 
 def _targets(form, x, dt, s, g, x0, scale, k, d, tau, *, out) -> None:
@@ -359,29 +406,29 @@ def _targets(form, x, dt, s, g, x0, scale, k, d, tau, *, out) -> None:
         slope = None
         gain = 1.0
         pos = k
+    # the three stencil taps with the row's 1 / scale folded into their weights (they nearly
+    # cancel, so they are summed first), the end samples' one-sided stencils, then the affine
+    # part of every row (phase slope and constant)
+    taps = np.multiply.outer(inv, (wp, w0, wm))
     inner = out[:, 1:-1]
-    tmp = _WS.array("stencil", inner.shape)
-    np.multiply(x[:, 2:], wp, out=inner)
-    np.multiply(x[:, 1:-1], w0, out=tmp)
-    inner += tmp
-    np.multiply(x[:, :-2], wm, out=tmp)
-    inner += tmp
-    inner *= inv[:, None]
-    if slope is not None and slope.any():
-        np.multiply(s[None, 1:-1], slope[:, None], out=tmp)
-        inner += tmp
-    inner += const[:, None]
+    tmp = _WS.array("stencil", out.shape)
+    t_in = tmp[:, 1:-1]
+    np.multiply(x[:, 2:], taps[:, 0:1], out=inner)
+    np.multiply(x[:, 1:-1], taps[:, 1:2], out=t_in)
+    inner += t_in
+    np.multiply(x[:, :-2], taps[:, 2:3], out=t_in)
+    inner += t_in
     # ends: tau^2 xdd + tau D xd by the one-sided stencils of preprocess.central_differences
     ends = x[:, _END_SAMPLES] @ _end_stencils(ta, tv, gain, pos)
     ends *= inv[:, None]
-    ends += const[:, None]
+    out[:, _END_PHASES] = ends
     if slope is not None:
-        ends += slope[:, None] * s[[0, -1]]
-    out[:, 0] = ends[:, 0]
-    out[:, -1] = ends[:, 1]
+        out += np.multiply.outer(slope, s, out=tmp)
+    out += const[:, None]
 
 
-_END_SAMPLES = [0, 1, 2, 3, -4, -3, -2, -1]
+_END_SAMPLES = np.array([0, 1, 2, 3, -4, -3, -2, -1])
+_END_PHASES = np.array([0, -1])
 _STENCILS: dict[tuple, np.ndarray] = {}
 
 
@@ -574,6 +621,14 @@ def _linearize(pr: _Prepared, layout: Layout) -> None:
 
 def _pooled_normalisation(prepared, nf: int) -> tuple[np.ndarray, np.ndarray]:
     """Offset (mean) and scale (max - min) of eq. 4.1 per linear coordinate, over all demos."""
+    if len(prepared) == 1 and len(prepared[0].blocks) == 1:  # one demo, one block
+        x = prepared[0].blocks[0][1]  # all nf coordinates
+        hi = x.max(axis=1)
+        scale = np.subtract(hi, x.min(axis=1), out=hi)
+        scale[scale <= 0.0] = 1.0  # a coordinate that does not move
+        mean = x.sum(axis=1)
+        mean /= x.shape[1]
+        return mean, scale
     total = np.empty(nf)
     hi = np.empty(nf)
     lo = np.empty(nf)
