@@ -11,8 +11,17 @@ Measures, in one run (issue 3):
   ``movement_primitives``' own ``DMP.step`` for reference.
 
 RMSE is the mean over DOFs of the per-DOF RMSE between each library's own open-loop rollout at
-the demonstration's sample period and the demonstration. Times are medians over repeats,
-interleaved between the two libraries. It prints figures and asserts nothing::
+the demonstration's sample period and the demonstration. Learning times are medians, measured
+two ways in the same run, both alternating between the libraries so that both see the same
+machine load:
+
+- steady state (``learn_ms_*``): blocks of 5 calls of one library, then of the other (the first
+  call of a block is not timed), as ``timeit`` would time either library alone;
+- single calls (``learn_ms_*_cold``): one call of each in turn, so every call starts with the
+  caches and branch predictors full of the other library's work. On the 2-core VM this adds
+  about 0.2 ms to any call, which is ~60 % of our 2-D fit and ~4 % of movement_primitives'.
+
+It prints figures and asserts nothing::
 
     python -m generator.bench_dmp            # table
     python -m generator.bench_dmp --json     # one JSON object
@@ -102,30 +111,39 @@ def _mp_learn(t, y):
 
 
 def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
+    """Learning time both ways (see the module doc) and each library's reproduction RMSE."""
     ours = _ours_learn(t, y, groups)
     mp = _mp_learn(t, y) if with_mp else None
     ours()
     if mp:
         mp()
-    t_ours, t_mp = [], []
+    fns = [ours, mp] if mp else [ours]
+    cold: list[list[float]] = [[] for _ in fns]
+    warm: list[list[float]] = [[] for _ in fns]
     gc_was = gc.isenabled()
     gc.disable()
     try:
-        for _ in range(repeat):  # interleaved, so both see the same machine load
-            t0 = time.perf_counter()
-            ours()
-            t_ours.append(time.perf_counter() - t0)
-            if mp:
+        for _ in range(repeat):  # single calls, alternating: each right after the other's
+            for fn, times in zip(fns, cold, strict=True):
                 t0 = time.perf_counter()
-                mp()
-                t_mp.append(time.perf_counter() - t0)
+                fn()
+                times.append(time.perf_counter() - t0)
+        for _ in range(max(1, repeat // _BLOCK)):  # blocks of calls, alternating
+            for fn, times in zip(fns, warm, strict=True):
+                fn()  # the block's first call pays for the other library's traces
+                for _ in range(_BLOCK):
+                    t0 = time.perf_counter()
+                    fn()
+                    times.append(time.perf_counter() - t0)
     finally:
         if gc_was:
             gc.enable()
     prim = ours()
+    med = [1e3 * float(np.median(v)) for v in warm]
+    med_cold = [1e3 * float(np.median(v)) for v in cold]
     out = {
-        "learn_ours": 1e3 * float(np.median(t_ours)),
-        "learn_mp": 1e3 * float(np.median(t_mp)) if mp else None,
+        "learn_ours": med[0], "learn_mp": med[1] if mp else None,
+        "learn_ours_cold": med_cold[0], "learn_mp_cold": med_cold[1] if mp else None,
         "rmse_ours": _rmse(prim.rollout().y, y),
         "rmse_mp": None,
     }
@@ -134,6 +152,9 @@ def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
         _, y_mp = dmp.open_loop()
         out["rmse_mp"] = _rmse(y_mp, y)
     return out
+
+
+_BLOCK = 5  # calls per block in the steady-state timing
 
 
 def _step_us(n_steps: int, groups: tuple[str, ...]) -> float:
@@ -214,6 +235,10 @@ def _run(repeat: int, steps: int) -> dict:
         "learn_ms_2d": {"ours": small["learn_ours"], "movement_primitives": small["learn_mp"]},
         "rmse_2d": {"ours": small["rmse_ours"], "movement_primitives": small["rmse_mp"]},
         "learn_ms_thesis": {"ours": big["learn_ours"], "movement_primitives": big["learn_mp"]},
+        "learn_ms_2d_cold": {"ours": small["learn_ours_cold"],
+                             "movement_primitives": small["learn_mp_cold"]},
+        "learn_ms_thesis_cold": {"ours": big["learn_ours_cold"],
+                                 "movement_primitives": big["learn_mp_cold"]},
         "rmse_thesis": {"ours": big["rmse_ours"], "movement_primitives": big["rmse_mp"]},
         "step_us_7": _step_us(steps, ("joints",)),
         "step_us_14": _step_us(steps, ("joints", "position", "quaternion")),
@@ -245,9 +270,13 @@ def format_table(r: dict) -> str:
     rows = [
         ("learn 2-D, 1000 samples [ms]", r["learn_ms_2d"]["ours"],
          r["learn_ms_2d"]["movement_primitives"], ""),
+        ("  single calls, alternating [ms]", r["learn_ms_2d_cold"]["ours"],
+         r["learn_ms_2d_cold"]["movement_primitives"], ""),
         ("RMSE 2-D", r["rmse_2d"]["ours"], r["rmse_2d"]["movement_primitives"], "rmse"),
         ("learn thesis 14 DOF, 6751 samples [ms]", r["learn_ms_thesis"]["ours"],
          r["learn_ms_thesis"]["movement_primitives"], ""),
+        ("  single calls, alternating [ms]", r["learn_ms_thesis_cold"]["ours"],
+         r["learn_ms_thesis_cold"]["movement_primitives"], ""),
         ("RMSE thesis", r["rmse_thesis"]["ours"], r["rmse_thesis"]["movement_primitives"],
          "rmse"),
         ("runner step 7 DOF [us]", r["step_us_7"], mp_steps.get("7"), ""),
@@ -264,6 +293,9 @@ def format_table(r: dict) -> str:
                      f"{ratio:>8}")
     if not r.get("movement_primitives_available", True):
         lines.append("(movement_primitives not installed: pip install '.[bench]')")
+    lines.append("learn: median of steady-state calls (blocks of 5, alternating between the "
+                 "libraries); single calls: each timed right after the other library's call "
+                 "(caches cold).")
     lines.append("RMSE: mean over DOFs of each library's own open-loop rollout vs the demo; "
                  "steps: ours with autonomous coupling, measured state and force each tick; "
                  f"BLAS threads: {r.get('blas_threads') or 'default'}.")

@@ -566,8 +566,7 @@ def _prepare(index: int, t, y, layout: Layout, p) -> _Prepared:
         bad = np.argwhere(~np.isfinite(y))[0]
         raise DmpError(f"demo {index}: Y[{bad[0]}, {bad[1]}] is not finite", value=y[tuple(bad)])
     pr.quats = {}
-    pr.start = y[0].copy()
-    pr.goal = y[-1].copy()
+    pr.start, pr.goal = y[_END_PHASES]  # one copy of both rows
     for s in layout.quaternion_groups:
         q = pr.yT[s.dof]
         norm = np.sqrt((q * q).sum(axis=0))
@@ -625,7 +624,8 @@ def _pooled_normalisation(prepared, nf: int) -> tuple[np.ndarray, np.ndarray]:
         x = prepared[0].blocks[0][1]  # all nf coordinates
         hi = x.max(axis=1)
         scale = np.subtract(hi, x.min(axis=1), out=hi)
-        scale[scale <= 0.0] = 1.0  # a coordinate that does not move
+        if not scale.min() > 0.0:
+            scale[scale <= 0.0] = 1.0  # a coordinate that does not move
         mean = x.sum(axis=1)
         mean /= x.shape[1]
         return mean, scale
