@@ -35,7 +35,7 @@ from cdmp.protocol import Mode
 from controller.session import OperatorSession
 
 __all__ = ["main", "run_demo", "launch_system", "teach_all", "teach_one", "task_for",
-           "run_task", "reach_waypoints", "PRIMITIVES"]
+           "run_task", "reach_waypoints", "PRIMITIVES", "TASK_REACH_OFFSET"]
 
 PRIMITIVES = ("reach-object-vicinity", "go-down-extended-pose", "turn-and-pull")
 
@@ -57,13 +57,28 @@ def _ik_q(pos, quat, q0=None) -> list[float]:
     return np.asarray(q).tolist()
 
 
-def reach_waypoints(op: OperatorSession, poses: dict) -> np.ndarray:
+# Where the demonstration of reach-object-vicinity ends, relative to the approach pose the task
+# moves its goal to [m]: nearer the robot, beyond the approach on the housing's side and above.
+# A modified DMP whose goal moves by dg bends its path by about dg (1 - s), most of it early (s
+# falls exponentially), while the arm is still beside the housing. A demonstration ending at
+# approach + [-0.10, +0.14, +0.06] (nearer the centre plane y = 0) made the run's goal move
+# towards the housing's side, and the palm swung into the housing's flank for connector poses
+# a few cm nearer the centre plane than nominal (4 of 10 randomised 5.8 runs). From this offset
+# the goal moves away from the flank and down instead, and the path bends away from the housing.
+TASK_REACH_OFFSET = (-0.06, -0.08, 0.12)
+
+
+def reach_waypoints(op: OperatorSession, poses: dict, *,
+                    offset=TASK_REACH_OFFSET) -> np.ndarray:
     """The hand's path for ``reach-object-vicinity`` from the current TCP pose: up and back,
-    clear of the housing, to a point in front of the device (not the object itself, as in
-    the thesis). Rows ``[t, x, y, z, qw, qx, qy, qz]``."""
+    clear of the housing, to ``approach + offset``, a point near the device (not the object
+    itself, as in the thesis). Rows ``[t, x, y, z, qw, qx, qy, qz]``."""
     approach_p, approach_q = _pose(poses["approach"])
     home = np.array(op.state().tcp_pose)
-    taught_goal = approach_p + np.array([-0.10, 0.14, 0.06])
+    offset = np.array(offset, dtype=float)
+    if approach_p[1] > 0.0:  # a connector left of the centre plane: its housing is mirrored
+        offset[1] = -offset[1]
+    taught_goal = approach_p + offset
     lift = np.array([home[0] - 0.14, home[1] + 0.02, approach_p[2] + 0.16])
     return np.array([
         [0.0, *home[:3], *home[3:]],

@@ -20,11 +20,15 @@ from cdmp.protocol import GeneratorState, Mode
 from controller.session import OperatorSession
 
 __all__ = ["THESIS", "Lab", "Result", "Track", "track", "fk_many", "rmse", "versus",
-           "REACH", "RUNNING_STATES", "wait_generator", "write_report"]
+           "REACH", "REACH_OFFSET", "RUNNING_STATES", "wait_generator", "write_report"]
 
 REACH = "exp-reach"
-"""The primitive of experiments 5.3-5.7: the demo's reach-object-vicinity motion, taught by
-the scripted hand from home (thesis 5.3: one hand-guided demonstration, 13 DOFs)."""
+"""The primitive of experiments 5.3-5.7: a reach like the demo's reach-object-vicinity, taught
+by the scripted hand from home (thesis 5.3: one hand-guided demonstration, 13 DOFs)."""
+REACH_OFFSET = (-0.10, 0.14, 0.06)
+"""Where :data:`REACH`'s demonstration ends, relative to the burndy approach pose [m]. 5.3-5.7
+measure on this path; the task's reach uses :data:`cdmp.demo.TASK_REACH_OFFSET`, which bends
+away from the housing when its goal moves."""
 
 RUNNING_STATES = (GeneratorState.RUNNING, GeneratorState.COLLIDED,
                   GeneratorState.RETREATING, GeneratorState.DONE)
@@ -175,7 +179,7 @@ class Lab:
             self.reset()
             if self.poses is None:
                 self.poses = self.op.sim("burndy")
-            way = reach_waypoints(self.op, self.poses)
+            way = reach_waypoints(self.op, self.poses, offset=REACH_OFFSET)
             marks = self.op.marks()
             self.reach_report = teach_one(self.op, REACH, way, "reach (experiments)",
                                           say=self.say)
