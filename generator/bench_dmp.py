@@ -19,7 +19,7 @@ machine load:
   call of a block is not timed), as ``timeit`` would time either library alone;
 - single calls (``learn_ms_*_cold``): one call of each in turn, so every call starts with the
   caches and branch predictors full of the other library's work. On the 2-core VM this adds
-  about 0.2 ms to any call, which is ~60 % of our 2-D fit and ~4 % of movement_primitives'.
+  about 0.2 ms to our 2-D fit (~60 %), while movement_primitives' 5 ms calls hardly change.
 
 It prints figures and asserts nothing::
 

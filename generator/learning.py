@@ -41,12 +41,13 @@ The cost is one 50x50 solve of normal equations assembled from banded products (
 are local). LWR stays available as the thesis's method (``regressor="lwr"``);
 ``tests/generator/test_learning.py`` keeps the comparison as a test.
 
-Speed (``cdmp bench dmp``, one BLAS thread, interleaved with ``movement_primitives`` on the
-same data), measured on the shared 2-core VM under load 17-23 (no quiet window): 2-D, 1000
-samples 7.7-11.8x faster (the previous dense/list-of-blocks version: 4.0-5.5x in the same
-hour), thesis size 8.3-32x (previous 3.0-13.8x); in CPU time, interleaved, 7.3x and 10.6x
-(previous 4.0x and 7.7x). The 2-D fit is nearly all fixed per-call cost (200 samples cost
-94 % of 1000), the thesis-size fit is memory-bound (the RMSE rollout is ~40 % of it).
+Speed (``cdmp bench dmp``, one BLAS thread, same data as ``movement_primitives``, on the
+2-core VM): 2-D, 1000 samples 0.35 ms vs 5.1 ms (14.7x) and thesis size 2.1 ms vs 34 ms (16.4x)
+in steady state; timed as single calls alternating with movement_primitives' (every call
+starting with caches full of the other library's work) 0.55 ms (9.4x) and 3.1 ms (11.1x).
+The 2-D fit is nearly all fixed per-call cost, about 150 numpy calls of a few microseconds
+(200 samples cost 94 % of 1000), so every call saved counts; the thesis-size fit is
+memory-bound (the RMSE rollout is ~40 % of it).
 How: the samples of each demonstration are padded to whole blocks of 64..512 rows, each block
 with one window of kernels, so the design matrix is one ``(blocks, window, rows)`` array
 (:meth:`generator.forcing.Basis.design_banded`: windows of 12-14 of 50 kernels); the normal

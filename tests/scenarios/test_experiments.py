@@ -111,6 +111,9 @@ def test_5_6_half_stiffness_tracks_worse_than_normal(shared):
     # ~0.3 s at 150 N m/rad on the arm's inertia), a few centimetres on this fast reach
     assert d["normal_norm"] < 50.0 and d["half_norm"] < 80.0, d  # [mm]
     assert max(d["half_joint_deg"]) < 5.0, d
+    # slowed to the thesis's mean speed, the velocity lag shrinks with the speed
+    assert d["slow_tau"] > 1.0 and d["slow_speed"] < 0.8 * d["speed"], d
+    assert d["slow_norm"] < 0.8 * d["normal_norm"], d
 
 
 def test_5_7_collision_stops_and_retreats_with_both_policies(shared):
