@@ -362,9 +362,9 @@ def _solve(gram: np.ndarray, rhs: np.ndarray, regularization: float) -> np.ndarr
     m = gram.shape[0]
     lam = regularization * np.trace(gram) / m
     gram.flat[:: m + 1] += lam
-    if _GUFUNC_SOLVE is not None:  # np.linalg.solve without its wrapper (a third of a
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):  # small fit)
-            x = _GUFUNC_SOLVE(gram, rhs, signature="dd->d")
+    if _GUFUNC_SOLVE is not None:  # np.linalg.solve without its checks and type resolution
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            x = _GUFUNC_SOLVE(gram, rhs, signature="dd->d")  # singular: NaN, then the wrapper
         if math.isfinite(float(x.sum())):
             return x
     try:

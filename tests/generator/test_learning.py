@@ -10,7 +10,7 @@ from cdmp.errors import DmpError
 from generator import fit, fit_many
 from generator.canonical import decay_rate
 from generator.forcing import Basis
-from generator.learning import _ridge_banded, _targets, lwr_weights, ridge_weights
+from generator.learning import _ridge_banded, _solve, _targets, lwr_weights, ridge_weights
 from generator.preprocess import central_differences, normalize
 from generator.transformation import forcing_target
 
@@ -238,3 +238,15 @@ def test_a_coarse_recording_is_reproduced_with_substeps():
     r = p.rollout()
     np.testing.assert_allclose(np.sqrt(np.mean((r.y - y) ** 2, axis=0)), p.rmse, rtol=1e-9)
     assert p.rmse.max() < 0.02 and np.all(np.isfinite(r.y))
+
+
+def test_the_normal_equations_solve_matches_numpy_and_refuses_a_singular_system():
+    rng = np.random.default_rng(7)
+    a = rng.standard_normal((50, 50))
+    gram = a @ a.T + 50.0 * np.eye(50)
+    rhs = rng.standard_normal((50, 3))
+    lam = 1e-6 * np.trace(gram) / 50
+    expected = np.linalg.solve(gram + lam * np.eye(50), rhs)
+    np.testing.assert_allclose(_solve(gram.copy(), rhs, 1e-6), expected, rtol=1e-10)
+    with pytest.raises(DmpError, match="singular"):  # rank 1, no regularisation
+        _solve(np.ones((4, 4)), np.ones((4, 1)), 0.0)
