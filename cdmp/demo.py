@@ -151,12 +151,18 @@ def task_for(poses: dict) -> dict:
     ]}
 
 
-def run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -> dict:
+def run_task(op: OperatorSession, task: dict, *,
+             obstacle: dict | PathObstacle | None = None) -> dict:
+    """Run ``task`` from the start pose and wait for its end. ``obstacle``: the sim's
+    ``obstacle add`` arguments (placed before the run) or a :class:`PathObstacle` (appears
+    while the robot moves); on the collision's HOLD the operator removes it and resumes."""
+    appears = obstacle if isinstance(obstacle, PathObstacle) else None
     op.sup("mode", mode="IDLE")
     op.sim("reset")
     op.wait_robot(0.3)
-    if obstacle is not None:
+    if obstacle is not None and appears is None:
         op.sim("obstacle", action="add", **obstacle)
+    name = None if obstacle is None else appears.name if appears else obstacle["name"]
     op.new_events()
     marks = op.marks()
     t0 = op.robot_time()
@@ -166,14 +172,18 @@ def run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -
     result_extra: dict = {}
     deadline = time.monotonic() + 600
     while time.monotonic() < deadline:
+        pending = appears is not None and appears.where is None
+        if pending:
+            appears()
         st = op.supervisor()
         if st is not None and st.mode is Mode.RETREAT and "contacts" not in result_extra:
             result_extra["contacts"] = op.sim("contacts")["contacts"]
-        if st is not None and st.mode is Mode.HOLD and obstacle is not None and collision is None:
+        placed = obstacle is not None and (appears is None or appears.where is not None)
+        if st is not None and st.mode is Mode.HOLD and placed and collision is None:
             collision = {"t": op.robot_time() - t0, "step": st.step}
             _say(f"collision detected in step {st.step + 1}: the robot slowed, retreated and "
                  "holds; the operator removes the obstacle and resumes")
-            op.sim("obstacle", action="remove", name=obstacle["name"])
+            op.sim("obstacle", action="remove", name=name)
             op.wait_robot(0.2)
             op.sup("resume")
             op.wait_mode(Mode.AUTONOMOUS)
@@ -181,7 +191,7 @@ def run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -
             break  # timed out step without a collision
         if st is not None and st.mode in (Mode.IDLE, Mode.FAULT) and op.robot_time() > t0 + 0.5:
             break
-        time.sleep(0.05)
+        time.sleep(0.01 if pending else 0.05)
     events = op.new_events()
     states, telem = op.recorded(*marks)
     burndy = op.sim("burndy")
@@ -191,6 +201,10 @@ def run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -
               "burndy": burndy, "steps": [(e.message, (e.data or {}).get("duration"))
                                           for e in done],
               "duration": op.robot_time() - t0, "collision": collision, **result_extra}
+    if appears is not None:
+        result["obstacle"] = appears.spec()
+        result["obstacle_at"] = appears.at  # the TCP's arc fraction when it appeared
+        result["obstacle_refused"] = list(appears.refused)
     if collision is not None:
         force = np.array([np.linalg.norm(s.wrench_tcp[:3]) for s in states])
         t = np.array([s.robot_time for s in states])
@@ -204,18 +218,67 @@ def run_task(op: OperatorSession, task: dict, *, obstacle: dict | None = None) -
     return result
 
 
-def _reach_midpoint(run: dict, poses: dict) -> np.ndarray:
-    """Where the TCP was halfway through the reach step of a run (else halfway from the
-    start pose to the approach pose): the place for an obstacle in the path."""
+OBSTACLE_SIZE = [0.04, 0.04, 0.04]  # the crate's half sizes [m]
+
+
+class PathObstacle:
+    """An obstacle that appears in a path while the robot runs along it: call it on every
+    poll; once the TCP is ``window[0]`` along ``path`` (by arc length), it puts the obstacle
+    on the path ``lead`` ahead of the TCP, where the simulation finds it at least
+    ``clearance`` from every link (an obstacle overlapping the arm would press on it at once,
+    not be run into). A reach folds the arm back along its own forearm, so no point of its
+    path is clear of the arm standing at the start: the obstacle can only come mid-motion.
+
+    After the run: ``where`` (``None`` if it never found a place), ``at`` (the TCP's arc
+    fraction then) and ``refused`` (the first few refusals, why).
+    """
+
+    def __init__(self, op: OperatorSession, path: np.ndarray, *, name: str = "crate",
+                 size=OBSTACLE_SIZE, window: tuple[float, float] = (0.3, 0.8),
+                 lead: float = 0.10, clearance: float = 0.01) -> None:
+        self.op, self.name, self.size = op, name, list(size)
+        self.window, self.lead, self.clearance = window, lead, clearance
+        self.path = np.asarray(path, dtype=float).reshape(-1, 3)
+        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
+        self.arc = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-9)
+        self.where: np.ndarray | None = None
+        self.at = float("nan")
+        self.refused: list[str] = []
+
+    def __call__(self) -> None:
+        if self.where is not None or len(self.path) < 2:
+            return
+        tcp = np.array(self.op.state().tcp_pose[:3])
+        i = int(np.argmin(np.linalg.norm(self.path - tcp, axis=1)))
+        if not self.window[0] <= self.arc[i] <= self.window[1]:
+            return
+        ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - tcp, axis=1) >= self.lead)
+        if not ahead.size:
+            return
+        where = self.path[i + int(ahead[0])]
+        try:
+            self.op.sim("obstacle", action="add", name=self.name, shape="box", size=self.size,
+                        pos=where.tolist(), clearance=self.clearance)
+        except CdmpError as e:
+            if len(self.refused) < 5:
+                self.refused.append(f"{self.arc[i]:.2f}: {e}")
+            return
+        self.where, self.at = where, float(self.arc[i])
+
+    def spec(self) -> dict:
+        """The obstacle as the sim's ``obstacle add`` arguments (once placed)."""
+        return {"name": self.name, "shape": "box", "size": self.size,
+                "pos": None if self.where is None else self.where.tolist()}
+
+
+def _reach_path(run: dict) -> np.ndarray:
+    """TCP positions of a run's reach step (step 2 of the task), in order."""
     starts = [e.stamp for e in run["events"] if e.kind == "step_start" and "step 2/" in e.message]
     dones = [e.stamp for e in run["events"] if e.kind == "step_done" and "step 2:" in e.message]
     states = run["states"]
-    if starts and dones and states:
-        t_mid = 0.5 * (starts[0] + dones[0])
-        stamps = np.array([s.stamp for s in states])
-        return np.array(states[int(np.argmin(np.abs(stamps - t_mid)))].tcp_pose[:3])
-    start = np.array(states[0].tcp_pose[:3]) if states else np.zeros(3)
-    return 0.5 * (start + np.asarray(poses["approach"][:3]))
+    if not (starts and dones and states):
+        return np.zeros((0, 3))
+    return np.array([s.tcp_pose[:3] for s in states if starts[0] <= s.stamp <= dones[0]])
 
 
 def _snapshot(op: OperatorSession, out: Path, name: str) -> str | None:
@@ -290,12 +353,16 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
             _say(f"task run: {'SUCCESS' if run1['ok'] else 'FAILED'} in "
                  f"{run1['duration']:.1f} s (connector disconnected: "
                  f"{run1['burndy']['disconnected']})")
-            mid = _reach_midpoint(run1, poses)
-            obstacle = {"name": "crate", "shape": "box", "size": [0.04, 0.04, 0.04],
-                        "pos": mid.tolist()}
-            _say(f"running again with an obstacle at {np.round(mid, 3).tolist()}")
-            run2 = run_task(op, task, obstacle=obstacle)
+            crate = PathObstacle(op, _reach_path(run1), lead=0.2)
+            _say("running again; a crate will appear in the reach path, 20 cm ahead of the "
+                 "TCP once it is 30 % along")
+            run2 = run_task(op, task, obstacle=crate)
             renders.append(_snapshot(op, out, "scene_after_collision_run.png"))
+            if crate.where is not None:
+                _say(f"the crate appeared at {np.round(crate.where, 3).tolist()} with the TCP "
+                     f"{crate.at:.0%} along the reach path")
+            else:
+                _say(f"the crate found no place clear of the arm: {crate.refused}")
             _say(f"obstacle run: {'SUCCESS' if run2['ok'] else 'FAILED'}"
                  + (f", peak contact force {run2.get('peak_contact_force', 0):.1f} N ("
                     f"{run2.get('peak_contact_force_10ms', 0):.1f} N over 10 ms), contact "

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdmp.errors import SupervisorError
+from cdmp.demo import PathObstacle
 from cdmp.experiments.common import REACH, THESIS, Lab, Result, track, versus
 from cdmp.report import pyplot, table
 
@@ -29,42 +29,14 @@ LEAD = 0.10  # ... and this far ahead of the TCP along the path [m]
 WINDOW = (0.3, 0.8)  # the part of the path, by arc length, where the hand may appear
 
 
-class _Hand:
-    """The operator's stopping hand of thesis 5.7, as a box that appears in the path while
-    the reach runs: on each poll, once the TCP is ``WINDOW[0]`` along the path, a box is put
-    on the path ``LEAD`` ahead of the TCP, where it is at least ``CLEARANCE`` from every link
-    (the simulation measures the distance before its next physics step, so a box that would
-    overlap the arm is refused, never pushes it). The reach folds the arm back, so no point
-    on it is clear of the arm standing at the start: the box can only come mid-motion."""
+class _Hand(PathObstacle):
+    """The operator's stopping hand of thesis 5.7: a box that appears in the path while the
+    reach runs, ``LEAD`` ahead of the TCP once it is ``WINDOW[0]`` along, at least
+    ``CLEARANCE`` from every link (:class:`cdmp.demo.PathObstacle`)."""
 
     def __init__(self, lab: Lab, path: np.ndarray) -> None:
-        self.op = lab.op
-        self.path = path
-        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        self.arc = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-9)
-        self.where: np.ndarray | None = None
-        self.at = float("nan")  # arc fraction of the TCP when the box appeared
-        self.refused: list[str] = []
-
-    def __call__(self) -> None:
-        if self.where is not None:
-            return
-        tcp = np.array(self.op.state().tcp_pose[:3])
-        i = int(np.argmin(np.linalg.norm(self.path - tcp, axis=1)))
-        if not WINDOW[0] <= self.arc[i] <= WINDOW[1]:
-            return
-        ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - tcp, axis=1) >= LEAD)
-        if not ahead.size:
-            return
-        where = self.path[i + int(ahead[0])]
-        try:
-            self.op.sim("obstacle", action="add", name="hand", shape="box", size=BOX,
-                        pos=where.tolist(), clearance=CLEARANCE)
-        except SupervisorError as e:
-            if len(self.refused) < 5:
-                self.refused.append(f"{self.arc[i]:.2f}: {e}")
-            return
-        self.where, self.at = where, float(self.arc[i])
+        super().__init__(lab.op, path, name="hand", size=BOX, window=WINDOW, lead=LEAD,
+                         clearance=CLEARANCE)
 
 
 def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
