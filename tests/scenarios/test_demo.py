@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 
@@ -25,3 +26,8 @@ def test_demo_succeeds_and_writes_its_report(tmp_path):
     assert {"task_tcp_path.png", "obstacle_signals.png"} <= set(pngs), pngs
     assert all((out / p).stat().st_size > 5000 for p in pngs)
     assert "collision detected" in log and "runner_collided" in report
+    # the crate is run into, gently: it appears clear of the arm, and the collision is caught
+    # by the coupling (a crate put on a link instead pressed 916 N, 601 N over 10 ms)
+    m = re.search(r"peak ([0-9.]+) N \(([0-9.]+) N over 10 ms\)", report)
+    assert m is not None, report
+    assert float(m.group(2)) < 50.0, m.group(0)
