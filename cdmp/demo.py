@@ -7,8 +7,9 @@
    ``go-down-extended-pose`` and ``turn-and-pull``; learn each into a labelled primitive.
 3. Run the task: open, reach (with its goal moved to above the connector, Table 5.11's change),
    go down, grasp, turn and pull. Success: the connector is out of its socket.
-4. Run it again with an obstacle in the reach path: the robot slows, detects the collision,
-   retreats and holds; the obstacle is removed and the operator resumes: the task completes.
+4. Run it again; a crate appears in the reach path while the arm moves (like the operator's
+   stopping hand of 5.7, clear of the arm): the robot slows, detects the collision, retreats
+   and holds; the crate is removed and the operator resumes: the task completes.
 5. Print a summary table and write a report (markdown, PNG figures, offscreen MuJoCo renders).
 
 Exits 0 only if both task runs succeeded.
