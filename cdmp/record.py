@@ -371,6 +371,7 @@ class Recorder:
         self._dropped = 0
         self._dropped_by_key: dict[str, int] = {}
         self._stop = threading.Event()
+        self._accepting = True  # False from close() on: later samples are not recorded
         self._thread: threading.Thread | None = None
         self._stats_lock = threading.Lock()
         self._topics: dict[str, TopicStats] = {}
@@ -424,11 +425,14 @@ class Recorder:
             bus.watch_alive(self._on_alive)
 
     def close(self, progress: Callable[[int, int], None] | None = None) -> RecorderStats:
-        """Drain the queue, finish the file and return the final counters (idempotent).
+        """End the recording: stop taking samples (those still arriving, e.g. while the bus
+        closes, are not counted), drain the queue, finish the file and return the final
+        counters (idempotent).
 
         Args:
             progress: called as ``progress(done, total)`` while a backlog is written.
         """
+        self._accepting = False  # the recording ends here: samples still arriving are not in it
         if self._thread is not None:
             total = len(self._queue)
             self._stop.set()
@@ -437,6 +441,13 @@ class Recorder:
                 if progress is not None:
                     progress(total - len(self._queue), total)
             self._thread = None
+            # a callback that was past its check when close() began may have queued one more
+            while self._queue:
+                payload, key, t_ns = self._queue.popleft()
+                try:
+                    self._handle(payload, key, t_ns)
+                except Exception:  # as in the writer thread
+                    log.exception("recorder: handling a message on %s failed", key)
         if self._writer is not None:
             try:
                 st = self.stats()
@@ -456,12 +467,16 @@ class Recorder:
     # ------------------------------------------------------------------ callbacks
     def _on_sample(self, sample) -> None:
         # Zenoh callback thread: store and return; no decoding, no Zenoh calls.
+        if not self._accepting:
+            return
         if len(self._queue) >= self._queue_size:
             self._drop(str(sample.key_expr))
             return
         self._queue.append((sample.payload.to_bytes(), str(sample.key_expr), time.time_ns()))
 
     def _on_alive(self, process: str, alive: bool) -> None:
+        if not self._accepting:
+            return
         if len(self._queue) >= self._queue_size:
             self._drop(self.keys.alive(process))
             return

@@ -375,3 +375,13 @@ def test_json_schema_describes_every_message_type_and_validates_its_json():
         _check(written | {"stiffness": [1.0, 2.0]}, ctl)
     with pytest.raises(P.ProtocolError, match="not a protocol message"):
         json_schema(dict)
+
+
+def test_samples_arriving_after_close_are_not_counted(tmp_path):
+    # callbacks can still run while a bus closes: after close() they must not leave counted,
+    # never written messages behind (a closing bus once left 7 "queued" after close)
+    rec = Recorder(tmp_path / "late.mcap", ns=NS)
+    st = rec.close()
+    rec._on_alive("driver", True)
+    after = rec.stats()
+    assert (after.received, after.queued) == (st.received, st.queued) == (0, 0)
