@@ -167,6 +167,7 @@ def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     q[0] = math.radians(130)  # A1 just outside the restricted zone (136 deg)
     op.sim("reset", q=q.tolist())
     op.wait_robot(0.3)
+    c0 = dict(op.state().counters)  # the driver's counters since launch: this test's are deltas
     op.sup("mode", mode="HAND_GUIDANCE")
     # the operator pushes the arm round A1 towards +170 deg, hard, for 3 s
     pose = np.array(op.state().tcp_pose)
@@ -181,7 +182,8 @@ def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     assert a1.max() > math.radians(136), "the push never reached the restricted zone"
     assert a1.max() < blocking_edge, f"A1 reached {math.degrees(a1.max()):.1f} deg"
     c = op.state().counters  # the zones, not the command guard, kept the arm off the limit
-    assert c.get("rejected_joint_limit", 0) == 0 and c.get("rejected_step", 0) == 0, c
+    new = {k: c.get(k, 0) - c0.get(k, 0) for k in ("rejected_joint_limit", "rejected_step")}
+    assert new == {"rejected_joint_limit": 0, "rejected_step": 0}, (new, c)
     op.sup("mode", mode="IDLE")
 
 
