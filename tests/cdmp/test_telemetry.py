@@ -200,8 +200,11 @@ def test_a_mode_change_shows_as_mode_generator_state_and_event(system):
     # after: what matters is that telemetry showed the change
     assert "HAND_GUIDANCE" in [s["supervisor"]["mode"] for s in snaps], \
         [s["supervisor"] for s in snaps]
-    changes = [e for e in final["events"] if e["source"] == "supervisor"
-               and e["kind"] == "mode_change" and "HAND_GUIDANCE" in e["message"]]
+    # each snapshot lists the latest events only: a stall's driver and generator events can
+    # push the change out of the last one, so look in all of them (each event once, by seq)
+    changes = {(e["source"], e["seq"]) for s in snaps for e in s["events"]
+               if e["source"] == "supervisor" and e["kind"] == "mode_change"
+               and "HAND_GUIDANCE" in e["message"]}
     assert len(changes) == 1, final["events"]
     assert all(t["duplicates"] == 0 for t in final["topics"].values()), final["topics"]
 

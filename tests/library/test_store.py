@@ -233,7 +233,9 @@ def _flip_body_byte(p: Path) -> None:
 CORRUPTIONS = {
     "truncated": (_truncate, "truncated"),
     "empty": (lambda p: p.write_bytes(b""), "truncated"),
-    "garbage": (lambda p: p.write_bytes(os.urandom(64) + b"\xc1"), "msgpack"),
+    # 0xc1 is the one byte msgpack never uses: the file is invalid from its first byte (random
+    # bytes first could start a long container and read as a truncated file instead)
+    "garbage": (lambda p: p.write_bytes(b"\xc1" + os.urandom(64)), "msgpack"),
     "text": (lambda p: p.write_text('{"json": "not msgpack"}'), "msgpack"),
     "flipped body byte": (_flip_body_byte, "checksum mismatch"),
     "trailing bytes": (lambda p: p.write_bytes(p.read_bytes() + b"\x00"), "trailing bytes"),
