@@ -103,15 +103,15 @@ def test_quality_drop_faults_on_the_message_that_reports_it(cell):
     m = backend.open()
     for _ in range(20):
         m = backend.cycle(sp(m.q))
-    sent = backend.client.counters["fri_setpoints_sent"]
     fake.script("degrade", {"quality": "FAIR"})
-    for _ in range(20):
+    for _ in range(20):  # the script takes effect a message or so later: those are answered
+        sent = backend.client.counters["fri_setpoints_sent"]
         backend.cycle(sp(m.q))
         if backend.fault():
             break
     assert "quality FAIR below GOOD" in backend.fault()
     assert backend.last.quality.name == "FAIR"
-    # from that message on, no setpoint goes out
+    # from that message on (itself included), no setpoint goes out
     for _ in range(20):
         backend.cycle(sp(m.q))
     assert backend.client.counters["fri_setpoints_sent"] == sent
