@@ -2,7 +2,7 @@
 
 The rules (see ``shared/reference/zenoh.md`` for the measurements behind them):
 
-- Sessions come from a JSON5 profile under ``deploy/zenoh/``; in the local profile each
+- Sessions come from a JSON5 profile under ``cdmp/profiles/``; in the local profile each
   long-running process listens on ``base + ROLE_PORT_OFFSET[role]`` on loopback and connects to
   the others, multicast scouting off. The base port is ``CDMP_BUS_PORT`` (default 7447).
 - Subscription callbacks only store the latest payload; hot loops read it on their own clock
@@ -16,15 +16,12 @@ The rules (see ``shared/reference/zenoh.md`` for the measurements behind them):
 from __future__ import annotations
 
 import contextlib
-import gc
 import json
 import logging
 import os
 import queue
 import random
-import signal
 import socket
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -40,17 +37,14 @@ from cdmp.protocol import Keys, Reply, decode, encode
 __all__ = [
     "ROLE_PORT_OFFSET",
     "DEFAULT_PORT",
+    "PROFILES",
     "profile_path",
     "make_config",
     "Bus",
     "Latest",
     "Service",
     "RequestQueue",
-    "install_stop_signals",
     "free_base_port",
-    "tune_gil",
-    "realtime_priority",
-    "freeze_heap",
 ]
 
 log = logging.getLogger(__name__)
@@ -58,15 +52,16 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 7447
 ROLE_PORT_OFFSET = {"driver": 0, "generator": 1, "supervisor": 2, "library": 3, "router": 4}
 """Listening port of each long-running role, relative to the base port."""
-_REPO_DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
+PROFILES = Path(__file__).resolve().parent / "profiles"
+"""The packaged Zenoh profiles (package data: they ship in the wheel)."""
 
 
 def profile_path(profile: str = "local") -> Path:
-    """Path of a Zenoh profile (``local``, ``router-client``...) under ``deploy/zenoh``."""
-    path = _REPO_DEPLOY / f"{profile}.json5"
+    """Path of a Zenoh profile (``local``, ``router-client``...) in :data:`PROFILES`."""
+    path = PROFILES / f"{profile}.json5"
     if not path.is_file():
-        have = sorted(p.stem for p in _REPO_DEPLOY.glob("*.json5"))
-        raise BusError(f"no Zenoh profile {profile!r} in {_REPO_DEPLOY}", value=profile,
+        have = sorted(p.stem for p in PROFILES.glob("*.json5"))
+        raise BusError(f"no Zenoh profile {profile!r} in {PROFILES}", value=profile,
                        allowed=have)
     return path
 
@@ -136,48 +131,12 @@ def _empty(cfg: zenoh.Config, key: str) -> bool:
     return value in ([], {}, None) or (isinstance(value, dict) and not any(value.values()))
 
 
-def tune_gil(interval_s: float = 0.0002) -> None:
-    """Short GIL switch interval for compute-heavy processes (zenoh.md: GIL pitfall)."""
-    sys.setswitchinterval(interval_s)
 
 
-def realtime_priority(priority: int) -> bool:
-    """Run this thread, and every thread it starts from now on (Zenoh's, if called before the
-    session opens), under ``SCHED_FIFO`` at ``priority`` (1-99; 0 leaves the scheduling as
-    it is). Opt-in, for the hot loops of a deployment (``--rt-priority``): on a shared machine
-    it keeps other processes from delaying the 1 kHz wake-ups; the kernel's real-time
-    throttling still leaves the CPU to them for part of every second. Returns False, with a
-    warning, when the system refuses (no CAP_SYS_NICE)."""
-    if priority <= 0:
-        return False
-    if priority > 99:
-        raise CdmpError(f"real-time priority {priority} outside [1, 99]", value=priority)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as e:
-        log.warning("cannot run under SCHED_FIFO %d (%s): normal scheduling", priority, e)
-        return False
-    return True
 
 
-def freeze_heap() -> None:
-    """Before a hot loop: collect once, then move every object alive now (the imported
-    MuJoCo, Pinocchio, numpy modules) out of the garbage collector's reach, so a full
-    collection no longer stalls the loop for tens of milliseconds."""
-    gc.collect()
-    gc.freeze()
 
 
-def install_stop_signals(stop: threading.Event) -> None:
-    """SIGINT and SIGTERM set ``stop`` (main thread only); a second signal exits at once."""
-
-    def handler(signum, _frame):
-        if stop.is_set():
-            raise SystemExit(128 + signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
 
 
 class Latest:

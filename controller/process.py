@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cdmp.bus import Bus, RequestQueue, install_stop_signals, tune_gil
+from cdmp.bus import Bus, RequestQueue
 from cdmp.errors import BusError, CdmpError, ProtocolError, SupervisorError
 from cdmp.protocol import (
     ClockMode,
@@ -52,9 +52,10 @@ from cdmp.protocol import (
     decode,
     encode,
 )
-from controller.handguide import D_FREE, K_FREE
+from cdmp.rt import install_stop_signals, tune_gil
 from controller.modes import ModeMachine
 from controller.teach import Recorder, build_demo, learn
+from generator.handguide import D_FREE, K_FREE
 
 __all__ = ["Supervisor", "OPS", "main", "AUTONOMOUS_STIFFNESS", "autonomous_coupling"]
 

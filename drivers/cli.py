@@ -6,8 +6,9 @@ import argparse
 import json
 import threading
 
-from cdmp.bus import Bus, install_stop_signals, realtime_priority, tune_gil
+from cdmp.bus import Bus
 from cdmp.errors import ConfigError
+from cdmp.rt import install_stop_signals, realtime_priority, tune_gil
 
 __all__ = ["main"]
 

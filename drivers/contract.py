@@ -34,7 +34,7 @@ from cdmp.protocol import (
     JointCommand,
     decode,
 )
-from drivers.mujoco import iiwa14
+from cdmp.robot import iiwa14
 
 __all__ = [
     "RejectReason",
@@ -89,7 +89,7 @@ IIWA14_LIMITS = GuardLimits(
     stiffness_max=iiwa14.STIFFNESS_MAX, damping_min=iiwa14.DAMPING_RATIO_RANGE[0],
     damping_max=iiwa14.DAMPING_RATIO_RANGE[1],
 )
-"""The iiwa 14 R820 figures of ``shared/reference/iiwa14.md`` (see drivers.mujoco.iiwa14)."""
+"""The iiwa 14 R820 figures of ``shared/reference/iiwa14.md`` (see cdmp.robot.iiwa14)."""
 
 HOLD_STIFFNESS = np.array([300.0, 300.0, 150.0, 150.0, 150.0, 100.0, 100.0])
 """Impedance used before the first command (the thesis's autonomous figures) [N m / rad]."""

@@ -32,7 +32,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cdmp.bus import Bus, RequestQueue, freeze_heap
+from cdmp.bus import Bus, RequestQueue
 from cdmp.errors import CdmpError, SimError
 from cdmp.protocol import (
     ClockMode,
@@ -43,6 +43,7 @@ from cdmp.protocol import (
     encode,
 )
 from cdmp.rate import Rate
+from cdmp.rt import freeze_heap
 from drivers.contract import DriverCore, Measured, Setpoint
 
 __all__ = ["Backend", "DriverRuntime"]

@@ -18,7 +18,7 @@ Modules, one concept each: :mod:`~generator.canonical` (phase and its coupling, 
 (4.1-4.3, low-pass), :mod:`~generator.learning` (3.10-3.13 and the joint ridge solve),
 :mod:`~generator.orientation` (4.4/4.5, 4.1.2.3, quaternion log/exp),
 :mod:`~generator.layout` (DOF groups), :mod:`~generator.primitive`, :mod:`~generator.runner`,
-:mod:`~generator.serialize` (to_dict/from_dict); :mod:`~generator.bench_dmp` is the benchmark.
+:mod:`~generator.serialize` (to_dict/from_dict); :mod:`~cdmp.apps.bench_dmp` is the benchmark.
 """
 
 from .canonical import Coupling

@@ -29,7 +29,7 @@ Regressors (``regressor=``):
 Why ridge is the default: LWR fits every kernel as if it were alone, but the forcing term blends
 neighbouring kernels, so LWR's weights are biased wherever ``f`` curves; the joint solve fits
 the blended function itself. Measured on the thesis-size demonstration of
-:func:`generator.bench_dmp.demo_thesis` (14 DOF, 6.75 s at 1 kHz, 50 kernels, defaults
+:func:`cdmp.apps.bench_dmp.demo_thesis` (14 DOF, 6.75 s at 1 kHz, 50 kernels, defaults
 otherwise), mean reproduction RMSE joints [rad] / position [m] / quaternion:
 
 - ridge: 6.1e-5 / 5.2e-5 / 6.3e-5;

@@ -24,14 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cdmp.bus import (
-    Bus,
-    RequestQueue,
-    freeze_heap,
-    install_stop_signals,
-    realtime_priority,
-    tune_gil,
-)
+from cdmp.bus import Bus, RequestQueue
 from cdmp.errors import CdmpError, DmpError, ProtocolError, SupervisorError
 from cdmp.protocol import (
     N_JOINTS,
@@ -51,6 +44,7 @@ from cdmp.protocol import (
     encode,
 )
 from cdmp.rate import Rate
+from cdmp.rt import freeze_heap, install_stop_signals, realtime_priority, tune_gil
 
 __all__ = ["GeneratorCore", "Tick", "run", "main"]
 
@@ -132,7 +126,7 @@ class GeneratorCore:
 
     Args:
         rate_hz: nominal tick rate [Hz] (the DMP step in real time).
-        kinematics: a :class:`controller.kinematics.Kinematics` for task-space primitives
+        kinematics: a :class:`cdmp.robot.kinematics.Kinematics` for task-space primitives
             (loaded on first use when ``None``).
         stale_after: a DriverState older than this is stale [s] (wall clock).
         blend_time: impedance changes are blended over this time [s].
@@ -283,7 +277,7 @@ class GeneratorCore:
     @property
     def kinematics(self):
         if self._kin is None:
-            from controller.kinematics import Kinematics
+            from cdmp.robot.kinematics import Kinematics
 
             self._kin = Kinematics.from_mjcf()
         return self._kin
@@ -422,7 +416,7 @@ class GeneratorCore:
         return self.summary()
 
     def _start_follow(self, req: GeneratorControl) -> dict:
-        from controller.handguide import HandGuidance
+        from generator.handguide import HandGuidance
 
         opts = dict(req.options or {})
         try:  # build it first: a bad request must leave the running motion alone

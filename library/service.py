@@ -16,9 +16,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cdmp.bus import Bus, install_stop_signals
+from cdmp.bus import Bus
 from cdmp.errors import CdmpError, LibraryError
 from cdmp.protocol import LibraryRequest, ProcessStats, encode
+from cdmp.rt import install_stop_signals
 from library.store import KINDS, EntryInfo, Library, default_root
 
 __all__ = ["LibraryService", "info_dict", "main"]

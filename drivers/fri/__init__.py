@@ -5,5 +5,5 @@
 - :mod:`drivers.fri.fake_controller`: the fake Sunrise controller (the test double);
 - :mod:`drivers.fri.wire`: the fake link's datagram format;
 - :mod:`drivers.fri.driver`: :class:`FriBackend` and ``make_backend`` for ``cdmp driver fri``;
-- :mod:`drivers.fri.bench`: timing and latency measurements (``python -m drivers.fri.bench``).
+- :mod:`cdmp.apps.bench_fri`: timing and latency measurements (``python -m cdmp.apps.bench_fri``).
 """

@@ -47,14 +47,8 @@ from typing import Any
 import numpy as np
 
 from cdmp.errors import ConfigError, DriverError
+from cdmp.rt import raise_priority
 from drivers.contract import Measured, Setpoint
-from drivers.fri.fake_controller import (
-    SUNRISE_DAMPING,
-    SUNRISE_STIFFNESS,
-    FakeRobotConfig,
-    check_send_period,
-    raise_priority,
-)
 from drivers.fri.session import (
     N_JOINTS,
     ClientCommandMode,
@@ -62,6 +56,12 @@ from drivers.fri.session import (
     Monitoring,
     SessionState,
     describe,
+)
+from drivers.fri.sunrise import (
+    SUNRISE_DAMPING,
+    SUNRISE_STIFFNESS,
+    FakeRobotConfig,
+    check_send_period,
 )
 from drivers.fri.transport import FakeTransport, PyfriTransport, Transport
 
@@ -217,7 +217,7 @@ class FriBackend:
             DriverError: no connection, the robot's send period differs from the
                 configuration, or the session did not become COMMANDING_ACTIVE in time.
         """
-        from controller.kinematics import Kinematics
+        from cdmp.robot.kinematics import Kinematics
 
         if self.config.nice is not None:
             raise_priority(self.config.nice)

@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cdmp.robot import iiwa14
 from drivers.contract import Setpoint
-from drivers.mujoco import iiwa14
 
 __all__ = [
     "SessionState",

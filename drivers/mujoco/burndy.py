@@ -48,6 +48,7 @@ import mujoco
 import numpy as np
 
 from cdmp.errors import DriverError, SimError
+from cdmp.robot import iiwa14
 from drivers.mujoco.sim import IiwaSim
 
 __all__ = [
@@ -66,7 +67,7 @@ __all__ = [
     "CONNECTOR_BODY",
 ]
 
-BURNDY_XML: Path = Path(__file__).resolve().parent / "assets" / "burndy.xml"
+BURNDY_XML: Path = iiwa14.SCENE_XML.parent / "burndy.xml"
 """The burndy-connector scene at its nominal pose (includes ``scene.xml``)."""
 
 CONNECTOR_BODY = "connector"

@@ -37,7 +37,7 @@ import mujoco
 import numpy as np
 
 from cdmp.errors import DriverError, SimError
-from drivers.mujoco import iiwa14
+from cdmp.robot import iiwa14
 
 __all__ = ["IiwaSim", "SimState", "Obstacle", "OBSTACLE_SHAPES"]
 
@@ -224,7 +224,7 @@ class IiwaSim:
         """Compile a scene file and build the simulator on it.
 
         Args:
-            path: the scene MJCF; default the packaged ``drivers/mujoco/assets/scene.xml``.
+            path: the scene MJCF; default the packaged ``cdmp/robot/assets/scene.xml``.
 
         Raises:
             DriverError: the file does not exist or does not compile.

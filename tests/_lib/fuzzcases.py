@@ -455,8 +455,8 @@ def broken_primitives(valid: dict) -> list[dict]:
 def generator_cases(rng: random.Random, *, valid_primitive: dict) -> list[Case]:
     """Well-formed GeneratorControl requests an idle generator must refuse."""
     from cdmp.protocol import GeneratorControl, GeneratorOp
-    from controller.handguide import HandGuidance
     from generator import Primitive
+    from generator.handguide import HandGuidance
 
     def req(expect: str, kind_: str, **kw) -> Case:
         return request(GeneratorControl(stamp=1.0, **kw), expect, kind_)

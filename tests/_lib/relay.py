@@ -45,15 +45,10 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from cdmp.bus import (  # noqa: E402
-    ROLE_PORT_OFFSET,
-    Bus,
-    base_port,
-    install_stop_signals,
-    tune_gil,
-)
+from cdmp.bus import ROLE_PORT_OFFSET, Bus, base_port
 from cdmp.errors import CdmpError  # noqa: E402
 from cdmp.protocol import Keys  # noqa: E402
+from cdmp.rt import install_stop_signals, tune_gil
 
 __all__ = ["Impairment", "Relay", "RelayProcess", "client_config", "main"]
 

@@ -28,7 +28,7 @@ class Procs:
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
         log = open(self.tmp_path / f"{name}.log", "w")  # noqa: SIM115 - closed at teardown
-        p = subprocess.Popen([sys.executable, "-m", "cdmp.cli", *args], env=self.env,
+        p = subprocess.Popen([sys.executable, "-m", "cdmp.apps.cli", *args], env=self.env,
                              stdout=log, stderr=subprocess.STDOUT)
         self.procs[name] = p
         self._logs[name] = log

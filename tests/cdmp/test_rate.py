@@ -134,8 +134,8 @@ def test_take_stamped_gives_the_arrival_time(wire):
 def test_realtime_priority_is_opt_in_and_bounded():
     import os
 
-    from cdmp.bus import realtime_priority
     from cdmp.errors import CdmpError
+    from cdmp.rt import realtime_priority
 
     before = os.sched_getscheduler(0)
     assert realtime_priority(0) is False

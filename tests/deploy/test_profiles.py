@@ -7,17 +7,16 @@ from __future__ import annotations
 import contextlib
 import json
 import threading
-from pathlib import Path
 
 import pytest
 import zenoh
 
-from cdmp.bus import ROLE_PORT_OFFSET, free_base_port, make_config, profile_path
+from cdmp.apps.router import Router, RouterOptions, router_config
+from cdmp.bus import PROFILES, ROLE_PORT_OFFSET, free_base_port, make_config, profile_path
 from cdmp.errors import BusError
 from cdmp.protocol import Keys
-from cdmp.router import Router, RouterOptions, router_config
 
-ZENOH = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
+ZENOH = PROFILES
 PROFILES = ("local", "router", "client", "secure-router", "secure-client")
 
 

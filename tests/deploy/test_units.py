@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from cdmp.launch import process_specs
+from cdmp.apps.launch import process_specs
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 UNITS = DEPLOY / "systemd"
@@ -121,7 +121,7 @@ def test_exec_start_runs_the_role_with_options_the_cli_knows(services, role):
         if word.startswith("$"):
             assert word.strip("${}") in defaults, f"{word} has no default in {role}'s unit"
     sub = argv[1:3] if role == "library" else argv[1:2]
-    help_text = subprocess.run([sys.executable, "-m", "cdmp.cli", *sub, "--help"],
+    help_text = subprocess.run([sys.executable, "-m", "cdmp.apps.cli", *sub, "--help"],
                                capture_output=True, text=True, timeout=60).stdout
     for flag in (w for w in argv[2:] if w.startswith("--")):
         assert flag in help_text, f"cdmp {' '.join(sub)} has no {flag}"

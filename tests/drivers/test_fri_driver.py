@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from cdmp.errors import ConfigError, DriverError
-from controller.kinematics import Kinematics
+from cdmp.robot.kinematics import Kinematics
 from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS, Setpoint
 from drivers.fri.driver import FRI_OPS, FriBackend, FriConfig, make_backend
-from drivers.fri.fake_controller import SUNRISE_STIFFNESS, FakeController, FakeRobotConfig
+from drivers.fri.fake_controller import FakeController
 from drivers.fri.session import ClientCommandMode, SessionState
+from drivers.fri.sunrise import SUNRISE_STIFFNESS, FakeRobotConfig
 from drivers.fri.transport import FakeTransport, PyfriTransport, import_pyfri
 
 

@@ -14,14 +14,10 @@ import numpy as np
 import pytest
 
 from cdmp.errors import ConfigError, DriverError, SimError
+from cdmp.robot import iiwa14
 from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS, Setpoint
 from drivers.fri import wire
-from drivers.fri.fake_controller import (
-    FakeController,
-    FakeControllerProcess,
-    FakeRobot,
-    FakeRobotConfig,
-)
+from drivers.fri.fake_controller import FakeController, FakeControllerProcess, FakeRobot
 from drivers.fri.session import (
     ClientCommandMode,
     Command,
@@ -32,7 +28,7 @@ from drivers.fri.session import (
     SafetyState,
     SessionState,
 )
-from drivers.mujoco import iiwa14
+from drivers.fri.sunrise import FakeRobotConfig
 
 S = SessionState
 Q = ConnectionQuality

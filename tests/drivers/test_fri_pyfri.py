@@ -177,7 +177,7 @@ def sp(q, tau=None) -> Setpoint:
 
 @pytest.fixture(scope="module")
 def robot_factory():
-    from drivers.fri.fake_controller import FakeRobotConfig
+    from drivers.fri.sunrise import FakeRobotConfig
 
     return lambda **kw: FakeRobot(FakeRobotConfig(**kw))
 

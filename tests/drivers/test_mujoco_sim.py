@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from cdmp.errors import DriverError, SimError
-from controller.kinematics import Kinematics
-from drivers.mujoco import iiwa14
+from cdmp.robot import iiwa14
+from cdmp.robot.kinematics import Kinematics
 from drivers.mujoco.sim import IiwaSim
 
 STIFF = np.array([300.0, 300.0, 300.0, 300.0, 300.0, 300.0, 300.0])

@@ -20,8 +20,8 @@ if getattr(sys.modules.get("generator"), "__file__", "") is None:
 
 from dmp_testdata import GROUPS  # noqa: E402
 
+from cdmp.apps.bench_dmp import demo_2d, demo_thesis  # noqa: E402
 from generator import fit  # noqa: E402
-from generator.bench_dmp import demo_2d, demo_thesis  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -351,7 +351,7 @@ def test_no_allocation_storm_per_step(thesis_primitive):
 
 
 def test_step_cost_smoke(thesis_primitive):
-    """Real figures come from ``python -m generator.bench_dmp``; this only catches a
+    """Real figures come from ``python -m cdmp.apps.bench_dmp``; this only catches a
     regression by an order of magnitude (shared CI machines are noisy)."""
     runner = thesis_primitive.runner(coupling=_autonomous(dofs=("position",)))
     meas = thesis_primitive.start.copy()

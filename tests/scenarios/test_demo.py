@@ -16,7 +16,7 @@ def test_demo_succeeds_and_writes_its_report(tmp_path):
     out = tmp_path / "report"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     env.pop("CDMP_BUS_PORT", None)  # the demo picks its own free port
-    proc = subprocess.run([sys.executable, "-m", "cdmp.cli", "demo", "--out", str(out)],
+    proc = subprocess.run([sys.executable, "-m", "cdmp.apps.cli", "demo", "--out", str(out)],
                           env=env, capture_output=True, text=True, timeout=600)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-4000:]

@@ -14,15 +14,15 @@ import math
 import numpy as np
 import pytest
 
-from cdmp.experiments import EXPERIMENTS, _module, main
-from cdmp.experiments.common import THESIS, Lab
+from cdmp.apps.experiments import EXPERIMENTS, _module, main
+from cdmp.apps.experiments.common import THESIS, Lab
 
 pytestmark = pytest.mark.scenario
 
 
 class _Shared:
     def __init__(self, out, libdir) -> None:
-        from cdmp.demo import launch_system
+        from cdmp.apps.demo import launch_system
 
         self.stack = contextlib.ExitStack()
         op = self.stack.enter_context(launch_system(libdir=libdir, say=print))

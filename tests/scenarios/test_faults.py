@@ -60,9 +60,9 @@ from cdmp.protocol import (
     Mode,
     decode,
 )
+from cdmp.robot import iiwa14
 from controller.session import OperatorSession
 from drivers.contract import IIWA14_LIMITS
-from drivers.mujoco import iiwa14
 from generator import fit
 
 pytestmark = pytest.mark.scenario

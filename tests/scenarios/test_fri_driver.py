@@ -24,7 +24,8 @@ from cdmp.bus import Bus
 from cdmp.protocol import DriverState, DriverStatus, JointCommand, SimRequest, decode, encode
 from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS
 from drivers.fri.driver import FRI_OPS, FRI_PORTS, FriBackend, FriConfig
-from drivers.fri.fake_controller import FakeControllerProcess, FakeRobotConfig
+from drivers.fri.fake_controller import FakeControllerProcess
+from drivers.fri.sunrise import FakeRobotConfig
 from drivers.runtime import DriverRuntime
 
 pytestmark = pytest.mark.scenario

@@ -76,9 +76,9 @@ from cdmp.protocol import (
     decode,
     encode,
 )
+from cdmp.robot import iiwa14
 from controller.process import OPS as SUPERVISOR_OPS
 from controller.session import OperatorSession
-from drivers.mujoco import iiwa14
 from drivers.mujoco.driver import SIM_OPS
 from generator import fit
 from library.service import LibraryService

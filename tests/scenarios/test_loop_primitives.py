@@ -19,8 +19,8 @@ from cdmp.protocol import (
     GeneratorStatus,
     decode,
 )
-from controller.kinematics import Kinematics
-from drivers.mujoco import iiwa14
+from cdmp.robot import iiwa14
+from cdmp.robot.kinematics import Kinematics
 from generator import fit
 
 pytestmark = pytest.mark.scenario

@@ -1,6 +1,6 @@
 """The router profile end to end: a real ``cdmp router`` child process, and a sim driver and
 the generator connected to it as clients (``--zenoh-config`` = a copy of
-``deploy/zenoh/client.json5``): every byte between them goes through the router. A client bus,
+``cdmp/profiles/client.json5``): every byte between them goes through the router. A client bus,
 through the router too, sees DriverState at the robot's rate and the generator's hold commands
 reach the driver (COMMANDING)."""
 
@@ -97,7 +97,7 @@ def test_cdmp_router_stops_cleanly_on_a_signal_with_clients_connected(procs, tmp
 def test_cdmp_router_says_why_it_cannot_listen(procs):
     endpoint = f"tcp/127.0.0.1:{procs.port + ROLE_PORT_OFFSET['router']}"
     start_router(procs, "--listen", endpoint)
-    second = subprocess.run([sys.executable, "-m", "cdmp.cli", "router", "--listen", endpoint],
+    second = subprocess.run([sys.executable, "-m", "cdmp.apps.cli", "router", "--listen", endpoint],
                             capture_output=True, text=True, timeout=30)
     assert second.returncode == 1
     assert "cdmp router: error: cannot open the router session" in second.stderr

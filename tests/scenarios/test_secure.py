@@ -1,7 +1,7 @@
 """The secure profile: mutual TLS and access control at a real ``cdmp router``.
 
-Throwaway certificates come from ``deploy/certs.py`` (run as a user runs it); the router runs
-a rendered ``deploy/zenoh/secure-router.json5``. Shown: a session without a certificate of the
+Throwaway certificates come from ``cdmp certs`` (run as a user runs it); the router runs
+a rendered ``cdmp/profiles/secure-router.json5``. Shown: a session without a certificate of the
 cell's CA cannot connect; an authenticated session that is not the generator cannot publish
 commands (its puts are dropped at the router, silently) and one that is not the supervisor
 cannot control the generator; the whole system still works with its own certificates."""
@@ -24,11 +24,11 @@ from cdmp.bus import ROLE_PORT_OFFSET, Bus
 from cdmp.errors import BusError
 from cdmp.protocol import DriverStatus, GeneratorControl, GeneratorOp, Mode
 
-pytest.importorskip("cryptography", reason="deploy/certs.py needs the cryptography package")
+pytest.importorskip("cryptography", reason="cdmp certs needs the cryptography package")
 
 pytestmark = pytest.mark.scenario
 
-CERTS = Path(__file__).resolve().parents[2] / "deploy" / "certs.py"
+CERTS = (sys.executable, "-m", "cdmp.apps.cli", "certs")
 ROLES = ("driver", "generator", "supervisor", "library", "operator")
 
 
@@ -43,7 +43,7 @@ class Cell:
         self._copies = 0
 
     def make(self, tls: Path, configs: Path, *names: str) -> None:
-        argv = [sys.executable, str(CERTS), str(tls), "--configs", str(configs),
+        argv = [*CERTS, str(tls), "--configs", str(configs),
                 "--endpoint", f"tls/localhost:{self.port}",
                 "--listen", f"tls/127.0.0.1:{self.port}"]
         for n in names:

@@ -10,8 +10,8 @@ import pytest
 
 from cdmp.errors import SupervisorError
 from cdmp.protocol import Mode
+from cdmp.robot import iiwa14
 from controller.session import OperatorSession
-from drivers.mujoco import iiwa14
 
 pytestmark = pytest.mark.scenario
 

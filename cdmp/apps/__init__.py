@@ -1,0 +1,2 @@
+"""Applications on top of the cell: the CLI, launch, demo, experiments, benchmarks,
+telemetry, plots, certificates and the router."""

@@ -1,0 +1,123 @@
+"""``cdmp``: the command line of compliant-dmp.
+
+Every subcommand has ``--help``; errors exit non-zero with one line saying what was wrong.
+Subcommands import their module only when they run, so ``cdmp --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import logging
+import os
+import sys
+
+from cdmp.errors import CdmpError
+
+__all__ = ["main"]
+
+# name -> (module, one-line help). Each module has ``main(argv) -> int``.
+_COMMANDS: dict[str, tuple[str, str]] = {
+    "driver": ("drivers.cli", "run a driver process (sim: MuJoCo iiwa; fri: Sunrise FRI stub)"),
+    "generator": ("generator.process", "run the fixed-rate DMP generator process"),
+    "supervisor": ("controller.process", "run the supervisor process"),
+    "library": ("library.service", "run the library service, or manage the library"),
+    "launch": ("cdmp.apps.launch", "start driver, generator, supervisor and library together"),
+    "mode": ("controller.client", "set the supervisor mode"),
+    "teach": ("controller.client", "start or stop recording a hand-guided demonstration"),
+    "learn": ("controller.client", "learn a stored demonstration into a labelled primitive"),
+    "run": ("controller.client", "run a task file (or one primitive) in autonomous mode"),
+    "goal": ("controller.client", "change the running primitive's goal online"),
+    "pause": ("controller.client", "pause the running task (the arm holds on its path)"),
+    "resume": ("controller.client", "resume after a pause, a collision retreat or a fault ack"),
+    "skip": ("controller.client", "skip the held task step and go on with the next"),
+    "abort": ("controller.client", "abort the task and hold"),
+    "ack": ("controller.client", "acknowledge a fault (FAULT -> HOLD)"),
+    "stop": ("controller.client", "stop motion and hold"),
+    "status": ("controller.client", "print the status of every process"),
+    "telemetry": ("cdmp.apps.telemetry", "show live telemetry; --record FILE writes MCAP"),
+    "plot": ("cdmp.apps.plot", "draw the standard figures from a recorded MCAP file"),
+    "demo": ("cdmp.apps.demo", "headless end-to-end demo: teach, learn, run, collide, report"),
+    "experiments": ("cdmp.apps.experiments", "reproduce the thesis's chapter-5 experiments"),
+    "router": ("cdmp.apps.router", "a Zenoh router session for hosts without zenohd"),
+    "certs": ("cdmp.apps.certs", "throwaway mTLS certificates and secure profiles for a cell"),
+}
+_BENCHES: dict[str, tuple[str, str]] = {
+    "bus": ("cdmp.apps.bench_bus", "round trip between two processes, ours vs raw Zenoh"),
+    "dmp": ("cdmp.apps.bench_dmp", "DMP learning and stepping vs movement_primitives"),
+    "loop": ("cdmp.apps.bench_loop", "the 1 kHz driver-generator loop: latency, jitter, memory"),
+    "soak": ("cdmp.apps.bench_soak", "long real-time run with tasks and collisions"),
+    "fri": ("cdmp.apps.bench_fri", "the FRI link: cycle timing and latency against the fake"),
+}
+
+
+def _available(table: dict[str, tuple[str, str]]) -> dict[str, tuple[str, str]]:
+    """Only the commands whose module exists in this checkout."""
+    out = {}
+    for name, (module, text) in table.items():
+        try:
+            spec = importlib.util.find_spec(module)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is not None:
+            out[name] = (module, text)
+    return out
+
+
+def _parser(commands, benches) -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="cdmp",
+        description="compliant-dmp: teach, learn and run compliant DMP tasks on a KUKA iiwa.",
+    )
+    ap.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, text) in commands.items():
+        sub.add_parser(name, help=text, add_help=False)
+    bench = sub.add_parser("bench", help="benchmarks that print figures (assert nothing)")
+    bsub = bench.add_subparsers(dest="bench", metavar="BENCH")
+    for name, (_, text) in benches.items():
+        bsub.add_parser(name, help=text, add_help=False)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    # one BLAS thread: on a 2-core robot PC a second one only fights the 1 kHz loops
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    commands, benches = _available(_COMMANDS), _available(_BENCHES)
+    ap = _parser(commands, benches)
+    verbose = 0
+    while argv[:1] and argv[0] in ("-v", "-vv", "--verbose"):  # global flags come first
+        verbose += 2 if argv.pop(0) == "-vv" else 1
+    if argv[:1] in (["-h"], ["--help"]) or not argv:
+        ap.print_help()
+        return 0 if argv else 2
+    args, _ = ap.parse_known_args(argv[:2] if argv[:1] == ["bench"] else argv[:1])
+    logging.basicConfig(
+        level=logging.DEBUG if verbose > 1 else logging.INFO if verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    if args.command is None:
+        ap.print_help()
+        return 2
+    if args.command == "bench":
+        if args.bench is None:
+            ap.parse_args(["bench", "--help"])
+        module, rest_argv = benches[args.bench][0], argv[2:]
+    else:
+        module, rest_argv = commands[args.command][0], argv[1:]
+        if module == "controller.client":
+            rest_argv = [args.command, *rest_argv]
+    try:
+        mod = importlib.import_module(module)
+        return int(mod.main(rest_argv) or 0)
+    except CdmpError as e:
+        print(f"cdmp {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,395 @@
+"""``cdmp demo``: the whole product, headless, in one command (thesis 5.8, in simulation).
+
+1. Launch driver (MuJoCo iiwa 14 with the burndy-connector scene, lockstep clock), generator,
+   library (a temporary folder) and supervisor as separate processes on a private loopback bus.
+2. Teach the three primitives of the thesis's validation task by scripted hand guidance:
+   ``reach-object-vicinity`` (taught towards another goal, as in the thesis),
+   ``go-down-extended-pose`` and ``turn-and-pull``; learn each into a labelled primitive.
+3. Run the task: open, reach (with its goal moved to above the connector, Table 5.11's change),
+   go down, grasp, turn and pull. Success: the connector is out of its socket.
+4. Run it again; a crate appears in the reach path while the arm moves (like the operator's
+   stopping hand of 5.7, clear of the arm): the robot slows, detects the collision, retreats
+   and holds; the crate is removed and the operator resumes: the task completes.
+5. Print a summary table and write a report (markdown, PNG figures, offscreen MuJoCo renders).
+
+Exits 0 only if both task runs succeeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import shutil
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from cdmp.apps.launch import ProcessGroup, Spec, _cdmp
+from cdmp.bus import Bus, free_base_port
+from cdmp.errors import CdmpError
+from cdmp.protocol import Mode
+from controller.session import OperatorSession
+
+__all__ = ["main", "run_demo", "launch_system", "teach_all", "teach_one", "task_for",
+           "run_task", "reach_waypoints", "PRIMITIVES", "TASK_REACH_OFFSET"]
+
+PRIMITIVES = ("reach-object-vicinity", "go-down-extended-pose", "turn-and-pull")
+
+
+def _say(msg: str) -> None:
+    print(f"[demo] {msg}", flush=True)
+
+
+def _pose(v) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(v, float)
+    return v[:3], v[3:7]
+
+
+def _ik_q(pos, quat, q0=None) -> list[float]:
+    from cdmp.robot.kinematics import Kinematics
+
+    kin = Kinematics.from_mjcf()
+    q, _ = kin.ik(kin.q_home if q0 is None else np.asarray(q0), pos, quat)
+    return np.asarray(q).tolist()
+
+
+# Where the demonstration of reach-object-vicinity ends, relative to the approach pose the task
+# moves its goal to [m]: nearer the robot, beyond the approach on the housing's side and above.
+# A modified DMP whose goal moves by dg bends its path by about dg (1 - s), most of it early (s
+# falls exponentially), while the arm is still beside the housing. A demonstration ending at
+# approach + [-0.10, +0.14, +0.06] (nearer the centre plane y = 0) made the run's goal move
+# towards the housing's side, and the palm swung into the housing's flank for connector poses
+# a few cm nearer the centre plane than nominal (4 of 10 randomised 5.8 runs). From this offset
+# the goal moves away from the flank and down instead, and the path bends away from the housing.
+TASK_REACH_OFFSET = (-0.06, -0.08, 0.12)
+
+
+def reach_waypoints(op: OperatorSession, poses: dict, *,
+                    offset=TASK_REACH_OFFSET) -> np.ndarray:
+    """The hand's path for ``reach-object-vicinity`` from the current TCP pose: up and back,
+    clear of the housing, to ``approach + offset``, a point near the device (not the object
+    itself, as in the thesis). Rows ``[t, x, y, z, qw, qx, qy, qz]``."""
+    approach_p, approach_q = _pose(poses["approach"])
+    home = np.array(op.state().tcp_pose)
+    offset = np.array(offset, dtype=float)
+    if approach_p[1] > 0.0:  # a connector left of the centre plane: its housing is mirrored
+        offset[1] = -offset[1]
+    taught_goal = approach_p + offset
+    lift = np.array([home[0] - 0.14, home[1] + 0.02, approach_p[2] + 0.16])
+    return np.array([
+        [0.0, *home[:3], *home[3:]],
+        [2.0, *lift, *approach_q],
+        [4.5, *taught_goal, *approach_q],
+    ])
+
+
+def teach_all(op: OperatorSession, poses: dict, *, say: Callable[[str], None] = _say) -> dict:
+    """Hand-guide the three demonstrations and learn them. Returns per-primitive reports."""
+    approach_p, approach_q = _pose(poses["approach"])
+    grasp_p, grasp_q = _pose(poses["grasp"])
+    pulled_p, pulled_q = _pose(poses["pulled"])
+    reports = {}
+
+    # 1. reach-object-vicinity, taught to a point in front of the device
+    way = reach_waypoints(op, poses)
+    reports[PRIMITIVES[0]] = teach_one(op, PRIMITIVES[0], way, "reach the connector's area",
+                                       say=say)
+
+    # 2. go-down-extended-pose: the operator puts the arm above the connector and goes down
+    op.sup("mode", mode="IDLE")
+    op.sim("reset", q=_ik_q(approach_p, approach_q))
+    op.wait_robot(0.3)
+    way = np.array([[0.0, *approach_p, *approach_q],
+                    [1.5, *(approach_p + 0.55 * (grasp_p - approach_p)), *grasp_q],
+                    [3.0, *grasp_p, *grasp_q]])
+    reports[PRIMITIVES[1]] = teach_one(op, PRIMITIVES[1], way, "go down to the connector",
+                                       say=say)
+
+    # 3. turn-and-pull: turn about the connector axis, then pull (taught slowly, thesis 5.8)
+    turned_p = grasp_p
+    turned_q = pulled_q
+    way = np.array([[0.0, *grasp_p, *grasp_q],
+                    [3.0, *turned_p, *turned_q],
+                    [3.6, *turned_p, *turned_q],
+                    [5.6, *pulled_p, *pulled_q]])
+    reports[PRIMITIVES[2]] = teach_one(op, PRIMITIVES[2], way, "turn and pull", say=say)
+    op.sup("mode", mode="IDLE")
+    return reports
+
+
+def teach_one(op: OperatorSession, name: str, way: np.ndarray, label: str, *,
+              say: Callable[[str], None] = _say, **learn_params) -> dict:
+    """Hand-guide one demonstration along ``way`` and learn it (``learn_params``: the
+    supervisor's fit parameters)."""
+    op.sup("mode", mode="HAND_GUIDANCE")
+    demo = op.teach(name, way, label=label, hold=0.4)
+    learned = op.sup("learn", demo=name, name=name, label=label, **learn_params)
+    end = np.array(op.state().tcp_pose[:3])
+    say(f"taught {name!r}: {demo['duration']:.2f} s, mean hand force "
+        f"{demo['mean_tcp_force']:.2f} N; learned in {learned['learn_ms']:.1f} ms, "
+        f"max RMSE {max(learned['rmse']):.2e}; TCP reached {np.round(end, 3).tolist()}")
+    return {"demo": demo, "learned": learned, "demo_end": end.tolist()}
+
+
+def task_for(poses: dict) -> dict:
+    approach_p, _ = _pose(poses["approach"])
+    return {"name": "burndy", "description": "thesis 5.8 in simulation", "steps": [
+        {"kind": "gripper", "action": "open"},
+        {"kind": "primitive", "primitive": PRIMITIVES[0], "space": "task",
+         "goal": approach_p.tolist(), "threshold": 0.006, "timeout": 40.0},
+        {"kind": "primitive", "primitive": PRIMITIVES[1], "space": "task",
+         "goal": list(poses["grasp"]), "threshold": 0.004, "timeout": 30.0},
+        {"kind": "gripper", "action": "grasp"},
+        {"kind": "wait", "seconds": 0.3},
+        {"kind": "primitive", "primitive": PRIMITIVES[2], "space": "task",
+         "goal": list(poses["pulled"]), "threshold": 0.008, "timeout": 60.0,
+         "retreat": "retrace"},
+    ]}
+
+
+def run_task(op: OperatorSession, task: dict, *,
+             obstacle: dict | PathObstacle | None = None) -> dict:
+    """Run ``task`` from the start pose and wait for its end. ``obstacle``: the sim's
+    ``obstacle add`` arguments (placed before the run) or a :class:`PathObstacle` (appears
+    while the robot moves); on the collision's HOLD the operator removes it and resumes."""
+    appears = obstacle if isinstance(obstacle, PathObstacle) else None
+    op.sup("mode", mode="IDLE")
+    op.sim("reset")
+    op.wait_robot(0.3)
+    if obstacle is not None and appears is None:
+        op.sim("obstacle", action="add", **obstacle)
+    name = None if obstacle is None else appears.name if appears else obstacle["name"]
+    op.new_events()
+    marks = op.marks()
+    t0 = op.robot_time()
+    op.sup("run", task_body=task)
+    op.wait_mode(Mode.AUTONOMOUS, Mode.RETREAT, Mode.HOLD, Mode.IDLE, timeout=30)
+    collision = None
+    result_extra: dict = {}
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        pending = appears is not None and appears.where is None
+        if pending:
+            appears()
+        st = op.supervisor()
+        if st is not None and st.mode is Mode.RETREAT and "contacts" not in result_extra:
+            result_extra["contacts"] = op.sim("contacts")["contacts"]
+        placed = obstacle is not None and (appears is None or appears.where is not None)
+        if st is not None and st.mode is Mode.HOLD and placed and collision is None:
+            collision = {"t": op.robot_time() - t0, "step": st.step}
+            _say(f"collision detected in step {st.step + 1}: the robot slowed, retreated and "
+                 "holds; the operator removes the obstacle and resumes")
+            op.sim("obstacle", action="remove", name=name)
+            op.wait_robot(0.2)
+            op.sup("resume")
+            op.wait_mode(Mode.AUTONOMOUS)
+        elif st is not None and st.mode is Mode.HOLD:
+            break  # timed out step without a collision
+        if st is not None and st.mode in (Mode.IDLE, Mode.FAULT) and op.robot_time() > t0 + 0.5:
+            break
+        time.sleep(0.01 if pending else 0.05)
+    events = op.new_events()
+    states, telem = op.recorded(*marks)
+    burndy = op.sim("burndy")
+    done = [e for e in events if e.kind == "step_done"]
+    ok = any(e.kind == "task_done" for e in events) and bool(burndy["disconnected"])
+    result = {"ok": ok, "events": events, "states": states, "telemetry": telem,
+              "burndy": burndy, "steps": [(e.message, (e.data or {}).get("duration"))
+                                          for e in done],
+              "duration": op.robot_time() - t0, "collision": collision, **result_extra}
+    if appears is not None:
+        result["obstacle"] = appears.spec()
+        result["obstacle_at"] = appears.at  # the TCP's arc fraction when it appeared
+        result["obstacle_refused"] = list(appears.refused)
+    if collision is not None:
+        force = np.array([np.linalg.norm(s.wrench_tcp[:3]) for s in states])
+        t = np.array([s.robot_time for s in states])
+        window = t <= t0 + collision["t"]  # from the start to the hold after the retreat
+        contact = (force > 5.0) & window
+        result["peak_contact_force"] = float(force[window].max()) if window.any() else 0.0
+        # the impact itself is a spike of a few cycles; the 10 ms mean says what was pressed
+        smooth = np.convolve(force, np.ones(10) / 10.0, mode="same")
+        result["peak_contact_force_10ms"] = float(smooth[window].max()) if window.any() else 0.0
+        result["contact_duration"] = float(np.sum(np.diff(t)[contact[1:]])) if t.size > 1 else 0.0
+    return result
+
+
+OBSTACLE_SIZE = [0.04, 0.04, 0.04]  # the crate's half sizes [m]
+
+
+class PathObstacle:
+    """An obstacle that appears in a path while the robot runs along it: call it on every
+    poll; once the TCP is ``window[0]`` along ``path`` (by arc length), it puts the obstacle
+    on the path ``lead`` ahead of the TCP, where the simulation finds it at least
+    ``clearance`` from every link (an obstacle overlapping the arm would press on it at once,
+    not be run into). A reach folds the arm back along its own forearm, so no point of its
+    path is clear of the arm standing at the start: the obstacle can only come mid-motion.
+
+    After the run: ``where`` (``None`` if it never found a place), ``at`` (the TCP's arc
+    fraction then) and ``refused`` (the first few refusals, why).
+    """
+
+    def __init__(self, op: OperatorSession, path: np.ndarray, *, name: str = "crate",
+                 size=OBSTACLE_SIZE, window: tuple[float, float] = (0.3, 0.8),
+                 lead: float = 0.10, clearance: float = 0.01) -> None:
+        self.op, self.name, self.size = op, name, list(size)
+        self.window, self.lead, self.clearance = window, lead, clearance
+        self.path = np.asarray(path, dtype=float).reshape(-1, 3)
+        seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
+        self.arc = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-9)
+        self.where: np.ndarray | None = None
+        self.at = float("nan")
+        self.refused: list[str] = []
+
+    def __call__(self) -> None:
+        if self.where is not None or len(self.path) < 2:
+            return
+        tcp = np.array(self.op.state().tcp_pose[:3])
+        i = int(np.argmin(np.linalg.norm(self.path - tcp, axis=1)))
+        if not self.window[0] <= self.arc[i] <= self.window[1]:
+            return
+        ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - tcp, axis=1) >= self.lead)
+        if not ahead.size:
+            return
+        where = self.path[i + int(ahead[0])]
+        try:
+            self.op.sim("obstacle", action="add", name=self.name, shape="box", size=self.size,
+                        pos=where.tolist(), clearance=self.clearance)
+        except CdmpError as e:
+            if len(self.refused) < 5:
+                self.refused.append(f"{self.arc[i]:.2f}: {e}")
+            return
+        self.where, self.at = where, float(self.arc[i])
+
+    def spec(self) -> dict:
+        """The obstacle as the sim's ``obstacle add`` arguments (once placed)."""
+        return {"name": self.name, "shape": "box", "size": self.size,
+                "pos": None if self.where is None else self.where.tolist()}
+
+
+def _reach_path(run: dict) -> np.ndarray:
+    """TCP positions of a run's reach step (step 2 of the task), in order."""
+    starts = [e.stamp for e in run["events"] if e.kind == "step_start" and "step 2/" in e.message]
+    dones = [e.stamp for e in run["events"] if e.kind == "step_done" and "step 2:" in e.message]
+    states = run["states"]
+    if not (starts and dones and states):
+        return np.zeros((0, 3))
+    return np.array([s.tcp_pose[:3] for s in states if starts[0] <= s.stamp <= dones[0]])
+
+
+def _snapshot(op: OperatorSession, out: Path, name: str) -> str | None:
+    try:
+        op.sim("snapshot", camera="burndy", width=640, height=480, path=str(out / name),
+               timeout=30)
+        op.wait_robot(0.2)  # the render paused the simulation: let the loop settle
+        return name
+    except CdmpError as e:
+        _say(f"no render ({e})")
+        return None
+
+
+@contextlib.contextmanager
+def launch_system(*, burndy: list[float] | None = None, libdir: Path | None = None,
+                  say: Callable[[str], None] = _say, record: bool = True,
+                  ready_timeout: float = 90.0) -> Iterator[OperatorSession]:
+    """Launch driver (sim, lockstep, burndy scene at ``burndy`` = ``[x, y, z(, yaw)]`` or the
+    nominal pose), generator, library (``libdir``, else a temporary folder removed on exit) and
+    supervisor on a free loopback port; yield a ready :class:`OperatorSession`; stop all."""
+    own_lib = libdir is None
+    libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-")) if own_lib else libdir
+    port = free_base_port()
+    env = {**os.environ, "CDMP_BUS_PORT": str(port), "MUJOCO_GL": os.environ.get(
+        "MUJOCO_GL", "egl")}
+    old_port = os.environ.get("CDMP_BUS_PORT")
+    os.environ["CDMP_BUS_PORT"] = str(port)
+    pose = [] if burndy is None else [f"{v:.6f}" for v in burndy]
+    specs = [Spec("driver", _cdmp("driver", "sim", "--lockstep", "--burndy", *pose)),
+             Spec("generator", _cdmp("generator")),
+             Spec("library", _cdmp("library", "serve", "--root", str(libdir))),
+             Spec("supervisor", _cdmp("supervisor"))]
+    group = ProcessGroup(specs, env=env)
+    say(f"launching driver (sim, lockstep, burndy scene), generator, library ({libdir}), "
+        f"supervisor on loopback port {port}")
+    group.start(stagger=0.2)
+    try:
+        with Bus(None) as bus:
+            op = OperatorSession(bus, record=record)
+            op.wait_ready(timeout=ready_timeout)
+            yield op
+    finally:
+        codes = group.stop()
+        say(f"processes stopped: {codes}")
+        if own_lib:
+            shutil.rmtree(libdir, ignore_errors=True)
+        if old_port is None:
+            os.environ.pop("CDMP_BUS_PORT", None)
+        else:
+            os.environ["CDMP_BUS_PORT"] = old_port
+
+
+def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
+    out.mkdir(parents=True, exist_ok=True)
+    libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-"))
+    t_wall = time.monotonic()
+    try:
+        with launch_system(libdir=libdir) as op:
+            poses = op.sim("burndy")
+            _say("system ready; connector at "
+                 f"{np.round(poses['position'], 3).tolist()}")
+            renders = [_snapshot(op, out, "scene_start.png")]
+            reports = teach_all(op, poses)
+            task = task_for(poses)
+            _say("running the task with reach-object-vicinity's goal moved to the connector")
+            run1 = run_task(op, task)
+            renders.append(_snapshot(op, out, "scene_task_done.png"))
+            if not run1["ok"]:
+                for e in run1["events"]:
+                    _say(f"  event {e.source}/{e.kind}: {e.message}")
+                _say(f"  contacts at the collision: {run1.get('contacts')}")
+            _say(f"task run: {'SUCCESS' if run1['ok'] else 'FAILED'} in "
+                 f"{run1['duration']:.1f} s (connector disconnected: "
+                 f"{run1['burndy']['disconnected']})")
+            crate = PathObstacle(op, _reach_path(run1), lead=0.2)
+            _say("running again; a crate will appear in the reach path, 20 cm ahead of the "
+                 "TCP once it is 30 % along")
+            run2 = run_task(op, task, obstacle=crate)
+            renders.append(_snapshot(op, out, "scene_after_collision_run.png"))
+            if crate.where is not None:
+                _say(f"the crate appeared at {np.round(crate.where, 3).tolist()} with the TCP "
+                     f"{crate.at:.0%} along the reach path")
+            else:
+                _say(f"the crate found no place clear of the arm: {crate.refused}")
+            _say(f"obstacle run: {'SUCCESS' if run2['ok'] else 'FAILED'}"
+                 + (f", peak contact force {run2.get('peak_contact_force', 0):.1f} N ("
+                    f"{run2.get('peak_contact_force_10ms', 0):.1f} N over 10 ms), contact "
+                    f"{run2.get('contact_duration', 0):.3f} s" if run2["collision"] else
+                    " (no collision happened)"))
+    finally:
+        if not keep_library:
+            shutil.rmtree(libdir, ignore_errors=True)
+    from cdmp.apps.report import write_demo_report
+
+    summary = write_demo_report(out, reports=reports, runs={"task": run1, "obstacle": run2},
+                                renders=[r for r in renders if r], wall=time.monotonic() - t_wall)
+    print(summary, flush=True)
+    _say(f"report: {out / 'report.md'}")
+    ok = run1["ok"] and run2["ok"] and run2["collision"] is not None
+    return 0 if ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="cdmp demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("demo-report"),
+                    help="report folder (default ./demo-report)")
+    ap.add_argument("--keep-library", action="store_true", help="keep the temporary library")
+    args = ap.parse_args(argv)
+    return run_demo(args.out, keep_library=args.keep_library)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,183 @@
+"""5.7 Enhanced canonical system: stop and retreat on a collision (Tables 5.9-5.10, Figures
+5.22-5.35).
+
+A box (the operator's stopping hand) appears in the reach primitive's path while it runs,
+10 cm ahead of the TCP once it is 30 % along; the primitive runs in AUTONOMOUS with each
+retreat policy in turn: ``phase`` (the thesis's latched negative decay rate, the DMP
+runs backwards in phase) and ``retrace`` (back along the executed setpoints). Figures: the
+maximum DMP-vs-robot errors from the contact on (TCP position [mm], quaternion, joints [deg]),
+the contact duration and peak contact force, and how far the retreat brought the TCP back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdmp.apps.demo import PathObstacle
+from cdmp.apps.experiments.common import REACH, THESIS, Lab, Result, track, versus
+from cdmp.apps.report import pyplot, table
+
+__all__ = ["run", "POLICIES", "CONTACT_N"]
+
+POLICIES = ("phase", "retrace")
+CONTACT_N = 5.0  # |F| TCP above this counts as contact [N]
+BOX = [0.04, 0.04, 0.04]  # half sizes [m]
+
+
+CLEARANCE = 0.01  # the box appears at least this far from every link of the arm [m]
+LEAD = 0.10  # ... and this far ahead of the TCP along the path [m]
+WINDOW = (0.3, 0.8)  # the part of the path, by arc length, where the hand may appear
+
+
+class _Hand(PathObstacle):
+    """The operator's stopping hand of thesis 5.7: a box that appears in the path while the
+    reach runs, ``LEAD`` ahead of the TCP once it is ``WINDOW[0]`` along, at least
+    ``CLEARANCE`` from every link (:class:`cdmp.apps.demo.PathObstacle`)."""
+
+    def __init__(self, lab: Lab, path: np.ndarray) -> None:
+        super().__init__(lab.op, path, name="hand", size=BOX, window=WINDOW, lead=LEAD,
+                         clearance=CLEARANCE)
+
+
+def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
+    op = lab.op
+    lab.reset()
+    start = np.array(op.state().tcp_pose[:3])
+    hand = _Hand(lab, path)
+    res = op.run_primitive(REACH, space="task", retreat=policy, threshold=0.002, timeout=40.0,
+                           during=hand)
+    if hand.where is None:
+        raise RuntimeError("the box found no place in the path clear of the arm: "
+                           + "; ".join(hand.refused or ["the TCP never got into the window"]))
+    where = hand.where
+    states, events = res["states"], res["events"]
+    f = np.linalg.norm(np.array([s.wrench_tcp[:3] for s in states]), axis=1)
+    t = np.array([s.robot_time for s in states])
+    contact = f > CONTACT_N
+    collided = any(e.kind == "collision" for e in events)
+    out = {"policy": policy, "collided": collided, "mode": res["mode"].value,
+           "box": where.tolist(), "box_at": hand.at,
+           "peak_force": float(f.max()) if f.size else 0.0,
+           # the impact is a spike of a few cycles; the 10 ms mean says what was pressed
+           "peak_force_10ms": float(np.convolve(f, np.ones(10) / 10.0, mode="same").max())
+           if f.size >= 10 else 0.0,
+           "contact_s": float(np.sum(np.diff(t)[contact[1:]])) if t.size > 1 else 0.0,
+           "states": states, "events": events}
+    tr = track(res["telemetry"])
+    out["track"] = tr
+    if contact.any():
+        t_contact = t[int(np.argmax(contact))]
+        i_c = int(np.argmax(contact))
+        win = tr.t + tr.t0 >= t_contact - 0.05
+        d_pos = np.abs(tr.y[win, :3] - tr.pos[win]) * 1e3
+        d_quat = np.abs(tr.y[win, 3:7] - tr.quat[win])
+        d_q = np.degrees(np.abs(tr.q_des[win] - tr.q[win]))
+        out.update(max_cart=np.concatenate([d_pos.max(axis=0), d_quat.max(axis=0)]),
+                   max_joint=d_q.max(axis=0), t_contact=float(t_contact - t[0]))
+        p = np.array([st.tcp_pose[:3] for st in states[i_c:]])
+        d = np.linalg.norm(p - start, axis=1)
+        out["to_start_at_contact"] = float(d[0])
+        out["to_start_farthest"] = float(d.max())  # pressed on after the first touch
+        out["to_start_at_end"] = float(d[-1])
+        out["force_end"] = float(f[-50:].max())
+    op.sup("stop")
+    return out
+
+
+def run(lab: Lab) -> Result:
+    lab.ensure_reach()
+    prim = lab.primitive().select("position")
+    path = prim.rollout().y[:, :3]
+    results = {}
+    for policy in POLICIES:
+        r = _one(lab, policy, path)
+        results[policy] = r
+        lab.say(f"5.7 retreat {policy!r}: collision {'detected' if r['collided'] else 'MISSED'}"
+                f", peak force {r['peak_force']:.1f} N ({r['peak_force_10ms']:.1f} N over 10 ms)"
+                f", contact {r['contact_s']:.3f} s, TCP "
+                f"{r.get('to_start_at_contact', 0):.3f} m from start at contact, "
+                f"{r.get('to_start_farthest', 0):.3f} m farthest, "
+                f"{r.get('to_start_at_end', 0):.3f} m when holding (box at "
+                f"{np.round(r['box'], 3).tolist()}, appeared with the TCP "
+                f"{r['box_at']:.0%} along)")
+    lab.reset()
+    names = ["X [mm]", "Y [mm]", "Z [mm]", "qw", "qx", "qy", "qz"]
+    rows = [[n] + [f"{results[p].get('max_cart', [np.nan] * 7)[i]:.4g}" for p in POLICIES]
+            + [f"{THESIS['5.9'][i]:.4g}"] for i, n in enumerate(names)]
+    tab_c = table(rows, ["coordinate"] + [f"max error ({p})" for p in POLICIES]
+                  + ["Table 5.9 (thesis)"])
+    rows = [[f"A{j + 1}"] + [results[p].get("max_joint", [np.nan] * 7)[j] for p in POLICIES]
+            + [THESIS["5.10"][j]] for j in range(7)]
+    tab_j = table(rows, ["joint [deg]"] + [f"max error ({p})" for p in POLICIES]
+                  + ["Table 5.10 (thesis)"])
+    rows = [[p, "yes" if r["collided"] else "NO", r["peak_force"], r["peak_force_10ms"],
+             r["contact_s"], r.get("to_start_at_contact", np.nan),
+             r.get("to_start_farthest", np.nan), r.get("to_start_at_end", np.nan),
+             r.get("force_end", np.nan), r["mode"]] for p, r in results.items()]
+    rows.append(["thesis", "yes", "", "", THESIS["5.7_contact_s"], "", "", "", "", ""])
+    tab_s = table(rows, ["retreat", "collision detected", "peak |F| [N]",
+                         "peak 10 ms mean [N]", "contact [s]", "TCP-start at contact [m]",
+                         "farthest [m]", "holding [m]", "|F| holding [N]", "final mode"])
+    ph = results["phase"]
+    text = []
+    verdict, s = versus("Contact duration (phase retreat)", ph["contact_s"],
+                        THESIS["5.7_contact_s"], "s",
+                        why_better="a rigid box stops the arm at once, so the force crosses "
+                        "the detection threshold within a few cycles; the thesis's obstacle was "
+                        "a yielding hand",
+                        why_worse="the box stays put while the DMP slows down: the impedance "
+                        "keeps pressing until the decay rate has turned negative")
+    text.append(s)
+    if "max_cart" in ph:
+        ours = float(np.max(ph["max_cart"][:3]))
+        _, s = versus("Largest TCP position error during the collision (phase retreat)", ours,
+                      max(THESIS["5.9"][:3]), "mm",
+                      why_better="the collision is detected earlier (force and error "
+                      "coupling at 1 kHz), so the setpoint runs ahead of the blocked robot for "
+                      "less time",
+                      why_worse="a rigid obstacle blocks the TCP completely while the setpoint "
+                      "keeps moving until alpha_s has dropped")
+        text.append(s)
+    for p, r in results.items():
+        if "to_start_at_end" in r:
+            back = r["to_start_farthest"] - r["to_start_at_end"]
+            text.append(f"Retreat {p!r}: from its farthest point the TCP came {back * 1e3:.0f} mm "
+                        f"back towards the start and held {r['to_start_at_end'] * 1e3:.0f} mm "
+                        "from it with "
+                        f"{r['force_end']:.1f} N on the TCP (the thesis reports the retreat "
+                        "qualitatively).")
+    figures = [_figure(lab, results)]
+    ok = all(r["collided"] and r.get("to_start_at_end", 1e9) < r.get("to_start_farthest", 0)
+             and r.get("force_end", 1e9) < CONTACT_N for r in results.values())
+    return Result("5.7", "Collision stop and retreat",
+                  f"contact {ph['contact_s']:.2f} s, peak {ph['peak_force_10ms']:.0f} N "
+                  f"(10 ms) (phase); {results['retrace']['contact_s']:.2f} s, "
+                  f"{results['retrace']['peak_force_10ms']:.0f} N (retrace)",
+                  f"contact ~{THESIS['5.7_contact_s']} s; max X/Z error 15.4/16.8 mm",
+                  verdict, ok=ok, tables=[tab_c, tab_j, tab_s], text=text, figures=figures,
+                  data={p: {k: v for k, v in r.items() if k not in ("states", "events", "track")}
+                        for p, r in results.items()})
+
+
+def _figure(lab, results) -> str:
+    plt = pyplot()
+    fig, axes = plt.subplots(4, len(results), figsize=(11, 9), sharex="col")
+    for col, (p, r) in enumerate(results.items()):
+        tr = r["track"]
+        for j, c in enumerate("xyz"):
+            ax = axes[j, col]
+            ax.plot(tr.t, tr.y[:, j], color="r", lw=1.0, label="DMP")
+            ax.plot(tr.t, tr.pos[:, j], color="b", lw=0.8, label="robot")
+            if "t_contact" in r:
+                ax.axvline(r["t_contact"], color="k", lw=0.6, ls=":")
+            ax.set_ylabel(f"{c} [m]")
+        axes[3, col].plot(tr.t, tr.force, lw=0.8, label="|F| TCP [N]")
+        axes[3, col].plot(tr.t, 10 * tr.phase, lw=0.8, label="10 x phase")
+        axes[3, col].legend(fontsize=7)
+        axes[3, col].set_xlabel("robot time [s]")
+        axes[0, col].set_title(f"5.7 retreat {p!r} (cf. Figs. 5.22-5.24)", fontsize=9)
+    axes[0, 0].legend(fontsize=7)
+    name = "e57_collision.png"
+    fig.savefig(lab.figure(name), dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return name

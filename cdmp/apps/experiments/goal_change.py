@@ -1,0 +1,193 @@
+"""5.4 Dynamic goal change (Table 5.5, Figures 5.15-5.17).
+
+Static: the reach primitive runs in AUTONOMOUS (task space) with its goal moved along X in
+steps; the error of the DMP output at the expected finishing time (the demonstration's
+duration) and the time it needs to settle within 1 mm. Online: the goal is moved by one step
+while the primitive runs; goal dynamics must keep the acceleration free of a step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cdmp.apps.experiments.common import REACH, THESIS, Lab, Result, Track, track, versus
+from cdmp.apps.report import pyplot, table
+from cdmp.protocol import GeneratorState, Mode
+
+__all__ = ["run", "STEP"]
+
+STEP = 0.05
+"""Goal step along X [m]: the thesis used 200 mm on a ~460 mm motion; ours moves ~0.4 m in a
+smaller free space around the device, so a quarter of the thesis's step."""
+SETTLE = 0.001  # [m]
+
+
+def _running(tr: Track) -> np.ndarray:
+    return np.array([s in (GeneratorState.RUNNING, GeneratorState.DONE) for s in tr.state])
+
+
+def _analyse(tr: Track, goal: np.ndarray, duration: float) -> dict:
+    run = _running(tr)
+    if not run.any():
+        raise RuntimeError("the primitive never ran")
+    i0 = int(np.argmax(run))
+    t = tr.t - tr.t[i0]
+    idx = np.flatnonzero(run)
+    at_t = idx[np.argmin(np.abs(t[idx] - duration))]
+    y = tr.y[:, :3]
+    err = np.linalg.norm(y - goal, axis=1)
+    inside = idx[err[idx] < SETTLE]
+    settle = float(t[inside[0]]) if inside.size else float("nan")
+    last = idx[-1]
+    return {"t": t, "run": run, "i0": i0,
+            "x_at_T": float(y[at_t, 0]), "err_x_T_mm": float(abs(y[at_t, 0] - goal[0]) * 1e3),
+            "err_T_mm": float(err[at_t] * 1e3),
+            "robot_err_T_mm": float(np.linalg.norm(tr.pos[at_t] - goal) * 1e3),
+            "settle_s": settle, "final_err_mm": float(err[last] * 1e3),
+            "robot_final_err_mm": float(np.linalg.norm(tr.pos[last] - goal) * 1e3)}
+
+
+def _acceleration(tr: Track, run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    t, y = tr.t[run], tr.y[run, :3]
+    keep = np.concatenate([[True], np.diff(t) > 1e-6])
+    t, y = t[keep], y[keep]
+    if len(t) < 5:
+        return t, np.zeros(len(t))
+    v = np.gradient(y, t, axis=0)
+    a = np.gradient(v, t, axis=0)
+    return t, np.linalg.norm(a, axis=1)
+
+
+def run(lab: Lab) -> Result:
+    op = lab.op
+    lab.ensure_reach()
+    prim = lab.primitive().select("position", "quaternion")
+    g0 = np.asarray(prim.goal[:3], float)
+    duration = float(prim.duration)
+    offsets = (1, 0) if lab.quick else (2, 1, 0, -1, -2)
+    static, tracks = [], {}
+    for k in offsets:
+        lab.reset()
+        goal = g0 + np.array([k * STEP, 0.0, 0.0])
+        res = op.run_primitive(REACH, space="task", goal=goal.tolist(), threshold=0.002,
+                               timeout=40.0)
+        tr = track(res["telemetry"])
+        a = _analyse(tr, goal, duration)
+        a.update(offset=k * STEP, goal=goal, mode=res["mode"].value)
+        static.append(a)
+        tracks[k] = tr
+        lab.say(f"5.4 static goal {k * STEP:+.2f} m: error at T {a['err_T_mm']:.2f} mm, "
+                f"settled within 1 mm after {a['settle_s']:.2f} s")
+    # online: one step along +X at 35 % of the motion
+    lab.reset()
+    goal_new = g0 + np.array([STEP, 0.0, 0.0])
+    marks = op.marks()
+    op.new_events()
+    op.sup("run", primitive=REACH, space="task", threshold=0.002, timeout=40.0)
+    op.wait_mode(Mode.AUTONOMOUS, timeout=30)
+    op.wait_robot(0.35 * duration)
+    g = op.generator()
+    s_change = float(g.phase) if g is not None else 0.0
+    op.sup("goal", goal=goal_new.tolist())
+    op.wait_mode(Mode.IDLE, Mode.HOLD, timeout=120)
+    _, telem = op.recorded(*marks)
+    op.new_events()
+    tr_on = track(telem)
+    on = _analyse(tr_on, goal_new, duration)
+    _, acc_on = _acceleration(tr_on, _running(tr_on))
+    _, acc_nom = _acceleration(tracks[0], _running(tracks[0]))
+    peak_on, peak_nom = float(acc_on.max()), float(acc_nom.max())
+    jump_on = float(np.abs(np.diff(acc_on)).max()) if acc_on.size > 1 else 0.0
+    jump_nom = float(np.abs(np.diff(acc_nom)).max()) if acc_nom.size > 1 else 0.0
+    # what an instantaneous goal jump would do to the acceleration of the modified form
+    # (the goal enters with K (1 - s)): the yardstick for "no acceleration step"
+    step_equiv = float(prim.stiffness) * (1.0 - s_change) * STEP
+    lab.say(f"5.4 online goal change: largest 10 ms change of acceleration {jump_on:.3f} m/s^2 "
+            f"(an instant goal jump: {step_equiv:.1f} m/s^2), peak {peak_on:.3f} m/s^2 "
+            f"(unchanged run {peak_nom:.3f}), final error {on['final_err_mm']:.2f} mm")
+
+    thesis = {round(r[1] - 436.06): r for r in THESIS["5.5"]}
+    rows = []
+    for a in static:
+        th = thesis.get(round(a["offset"] / STEP * THESIS["5.5_step_mm"]))
+        rows.append([f"{a['offset'] * 1e3:+.0f}", a["goal"][0] * 1e3, a["x_at_T"] * 1e3,
+                     a["err_x_T_mm"], a["err_T_mm"], a["robot_err_T_mm"], a["settle_s"],
+                     a["robot_final_err_mm"], th[0] if th else "", th[3] if th else ""])
+    tab = table(rows, ["goal offset X [mm]", "set goal X [mm]", "DMP X at T [mm]",
+                       "X error at T [mm]", "3-D error at T [mm]", "robot error at T [mm]",
+                       "settle <1 mm [s]", "robot final error [mm]", "thesis prediction",
+                       "thesis X error at T [mm]"])
+    tab_on = table([["unchanged goal", peak_nom, jump_nom, static[offsets.index(0)]
+                     ["final_err_mm"]],
+                    [f"goal +{STEP * 1e3:.0f} mm at {0.35 * duration:.2f} s", peak_on, jump_on,
+                     on["final_err_mm"]]],
+                   ["run", "peak |a| DMP [m/s^2]", "max |a| change in 10 ms [m/s^2]",
+                    "final DMP error [mm]"])
+    moved = [a for a in static if a["offset"] != 0]
+    worst = max(moved, key=lambda a: abs(a["offset"])) if moved else static[0]
+    scale = abs(worst["offset"]) * 1e3
+    th_worst = max(THESIS["5.5"], key=lambda r: r[3])
+    per_mm_ours = worst["err_x_T_mm"] / scale if scale else 0.0
+    per_mm_thesis = th_worst[3] / 400.0
+    verdict, s1 = versus("X error at the expected finishing time per mm of goal change",
+                         per_mm_ours, per_mm_thesis, "mm/mm",
+                         why_better="the modified (goal-scaled) transformation system with "
+                         "K 400 converges faster than the thesis's K 50 / D 80",
+                         why_worse="goal dynamics (alpha_g 10 /s) make the attractor itself "
+                         "lag the new goal, which costs time at the end")
+    s2 = (f"Online change of {STEP * 1e3:.0f} mm at phase {s_change:.2f}: an instantaneous "
+          f"goal jump would step the DMP acceleration by K (1 - s) dg = {step_equiv:.1f} m/s^2; "
+          f"the largest change of acceleration within one 10 ms sample was {jump_on:.3f} "
+          f"m/s^2 ({jump_on / step_equiv:.1%} of that; {jump_nom:.3f} m/s^2 without the change)"
+          + (": no acceleration step, the goal dynamics spread the change"
+             if jump_on < 0.3 * step_equiv else ": the acceleration stepped")
+          + f". The peak acceleration rose to {peak_on:.3f} m/s^2 ({peak_nom:.3f} without the "
+          f"change), the price of reaching the new goal in the same time; the run ended "
+          f"{on['final_err_mm']:.2f} mm from the new goal (the thesis shows the same smooth "
+          "adaptation in Fig. 5.17, without numbers).")
+    figures = [_figure(lab, tracks, static, tr_on, on, goal_new)]
+    settles = [a["settle_s"] for a in static]
+    return Result("5.4", "Dynamic goal change: static and online",
+                  f"worst X error at T {worst['err_x_T_mm']:.2f} mm for "
+                  f"{worst['offset'] * 1e3:+.0f} mm; settles in <= {np.nanmax(settles):.2f} s;"
+                  f" online max 10 ms change of acceleration {jump_on / step_equiv:.1%} of a step",
+                  f"{th_worst[3]} mm for +400 mm (Table 5.5)", verdict, ok=True,
+                  tables=[tab, tab_on], text=[s1, s2], figures=figures,
+                  data={"static": [{k: v for k, v in a.items() if k not in ("t", "run")}
+                                   for a in static],
+                        "online": {k: v for k, v in on.items() if k not in ("t", "run")},
+                        "peak_acc_online": peak_on, "peak_acc_nominal": peak_nom,
+                        "acc_jump_online": jump_on, "acc_jump_nominal": jump_nom,
+                        "acc_step_equivalent": step_equiv})
+
+
+def _figure(lab, tracks, static, tr_on, on, goal_new) -> str:
+    plt = pyplot()
+    fig = plt.figure(figsize=(13, 4.5))
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    ax_x = fig.add_subplot(1, 3, 2)
+    ax_on = fig.add_subplot(1, 3, 3)
+    for (_k, tr), a in zip(tracks.items(), static, strict=True):
+        m = _running(tr)
+        ax3.plot(*tr.y[m, :3].T, lw=1.0, label=f"{a['offset'] * 1e3:+.0f} mm")
+        ax3.scatter(*a["goal"], color="k", s=12)
+        ax_x.plot(a["t"][m], tr.y[m, 0], lw=1.0, label=f"{a['offset'] * 1e3:+.0f} mm")
+    first = next(iter(tracks.values()))
+    ax3.scatter(*first.y[int(np.argmax(_running(first))), :3], color="r", s=20)
+    ax3.set_title("paths (cf. Fig. 5.15)", fontsize=9)
+    ax3.legend(fontsize=7)
+    ax_x.set_xlabel("time [s]")
+    ax_x.set_ylabel("DMP x [m]")
+    ax_x.set_title("x vs time (cf. Fig. 5.16)", fontsize=9)
+    m = _running(tr_on)
+    ax_on.plot(tr_on.y[m, 0], tr_on.y[m, 2], lw=1.0, label="DMP (goal moved online)")
+    ax_on.plot(tr_on.pos[m, 0], tr_on.pos[m, 2], lw=0.8, ls="--", label="robot TCP")
+    ax_on.scatter([goal_new[0]], [goal_new[2]], color="k", s=12, label="new goal")
+    ax_on.set_xlabel("x [m]")
+    ax_on.set_ylabel("z [m]")
+    ax_on.set_title("online goal change (cf. Fig. 5.17)", fontsize=9)
+    ax_on.legend(fontsize=7)
+    name = "e54_goal_change.png"
+    fig.savefig(lab.figure(name), dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return name
