@@ -19,6 +19,7 @@ __all__ = [
     "SimError",
     "LibraryError",
     "SupervisorError",
+    "GeneratorError",
     "ConfigError",
 ]
 
@@ -85,3 +86,7 @@ class LibraryError(CdmpError):
 
 class SupervisorError(CdmpError):
     """Supervisor request refused: bad mode transition, unknown task, bad parameters."""
+
+
+class GeneratorError(CdmpError):
+    """Generator request refused: unknown primitive, bad goal, an operation its state forbids."""

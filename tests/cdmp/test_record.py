@@ -14,7 +14,7 @@ from support import Procs, free_base_port, wait_for
 
 from cdmp import protocol as P
 from cdmp.bus import Bus
-from cdmp.errors import ConfigError
+from cdmp.errors import ConfigError, ProtocolError
 from cdmp.record import BAD_TOPIC, Recorder, json_schema, read_mcap
 
 pytestmark = pytest.mark.scenario
@@ -373,7 +373,7 @@ def test_json_schema_describes_every_message_type_and_validates_its_json():
     _check(written, ctl)
     with pytest.raises(AssertionError):  # the check can fail: a wrong length is caught
         _check(written | {"stiffness": [1.0, 2.0]}, ctl)
-    with pytest.raises(P.ProtocolError, match="not a protocol message"):
+    with pytest.raises(ProtocolError, match="not a protocol message"):
         json_schema(dict)
 
 

@@ -1,0 +1,88 @@
+"""The bus protocol: every key expression and every message type of compliant-dmp.
+
+Every process imports this module; nothing else spells a key expression or a wire field.
+
+Wire format: a msgpack map ``{"_t": <type tag>, "_v": <schema version>, <field>: <value>...}``.
+Numpy arrays travel as ``[shape, raw little-endian float64 bytes]``; enums by name; nested
+free-form data (a primitive's dict, a task) as plain msgpack maps. Decoding is strict: a wrong
+type, shape, dtype, a NaN or inf, a value out of its range, an unknown field, an unknown or newer
+schema version, truncated or garbage bytes all raise :class:`~cdmp.errors.ProtocolError` with a
+message that says which field of which message was wrong. Never pickle.
+
+Example::
+
+    keys = Keys("iiwa")
+    payload = encode(JointCommand(seq=1, stamp=time.time(), q_des=q, stiffness=k,
+                                  damping_ratio=d))
+    cmd = decode(payload, JointCommand)
+"""
+
+from __future__ import annotations
+
+from cdmp.protocol.codec import decode, decode_any, encode, to_jsonable
+from cdmp.protocol.enums import (
+    CanonicalMode,
+    ClockMode,
+    DriverStatus,
+    GeneratorOp,
+    GeneratorState,
+    GripperAction,
+    Law,
+    Mode,
+    RetreatPolicy,
+    Severity,
+    Space,
+)
+from cdmp.protocol.fields import MAX_PAYLOAD_BYTES, MIN_SCHEMA_VERSION, N_JOINTS, SCHEMA_VERSION
+from cdmp.protocol.keys import Keys
+from cdmp.protocol.messages import (
+    MESSAGE_TYPES,
+    DriverState,
+    Event,
+    GeneratorControl,
+    GeneratorStatus,
+    GeneratorTelemetry,
+    JointCommand,
+    LibraryRequest,
+    ProcessStats,
+    Reply,
+    SimRequest,
+    SupervisorRequest,
+    SupervisorStatus,
+)
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "MIN_SCHEMA_VERSION",
+    "N_JOINTS",
+    "MAX_PAYLOAD_BYTES",
+    "Keys",
+    "DriverStatus",
+    "ClockMode",
+    "GeneratorOp",
+    "GeneratorState",
+    "Mode",
+    "Severity",
+    "DriverState",
+    "JointCommand",
+    "GeneratorControl",
+    "GeneratorStatus",
+    "GeneratorTelemetry",
+    "SupervisorRequest",
+    "SupervisorStatus",
+    "LibraryRequest",
+    "SimRequest",
+    "Reply",
+    "Event",
+    "ProcessStats",
+    "MESSAGE_TYPES",
+    "encode",
+    "decode",
+    "decode_any",
+    "to_jsonable",
+    "Space",
+    "Law",
+    "CanonicalMode",
+    "RetreatPolicy",
+    "GripperAction",
+]

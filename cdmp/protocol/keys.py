@@ -1,0 +1,136 @@
+"""Every key expression of the system under one robot namespace."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from cdmp.errors import ProtocolError
+
+# --------------------------------------------------------------------------------------------
+# Key expressions
+
+
+_NAMESPACE_RE = re.compile(r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$")
+_SEGMENT_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Every key expression of the system under one robot namespace.
+
+    Args:
+        ns: robot namespace (default ``"iiwa"``); letters, digits, ``_``, ``-`` and ``/``
+            separators; no wildcards, so two robots on one bus never see each other.
+
+    Raises:
+        ProtocolError: the namespace is not a valid plain key expression.
+    """
+
+    ns: str = "iiwa"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.ns, str) or not _NAMESPACE_RE.match(self.ns):
+            raise ProtocolError(
+                f"invalid robot namespace {self.ns!r}: use letters, digits, '_', '-' and '/'",
+                value=self.ns,
+            )
+
+    # driver
+    @property
+    def driver_state(self) -> str:
+        """DriverState, published every robot cycle."""
+        return f"{self.ns}/driver/state"
+
+    @property
+    def driver_command(self) -> str:
+        """JointCommand, published every generator tick."""
+        return f"{self.ns}/driver/command"
+
+    def driver(self, op: str) -> str:
+        """Driver queryable (``gripper``: open / close / grasp; ``clear_fault``)."""
+        if op in ("state", "command"):
+            raise ProtocolError(f"{op!r} is a topic, not a driver operation", value=op)
+        return f"{self.ns}/driver/{_segment(op)}"
+
+    # generator
+    @property
+    def generator_status(self) -> str:
+        return f"{self.ns}/generator/status"
+
+    @property
+    def generator_control(self) -> str:
+        """Queryable: GeneratorControl requests."""
+        return f"{self.ns}/generator/control"
+
+    # supervisor
+    @property
+    def supervisor_status(self) -> str:
+        return f"{self.ns}/supervisor/status"
+
+    @property
+    def supervisor_events(self) -> str:
+        """The supervisor's events (every process publishes under ``<ns>/events/``)."""
+        return self.events_of("supervisor")
+
+    def supervisor(self, op: str) -> str:
+        """Queryable for one supervisor operation (``mode``, ``teach``, ``run``...)."""
+        return f"{self.ns}/supervisor/{_segment(op)}"
+
+    # library
+    def library(self, op: str) -> str:
+        """Queryable for one library operation (``list``, ``get``, ``put``, ``delete``)."""
+        return f"{self.ns}/library/{_segment(op)}"
+
+    # sim-only control surface
+    def sim(self, op: str) -> str:
+        """Sim-only queryable (``wrench``, ``obstacle``, ``reset``, ``snapshot``)."""
+        return f"{self.ns}/sim/{_segment(op)}"
+
+    @property
+    def sim_all(self) -> str:
+        return f"{self.ns}/sim/**"
+
+    # telemetry and liveliness
+    def telemetry(self, process: str) -> str:
+        """Lower-rate telemetry of one process (may drop under congestion)."""
+        return f"{self.ns}/telemetry/{_segment(process)}"
+
+    @property
+    def telemetry_all(self) -> str:
+        return f"{self.ns}/telemetry/*"
+
+    @property
+    def events(self) -> str:
+        """Events from every process (``<ns>/events/<process>``)."""
+        return f"{self.ns}/events/*"
+
+    def events_of(self, process: str) -> str:
+        return f"{self.ns}/events/{_segment(process)}"
+
+    def alive(self, process: str) -> str:
+        """Liveliness token of one process."""
+        return f"{self.ns}/alive/{_segment(process)}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.ns}/alive/*"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.ns}/**"
+
+    def process_of_alive_key(self, key: str) -> str:
+        """The process name in a liveliness key of this namespace."""
+        prefix = f"{self.ns}/alive/"
+        if not key.startswith(prefix):
+            raise ProtocolError(f"{key!r} is not a liveliness key of {self.ns!r}", value=key)
+        return key[len(prefix) :]
+
+
+def _segment(name: str) -> str:
+    if not isinstance(name, str) or not _SEGMENT_RE.match(name):
+        raise ProtocolError(f"invalid key segment {name!r}", value=name)
+    return name
+
+
