@@ -9,6 +9,9 @@ import threading
 from cdmp.bus import Bus
 from cdmp.errors import ConfigError
 from cdmp.rt import install_stop_signals, realtime_priority, tune_gil
+from drivers.fri.driver import FRI_OPS, make_backend
+from drivers.mujoco.driver import SIM_OPS, SimBackend
+from drivers.runtime import DriverRuntime
 
 __all__ = ["main"]
 
@@ -43,12 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not 0.002 <= args.command_timeout <= 1.0:
         raise ConfigError(f"--command-timeout {args.command_timeout} outside [0.002, 1] s")
-
-    from drivers.runtime import DriverRuntime
-
     if args.kind == "sim":
-        from drivers.mujoco.driver import SIM_OPS, SimBackend
-
         q0 = json.loads(args.q0) if args.q0 else None
         burndy = None
         if args.burndy is not None:
@@ -64,8 +62,6 @@ def main(argv: list[str] | None = None) -> int:
                              cycle_ms=args.cycle_ms)
         ops, lockstep = SIM_OPS, args.lockstep
     else:
-        from drivers.fri.driver import FRI_OPS, make_backend
-
         backend = make_backend(args)
         ops, lockstep = FRI_OPS, False
     tune_gil()

@@ -20,6 +20,7 @@ from cdmp.bus import Bus
 from cdmp.errors import CdmpError, LibraryError
 from cdmp.protocol import LibraryRequest, ProcessStats, encode
 from cdmp.rt import install_stop_signals
+from generator import Primitive
 from library.store import KINDS, EntryInfo, Library, default_root
 
 __all__ = ["LibraryService", "info_dict", "main"]
@@ -86,8 +87,6 @@ class LibraryService:
 def _check_primitive(name: str, body: dict[str, Any]) -> None:
     """A primitive body must load (its ``meta`` aside), so the library never hands out one
     that the generator would refuse."""
-    from generator import Primitive
-
     try:
         Primitive.from_dict({k: v for k, v in body.items() if k != "meta"})
     except (CdmpError, TypeError, ValueError) as e:

@@ -31,6 +31,9 @@ import time
 
 import numpy as np
 
+from cdmp.bus import ROLE_PORT_OFFSET, Bus
+from cdmp.protocol import DriverState, JointCommand, decode, encode
+from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS
 from drivers.fri import wire
 from drivers.fri.fake_controller import FakeControllerProcess
 from drivers.fri.session import FriClient
@@ -52,8 +55,6 @@ def _port() -> int:
 
 def _bus_base() -> int:
     """A free base port for the bus roles on loopback (``CDMP_BUS_PORT``)."""
-    from cdmp.bus import ROLE_PORT_OFFSET
-
     span = max(ROLE_PORT_OFFSET.values()) + 1
     for _ in range(200):
         base = random.randrange(20000, 60000, 8)
@@ -112,10 +113,6 @@ def fake_timing(period: float, duration: float) -> dict:
 
 def command_latency(steps: int, step: float, send_period: float) -> dict:
     """Step commands through ``cdmp driver fri`` and time them to the published state."""
-    from cdmp.bus import Bus
-    from cdmp.protocol import DriverState, JointCommand, decode, encode
-    from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS
-
     base = _bus_base()
     env = {**os.environ, "CDMP_BUS_PORT": str(base)}
     port = _port()

@@ -46,6 +46,7 @@ from cdmp.protocol import (
     SimRequest,
     decode,
 )
+from generator import fit
 
 __all__ = ["main"]
 
@@ -74,8 +75,6 @@ def _stop(procs: list[subprocess.Popen]) -> None:
 
 def _swing_primitive(q0: np.ndarray) -> dict:
     """A 2 s joint-space primitive from q0 to q0 + a swing of the first four joints."""
-    from generator import fit
-
     t = np.linspace(0.0, 2.0, 2001)
     s = 0.5 - 0.5 * np.cos(np.pi * t / 2.0)
     swing = np.array([0.4, 0.3, 0.3, -0.3, 0.0, 0.0, 0.0])

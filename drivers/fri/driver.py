@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from cdmp.errors import ConfigError, DriverError
+from cdmp.robot.kinematics import Kinematics
 from cdmp.rt import raise_priority
 from drivers.contract import Measured, Setpoint
 from drivers.fri.session import (
@@ -217,8 +218,6 @@ class FriBackend:
             DriverError: no connection, the robot's send period differs from the
                 configuration, or the session did not become COMMANDING_ACTIVE in time.
         """
-        from cdmp.robot.kinematics import Kinematics
-
         if self.config.nice is not None:
             raise_priority(self.config.nice)
         self._kin = Kinematics.from_mjcf()
