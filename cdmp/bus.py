@@ -4,7 +4,8 @@ The rules (see ``shared/reference/zenoh.md`` for the measurements behind them):
 
 - Sessions come from a JSON5 profile under ``cdmp/profiles/``; in the local profile each
   long-running process listens on ``base + ROLE_PORT_OFFSET[role]`` on loopback and connects to
-  the others, multicast scouting off. The base port is ``CDMP_BUS_PORT`` (default 7447).
+  the others, multicast scouting off. The base port is the ``port`` argument, else
+  ``CDMP_BUS_PORT``, else 7447.
 - Subscription callbacks only store the latest payload; hot loops read it on their own clock
   (:class:`Latest`). No Zenoh call and no decoding happens inside a callback.
 - Queryables are served from one thread each, never from the Zenoh callback thread
@@ -66,14 +67,28 @@ def profile_path(profile: str = "local") -> Path:
     return path
 
 
-def base_port() -> int:
-    raw = os.environ.get("CDMP_BUS_PORT", str(DEFAULT_PORT))
-    try:
-        port = int(raw)
-    except ValueError:
-        raise BusError(f"CDMP_BUS_PORT={raw!r} is not a port number", value=raw) from None
+def base_port(port: int | None = None) -> int:
+    """The base port of the local profile: ``port`` if given, else ``CDMP_BUS_PORT``, else
+    :data:`DEFAULT_PORT`.
+
+    Raises:
+        BusError: not a whole number in [1024, 65527] (the role ports sit above it).
+    """
+    if port is None:
+        raw = os.environ.get("CDMP_BUS_PORT", str(DEFAULT_PORT))
+        try:
+            port = int(raw)
+        except ValueError:
+            raise BusError(f"CDMP_BUS_PORT={raw!r} is not a port number", value=raw) from None
+        source = "CDMP_BUS_PORT"
+    else:
+        source = "port"
+        if isinstance(port, bool) or not isinstance(port, int):
+            raise BusError(f"port={port!r} is not a port number", value=port,
+                           allowed=(1024, 65535 - 8))
     if not 1024 <= port <= 65535 - 8:
-        raise BusError(f"CDMP_BUS_PORT={port} out of range [1024, 65527]", value=port)
+        raise BusError(f"{source}={port} out of range [1024, 65527]", value=port,
+                       allowed=(1024, 65535 - 8))
     return port
 
 
@@ -96,7 +111,8 @@ def free_base_port() -> int:
     raise BusError("no free port range on loopback")
 
 
-def make_config(role: str | None, *, config: str | Path | None = None) -> zenoh.Config:
+def make_config(role: str | None, *, config: str | Path | None = None,
+                port: int | None = None) -> zenoh.Config:
     """A Zenoh config for one process.
 
     Args:
@@ -104,6 +120,12 @@ def make_config(role: str | None, *, config: str | Path | None = None) -> zenoh.
             own port) or ``None`` for tools and tests (connect only).
         config: a JSON5 file to use instead of the local profile (``CDMP_ZENOH_CONFIG`` too).
             A file that sets its own endpoints (router, TLS profiles) is used as it is.
+        port: base port of the local profile (role ports are ``port + ROLE_PORT_OFFSET``);
+            ``None``: ``CDMP_BUS_PORT``, else :data:`DEFAULT_PORT`. Unused by a file that
+            sets its own endpoints.
+
+    Raises:
+        BusError: the file cannot be loaded, the role is unknown or the port out of range.
     """
     path = config or os.environ.get("CDMP_ZENOH_CONFIG") or profile_path("local")
     try:
@@ -112,7 +134,7 @@ def make_config(role: str | None, *, config: str | Path | None = None) -> zenoh.
         raise BusError(f"cannot load Zenoh config {str(path)!r}: {e}", value=str(path)) from None
     if _empty(cfg, "listen/endpoints") and _empty(cfg, "connect/endpoints"):
         # the local profile leaves endpoints empty: fill them in for this role
-        port = base_port()
+        port = base_port(port)
         all_eps = [f"tcp/127.0.0.1:{port + off}" for r, off in ROLE_PORT_OFFSET.items()
                    if r != "router"]
         if role is not None and role not in ROLE_PORT_OFFSET:
@@ -364,18 +386,22 @@ class Bus:
         role: the process role (see :data:`ROLE_PORT_OFFSET`), or ``None`` for a tool.
         ns: robot namespace.
         config: optional Zenoh JSON5 file (overrides the local profile).
+        port: base port of the local profile; ``None``: ``CDMP_BUS_PORT`` or the default
+            (see :func:`make_config`).
     """
 
-    def __init__(self, role: str | None, *, ns: str = "iiwa", config: str | Path | None = None):
+    def __init__(self, role: str | None, *, ns: str = "iiwa", config: str | Path | None = None,
+                 port: int | None = None):
         self.role = role
         self.keys = Keys(ns)
         self._config = config
+        self._port = port
         self.session: zenoh.Session | None = None
         self._closers: list[Callable[[], None]] = []
         self._services: list[Service] = []
 
     def open(self) -> Bus:
-        cfg = make_config(self.role, config=self._config)
+        cfg = make_config(self.role, config=self._config, port=self._port)
         try:
             self.session = zenoh.open(cfg)
         except Exception as e:
@@ -520,9 +546,10 @@ class Bus:
 
 
 @contextlib.contextmanager
-def running(role: str | None, *, ns: str = "iiwa", config=None) -> Iterator[Bus]:
+def running(role: str | None, *, ns: str = "iiwa", config=None,
+            port: int | None = None) -> Iterator[Bus]:
     """``with running("driver") as bus:`` — a Bus that is closed on every way out."""
-    bus = Bus(role, ns=ns, config=config)
+    bus = Bus(role, ns=ns, config=config, port=port)
     try:
         bus.open()
         yield bus

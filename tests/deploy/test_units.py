@@ -1,5 +1,6 @@
-"""The systemd units and the launch spec: ordering (driver, then generator, then supervisor;
-the library before the supervisor), restart policy with limits, and the two agreeing."""
+"""The systemd units and the cell file: ordering (driver, then generator, then supervisor;
+the library before the supervisor), restart policy with limits, and the committed units being
+exactly what `cdmp deploy units` generates from deploy/cell.toml."""
 
 from __future__ import annotations
 
@@ -8,13 +9,16 @@ import graphlib
 import shlex
 import subprocess
 import sys
-import tomllib
 from argparse import Namespace
 from pathlib import Path
 
 import pytest
 
 from cdmp.apps.launch import process_specs
+from cdmp.apps.units import main as deploy_main
+from cdmp.apps.units import render_cell_file, render_units
+from cdmp.config import CellConfig, load_cell, override
+from cdmp.errors import ConfigError
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 UNITS = DEPLOY / "systemd"
@@ -31,11 +35,15 @@ class _Multi(dict):
             super().__setitem__(key, value)
 
 
-def unit(name: str) -> configparser.RawConfigParser:
+def unit_at(path: Path) -> configparser.RawConfigParser:
     p = configparser.RawConfigParser(dict_type=_Multi, strict=False, interpolation=None)
     p.optionxform = str  # systemd keys are case-sensitive
-    assert p.read(UNITS / name), f"no unit {name}"
+    assert p.read(path), f"no unit {path}"
     return p
+
+
+def unit(name: str) -> configparser.RawConfigParser:
+    return unit_at(UNITS / name)
 
 
 def words(section, key: str) -> list[str]:
@@ -46,8 +54,8 @@ def env_defaults(service) -> dict[str, str]:
     return dict(line.split("=", 1) for line in service.get("Environment", "").split("\n") if line)
 
 
-def spec() -> dict:
-    return tomllib.loads((DEPLOY / "launch.toml").read_text())
+def cell() -> CellConfig:
+    return load_cell(DEPLOY / "cell.toml")
 
 
 @pytest.fixture(scope="module")
@@ -66,11 +74,12 @@ def test_service_restarts_on_failure_with_limits_and_stops_in_bounded_time(servi
     s = u["Service"]
     assert s["Restart"] == "on-failure"
     assert 0 < float(s["RestartSec"]) <= 10
+    assert float(s["RestartSec"]) <= float(s.get("RestartMaxDelaySec", s["RestartSec"])) <= 60
     assert 1 <= int(u["Unit"]["StartLimitBurst"]) <= 10
-    assert int(u["Unit"]["StartLimitIntervalSec"]) >= int(u["Unit"]["StartLimitBurst"]) * float(
+    assert float(u["Unit"]["StartLimitIntervalSec"]) >= int(u["Unit"]["StartLimitBurst"]) * float(
         s["RestartSec"]), "the start limit must be able to trip"
     assert s["KillSignal"] == "SIGTERM"  # every process closes its session on SIGTERM
-    assert 0 < int(s["TimeoutStopSec"]) <= 30
+    assert 0 < float(s["TimeoutStopSec"]) <= 30
     assert s["Type"] in ("exec", "simple", "notify")
     assert s["User"] != "root" and s["NoNewPrivileges"] == "yes"
     assert u["Unit"]["PartOf"] == "cdmp.target"
@@ -115,8 +124,8 @@ def test_exec_start_runs_the_role_with_options_the_cli_knows(services, role):
     argv = shlex.split(s["ExecStart"])
     assert argv[0].startswith("/") and argv[0].endswith("/cdmp")
     assert argv[1] == role
+    assert argv[argv.index("--ns") + 1] == cell().namespace
     defaults = env_defaults(s)
-    assert "CDMP_NS" in defaults
     for word in argv[2:]:
         if word.startswith("$"):
             assert word.strip("${}") in defaults, f"{word} has no default in {role}'s unit"
@@ -127,41 +136,81 @@ def test_exec_start_runs_the_role_with_options_the_cli_knows(services, role):
         assert flag in help_text, f"cdmp {' '.join(sub)} has no {flag}"
 
 
-def test_launch_spec_is_well_formed():
-    s = spec()
-    assert s["version"] == 1
-    names = [p["name"] for p in s["process"]]
-    assert len(set(names)) == len(names)
-    seen: set[str] = set()
-    for p in s["process"]:
-        assert p["command"][0] == "cdmp"
-        assert set(p["after"]) <= seen, f"{p['name']} starts after one listed later"
-        assert p["ready"] in ("alive", "line")
-        if p["ready"] == "line":
-            assert p["ready_line"]
-        seen.add(p["name"])
-    assert s["restart"]["policy"] in ("never", "on-failure", "always")
-    assert [n for n in names if n in ROLES][0] == "driver"
+def test_committed_units_are_the_ones_generated_from_the_cell_file():
+    generated = render_units(cell())
+    assert sorted(generated) == sorted(p.name for p in UNITS.iterdir())
+    for name, text in generated.items():
+        assert (UNITS / name).read_text() == text, (
+            f"{name} differs: run cdmp deploy units --config deploy/cell.toml --out "
+            "deploy/systemd")
+    assert deploy_main(["units", "--config", str(DEPLOY / "cell.toml"), "--out", str(UNITS),
+                        "--check"]) == 0
 
 
-def test_launch_spec_agrees_with_the_units(services):
-    s = spec()
-    r = s["restart"]
-    graph = _order_graph(services)
-    for p in s["process"]:
-        u = services[p["name"]]
-        assert u["Service"]["Restart"] == p.get("restart", r["policy"])
-        assert float(u["Service"]["RestartSec"]) == r["delay_s"]
-        assert int(u["Unit"]["StartLimitBurst"]) == r["max_restarts"]
-        assert int(u["Unit"]["StartLimitIntervalSec"]) == r["window_s"]
-        assert int(u["Service"]["TimeoutStopSec"]) == s["group"]["stop_grace_s"]
-        assert set(p["after"]) <= graph[p["name"]], p["name"]
-        assert shlex.split(u["Service"]["ExecStart"])[1] == p["command"][1]
+def test_committed_cell_file_is_the_documented_default_cell():
+    assert (DEPLOY / "cell.toml").read_text() == render_cell_file(), (
+        "run cdmp deploy cell --out deploy/cell.toml")
+    assert cell() == CellConfig()
 
 
-def test_launch_spec_order_is_cdmp_launch_order():
+def test_units_follow_the_cell_file(tmp_path):
+    """Change the cell, regenerate: the units carry the change (and --check sees it)."""
+    path = tmp_path / "cell.toml"
+    path.write_text('namespace = "cell1/iiwa"\n[bus]\nport = 27800\n'
+                    '[driver]\nkind = "fri"\n[driver.fri]\nhost = "192.170.10.2"\n'
+                    'transport = "pyfri"\n[generator]\nrate = 500\n[library]\n'
+                    'root = "/srv/lib"\n[launcher]\ngrace = 7\n[launcher.restart]\n'
+                    'backoff = 2\nbackoff_max = 2\nlimit = 3\nwindow = 30\n')
+    out = tmp_path / "units"
+    assert deploy_main(["units", "--config", str(path), "--out", str(out), "--exe",
+                        "/usr/bin/cdmp", "--user", "robot"]) == 0
+    assert deploy_main(["units", "--config", str(DEPLOY / "cell.toml"), "--out", str(out),
+                        "--check"]) == 1
+    drv, gen, lib = (unit_at(out / f"cdmp-{r}.service")["Service"]
+                     for r in ("driver", "generator", "library"))
+    assert shlex.split(drv["ExecStart"]) == ["/usr/bin/cdmp", "driver", "--ns", "cell1/iiwa",
+                                             "fri", "--host", "192.170.10.2", "--transport",
+                                             "pyfri"]
+    assert shlex.split(gen["ExecStart"])[-2:] == ["--rate", "500.0"]
+    assert shlex.split(lib["ExecStart"])[-2:] == ["--root", "/srv/lib"]
+    assert "CDMP_LIBRARY" not in env_defaults(lib)
+    for s in (drv, gen, lib):
+        assert env_defaults(s)["CDMP_BUS_PORT"] == "27800"
+        assert s["User"] == "robot" and s["TimeoutStopSec"] == "7" and s["RestartSec"] == "2"
+        assert "RestartSteps" not in s
+    u = unit_at(out / "cdmp-driver.service")["Unit"]
+    assert (u["StartLimitBurst"], u["StartLimitIntervalSec"]) == ("3", "30")
+
+
+def test_a_cell_without_supervisor_is_a_target_without_it(tmp_path):
+    c = override(CellConfig(), {"supervisor.enabled": False, "library.enabled": False})
+    files = render_units(c)
+    assert "cdmp-supervisor.service" not in files and "cdmp-library.service" not in files
+    target = files["cdmp.target"]
+    assert "cdmp-driver.service cdmp-generator.service\n" in target
+
+
+def test_unit_order_is_cdmp_launch_order(services):
     args = Namespace(ns="iiwa", zenoh_config=None, driver="sim", lockstep=False, viewer=False,
                      rate=1000.0, no_supervisor=False, library=None)
     launched = [sp.name for sp in process_specs(args)]
-    listed = [p["name"] for p in spec()["process"] if p.get("enabled", True)]
-    assert [n for n in listed if n in launched] == launched
+    graph = _order_graph(services)
+    for i, name in enumerate(launched):  # the launch order is one the units allow
+        assert graph[name] & set(launched) <= set(launched[:i]), name
+    assert list(cell().process_argv()) == launched
+
+
+def test_deploy_check_prints_the_commands_and_warns_of_what_no_process_reads(tmp_path, capsys):
+    path = tmp_path / "cell.toml"
+    path.write_text("[bus]\nport = 27800\n[thresholds]\ncollision_force = 8\n")
+    assert deploy_main(["check", "--config", str(path)]) == 0
+    out, err = capsys.readouterr()
+    assert out.splitlines() == ["driver: cdmp driver --ns iiwa sim",
+                                "generator: cdmp generator --ns iiwa --rate 1000.0",
+                                "library: cdmp library serve --ns iiwa",
+                                "supervisor: cdmp supervisor --ns iiwa",
+                                "environment: CDMP_BUS_PORT=27800"]
+    assert "thresholds.collision_force" in err
+    path.write_text("[generator]\nrate = 0.5\n")
+    with pytest.raises(ConfigError, match=r"^generator\.rate = 0\.5 Hz outside \[10, 5000\]$"):
+        deploy_main(["check", "--config", str(path)])

@@ -1,0 +1,234 @@
+"""The cell: every section together, the processes' command lines, reading a cell file."""
+
+from __future__ import annotations
+
+import json
+import math
+import shlex
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+from cdmp.config.schema import KeyDoc, Section, build, dump, key, keys_of, section, show
+from cdmp.config.sections import (
+    BusConfig,
+    DriverConfig,
+    GainsConfig,
+    GeneratorConfig,
+    LauncherConfig,
+    LibraryConfig,
+    LimitsConfig,
+    RetreatConfig,
+    RouterConfig,
+    SensingConfig,
+    SupervisorConfig,
+    ThresholdsConfig,
+)
+from cdmp.errors import ConfigError, ProtocolError
+from cdmp.protocol import Keys
+
+__all__ = ["CellConfig", "PROCESSES", "cell_keys", "parse_cell", "load_cell"]
+
+PROCESSES = ("router", "driver", "generator", "library", "supervisor")
+"""Every process a cell can run, in start order."""
+
+
+@dataclass(frozen=True)
+class CellConfig(Section):
+    """One robot cell. Construct with :func:`load_cell`; every section defaults."""
+
+    PATH: ClassVar[str] = ""
+    namespace: str = key("iiwa", "robot namespace: the first segments of every key expression")
+    bus: BusConfig = section(BusConfig)
+    driver: DriverConfig = section(DriverConfig)
+    generator: GeneratorConfig = section(GeneratorConfig)
+    library: LibraryConfig = section(LibraryConfig)
+    supervisor: SupervisorConfig = section(SupervisorConfig)
+    router: RouterConfig = section(RouterConfig)
+    gains: GainsConfig = section(GainsConfig)
+    thresholds: ThresholdsConfig = section(ThresholdsConfig)
+    limits: LimitsConfig = section(LimitsConfig)
+    sensing: SensingConfig = section(SensingConfig)
+    retreat: RetreatConfig = section(RetreatConfig)
+    launcher: LauncherConfig = section(LauncherConfig)
+
+    _UNAPPLIED: ClassVar[tuple[str, ...]] = ("gains", "thresholds", "limits", "retreat")
+
+    def _check(self) -> None:
+        try:
+            Keys(self.namespace)
+        except ProtocolError:
+            raise ConfigError(f"namespace = {show(self.namespace)} is not a plain key "
+                              "expression: use letters, digits, '_', '-' and '/'",
+                              value=self.namespace) from None
+        for name in ("autonomous_stiffness", "guidance_stiffness", "hand_stiffness",
+                     "hold_stiffness"):
+            for i, k in enumerate(getattr(self.gains, name)):
+                if k > self.limits.stiffness_max:
+                    raise ConfigError(f"gains.{name}[{i}] = {k:g} N m/rad above "
+                                      f"limits.stiffness_max = {self.limits.stiffness_max:g}",
+                                      value=k, allowed=f"<= {self.limits.stiffness_max:g}")
+        lo, hi = self.limits.damping_min, self.limits.damping_max
+        for name in ("damping_ratio", "hand_damping", "hold_damping"):
+            for i, d in enumerate(getattr(self.gains, name)):
+                if not lo <= d <= hi:
+                    raise ConfigError(f"gains.{name}[{i}] = {d:g} outside [limits.damping_min, "
+                                      f"limits.damping_max] = [{lo:g}, {hi:g}]", value=d,
+                                      allowed=(lo, hi))
+
+    # --------------------------------------------------------------------------------------
+    def process_argv(self, program: tuple[str, ...] = ("cdmp",)) -> dict[str, tuple[str, ...]]:
+        """The command line of each process of the cell, in start order (router if enabled,
+        driver, generator, then library and supervisor if enabled).
+
+        Args:
+            program: what runs ``cdmp``: ``("cdmp",)``, or ``(sys.executable, "-m",
+                "cdmp.apps.cli")`` for a child of this interpreter.
+
+        Only a flag whose value is not the process's own default is written (the generator's
+        ``--rate`` always is), so the default cell starts exactly what ``cdmp launch`` did.
+        """
+        out: dict[str, tuple[str, ...]] = {}
+        if self.router.enabled:
+            router = ["router", "--ns", self.namespace]
+            out["router"] = (*program, *router, *_opt("--config", self.router.config))
+        d = self.driver
+        drv = ["driver", *self._common(d.zenoh_config)]
+        if d.command_timeout != 0.02:
+            drv += ["--command-timeout", str(d.command_timeout)]
+        if d.rt_priority:
+            drv += ["--rt-priority", str(d.rt_priority)]
+        if d.kind == "sim":
+            s = d.sim
+            drv += ["sim", *(["--lockstep"] if s.lockstep else []),
+                    *(["--viewer"] if s.viewer else [])]
+            if s.cycle_ms != 1.0:
+                drv += ["--cycle-ms", str(s.cycle_ms)]
+            drv += _opt("--scene", s.scene)
+            if s.q0:
+                drv += ["--q0", json.dumps(list(s.q0))]
+            if s.burndy:
+                drv += ["--burndy", *(f"{v:.6f}" for v in s.burndy_pose)]
+        else:
+            f = d.fri
+            drv += ["fri", *_opt("--host", f.host)]
+            if f.port != 30200:
+                drv += ["--port", str(f.port)]
+            if f.send_period != 0.002:
+                drv += ["--send-period", str(f.send_period)]
+            if f.transport != "fake":
+                drv += ["--transport", f.transport]
+        out["driver"] = (*program, *drv)
+        g = self.generator
+        gen = ["generator", *self._common(g.zenoh_config), "--rate", str(g.rate)]
+        if g.rt_priority:
+            gen += ["--rt-priority", str(g.rt_priority)]
+        out["generator"] = (*program, *gen)
+        if self.library.enabled:
+            lib = ["library", "serve", *self._common(self.library.zenoh_config),
+                   *_opt("--root", self.library.root)]
+            out["library"] = (*program, *lib)
+        if self.supervisor.enabled:
+            sup = ["supervisor", *self._common(self.supervisor.zenoh_config)]
+            if self.supervisor.rate != 100.0:
+                sup += ["--rate", str(self.supervisor.rate)]
+            out["supervisor"] = (*program, *sup)
+        return out
+
+    def _common(self, zenoh_config: str) -> list[str]:
+        return ["--ns", self.namespace, *_opt("--zenoh-config",
+                                              zenoh_config or self.bus.zenoh_config)]
+
+    def environment(self) -> dict[str, str]:
+        """Variables every process of the cell needs besides its argv (add them to
+        ``os.environ``): ``CDMP_BUS_PORT`` when ``bus.port`` is set."""
+        return {"CDMP_BUS_PORT": str(self.bus.port)} if self.bus.port else {}
+
+    def unapplied_keys(self) -> tuple[str, ...]:
+        """Dotted keys this cell sets away from their default that no process reads yet (no
+        process has a flag for them: the gains, thresholds, limits and retreat policy)."""
+        default = CellConfig()
+        return tuple(k.key for k in cell_keys() if k.key.split(".")[0] in self._UNAPPLIED
+                     and _get(self, k.key) != _get(default, k.key))
+
+    def guard_limits(self) -> dict[str, float]:
+        """``limits`` as keyword arguments of ``drivers.contract.GuardLimits`` (SI units: the
+        joint margin in rad), for a driver that takes its guard from the cell."""
+        lim = self.limits
+        return {"margin": math.radians(lim.joint_margin), "stiffness_max": lim.stiffness_max,
+                "damping_min": lim.damping_min, "damping_max": lim.damping_max,
+                "step_slack": lim.step_slack, "resume_tolerance": lim.resume_tolerance,
+                "max_age": lim.max_age}
+
+    def supervisor_policy(self) -> dict[str, Any]:
+        """The gains, thresholds and retreat time as keyword arguments of
+        ``controller.policy.SupervisorPolicy``, for a supervisor that takes them from the
+        cell."""
+        g, t = self.gains, self.thresholds
+        return {"autonomous_stiffness": g.autonomous_stiffness,
+                "guidance_stiffness": g.guidance_stiffness, "hand_stiffness": g.hand_stiffness,
+                "damping_ratio": g.damping_ratio, "hand_damping_ratio": g.hand_damping,
+                "force_threshold": t.collision_force, "guidance_force_threshold":
+                t.guidance_force, "crossing_task": t.crossing_task,
+                "crossing_joint": t.crossing_joint, "retreat_time": self.retreat.time}
+
+    def to_toml(self, *, comments: bool = False) -> str:
+        """This cell as a TOML cell file (every key; :func:`parse_cell` reads it back).
+
+        Args:
+            comments: above each section and key, its documentation: what it does, the unit,
+                the allowed values and the default (how ``deploy/cell.toml`` is written).
+        """
+        lines: list[str] = []
+        dump(self, "", lines, comments)
+        return "\n".join(lines).lstrip("\n") + "\n"
+
+    def shell_commands(self) -> dict[str, str]:
+        """:meth:`process_argv` as shell command lines."""
+        return {name: shlex.join(argv) for name, argv in self.process_argv().items()}
+
+
+def _opt(flag: str, value: str) -> list[str]:
+    return [flag, value] if value else []
+
+
+def _get(obj: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def cell_keys() -> tuple[KeyDoc, ...]:
+    """Every key of the cell file, in file order, with its default and documentation."""
+    return keys_of(CellConfig)
+
+
+def parse_cell(text: str, *, source: str = "<cell>") -> CellConfig:
+    """A cell from the text of a cell file.
+
+    Raises:
+        ConfigError: bad TOML, an unknown key, a wrong type or a value out of range (the
+            message starts with the dotted key, or ``source`` for bad TOML).
+    """
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{source}: not valid TOML: {e}", value=source) from None
+    return build(CellConfig, table, "")
+
+
+def load_cell(path: str | Path | None = None) -> CellConfig:
+    """The cell of a cell file; ``None``: every default.
+
+    Raises:
+        ConfigError: the file cannot be read, or see :func:`parse_cell`.
+    """
+    if path is None:
+        return CellConfig()
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"cannot read cell file {str(path)!r}: {e}", value=str(path)) from None
+    return parse_cell(text, source=str(path))
+
