@@ -41,11 +41,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cdmp.errors import DmpError
+from cdmp.protocol import CanonicalMode, Law
 
 __all__ = ["Coupling", "decay_rate", "phase", "LAWS", "MODES"]
 
-LAWS = ("plain", "error", "log")
-MODES = ("autonomous", "guidance")
+LAWS = tuple(Law)
+"""The coupling laws, :class:`~cdmp.protocol.Law` (equal to ``"plain"``, ``"error"``,
+``"log"``)."""
+MODES = tuple(CanonicalMode)
+"""The canonical modes, :class:`~cdmp.protocol.CanonicalMode` (``"autonomous"``,
+``"guidance"``)."""
 
 
 def decay_rate(duration: float, phase_end: float, phase_start: float = 1.0) -> float:
@@ -93,14 +98,14 @@ class Coupling:
             the arm would press on it for good; ``None`` = only the zero crossing counts.
     """
 
-    law: str = "plain"
+    law: Law = Law.PLAIN
     dofs: tuple[str, ...] = field(default=())
     gamma: float = 1.0
     a: float = 1.0
     b: float = 0.1
     c: float = 0.1
     force_threshold: float | None = None
-    mode: str = "autonomous"
+    mode: CanonicalMode = CanonicalMode.AUTONOMOUS
     retreat_time: float | None = 1.0
     retreat_min: float = 0.2
     rate_min: float = -1.0
@@ -109,10 +114,13 @@ class Coupling:
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
-            raise DmpError(f"unknown coupling law {self.law!r}", value=self.law, allowed=LAWS)
+            raise DmpError(f"unknown coupling law {self.law!r}", value=self.law,
+                           allowed=tuple(v.value for v in LAWS))
         if self.mode not in MODES:
             raise DmpError(f"unknown coupling mode {self.mode!r}", value=self.mode,
-                           allowed=MODES)
+                           allowed=tuple(v.value for v in MODES))
+        object.__setattr__(self, "law", Law(self.law))  # the enum, whatever was given
+        object.__setattr__(self, "mode", CanonicalMode(self.mode))
         dofs = (self.dofs,) if isinstance(self.dofs, str) else tuple(self.dofs)
         if not all(isinstance(d, str) for d in dofs):
             raise DmpError(f"coupling dofs must be names, got {self.dofs!r}", value=self.dofs)
@@ -149,23 +157,24 @@ class Coupling:
     @classmethod
     def autonomous(cls, *, dofs=(), force_threshold: float | None = 5.0, **kw) -> Coupling:
         """Thesis autonomous mode: log law, force gated, collision -> retreat -> stop."""
-        return cls(law="log", dofs=dofs, force_threshold=force_threshold,
-                   mode="autonomous", **kw)
+        return cls(law=Law.LOG, dofs=dofs, force_threshold=force_threshold,
+                   mode=CanonicalMode.AUTONOMOUS, **kw)
 
     @classmethod
     def guidance(cls, *, dofs=(), force_threshold: float | None = 2.0, **kw) -> Coupling:
         """Thesis robot-guidance mode: log law saturated at 0, moves only while pushed."""
-        return cls(law="log", dofs=dofs, force_threshold=force_threshold, mode="guidance", **kw)
+        return cls(law=Law.LOG, dofs=dofs, force_threshold=force_threshold,
+                   mode=CanonicalMode.GUIDANCE, **kw)
 
     @property
     def nominal_rate(self) -> float:
         """The rate factor at zero error (1.0 for the plain and error laws)."""
-        return -self.a * math.log10(self.c) if self.law == "log" else 1.0
+        return -self.a * math.log10(self.c) if self.law is Law.LOG else 1.0
 
     @property
     def crossing_error(self) -> float:
         """Error norm at which the log law crosses zero (``inf`` for the other laws)."""
-        if self.law != "log":
+        if self.law is not Law.LOG:
             return math.inf
         return math.sqrt((1.0 - self.c) / self.b)
 
@@ -175,11 +184,12 @@ class Coupling:
         A NaN error (a broken measurement) counts as an infinite error: it freezes (error
         law) or collides (log law); it never speeds the motion up.
         """
-        if self.law == "plain":
+        law = self.law
+        if law is Law.PLAIN:
             return 1.0
         if e2 != e2:  # NaN
             e2 = math.inf
-        if self.law == "error":
+        if law is Law.ERROR:
             return 1.0 / (1.0 + self.gamma * e2) if e2 < math.inf else 0.0
         if e2 == math.inf:
             return self.rate_min

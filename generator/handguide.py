@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdmp.errors import SupervisorError
+from cdmp.errors import GeneratorError
 from cdmp.robot import iiwa14
 
 __all__ = ["HandGuidance", "K_FREE", "D_FREE", "TAU_BLOCK", "K_HOLD"]
@@ -62,7 +62,7 @@ class HandGuidance:
         cycle: float = 0.001,
     ) -> None:
         if not 0.0 < blocking < restricted < 0.5:
-            raise SupervisorError(
+            raise GeneratorError(
                 f"hand-guidance zones need 0 < blocking < restricted < 0.5, got "
                 f"blocking={blocking!r}, restricted={restricted!r}",
                 value=(blocking, restricted),
@@ -129,5 +129,5 @@ class HandGuidance:
 def _vec(v, name: str) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (7,) or not np.all(np.isfinite(a)):
-        raise SupervisorError(f"{name} must be 7 finite numbers", value=v)
+        raise GeneratorError(f"{name} must be 7 finite numbers", value=v)
     return a.copy()

@@ -95,16 +95,22 @@ from cdmp.errors import DmpError
 
 from ._workspace import Workspace
 from .canonical import decay_rate
+from .demos import (
+    align_quaternion_signs,
+    mean_pose,
+    n_columns,
+    pairs,
+    pooled_normalisation,
+    prepare,
+)
 from .forcing import DEFAULT_OVERLAP, Basis
 from .layout import QUATERNION, Layout
-from .orientation import exp_rows, log_rows, make_continuous, quat_conjugate, quat_matrix
-from .preprocess import lowpass, uniform_time
+from .orientation import exp_rows, quat_matrix
 from .primitive import Primitive
+from .regression import REGRESSORS, forcing_targets, lwr_weights, ridge_banded, ridge_weights
 from .transformation import SAFE_FRACTION, check_form, euler_step_limit, lti_euler
 
 __all__ = ["fit", "fit_many", "REGRESSORS", "DEFAULTS", "lwr_weights", "ridge_weights"]
-
-REGRESSORS = ("ridge", "lwr")
 
 DEFAULTS: dict[str, object] = {
     "stiffness": 400.0,
@@ -170,9 +176,9 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
     if not (0.0 < phase_end < 1.0):
         raise DmpError(f"phase_end must be in (0, 1), got {phase_end!r}", value=phase_end,
                        allowed=(0.0, 1.0))
-    layout = _layout(groups, _n_columns(demos[0]), p["orientation"])
-    prepared = [_prepare(i, t, y, layout, p) for i, (t, y) in enumerate(_pairs(demos))]
-    _align_quaternion_signs(prepared, layout)
+    layout = _layout(groups, n_columns(demos[0]), p["orientation"])
+    prepared = [prepare(i, t, y, layout, p) for i, (t, y) in enumerate(pairs(demos))]
+    align_quaternion_signs(prepared, layout)
 
     n_demos = len(prepared)
     duration = sum(pr.duration for pr in prepared) / n_demos
@@ -182,7 +188,7 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
                           overlap=p["overlap"])
     m = basis.size
     nf = layout.n_linear
-    offset, scale = _pooled_normalisation(prepared, nf)
+    offset, scale = pooled_normalisation(prepared, nf)
 
     n_all = sum(pr.n for pr in prepared)
     if m >= n_all:
@@ -204,7 +210,7 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
         np.multiply(np.arange(pr.n), -alpha * pr.dt / tau_k, out=s)
         np.exp(s, out=s)
         for lin, x, _ in pr.blocks:
-            _targets(form, x, pr.dt, s, pr.g[lin], pr.x0[lin], scale[lin], k, d, tau_k,
+            forcing_targets(form, x, pr.dt, s, pr.g[lin], pr.x0[lin], scale[lin], k, d, tau_k,
                      out=targets[lin, row:row + pr.n])
         pr.rows = slice(row, row + pr.n)
         if size > pr.n:  # padding: the last phase again, zero targets (rows zeroed below)
@@ -226,7 +232,7 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
                 band = (values, k0)
     phi = None
     if band is not None:
-        weights = _ridge_banded(band[0], band[1], targets, lam, m)
+        weights = ridge_banded(band[0], band[1], targets, lam, m)
     else:
         if n_pad > n_all:  # banding was refused after all: drop the padding
             s_all, targets = _unpad(prepared, s_all, targets)
@@ -240,8 +246,8 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
         layout=layout, form=form, stiffness=k, damping=d, alpha=alpha, phase_end=phase_end,
         duration=duration, dt=dt, alpha_goal=float(p["alpha_goal"]), basis=basis,
         weights=weights, offset=offset, scale=scale,
-        start=_mean_pose([pr.start for pr in prepared], layout),
-        goal=_mean_pose([pr.goal for pr in prepared], layout),
+        start=mean_pose([pr.start for pr in prepared], layout),
+        goal=mean_pose([pr.goal for pr in prepared], layout),
         regressor=p["regressor"], n_demos=n_demos)
     prim._store_rmse(_reproduction_rmse(prim, prepared, s_all, phi, band, duration))
     return prim
@@ -282,182 +288,7 @@ def _unpad(prepared, s_all, targets):
     return s_all[keep], np.ascontiguousarray(targets[:, keep])
 
 
-# ---------------------------------------------------------------------- regression
-def lwr_weights(psi: np.ndarray, s: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Batch LWR (3.12/3.13) for all kernels and DOFs: ``(M, F)`` from ``psi (N, M)``."""
-    num = psi.T @ (s[:, None] * f)
-    den = psi.T @ (s * s)
-    return num / np.maximum(den, 1e-300)[:, None]
-
-
-def ridge_weights(phi: np.ndarray, f: np.ndarray, regularization: float, *,
-                  chunks=None) -> np.ndarray:
-    """Joint regularised least squares over all kernels and DOFs at once: ``(M, F)``.
-
-    Args:
-        phi: design matrix ``(N, M)``, or with ``chunks`` the list of its blocks
-            (:meth:`Basis.design_blocks`).
-        f: targets ``(N, F)``.
-        regularization: relative ridge weight (see the module docstring).
-        chunks: row blocks ``(n0, n1, k0, k1)`` from :meth:`Basis.chunks`; the normal
-            equations are then assembled from the blocks only (they are banded).
-    """
-    if chunks is None:
-        m = phi.shape[1]
-        gram = phi.T @ phi
-        rhs = phi.T @ f
-    else:
-        m = max(k1 for _, _, _, k1 in chunks)
-        gram = np.zeros((m, m))
-        rhs = np.zeros((m, f.shape[1]))
-        for block, (n0, n1, k0, k1) in zip(phi, chunks, strict=True):
-            gram[k0:k1, k0:k1] += block.T @ block
-            rhs[k0:k1] += block.T @ f[n0:n1]
-    return _solve(gram, rhs, regularization)
-
-
-def _ridge_banded(values: np.ndarray, k0: np.ndarray, targets: np.ndarray,
-                  regularization: float, m: int) -> np.ndarray:
-    """:func:`ridge_weights` from the banded design of :meth:`Basis.design_banded`.
-
-    Args:
-        values: ``(nc, width, rows)`` blocks; k0: first kernel of each block.
-        targets: ``(F, nc * rows)``, coordinate-major (padding rows 0).
-
-    The normal equations are two batched products over the blocks, scattered into the
-    ``(M, M)`` and ``(M, F)`` sums with one ``bincount`` each.
-    """
-    nc, width, rows = values.shape
-    nf = targets.shape[0]
-    vt = values.transpose(0, 2, 1)
-    g3 = np.matmul(values, vt)  # (nc, width, width)
-    r3 = np.matmul(targets.reshape(nf, nc, rows).transpose(1, 0, 2), vt)  # (nc, F, width)
-    in_gram, in_rhs = _scatter_patterns(width, m, nf)
-    gram = np.bincount(np.add.outer(k0 * (m + 1), in_gram).ravel(), g3.ravel(),
-                       minlength=m * m).reshape(m, m)
-    rhs = np.bincount(np.add.outer(k0, in_rhs).ravel(), r3.ravel(),
-                      minlength=m * nf).reshape(nf, m)
-    return _solve(gram, rhs.T, regularization)
-
-
-_PATTERNS: dict[tuple, tuple] = {}
-
-
-def _scatter_patterns(width: int, m: int, nf: int) -> tuple[np.ndarray, np.ndarray]:
-    """Flat offsets of a block's ``(width, width)`` gram and ``(F, width)`` right-hand side
-    inside the ``(M, M)`` and ``(F, M)`` sums, relative to its first kernel (cached)."""
-    key = (width, m, nf)
-    hit = _PATTERNS.get(key)
-    if hit is None:
-        w = np.arange(width)
-        if len(_PATTERNS) > 64:
-            _PATTERNS.clear()
-        hit = _PATTERNS[key] = ((w[:, None] * m + w).ravel(),
-                                (m * np.arange(nf)[:, None] + w).ravel())
-    return hit
-
-
-def _solve(gram: np.ndarray, rhs: np.ndarray, regularization: float) -> np.ndarray:
-    """Solve the regularised normal equations (``gram`` is modified)."""
-    m = gram.shape[0]
-    lam = regularization * np.trace(gram) / m
-    gram.flat[:: m + 1] += lam
-    if _GUFUNC_SOLVE is not None:  # np.linalg.solve without its checks and type resolution
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            x = _GUFUNC_SOLVE(gram, rhs, signature="dd->d")  # singular: NaN, then the wrapper
-        if math.isfinite(float(x.sum())):
-            return x
-    try:
-        return np.linalg.solve(gram, rhs)
-    except np.linalg.LinAlgError as exc:
-        raise DmpError("the normal equations are singular; raise regularization or use "
-                       "fewer kernels", value=regularization) from exc
-
-
-try:  # the LAPACK gufunc behind np.linalg.solve (stable since numpy 1.8)
-    from numpy.linalg._umath_linalg import solve as _GUFUNC_SOLVE
-except ImportError:  # pragma: no cover - a numpy without it: the public wrapper
-    _GUFUNC_SOLVE = None
-
-
-def _targets(form, x, dt, s, g, x0, scale, k, d, tau, *, out) -> None:
-    """Normalised forcing targets of a block of coordinates, written into ``out`` (n, N).
-
-    ``x`` holds one coordinate per row. Equal to
-    :func:`generator.transformation.forcing_target` applied to the mean-normalised signal
-    (4.1) and its central differences (4.2, 4.3), fused into one three-point stencil per row:
-    the normalisation is affine, so its offset cancels and its scale folds into the stencil
-    weights. The end samples use second-order one-sided differences (one small product).
-    """
-    ta = tau * tau / (dt * dt)  # weight of the second difference
-    tv = tau * d / (2.0 * dt)  # weight of the first difference
-    if form == "modified":
-        wp, w0, wm = (ta + tv) / k, 1.0 - 2.0 * ta / k, (ta - tv) / k
-        inv = 1.0 / scale
-        const = -g * inv
-        slope = (g - x0) * inv
-        gain = 1.0 / k  # of the derivative stencils; the position enters with weight 1
-        pos = 1.0
-    else:
-        wp, w0, wm = ta + tv, k - 2.0 * ta, ta - tv
-        span = g - x0
-        ok = np.abs(span) > 1e-12 * np.maximum(1.0, np.abs(g))
-        inv = np.where(ok, 1.0 / np.where(ok, span, 1.0), 0.0)  # g == x0: target 0
-        const = -k * g * inv
-        slope = None
-        gain = 1.0
-        pos = k
-    # the three stencil taps with the row's 1 / scale folded into their weights (they nearly
-    # cancel, so they are summed first), the end samples' one-sided stencils, then the affine
-    # part of every row (phase slope and constant)
-    taps = np.multiply.outer(inv, (wp, w0, wm))
-    inner = out[:, 1:-1]
-    tmp = _WS.array("stencil", out.shape)
-    t_in = tmp[:, 1:-1]
-    np.multiply(x[:, 2:], taps[:, 0:1], out=inner)
-    np.multiply(x[:, 1:-1], taps[:, 1:2], out=t_in)
-    inner += t_in
-    np.multiply(x[:, :-2], taps[:, 2:3], out=t_in)
-    inner += t_in
-    # ends: tau^2 xdd + tau D xd by the one-sided stencils of preprocess.central_differences
-    ends = x[:, _END_SAMPLES] @ _end_stencils(ta, tv, gain, pos)
-    ends *= inv[:, None]
-    out[:, _END_PHASES] = ends
-    if slope is not None:
-        out += np.multiply.outer(slope, s, out=tmp)
-    out += const[:, None]
-
-
-_END_SAMPLES = np.array([0, 1, 2, 3, -4, -3, -2, -1])
-_END_PHASES = np.array([0, -1])
-_STENCILS: dict[tuple, np.ndarray] = {}
-
-
-def _end_stencils(ta: float, tv: float, gain: float, pos: float) -> np.ndarray:
-    """``(8, 2)`` weights of samples ``0..3, N-4..N-1`` for the first and last target:
-    ``gain * (tau^2 xdd + tau D xd) + pos * x`` (``ta``, ``tv`` as in :func:`_targets`)."""
-    key = (ta, tv, gain, pos)
-    w = _STENCILS.get(key)
-    if w is not None:
-        return w
-    if len(_STENCILS) > 64:
-        _STENCILS.clear()
-    w = _STENCILS[key] = np.zeros((8, 2))
-    w[0:4, 0] = gain * (ta * np.array([2.0, -5.0, 4.0, -1.0])
-                        + tv * np.array([-3.0, 4.0, -1.0, 0.0]))
-    w[4:8, 1] = gain * (ta * np.array([-1.0, 4.0, -5.0, 2.0])
-                        + tv * np.array([0.0, 1.0, -4.0, 3.0]))
-    w[0, 0] += pos
-    w[7, 1] += pos
-    return w
-
-
 # ---------------------------------------------------------------------- reproduction error
-def _col(v: np.ndarray) -> np.ndarray:
-    """Per-row coefficients as a column, to broadcast along the samples."""
-    return v[:, None]
-
-
 def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, band, duration) -> np.ndarray:
     """Per-DOF RMSE of the primitive's Euler rollout against each demonstration."""
     layout = prim.layout
@@ -521,158 +352,6 @@ def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, band, duration) ->
                 sq[sl.dof] += np.einsum("ij,ij->i", e, e)
         count += n
     return np.sqrt(sq / count)
-
-
-# ---------------------------------------------------------------------- preparation
-class _Prepared:
-    """One demonstration ready for learning (internal)."""
-
-    __slots__ = ("dt", "duration", "n", "yT", "quats", "blocks", "x0", "g", "start", "goal",
-                 "rows")
-
-
-def _n_columns(pair) -> int:
-    try:
-        y = pair[1]
-    except (TypeError, IndexError, KeyError):
-        raise DmpError("demos must be (t, Y) pairs", value=type(pair).__name__) from None
-    shape = np.shape(y)
-    return 1 if len(shape) == 1 else (shape[1] if len(shape) == 2 else -1)
-
-
-def _pairs(demos):
-    for i, pair in enumerate(demos):
-        if not (isinstance(pair, (tuple, list)) and len(pair) == 2):
-            raise DmpError(f"demo {i} must be a (t, Y) pair", value=type(pair).__name__)
-        yield pair
-
-
-def _prepare(index: int, t, y, layout: Layout, p) -> _Prepared:
-    y = np.asarray(y, dtype=float)
-    if y.ndim == 1:
-        y = y[:, None]
-    if y.ndim != 2 or y.shape[1] != layout.n_dofs:
-        raise DmpError(f"demo {index}: Y must be (N, {layout.n_dofs}), got shape {y.shape!r}",
-                       value=y.shape, allowed=("N", layout.n_dofs))
-    if np.shape(t) != (y.shape[0],):
-        raise DmpError(f"demo {index}: t has shape {np.shape(t)!r} but Y has {y.shape[0]} rows",
-                       value=np.shape(t), allowed=(y.shape[0],))
-    dt, y = uniform_time(t, y)
-    pr = _Prepared()
-    pr.dt = dt
-    pr.n = y.shape[0]
-    pr.duration = dt * (pr.n - 1)
-    pr.yT = np.ascontiguousarray(y.T)  # coordinate-major from here on
-    if not math.isfinite(float(pr.yT.sum())) and not np.all(np.isfinite(pr.yT)):
-        bad = np.argwhere(~np.isfinite(y))[0]
-        raise DmpError(f"demo {index}: Y[{bad[0]}, {bad[1]}] is not finite", value=y[tuple(bad)])
-    pr.quats = {}
-    pr.start, pr.goal = y[_END_PHASES]  # one copy of both rows
-    for s in layout.quaternion_groups:
-        q = pr.yT[s.dof]
-        norm = np.sqrt((q * q).sum(axis=0))
-        if not norm.min() > 1e-6:
-            raise DmpError(f"demo {index}: quaternion group {s.name!r} has a zero quaternion",
-                           value=float(norm.min()))
-        q = q / norm
-        dots = (q[:, 1:] * q[:, :-1]).sum(axis=0)
-        if dots.min() < 0.0:  # sign continuity, 4.1.2.3 (see orientation.make_continuous)
-            q = make_continuous(q.T).T
-        pr.quats[s.dof.start] = q
-        pr.start[s.dof] = q[:, 0]
-        pr.goal[s.dof] = q[:, -1]
-    _linearize(pr, layout)
-    if p["lowpass"] is not None:
-        pr.blocks = [(lin, np.ascontiguousarray(lowpass(x.T, dt, float(p["lowpass"])).T), dof)
-                     for lin, x, dof in pr.blocks]
-    return pr
-
-
-def _linearize(pr: _Prepared, layout: Layout) -> None:
-    """Blocks of linear coordinates (one per row), with the linear start ``x0`` and goal ``g``."""
-    pr.blocks = []
-    pr.x0 = np.empty(layout.n_linear)
-    pr.g = np.empty(layout.n_linear)
-    for s in layout.slices:
-        if s.kind == QUATERNION:
-            q = pr.quats[s.dof.start]
-            if layout.orientation == "log":
-                x = 2.0 * log_rows(quat_matrix(quat_conjugate(q[:, -1]), side="right") @ q)
-                pr.x0[s.lin] = x[:, 0]
-                pr.g[s.lin] = 0.0
-            else:
-                x = q
-                pr.x0[s.lin] = q[:, 0]
-                pr.g[s.lin] = q[:, -1]
-        else:
-            x = pr.yT[s.dof]
-            pr.x0[s.lin] = x[:, 0]
-            pr.g[s.lin] = x[:, -1]
-            prev = pr.blocks[-1] if pr.blocks else None
-            if prev is not None and prev[2] is not None and prev[2].stop == s.dof.start \
-                    and prev[0].stop == s.lin.start:  # adjacent scalar groups: one block
-                dof = slice(prev[2].start, s.dof.stop)
-                pr.blocks[-1] = (slice(prev[0].start, s.lin.stop), pr.yT[dof], dof)
-                continue
-            pr.blocks.append((s.lin, x, s.dof))
-            continue
-        pr.blocks.append((s.lin, x, None))
-
-
-def _pooled_normalisation(prepared, nf: int) -> tuple[np.ndarray, np.ndarray]:
-    """Offset (mean) and scale (max - min) of eq. 4.1 per linear coordinate, over all demos."""
-    if len(prepared) == 1 and len(prepared[0].blocks) == 1:  # one demo, one block
-        x = prepared[0].blocks[0][1]  # all nf coordinates
-        hi = x.max(axis=1)
-        scale = np.subtract(hi, x.min(axis=1), out=hi)
-        if not scale.min() > 0.0:
-            scale[scale <= 0.0] = 1.0  # a coordinate that does not move
-        mean = x.sum(axis=1)
-        mean /= x.shape[1]
-        return mean, scale
-    total = np.empty(nf)
-    hi = np.empty(nf)
-    lo = np.empty(nf)
-    count = 0
-    for i, pr in enumerate(prepared):
-        for lin, x, _ in pr.blocks:
-            if i == 0:
-                np.add.reduce(x, axis=1, out=total[lin])
-                np.maximum.reduce(x, axis=1, out=hi[lin])
-                np.minimum.reduce(x, axis=1, out=lo[lin])
-            else:
-                total[lin] += x.sum(axis=1)
-                np.maximum(hi[lin], x.max(axis=1), out=hi[lin])
-                np.minimum(lo[lin], x.min(axis=1), out=lo[lin])
-        count += pr.n
-    scale = np.subtract(hi, lo, out=hi)
-    scale[scale <= 0.0] = 1.0  # a coordinate that does not move
-    total /= count
-    return total, scale
-
-
-def _align_quaternion_signs(prepared: list[_Prepared], layout: Layout) -> None:
-    """Make every demonstration's quaternions share the first one's hemisphere."""
-    if len(prepared) < 2:
-        return
-    for s in layout.quaternion_groups:
-        ref = prepared[0].start[s.dof]
-        for pr in prepared[1:]:
-            if float(np.dot(pr.start[s.dof], ref)) < 0.0:
-                pr.quats[s.dof.start] = -pr.quats[s.dof.start]  # (4, N)
-                pr.start[s.dof] *= -1.0
-                pr.goal[s.dof] *= -1.0
-                if layout.orientation == "components":
-                    _linearize(pr, layout)
-
-
-def _mean_pose(values: list[np.ndarray], layout: Layout) -> np.ndarray:
-    if len(values) == 1:
-        return values[0]
-    out = np.mean(values, axis=0)
-    for s in layout.quaternion_groups:
-        out[s.dof] /= np.linalg.norm(out[s.dof])
-    return out
 
 
 def _params(params: Mapping) -> dict:

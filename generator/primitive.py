@@ -9,20 +9,19 @@ and goal, and the per-DOF reproduction RMSE measured when it was fitted.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from cdmp.errors import DmpError
 
+from .canonical import Coupling
 from .forcing import Basis
 from .layout import QUATERNION, Group, Layout
 from .orientation import quat_conjugate, quat_exp, quat_log, quat_multiply
+from .runner import Runner
+from .serialize import primitive_fields, primitive_to_dict
 from .transformation import SAFE_FRACTION, check_form, euler_step_limit, lti_euler
-
-if TYPE_CHECKING:
-    from .canonical import Coupling
-    from .runner import Runner
 
 __all__ = ["Primitive", "Rollout"]
 
@@ -304,22 +303,20 @@ class Primitive:
     def runner(self, *, start=None, goal=None, tau: float = 1.0,
                coupling: Coupling | None = None, **options) -> Runner:
         """An online :class:`~generator.runner.Runner` (see there for ``options``)."""
-        from .runner import Runner
-
         return Runner(self, start=start, goal=goal, tau=tau, coupling=coupling, **options)
 
     def to_dict(self) -> dict:
         """Plain msgpack-ready data (see :mod:`generator.serialize`)."""
-        from .serialize import primitive_to_dict
-
         return primitive_to_dict(self)
 
     @classmethod
     def from_dict(cls, d) -> Primitive:
         """Inverse of :meth:`to_dict`; raises :class:`DmpError` naming the bad field."""
-        from .serialize import primitive_from_dict
-
-        return primitive_from_dict(d)
+        fields = primitive_fields(d)
+        try:
+            return cls(**fields)
+        except DmpError as exc:  # the field's own message, without the constructor's frame
+            raise DmpError(exc.message, value=exc.value, allowed=exc.allowed) from None
 
     # ------------------------------------------------------------------ internals (shared)
     def _check_layout_vector(self, name: str, value) -> np.ndarray:

@@ -42,10 +42,17 @@ import math
 import numpy as np
 
 from cdmp.errors import DmpError
+from cdmp.protocol import CanonicalMode, Law
 
 from .canonical import Coupling
 from .forcing import EXP_FLOOR
 from .layout import QUATERNION
+from .scalar_quat import conj as _conj
+from .scalar_quat import exp as _exp
+from .scalar_quat import exp_times as _exp_times
+from .scalar_quat import log as _log
+from .scalar_quat import mul as _mul
+from .tracking import TrackingError
 from .transformation import SAFE_FRACTION, euler_step_limit
 
 __all__ = ["Runner", "RunnerState"]
@@ -176,7 +183,7 @@ class Runner:
                             self._acc[lin]) for d, lin in self._runs]
 
         self._goal_layout = goal_layout.copy()
-        self._setup_error(self._coupling)
+        self._error2 = TrackingError(layout, self._coupling.dofs, self._y)
 
         self._s = self._s0
         self._rho = 1.0
@@ -488,51 +495,6 @@ class Runner:
                 q.goal = list(q.target)
             self._goal_moving = False
 
-    def _setup_error(self, cp: Coupling) -> None:
-        layout = self._layout
-        idx = layout.dof_index(cp.dofs) if cp.dofs else list(range(layout.n_dofs))
-        quat_starts = [s.dof.start for s in layout.quaternion_groups]
-        q_in = [d for d in quat_starts if all(i in idx for i in range(d, d + 4))]
-        for s in layout.quaternion_groups:
-            part = [i for i in range(s.dof.start, s.dof.stop) if i in idx]
-            if part and len(part) != 4:
-                raise DmpError(f"coupling on quaternion group {s.name!r} needs the whole "
-                               "group, not single components", value=cp.dofs,
-                               allowed=layout.names)
-        scalar = [i for i in idx if not any(d <= i < d + 4 for d in q_in)]
-        scalar.sort()
-        self._err_q = q_in
-        if scalar and scalar == list(range(scalar[0], scalar[-1] + 1)):
-            self._err_slice = slice(scalar[0], scalar[-1] + 1)
-            self._err_idx = None
-        else:
-            self._err_slice = None
-            self._err_idx = np.array(scalar, dtype=np.intp)
-        self._err_buf = np.zeros(len(scalar))
-        self._err_buf2 = np.zeros(len(scalar))
-        self._err_any = bool(scalar)
-
-    def _error2(self, measured) -> float:
-        m = np.asarray(measured, dtype=float)
-        if m.shape != self._y.shape:
-            raise DmpError(f"measured must have {self._y.size} values, got shape {m.shape!r}",
-                           value=m.shape, allowed=self._y.shape)
-        e2 = 0.0
-        if self._err_any:
-            buf = self._err_buf
-            if self._err_slice is not None:
-                np.subtract(m[self._err_slice], self._y[self._err_slice], out=buf)
-            else:
-                np.take(m, self._err_idx, out=buf)
-                np.take(self._y, self._err_idx, out=self._err_buf2)
-                buf -= self._err_buf2
-            e2 = float(np.dot(buf, buf))
-        for d in self._err_q:
-            a = m[d:d + 4].tolist()
-            b = self._y[d:d + 4].tolist()
-            e2 += 2.0 - 2.0 * abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-        return e2
-
     def _rate(self, dt: float, measured, force) -> float:
         cp = self._coupling
         state = self._state
@@ -545,22 +507,22 @@ class Runner:
                 return self._rho
             state = _RETREATING
         if state is _RETREATING:
-            if cp.law == "plain" or measured is None:
+            if cp.law is Law.PLAIN or measured is None:
                 r = cp.nominal_rate
             else:
                 r = cp.rate(self._error2(measured))
             return -min(max(abs(r), cp.retreat_min), -cp.rate_min)
-        if cp.law == "plain":
+        if cp.law is Law.PLAIN:
             return 1.0
         thr = cp.force_threshold
-        if cp.mode == "autonomous":
+        if cp.mode is CanonicalMode.AUTONOMOUS:
             # a NaN force counts as contact: the safe side is to let the coupling act
             gated = thr is None or (force is not None and not force <= thr)
             if not gated:
                 self._stall_clock = 0.0
                 return 1.0
             rho = cp.rate(0.0 if measured is None else self._error2(measured))
-            if cp.law != "log":
+            if cp.law is not Law.LOG:
                 return rho
             self._stall_clock = self._stall_clock + dt if rho < cp.stall_rate else 0.0
             if rho <= 0.0 or (cp.stall_time is not None
@@ -616,63 +578,6 @@ def _merge_runs(runs):
         else:
             out.append((d, l))
     return out
-
-
-def _mul(p, q):
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return [pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw]
-
-
-def _conj(q):
-    return [q[0], -q[1], -q[2], -q[3]]
-
-
-def _exp(ux, uy, uz):
-    th = math.sqrt(ux * ux + uy * uy + uz * uz)
-    sc = math.sin(th) / th if th > 1e-12 else 1.0 - th * th / 6.0
-    return [math.cos(th), ux * sc, uy * sc, uz * sc]
-
-
-def _log(q):
-    w, x, y, z = q
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    nv = math.sqrt(x * x + y * y + z * z)
-    f = math.atan2(nv, w) / nv if nv > 1e-12 else 1.0 / max(w, 1e-12)
-    return [x * f, y * f, z * f]
-
-
-def _exp_times(ux, uy, uz, udx, udy, udz, g):
-    """``q = exp(u) * g`` and ``dq/dt`` for ``du/dt = ud`` (pure-Python, one quaternion)."""
-    th = math.sqrt(ux * ux + uy * uy + uz * uz)
-    cth = math.cos(th)
-    if th > 1e-9:
-        sth = math.sin(th)
-        sc = sth / th
-        hx, hy, hz = ux / th, uy / th, uz / th
-        thd = hx * udx + hy * udy + hz * udz
-        a = cth * thd - sc * thd
-        ew, ex, ey, ez = cth, ux * sc, uy * sc, uz * sc
-        dw = -sth * thd
-        dx = a * hx + sc * udx
-        dy = a * hy + sc * udy
-        dz = a * hz + sc * udz
-    else:
-        ew, ex, ey, ez = cth, ux, uy, uz
-        dw, dx, dy, dz = 0.0, udx, udy, udz
-    gw, gx, gy, gz = g
-    return (ew * gw - ex * gx - ey * gy - ez * gz,
-            ew * gx + ex * gw + ey * gz - ez * gy,
-            ew * gy - ex * gz + ey * gw + ez * gx,
-            ew * gz + ex * gy - ey * gx + ez * gw,
-            dw * gw - dx * gx - dy * gy - dz * gz,
-            dw * gx + dx * gw + dy * gz - dz * gy,
-            dw * gy - dx * gz + dy * gw + dz * gx,
-            dw * gz + dx * gy - dy * gx + dz * gw)
 
 
 def _positive(name: str, value, *, zero: bool = False, inf: bool = False) -> float:

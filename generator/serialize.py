@@ -2,8 +2,12 @@
 
 The dict holds only ``str``, ``int``, ``float``, ``bytes``, lists and dicts. Arrays are
 ``{"dtype": "<f8", "shape": [...], "data": <little-endian float64 bytes>}`` (no pickle, ever).
-:func:`primitive_from_dict` rejects anything malformed, incompatible or non-finite with a
+:func:`primitive_fields` rejects anything malformed, incompatible or non-finite with a
 :class:`~cdmp.errors.DmpError` whose message starts with the offending field.
+
+The codec knows the fields, not the class: :meth:`Primitive.to_dict
+<generator.primitive.Primitive.to_dict>` and ``from_dict`` call it (this module imports
+nothing that builds a primitive).
 """
 
 from __future__ import annotations
@@ -17,11 +21,10 @@ from cdmp.errors import DmpError
 
 from .forcing import Basis
 from .layout import ORIENTATION_FORMS, Group, Layout
-from .learning import REGRESSORS
-from .primitive import Primitive
+from .regression import REGRESSORS
 from .transformation import FORMS
 
-__all__ = ["SCHEMA", "VERSION", "primitive_to_dict", "primitive_from_dict"]
+__all__ = ["SCHEMA", "VERSION", "primitive_to_dict", "primitive_fields"]
 
 SCHEMA = "cdmp.generator.primitive"
 VERSION = 1
@@ -32,8 +35,9 @@ _STRINGS = ("form", "orientation", "regressor")
 _KEYS = frozenset(("schema", "version", "groups", "n_demos", *_SCALARS, *_ARRAYS, *_STRINGS))
 
 
-def primitive_to_dict(p: Primitive) -> dict:
-    """Plain data for ``p`` (see the module docstring)."""
+def primitive_to_dict(p) -> dict:
+    """Plain data for the :class:`~generator.primitive.Primitive` ``p`` (see the module
+    docstring)."""
     return {
         "schema": SCHEMA,
         "version": VERSION,
@@ -60,8 +64,10 @@ def primitive_to_dict(p: Primitive) -> dict:
     }
 
 
-def primitive_from_dict(d) -> Primitive:
-    """Rebuild a primitive; raises :class:`DmpError` naming the first bad field."""
+def primitive_fields(d) -> dict:
+    """The keyword arguments of :class:`~generator.primitive.Primitive` that rebuild the
+    primitive ``d`` describes; raises :class:`DmpError` naming the first bad field (the
+    constructor checks the rest: shapes, norms, ranges)."""
     if not isinstance(d, Mapping):
         raise DmpError(f"primitive dict must be a mapping, got {type(d).__name__}",
                        value=type(d).__name__)
@@ -95,14 +101,10 @@ def primitive_from_dict(d) -> Primitive:
         basis = Basis(arrays["centres"], arrays["widths"])
     except DmpError as exc:
         raise DmpError(f"centres/widths: {exc.message}", value=exc.value) from None
-    try:
-        return Primitive(
-            layout=layout, form=d["form"], basis=basis, regressor=d["regressor"],
-            n_demos=n_demos, weights=arrays["weights"], offset=arrays["offset"],
-            scale=arrays["scale"], start=arrays["start"], goal=arrays["goal"],
-            rmse=arrays["rmse"], **scalars)
-    except DmpError as exc:
-        raise DmpError(exc.message, value=exc.value, allowed=exc.allowed) from None
+    return dict(layout=layout, form=d["form"], basis=basis, regressor=d["regressor"],
+                n_demos=n_demos, weights=arrays["weights"], offset=arrays["offset"],
+                scale=arrays["scale"], start=arrays["start"], goal=arrays["goal"],
+                rmse=arrays["rmse"], **scalars)
 
 
 def _pack(a: np.ndarray) -> dict:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cdmp.errors import SupervisorError
+from cdmp.errors import GeneratorError
 from cdmp.robot import iiwa14
 from generator.handguide import K_FREE, HandGuidance
 
@@ -77,5 +77,5 @@ def test_blocking_zone_freezes_the_arm_and_release_never_jumps():
 @pytest.mark.parametrize("kw", [{"blocking": 0.2, "restricted": 0.1}, {"blocking": 0.0},
                                 {"k_free": [1.0] * 6}, {"tau_block": [math.nan] * 7}])
 def test_rejects_bad_zone_parameters(kw):
-    with pytest.raises(SupervisorError):
+    with pytest.raises(GeneratorError):
         HandGuidance(**kw)

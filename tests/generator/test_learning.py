@@ -10,8 +10,14 @@ from cdmp.errors import DmpError
 from generator import fit, fit_many
 from generator.canonical import decay_rate
 from generator.forcing import Basis
-from generator.learning import _ridge_banded, _solve, _targets, lwr_weights, ridge_weights
 from generator.preprocess import central_differences, normalize
+from generator.regression import (
+    forcing_targets,
+    lwr_weights,
+    ridge_banded,
+    ridge_weights,
+    solve_normal,
+)
 from generator.transformation import forcing_target
 
 # Stated tolerances: the Euler rollout at the demonstration's rate reproduces a smooth
@@ -96,7 +102,7 @@ def test_banded_normal_equations_equal_dense_ridge(n, rows):
     values = basis.design_banded(padded, k0, width)
     values[-1, :, n - (k0.size - 1) * rows:] = 0.0  # padding rows carry no weight
     dense = ridge_weights(basis.design(s), f, 1e-6)
-    banded = _ridge_banded(values, k0, targets, 1e-6, basis.size)
+    banded = ridge_banded(values, k0, targets, 1e-6, basis.size)
     np.testing.assert_allclose(banded, dense, rtol=1e-7, atol=1e-9 * np.abs(dense).max())
 
 
@@ -126,7 +132,7 @@ def test_fused_targets_equal_the_explicit_pipeline(form):
     g, x0 = (y[-1] - off) / scale, (y[0] - off) / scale
     ref = forcing_target(form, xh, xd, xdd, s, g, x0, 400.0, 40.0, tau=1.3)
     out = np.empty((2, len(t)))
-    _targets(form, np.ascontiguousarray(y.T), dt, s, y[-1], y[0], scale, 400.0, 40.0, 1.3,
+    forcing_targets(form, np.ascontiguousarray(y.T), dt, s, y[-1], y[0], scale, 400.0, 40.0, 1.3,
              out=out)
     if form == "classic":
         ref = forcing_target(form, y, *central_differences(y, dt), s, y[-1], y[0], 400.0, 40.0,
@@ -247,6 +253,6 @@ def test_the_normal_equations_solve_matches_numpy_and_refuses_a_singular_system(
     rhs = rng.standard_normal((50, 3))
     lam = 1e-6 * np.trace(gram) / 50
     expected = np.linalg.solve(gram + lam * np.eye(50), rhs)
-    np.testing.assert_allclose(_solve(gram.copy(), rhs, 1e-6), expected, rtol=1e-10)
+    np.testing.assert_allclose(solve_normal(gram.copy(), rhs, 1e-6), expected, rtol=1e-10)
     with pytest.raises(DmpError, match="singular"):  # rank 1, no regularisation
-        _solve(np.ones((4, 4)), np.ones((4, 1)), 0.0)
+        solve_normal(np.ones((4, 4)), np.ones((4, 1)), 0.0)

@@ -1,0 +1,578 @@
+"""The generator's state machine: driver adoption, control requests, and one tick -> setpoint.
+
+:class:`GeneratorMachine` is stepped by :class:`generator.core.GeneratorCore` (which owns the
+clock, the command numbering and the messages). It reads the freshest DriverState, steps the
+active Runner coupled to the measured position and TCP force, maps task-space output through
+Pinocchio IK, and returns a :class:`Tick`. With nothing to run it holds a fixed setpoint (the
+driver's own ``q_cmd`` when it went idle), so the driver's watchdog stays quiet and nothing
+jumps. Every change of stiffness is blended over ``blend_time``; every motion starts from the
+current setpoint.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from cdmp.errors import DmpError, GeneratorError, ProtocolError
+from cdmp.protocol import (
+    N_JOINTS,
+    ClockMode,
+    DriverState,
+    DriverStatus,
+    GeneratorControl,
+    GeneratorOp,
+    GeneratorState,
+    GeneratorStatus,
+    GeneratorTelemetry,
+    RetreatPolicy,
+    Severity,
+    Space,
+    decode,
+)
+from cdmp.rate import RateStats
+from cdmp.robot.kinematics import Kinematics
+
+from .blend import Blend
+from .canonical import Coupling
+from .handguide import HandGuidance
+from .primitive import Primitive
+from .runner import Runner, RunnerState
+from .validate import check_start, check_vector, run_options, select_space
+
+__all__ = ["GeneratorMachine", "Tick", "DEFAULT_STIFFNESS", "DEFAULT_DAMPING",
+           "LOCKSTEP_STALE", "RETREAT_POLICIES"]
+
+DEFAULT_STIFFNESS = np.array([300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0])
+"""The thesis's autonomous joint stiffness (Table 5.6) [N m / rad]."""
+DEFAULT_DAMPING = np.full(N_JOINTS, 0.9)
+
+LOCKSTEP_STALE = 2.0
+"""A lockstep driver silent for this long is gone [s] (the supervisor uses the same bound)."""
+
+RETREAT_POLICIES = tuple(RetreatPolicy)
+"""``phase``: the thesis's latched negative decay rate (3.17), the DMP runs backwards in phase;
+``retrace``: back out along the setpoints actually executed (:class:`RetreatPolicy`)."""
+
+_RUNNER_TO_STATE = {
+    RunnerState.RUNNING: GeneratorState.RUNNING,
+    RunnerState.PAUSED: GeneratorState.PAUSED,
+    RunnerState.COLLIDED: GeneratorState.COLLIDED,
+    RunnerState.RETREATING: GeneratorState.RETREATING,
+    RunnerState.STOPPED: GeneratorState.STOPPED,
+    RunnerState.DONE: GeneratorState.DONE,
+}
+_HELD = (DriverStatus.HOLD, DriverStatus.FAULT)
+
+
+class Tick(NamedTuple):
+    """What one tick produced (the machine's own buffers: copy them to keep them)."""
+
+    q_des: np.ndarray  # [rad]
+    stiffness: np.ndarray  # [N m / rad]
+    damping_ratio: np.ndarray  # [-]
+
+
+class GeneratorMachine:
+    """The generator's logic. Not thread-safe: drive it from the loop thread only.
+
+    Faults: a stale driver (``stale_after``; ``LOCKSTEP_STALE`` in lockstep) stops the motion
+    and the commands (NO_DRIVER), and RUN/HOLD/FOLLOW are refused until a fresh state comes;
+    a driver that restarted (its seq began again, later stamps) or held the arm (watchdog,
+    also when only a trip counter shows it) is re-adopted at its own setpoint; commands
+    continue above the driver's last accepted ``seq`` (``seq_floor``), so a restarted
+    generator is not refused as stale; the supervisor's liveliness token is watched
+    (:meth:`on_alive`): losing it during a motion it started pauses that motion smoothly
+    (``interrupted`` says so, for a restarted supervisor to adopt). HOLD and STOP ramp a
+    moving primitive's speed to zero (its ``ramp_time``) instead of stopping it dead.
+
+    Args:
+        rate_hz: nominal tick rate [Hz] (the DMP step in real time).
+        kinematics: a :class:`cdmp.robot.kinematics.Kinematics` for task-space primitives
+            (loaded on first use when ``None``).
+        stale_after: a DriverState older than this is stale [s] (monotonic clock).
+        blend_time: impedance changes are blended over this time [s].
+        max_history: how much executed path the ``retrace`` retreat can back out of [s].
+    """
+
+    def __init__(
+        self,
+        *,
+        rate_hz: float = 1000.0,
+        kinematics: Kinematics | None = None,
+        stale_after: float = 0.25,
+        blend_time: float = 0.5,
+        max_history: float = 120.0,
+    ) -> None:
+        self.rate_hz = rate_hz
+        self._kin = kinematics
+        self.stale_after = stale_after
+        self.blend_time = blend_time
+        self.state = GeneratorState.NO_DRIVER
+        self.message = "waiting for the driver"
+        self.primitives: dict[str, Primitive] = {}
+        self.counters: dict[str, int] = {}
+        self._driver: DriverState | None = None
+        self._driver_t = -math.inf  # monotonic arrival of the last state
+        self._q_des = np.zeros(N_JOINTS)
+        self._k = Blend(DEFAULT_STIFFNESS, blend_time)
+        self._d = Blend(DEFAULT_DAMPING, blend_time)
+        self._synced = False
+        self._driver_dropped = False
+        self.heartbeat = False  # the driver repeated its last state (see on_state)
+        self._runner: Runner | None = None
+        self._motion_name = ""
+        self._space = Space.JOINT
+        self._goal: np.ndarray | None = None
+        self._y = np.zeros(N_JOINTS)
+        self._force = 0.0
+        self._error = 0.0
+        self._manip = 0.0
+        self._goal_distance = 0.0
+        self._follow: HandGuidance | None = None
+        self.events: list[tuple[str, str, Severity]] = []
+        self._policy = RetreatPolicy.PHASE
+        self._retreat_time: float | None = None
+        self._hist = np.zeros((int(max_history * rate_hz), N_JOINTS))  # executed setpoints
+        self._hist_n = 0
+        self._retrace_i = -1
+        self._retrace_t = 0.0
+        self.seq_floor = -1  # commands continue above the driver's last accepted seq
+        self._alive_events: collections.deque = collections.deque()
+        self._supervisor_up = False
+        self._supervised = False  # the running motion was started under a live supervisor
+        self.interrupted = ""  # why a supervised motion was halted (supervisor lost), or ""
+        self._halting = ""  # a stop ramping the runner's speed to zero, then idle (why)
+
+    # --------------------------------------------------------------- inputs
+    def bump(self, key: str) -> None:
+        self.counters[key] = self.counters.get(key, 0) + 1
+
+    def on_alive(self, process: str, up: bool) -> None:
+        """Liveliness change of another process (safe from a Zenoh callback: only stores
+        it; the loop thread applies it at its next call)."""
+        self._alive_events.append((process, up))
+
+    def _drain_alive(self) -> None:
+        """Apply liveliness changes (loop thread). Losing the supervisor during a motion it
+        started halts that motion smoothly: the supervisor is the safety monitor (collisions,
+        stale state, faults), so nothing runs on unwatched. A primitive pauses (its speed
+        ramps to zero, no jump, and it can be resumed by a restarted supervisor). Hand guidance
+        goes on (the operator's hand moves the arm; stiffening it now would fight the hand),
+        and so does a retreat under way (it moves away from contact and stops by itself). A
+        token can also vanish for a moment on a starved machine (a link lease expiring): the
+        pause is then resumed through the supervisor, which sees it and holds the task."""
+        while self._alive_events:
+            process, up = self._alive_events.popleft()
+            if process != "supervisor":
+                continue
+            self._supervisor_up = up
+            if up or not self._supervised:
+                continue
+            self._supervised = False
+            runner = self._runner
+            if runner is None or self._halting != "" or (
+                self.state is not GeneratorState.RUNNING
+            ):
+                continue
+            runner.pause()
+            self.interrupted = (f"supervisor lost: {self._motion_name!r} paused at phase "
+                                f"{runner.phase:.3f}")
+            self.message = self.interrupted
+            self.bump("supervisor_lost_halts")
+            self.events.append(("supervisor_lost", self.interrupted, Severity.ERROR))
+
+    def on_state_payload(self, payload: bytes, now: float) -> DriverState | None:
+        """Decode a DriverState payload and take it (:meth:`on_state`); a bad one is counted
+        (``bad_state``) and dropped."""
+        try:
+            st = decode(payload, DriverState)
+        except ProtocolError as e:
+            self.bump("bad_state")
+            self.message = f"bad driver state dropped: {e}"
+            return None
+        return self.on_state(st, now)
+
+    def on_state(self, st: DriverState, now: float) -> DriverState | None:
+        """Take a DriverState that arrived at ``now`` [s, monotonic]; returns it if it is new.
+
+        The same ``seq`` again is the driver's heartbeat (``heartbeat``; in lockstep it is
+        waiting for a command). A state with an older ``seq`` is a reordered one (dropped,
+        ``stale_state``) unless it was published later than the last one: then the driver
+        restarted (its seq began again) and the generator stops any motion and re-adopts the
+        new driver's setpoint.
+        """
+        last = self._driver
+        if last is not None and st.seq == last.seq:
+            # the driver re-sent its state: it is alive, and (in lockstep) waiting for us
+            self._driver_t = now
+            self.heartbeat = True
+            self.bump("repeated_state")
+            return None
+        if last is not None and st.seq < last.seq:
+            if st.stamp <= last.stamp:
+                self.bump("stale_state")
+                return None
+            self.bump("driver_restarts")
+            self._lose_driver("driver restarted: re-adopting its setpoint")
+        prev = last.status if last is not None else None
+        if st.status in _HELD and prev not in _HELD:
+            self._driver_dropped = True
+        elif last is not None and st.counters.get("watchdog_trips", 0) > (
+            last.counters.get("watchdog_trips", 0)
+        ):
+            # a hold we never saw (a stalled link delivers only its newest state): the
+            # driver dropped our commands all the same
+            self._driver_dropped = True
+        self._driver = st
+        self._driver_t = now
+        return st
+
+    @property
+    def driver(self) -> DriverState | None:
+        """The newest DriverState taken, or None."""
+        return self._driver
+
+    @property
+    def lockstep(self) -> bool:
+        """The driver (fresh or stale) runs the robot clock in lockstep with our commands."""
+        st = self._driver
+        return st is not None and st.clock is ClockMode.LOCKSTEP
+
+    def driver_fresh(self, now: float) -> bool:
+        """A state arrived within ``stale_after`` (in lockstep within ``LOCKSTEP_STALE``:
+        a simulation may pause for a render or a reset, or the VM for a while)."""
+        st = self._driver
+        if st is None:
+            return False
+        bound = self.stale_after if st.clock is not ClockMode.LOCKSTEP else max(
+            self.stale_after, LOCKSTEP_STALE)
+        return now - self._driver_t <= bound
+
+    @property
+    def kinematics(self) -> Kinematics:
+        """The Pinocchio model of task-space primitives (loaded at the first call)."""
+        if self._kin is None:
+            self._kin = Kinematics.from_mjcf()
+        return self._kin
+
+    @property
+    def q_des(self) -> np.ndarray:
+        """The current joint setpoint [rad] (the machine's buffer: read, do not write)."""
+        return self._q_des
+
+    @property
+    def space(self) -> Space:
+        return self._space
+
+    # --------------------------------------------------------------- control requests
+    def handle(self, req: GeneratorControl, now: float) -> dict:
+        """Apply one control request (loop thread); returns the reply's data.
+
+        Raises:
+            GeneratorError: the request is refused (the message says why, with the value).
+            DmpError: a primitive, goal or coupling the DMP core refuses.
+        """
+        self._drain_alive()
+        op = req.op
+        if op is GeneratorOp.STATUS:
+            return self.summary()
+        if op is GeneratorOp.LOAD:
+            return self._load(req)
+        if op in (GeneratorOp.RUN, GeneratorOp.HOLD, GeneratorOp.FOLLOW) and not (
+            self.driver_fresh(now)
+        ):
+            raise GeneratorError(
+                "refusing to start: no fresh driver state (driver absent or stale)",
+                value=op.value)
+        if op in (GeneratorOp.RUN, GeneratorOp.FOLLOW, GeneratorOp.RESUME):
+            self._supervised = self._supervisor_up
+            self.interrupted = ""
+        if op is GeneratorOp.RUN:
+            return self._run(req)
+        if op is GeneratorOp.HOLD:
+            self._halt("hold requested")
+            self._set_impedance(req)
+            return self.summary()
+        if op is GeneratorOp.FOLLOW:
+            return self._start_follow(req)
+        runner = self._runner
+        if op is GeneratorOp.STOP:
+            self._halt("stopped by request")
+            return self.summary()
+        if runner is None:
+            raise GeneratorError(f"{op.value}: no primitive is running", value=op.value)
+        if op is GeneratorOp.PAUSE:
+            runner.pause()
+        elif op is GeneratorOp.RESUME:
+            if self._halting:
+                raise GeneratorError(f"RESUME: the motion is stopping ({self._halting})",
+                                     value=self._halting)
+            runner.resume()
+            self.message = f"running {self._motion_name!r} in {self._space} space"
+        elif op is GeneratorOp.GOAL:
+            if req.goal is None:
+                raise GeneratorError("GOAL needs a goal")
+            goal = check_vector(req.goal, "goal", self._y.shape[0])
+            runner.set_goal(goal)
+            self._goal = goal
+        elif op is GeneratorOp.RETREAT:
+            runner.retreat()
+        return self.summary()
+
+    def _load(self, req: GeneratorControl) -> dict:
+        if not req.name:
+            raise GeneratorError("LOAD needs a name")
+        if req.primitive is None:
+            raise GeneratorError("LOAD needs a primitive dict", value=req.name)
+        prim = Primitive.from_dict(req.primitive)
+        self.primitives[req.name] = prim
+        return {"loaded": req.name, "groups": list(prim.layout.names)}
+
+    def _run(self, req: GeneratorControl) -> dict:
+        prim, space = select_space(self.primitives, req.name, req.space)
+        start = check_start(req.start, self._current_y(space))
+        try:
+            coupling = Coupling(**(req.coupling or {}))
+        except TypeError as e:
+            raise DmpError(f"bad coupling parameters: {e}", value=req.coupling) from None
+        policy = run_options(req.options)
+        goal = None if req.goal is None else np.asarray(req.goal, dtype=float)
+        runner = prim.runner(start=start, goal=goal, tau=req.tau, coupling=coupling)
+        self._policy = policy
+        self._retreat_time = coupling.retreat_time
+        self._hist_n = 0
+        self._retrace_i = -1
+        self._runner = runner
+        self._motion_name = req.name
+        self._space = space
+        self._y = np.array(runner.y, dtype=float)
+        self._goal = np.array(runner.goal, dtype=float)
+        self._follow = None
+        self._set_impedance(req)
+        self.state = GeneratorState.RUNNING
+        self.message = f"running {req.name!r} in {space} space"
+        self.events.append(("motion_start", self.message, Severity.INFO))
+        return self.summary()
+
+    def _start_follow(self, req: GeneratorControl) -> dict:
+        opts = dict(req.options or {})
+        try:  # build it first: a bad request must leave the running motion alone
+            follow = HandGuidance(cycle=1.0 / self.rate_hz, **opts)
+        except (TypeError, ValueError) as e:
+            raise GeneratorError(f"bad FOLLOW options {sorted(opts)}: {e}",
+                                 value=sorted(opts)) from None
+        self._runner = None
+        self._follow = follow
+        follow.reset(self._q_des)
+        self._set_impedance(req)
+        self.state = GeneratorState.FOLLOW
+        self.message = "following the measured pose (hand guidance)"
+        return self.summary()
+
+    def _set_impedance(self, req: GeneratorControl) -> None:
+        if req.stiffness is not None:
+            self._k.target(req.stiffness)
+        if req.damping_ratio is not None:
+            self._d.target(np.clip(req.damping_ratio, 0.1, 1.0))
+
+    def _current_y(self, space: Space) -> np.ndarray:
+        if space is Space.TASK:
+            pos, quat = self.kinematics.fk(self._q_des)
+            return np.concatenate([pos, quat])
+        return self._q_des.copy()
+
+    def _to_idle(self, why: str) -> None:
+        self._runner = None
+        self._follow = None
+        self._halting = ""
+        self.state = GeneratorState.IDLE
+        self.message = why
+
+    def _halt(self, why: str) -> None:
+        """Stop the motion without a velocity step: a moving runner's speed ramps to zero
+        (its ``ramp_time``) and the generator goes idle once it is still; anything else goes
+        idle at once, holding the current setpoint."""
+        runner = self._runner
+        if runner is None or runner.speed == 0.0 or self._retrace_i >= 0 or (
+            self.state is GeneratorState.DONE
+        ):
+            self._to_idle(why)  # still, at its goal, or retracing recorded setpoints
+            return
+        runner.stop()
+        self._halting = why
+        self.state = GeneratorState.STOPPED
+        self.message = f"{why}: stopping"
+
+    def _lose_driver(self, why: str) -> None:
+        """No usable driver (stale, or a new instance): stop commanding and forget the sync."""
+        if self.state is not GeneratorState.NO_DRIVER:
+            self.events.append(("driver_lost", f"{why}: not commanding", Severity.ERROR))
+            if self._runner is not None:
+                self._runner.stop()
+        self._runner = None
+        self._follow = None
+        self._halting = ""
+        self.state = GeneratorState.NO_DRIVER
+        self.message = why
+        self._synced = False
+        self._driver_dropped = False
+
+    def summary(self) -> dict:
+        """The reply of every accepted request: state, primitive, phase, what is loaded."""
+        r = self._runner
+        return {
+            "state": self.state.value,
+            "primitive": self._motion_name if r is not None else "",
+            "phase": float(r.phase) if r is not None else 0.0,
+            "alpha": float(r.alpha) if r is not None else 0.0,
+            "loaded": sorted(self.primitives),
+            "message": self.message,
+            "space": self._space.value,
+            "interrupted": self.interrupted,
+        }
+
+    # --------------------------------------------------------------- the tick
+    def idle(self, now: float) -> Tick | None:
+        """A loop pass with no new state to integrate (lockstep): watch the driver's freshness
+        and, for a driver that is fresh but not yet adopted (started or restarted), return
+        the hold setpoint that adopts it (a lockstep driver advances only on a command)."""
+        self._drain_alive()
+        st = self._driver
+        if st is None or not self.driver_fresh(now):
+            if self.state is not GeneratorState.NO_DRIVER:
+                self._lose_driver("no fresh driver state")
+            return None
+        if self._synced:
+            return None
+        return self.tick(0.0, now)
+
+    def tick(self, dt: float, now: float) -> Tick | None:
+        """One generator tick of ``dt`` [s]. Returns the setpoint to publish, or None (no
+        driver)."""
+        self._drain_alive()
+        st = self._driver
+        if st is None or not self.driver_fresh(now):
+            if self.state is not GeneratorState.NO_DRIVER:
+                self._lose_driver("no fresh driver state")
+            self.message = "waiting for the driver"
+            return None
+        held = st.status in _HELD
+        if not self._synced:
+            # adopt what the driver applies: starting from anything else would jump
+            self._q_des[:] = st.q_cmd
+            self._to_idle("holding the driver's setpoint")
+            self._synced = True
+            self.seq_floor = st.last_command_seq
+        elif self._driver_dropped:
+            # the driver stopped following us (watchdog, guard, FRI): stop and adopt its hold
+            if self._runner is not None or self._follow is not None:
+                if self._runner is not None:
+                    self._runner.stop()
+                self.events.append(("driver_hold", f"driver {st.status.value}: {st.reason}",
+                                    Severity.WARNING))
+            self._q_des[:] = st.q_cmd
+            self._to_idle(f"driver {st.status.value}: {st.reason}")
+        elif held and self.state is GeneratorState.IDLE:
+            self._q_des[:] = st.q_cmd
+        self._driver_dropped = False
+        k = self._k.step(dt)
+        d = self._d.step(dt)
+        wrench = st.wrench_tcp
+        self._force = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+        if self._follow is not None:
+            q, k_override = self._follow.step(st.q, self._q_des, k)
+            self._q_des[:] = q
+            if k_override is not None:
+                k = k_override
+        elif self._runner is not None and dt > 0.0:
+            self._step_runner(dt, st)
+            if self._halting and self._runner.speed == 0.0:
+                self._to_idle(self._halting)
+        return Tick(self._q_des, k, d)
+
+    def _step_retrace(self, dt: float) -> None:
+        """Back out along the executed path: the recorded setpoints, newest first, one per
+        tick (the forward speed, mirrored), for ``retreat_time`` or back to the start."""
+        self._retrace_t += dt
+        if self._retrace_i > 0 and (self._retreat_time is None
+                                    or self._retrace_t < self._retreat_time):
+            self._retrace_i -= 1
+            self._q_des[:] = self._hist[self._retrace_i]
+        elif self.state is not GeneratorState.STOPPED:
+            self.state = GeneratorState.STOPPED
+            self.events.append(("runner_stopped", f"{self._motion_name}: retrace finished "
+                                f"after {self._retrace_t:.2f} s", Severity.WARNING))
+
+    def _step_runner(self, dt: float, st: DriverState) -> None:
+        runner = self._runner
+        if self._retrace_i >= 0:
+            self._step_retrace(dt)
+            return
+        if self._hist_n < self._hist.shape[0]:
+            self._hist[self._hist_n] = self._q_des
+            self._hist_n += 1
+        task = self._space is Space.TASK
+        measured = st.tcp_pose if task else st.q
+        y, _, _ = runner.step(dt, measured=measured, force=self._force)
+        self._y = y
+        if task:
+            q_next, info = self.kinematics.ik_step(self._q_des, y[:3], y[3:7], dt)
+            self._manip = float(getattr(info, "manipulability", 0.0))
+            self._q_des[:] = q_next
+            self._goal_distance = float(np.linalg.norm(st.tcp_pose[:3] - self._goal[:3]))
+            self._error = float(np.linalg.norm(st.tcp_pose[:3] - y[:3]))
+        else:
+            self._q_des[:] = y
+            self._goal_distance = float(np.max(np.abs(st.q - self._goal)))
+            self._error = float(np.max(np.abs(st.q - y)))
+        state = _RUNNER_TO_STATE[runner.state]
+        if self._policy is RetreatPolicy.RETRACE and state in (GeneratorState.COLLIDED,
+                                                               GeneratorState.RETREATING):
+            # take over from the phase reversal: retrace the executed path instead
+            self._retrace_i = self._hist_n
+            self._retrace_t = 0.0
+            state = GeneratorState.RETREATING
+            self.events.append(("runner_collided", f"{self._motion_name}: collision at phase "
+                                f"{runner.phase:.3f}, retracing the executed path",
+                                Severity.WARNING))
+            self.state = state
+            return
+        if state is not self.state:
+            self.events.append((f"runner_{state.value.lower()}",
+                                f"{self._motion_name}: {state.value} at phase "
+                                f"{runner.phase:.3f}", Severity.WARNING if state in (
+                                    GeneratorState.COLLIDED, GeneratorState.RETREATING)
+                                else Severity.INFO))
+            self.state = state
+
+    # --------------------------------------------------------------- outputs
+    def status(self, seq: int, stamp: float, stats: RateStats) -> GeneratorStatus:
+        """The status message at wall time ``stamp`` [s], with the loop's rate ``stats``."""
+        r = self._runner
+        return GeneratorStatus(
+            seq=seq, stamp=stamp, state=self.state,
+            primitive=self._motion_name if r is not None else "",
+            space=self._space.value, phase=float(r.phase) if r is not None else 0.0,
+            alpha=float(np.clip(r.alpha, -1e3, 1e3)) if r is not None else 0.0,
+            rate_hz=self.rate_hz, tick_period_us_mean=stats.period_us_mean,
+            jitter_us_p99=max(stats.jitter_us_p99, 0.0), overruns=stats.overruns,
+            ticks=stats.ticks, driver_fresh=self.state is not GeneratorState.NO_DRIVER,
+            goal_distance=self._goal_distance, message=self.message[:256],
+            counters=dict(self.counters),
+        )
+
+    def telemetry(self, seq: int, stamp: float) -> GeneratorTelemetry:
+        """The telemetry sample at wall time ``stamp`` [s]."""
+        st = self._driver
+        r = self._runner
+        return GeneratorTelemetry(
+            seq=seq, stamp=stamp, robot_time=st.robot_time if st else 0.0,
+            state=self.state, phase=float(r.phase) if r is not None else 0.0,
+            alpha=float(np.clip(r.alpha, -1e3, 1e3)) if r is not None else 0.0,
+            q_des=self._q_des, q=st.q if st is not None else self._q_des,
+            y=self._y, force=self._force, error=self._error, manipulability=self._manip,
+        )
