@@ -33,15 +33,17 @@ Units are SI: joint values in radians, positions in metres, times in seconds.
 
 from __future__ import annotations
 
+import enum
 import math
 import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from cdmp.errors import LibraryError
+from cdmp.protocol import GripperAction, RetreatPolicy, Space
 
 from .names import validate_name
 
@@ -56,10 +58,12 @@ __all__ = [
     "load_task",
 ]
 
+_E = TypeVar("_E", bound=enum.StrEnum)
+
 TASK_SCHEMA_VERSION = 1
-SPACES = ("joint", "task")
-RETREATS = ("phase", "retrace")
-GRIPPER_ACTIONS = ("open", "close", "grasp")
+SPACES = tuple(s.value for s in Space)
+RETREATS = tuple(r.value for r in RetreatPolicy)
+GRIPPER_ACTIONS = tuple(a.value for a in GripperAction)
 MAX_STEPS = 1000
 MAX_DOFS = 64
 MAX_TASK_FILE_BYTES = 1 << 20
@@ -134,15 +138,17 @@ def _number(value: Any, field: str, *, minimum: float, inclusive: bool) -> float
     return x
 
 
-def _choice(value: Any, field: str, choices: tuple[str, ...]) -> str:
-    if not isinstance(value, str) or value not in choices:
+def _choice(value: Any, field: str, choices: type[_E]) -> _E:
+    """``value`` as a member of ``choices`` (which compares equal to its wire string)."""
+    allowed = tuple(c.value for c in choices)
+    if not isinstance(value, str) or value not in allowed:
         raise TaskFileError(
-            f"must be one of {', '.join(map(repr, choices))}, got {value!r}",
+            f"must be one of {', '.join(map(repr, allowed))}, got {value!r}",
             field=field,
             value=value,
-            allowed=choices,
+            allowed=allowed,
         )
-    return value
+    return choices(value)
 
 
 def _vector(value: Any, field: str) -> tuple[float, ...] | None:
@@ -224,23 +230,23 @@ class PrimitiveStep:
     """
 
     primitive: str
-    space: str = "joint"
+    space: Space = Space.JOINT
     goal: tuple[float, ...] | None = None
     start: tuple[float, ...] | None = None
     tau: float = 1.0
     threshold: float = 0.01
     timeout: float = 60.0
-    retreat: str = "phase"
+    retreat: RetreatPolicy = RetreatPolicy.PHASE
 
     kind: ClassVar[str] = "primitive"
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         set_(self, "primitive", _name(self.primitive, "primitive", "primitive name"))
-        set_(self, "space", _choice(self.space, "space", SPACES))
+        set_(self, "space", _choice(self.space, "space", Space))
         for field in ("goal", "start"):
             vec = _vector(getattr(self, field), field)
-            if vec is not None and self.space == "task":
+            if vec is not None and self.space == Space.TASK:
                 vec = _task_space_pose(vec, field)
             set_(self, field, vec)
         if self.goal is not None and self.start is not None and len(self.goal) != len(self.start):
@@ -253,16 +259,19 @@ class PrimitiveStep:
         set_(self, "tau", _number(self.tau, "tau", minimum=0.0, inclusive=False))
         set_(self, "threshold", _number(self.threshold, "threshold", minimum=0.0, inclusive=False))
         set_(self, "timeout", _number(self.timeout, "timeout", minimum=0.0, inclusive=False))
-        set_(self, "retreat", _choice(self.retreat, "retreat", RETREATS))
+        set_(self, "retreat", _choice(self.retreat, "retreat", RetreatPolicy))
 
     def to_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"kind": self.kind, "primitive": self.primitive, "space": self.space}
+        out: dict[str, Any] = {
+            "kind": self.kind, "primitive": self.primitive, "space": self.space.value
+        }
         if self.goal is not None:
             out["goal"] = list(self.goal)
         if self.start is not None:
             out["start"] = list(self.start)
         out.update(
-            tau=self.tau, threshold=self.threshold, timeout=self.timeout, retreat=self.retreat
+            tau=self.tau, threshold=self.threshold, timeout=self.timeout,
+            retreat=self.retreat.value,
         )
         return out
 
@@ -270,17 +279,18 @@ class PrimitiveStep:
 @dataclass(frozen=True, slots=True)
 class GripperStep:
     """Gripper action: ``"open"``, ``"close"`` (close fully) or ``"grasp"`` (close on an
-    object; the runner may check that one is held)."""
+    object; the runner may check that one is held). A string is accepted and kept as the
+    :class:`~cdmp.protocol.GripperAction` it names."""
 
-    action: str
+    action: GripperAction
 
     kind: ClassVar[str] = "gripper"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "action", _choice(self.action, "action", GRIPPER_ACTIONS))
+        object.__setattr__(self, "action", _choice(self.action, "action", GripperAction))
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "action": self.action}
+        return {"kind": self.kind, "action": self.action.value}
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,14 +34,19 @@ import os
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from cdmp.errors import ConfigError, SimError
+from cdmp.protocol import GripperAction
 from drivers.contract import Measured, Setpoint
+from drivers.mujoco.burndy import BurndyTask
 from drivers.mujoco.hand import ScriptedHand
 from drivers.mujoco.sim import IiwaSim
 
 __all__ = ["SimBackend", "SIM_OPS"]
+
+_RELEASE = "release"  # the sim's gripper also lets go of a weld (not a task file's action)
 
 SIM_OPS = ("wrench", "clear_wrench", "hand", "obstacle", "reset", "snapshot", "info", "burndy",
            "contacts")
@@ -72,8 +77,6 @@ class SimBackend:
 
     def open(self) -> Measured:
         if self._burndy is not None:
-            from drivers.mujoco.burndy import BurndyTask
-
             self.task = BurndyTask()
             self.sim = self.task.make_sim(self._burndy.get("pos"), self._burndy.get("yaw"))
         else:
@@ -89,7 +92,7 @@ class SimBackend:
         if self._q0 is not None:
             self.sim.reset(np.asarray(self._q0, float))
         if self._viewer_wanted:
-            import mujoco.viewer
+            import mujoco.viewer  # the GLFW window: only when a viewer is asked for
 
             self._viewer = mujoco.viewer.launch_passive(self.sim.model, self.sim.data)
         return self.measure()
@@ -176,22 +179,20 @@ class SimBackend:
             return {**_plain(self.task.state(sim)), **poses}
         if op == "gripper":
             action = _req(args, "action", str)
-            if action in ("open", "close"):
+            if action in (GripperAction.OPEN, GripperAction.CLOSE):
                 sim.set_gripper(action)
-            elif action == "grasp":
+            elif action == GripperAction.GRASP:
                 sim.grasp(args.get("body") or self._nearest_graspable())
-            elif action == "release":
+            elif action == _RELEASE:
                 sim.release()
             else:
                 raise SimError(f"unknown gripper action {action!r}", value=action,
-                               allowed=["open", "close", "grasp", "release"])
+                               allowed=[*GripperAction, _RELEASE])
             return {"opening": sim.gripper_opening, "grasped": sim.grasped or ""}
         raise SimError(f"unknown sim operation {op!r}", value=op, allowed=list(SIM_OPS))
 
     def _contacts(self) -> list[dict[str, Any]]:
         """Active contacts: the two geoms (and their bodies) and the normal force [N]."""
-        import mujoco
-
         m, d = self.sim.model, self.sim.data
         out, force = [], np.zeros(6)
         for i in range(d.ncon):

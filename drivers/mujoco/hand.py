@@ -23,24 +23,6 @@ from cdmp.errors import SimError
 __all__ = ["ScriptedHand"]
 
 
-def _quat_mul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
-
-
-def _rotvec(q) -> np.ndarray:
-    """Rotation vector of a unit quaternion (shortest way)."""
-    if q[0] < 0:
-        q = -q
-    v = q[1:]
-    n = float(np.linalg.norm(v))
-    if n < 1e-12:
-        return np.zeros(3)
-    return 2.0 * math.atan2(n, q[0]) * v / n
-
-
 class ScriptedHand:
     """The operator's hand on one simulator (see the module docstring)."""
 
@@ -52,6 +34,9 @@ class ScriptedHand:
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._wrench = np.zeros(6)
+        self._quat_inv = np.zeros(4)  # work buffers of the orientation error
+        self._quat_err = np.zeros(4)
+        self._rotvec = np.zeros(3)
         self.active = False
         self._times = np.zeros(1)
         self._pos = np.zeros((1, 3))
@@ -97,8 +82,7 @@ class ScriptedHand:
         self._moving_forces = []
         self.active = True
         self._sim.clear_wrenches()
-        self._sim.apply_wrench("tcp", np.zeros(6))  # a push whose arrays we update in place
-        self._push = self._sim._pushes[-1]
+        self._push = self._sim.apply_wrench("tcp", np.zeros(6))  # its arrays updated in place
         return {"t0": self._t0, "duration": float(self._times[-1] + hold + release)}
 
     def stop(self) -> None:
@@ -143,8 +127,11 @@ class ScriptedHand:
         if n > fmax:
             f *= fmax / n
         if quat_ref is not None:
-            err = _rotvec(_quat_mul(quat_ref, pose[3:] * np.array([1, -1, -1, -1])))
-            tq = kr * err - dr * w
+            # The world-frame rotation vector of q_ref q^-1, the shortest way.
+            mujoco.mju_negQuat(self._quat_inv, pose[3:])
+            mujoco.mju_mulQuat(self._quat_err, quat_ref, self._quat_inv)
+            mujoco.mju_quat2Vel(self._rotvec, self._quat_err, 1.0)
+            tq = kr * self._rotvec - dr * w
             nt = float(np.linalg.norm(tq))
             if nt > tmax:
                 tq *= tmax / nt

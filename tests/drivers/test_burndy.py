@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import itertools
 import math
-import struct
-import zlib
 
 import mujoco
 import numpy as np
@@ -337,10 +336,9 @@ def test_the_robot_turns_and_pulls_the_connector_out(kin: Kinematics, sim, task)
 
 
 def png_pixels(png: bytes) -> np.ndarray:
-    width, height = struct.unpack(">II", png[16:24])
-    idat_len = struct.unpack(">I", png[33:37])[0]
-    raw = np.frombuffer(zlib.decompress(png[41 : 41 + idat_len]), dtype=np.uint8)
-    return raw.reshape(height, 1 + 3 * width)[:, 1:].reshape(height, width, 3).astype(int)
+    """A PNG's RGB pixels, 0..255, shape (H, W, 3), read by matplotlib (an independent reader)."""
+    image = pytest.importorskip("matplotlib.image").imread(io.BytesIO(png), format="png")
+    return np.round(image[..., :3] * 255).astype(int)
 
 
 def test_scene_renders_to_png(sim: BurndySim, tmp_path) -> None:
@@ -352,8 +350,8 @@ def test_scene_renders_to_png(sim: BurndySim, tmp_path) -> None:
             pytest.skip(exc.message)
         raise
     assert path.read_bytes() == png and png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert struct.unpack(">II", png[16:24]) == (320, 240)
     pixels = png_pixels(png)
+    assert pixels.shape == (240, 320, 3)
     assert pixels.std() > 10.0
     # The plug is in view: hiding its geoms changes a patch of the picture.
     m = sim.model

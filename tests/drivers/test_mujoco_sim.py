@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
-import struct
+import io
+import os
+import subprocess
+import sys
 import time
-import zlib
 
+import mujoco
 import numpy as np
 import pytest
 
 from cdmp.errors import DriverError, SimError
 from cdmp.robot import iiwa14
 from cdmp.robot.kinematics import Kinematics
+from drivers.mujoco.hand import ScriptedHand
 from drivers.mujoco.sim import IiwaSim
 
 STIFF = np.array([300.0, 300.0, 300.0, 300.0, 300.0, 300.0, 300.0])
@@ -214,7 +218,7 @@ def test_push_errors_list_the_valid_targets(sim: IiwaSim) -> None:
 def test_obstacles_add_move_remove(sim: IiwaSim) -> None:
     box = sim.add_obstacle("crate", shape="box", size=(0.1, 0.2, 0.05), pos=(0.6, -0.4, 0.05))
     assert box.shape == "box" and sim.obstacles["crate"].pos == (0.6, -0.4, 0.05)
-    geom = sim.model.geom(sim._obstacles["crate"][1].geom)  # noqa: SLF001 - check the geometry
+    geom = sim.model.geom(sim._obstacles.geom("crate"))  # noqa: SLF001 - check the geometry
     np.testing.assert_allclose(geom.size, [0.1, 0.2, 0.05])
     np.testing.assert_allclose(sim.data.geom_xpos[geom.id], [0.6, -0.4, 0.05])
     sim.add_obstacle(
@@ -294,7 +298,7 @@ def test_a_soft_obstacle_gives_way_and_its_slot_is_hard_again_after_removal(sim:
         run(sim, q_des, 1500)
         assert sim.wrench_tcp[2] > 5.0  # pressed on either way
         sunk[tc] = float(sim.tcp_pose[2])
-        slot = sim._obstacles["plate"][1].geom  # noqa: SLF001 - check the contact parameters
+        slot = sim._obstacles.geom("plate")  # noqa: SLF001 - check the contact parameters
         sim.remove_obstacle("plate")
         assert sim.model.geom_solref[slot][0] == pytest.approx(0.02)  # the default is back
     assert sunk[0.15] < sunk[None] - 0.002  # the soft plate lets the gripper sink further
@@ -398,7 +402,48 @@ def test_reset_to_keyframe_or_joint_vector(sim: IiwaSim) -> None:
         sim.reset(q=[0.0, 0.0])
 
 
+# ---------------------------------------------------------------------- the scripted hand
+
+
+def _rotvec_world(q_ref: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotation vector of q_ref q^-1 (the shortest way), written out independently of MuJoCo."""
+    w1, x1, y1, z1 = q_ref
+    w2, x2, y2, z2 = q * np.array([1.0, -1.0, -1.0, -1.0])
+    e = np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                  w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    if e[0] < 0:
+        e = -e
+    n = np.linalg.norm(e[1:])
+    return 2.0 * np.arctan2(n, e[0]) * e[1:] / n
+
+
+@pytest.mark.parametrize("turn", [0.3, -2.5, 4.0])  # small, large, past pi: the other way
+def test_hand_torque_turns_the_tcp_towards_the_reference(sim: IiwaSim, turn: float) -> None:
+    pose = sim.tcp_pose
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    turn_q = np.array([np.cos(turn / 2), *(np.sin(turn / 2) * axis)])
+    q_ref = np.zeros(4)
+    mujoco.mju_mulQuat(q_ref, turn_q, pose[3:])  # the reference: the TCP turned in the world
+    row = [*pose[:3], *q_ref]
+    hand = ScriptedHand(sim)
+    hand.start([[0.0, *row], [1.0, *row]], kp=0.0, kd=0.0, kr=1.0, dr=0.0, max_torque=100.0)
+    hand.update()
+    push = sim._pushes.active[-1]  # noqa: SLF001 - the hand's push
+    np.testing.assert_allclose(push.torque, _rotvec_world(q_ref, pose[3:]), atol=1e-9)
+    expected = turn if abs(turn) <= np.pi else turn - np.sign(turn) * 2 * np.pi
+    assert np.linalg.norm(push.torque) == pytest.approx(abs(expected), abs=1e-9)
+    np.testing.assert_allclose(push.force, 0.0, atol=1e-9)
+    hand.stop()
+    assert not sim._pushes.active  # noqa: SLF001
+
+
 # ---------------------------------------------------------------------- rendering, cost
+
+
+def png_pixels(png: bytes) -> np.ndarray:
+    """A PNG's RGB pixels, 0..255, shape (H, W, 3), read by matplotlib (an independent reader)."""
+    image = pytest.importorskip("matplotlib.image").imread(io.BytesIO(png), format="png")
+    return np.round(image[..., :3] * 255).astype(int)
 
 
 def test_render_png(sim: IiwaSim, tmp_path) -> None:
@@ -411,15 +456,38 @@ def test_render_png(sim: IiwaSim, tmp_path) -> None:
         raise
     assert path.read_bytes() == png
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    width, height = struct.unpack(">II", png[16:24])
-    assert (width, height) == (320, 240)
-    idat_len = struct.unpack(">I", png[33:37])[0]
-    raw = np.frombuffer(zlib.decompress(png[41 : 41 + idat_len]), dtype=np.uint8)
-    pixels = raw.reshape(240, 1 + 3 * 320)[:, 1:]
+    pixels = png_pixels(png)
+    assert pixels.shape == (240, 320, 3)
     assert pixels.std() > 10.0  # a picture, not a blank frame
+    again = png_pixels(sim.render_png(camera="front", width=320, height=240))
+    assert np.array_equal(again, pixels)  # the renderer is kept and renders the same scene
     with pytest.raises(SimError) as err:
         sim.render_png(camera="ceiling")
     assert "front" in err.value.allowed
+
+
+_NO_BACKEND = """
+from cdmp.errors import SimError
+from drivers.mujoco.sim import IiwaSim
+for attempt in range(2):
+    with IiwaSim.load() as sim:
+        try:
+            sim.render_png(camera="front", width=64, height=64)
+        except SimError as exc:
+            print("refused:", exc.message.split(" (")[0])
+"""
+
+
+def test_a_missing_gl_backend_is_a_sim_error_every_time_not_a_crash() -> None:
+    """GLFW without a display: each snapshot is refused with a SimError (MuJoCo would abort the
+    process if a renderer were made again after its GL context failed once)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MUJOCO_GL"] = "glfw"
+    out = subprocess.run([sys.executable, "-c", _NO_BACKEND], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    refused = "refused: no usable OpenGL backend for offscreen rendering"
+    assert out.stdout.splitlines() == [refused, refused]
 
 
 def test_step_cost_is_well_under_a_millisecond(sim: IiwaSim) -> None:

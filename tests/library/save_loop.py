@@ -36,7 +36,7 @@ def main(argv: list[str]) -> None:
     naive = "--naive" in argv
     root, first, size, *names = (a for a in argv if a != "--naive")
     if naive:
-        store._atomic_write = _naive_write
+        store.atomic_write = _naive_write  # what Library.put writes with
     lib = Library(root)
     size = int(size)
     os.write(1, b"ready\n")

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from cdmp.errors import LibraryError
+from library import archive as archive_mod
+from library import envelope as envelope_mod
 from library import store as store_mod
 from library.store import ENTRY_MAGIC, KINDS, Library
 
@@ -302,7 +304,7 @@ def test_valid_checksum_but_bad_body_is_still_caught(lib: Library) -> None:
     path = lib.put("primitive", "p", {"v": 1}).path
     env = msgpack.unpackb(path.read_bytes())
     env["body"] = msgpack.packb([1, 2, 3])
-    env["checksum"] = store_mod._entry_digest(
+    env["checksum"] = envelope_mod.entry_digest(
         env["kind"], env["name"], env["created"], env["label"], env["description"], env["body"]
     )
     path.write_bytes(msgpack.packb(env))
@@ -454,7 +456,7 @@ def _archive_with(blobs: list[bytes]) -> bytes:
             "magic": store_mod.ARCHIVE_MAGIC,
             "version": 1,
             "created": created,
-            "checksum": store_mod._archive_digest(created, blobs),
+            "checksum": archive_mod.archive_digest(created, blobs),
             "entries": blobs,
         }
     )
@@ -496,7 +498,7 @@ def _envelope(kind: str, name: str, body: dict[str, Any] | None = None) -> bytes
             "created": created,
             "label": None,
             "description": None,
-            "checksum": store_mod._entry_digest(kind, name, created, None, None, raw),
+            "checksum": envelope_mod.entry_digest(kind, name, created, None, None, raw),
             "body": raw,
         }
     )

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from cdmp.errors import LibraryError
+from cdmp.protocol import GripperAction, RetreatPolicy, Space
 from library.store import Library
 from library.task import (
     GripperStep,
@@ -22,6 +23,20 @@ from library.task import (
 from .helpers import EXAMPLES
 
 HEAD = 'name = "t"\n'
+
+
+def test_choices_are_the_protocol_enums_and_dicts_keep_the_wire_strings() -> None:
+    grip = GripperStep("grasp")
+    step = PrimitiveStep("reach", space="task", retreat="retrace")
+    assert grip.action is GripperAction.GRASP
+    assert step.space is Space.TASK and step.retreat is RetreatPolicy.RETRACE
+    assert PrimitiveStep("reach").space is Space.JOINT  # the defaults are members too
+    for value in (grip.to_dict()["action"], step.to_dict()["space"], step.to_dict()["retreat"]):
+        assert type(value) is str  # plain strings in what the library stores
+    assert GripperStep(GripperAction.OPEN) == GripperStep("open")
+    with pytest.raises(TaskFileError) as err:
+        GripperStep("release")
+    assert err.value.allowed == ("open", "close", "grasp")
 
 
 def test_burndy_example_is_the_thesis_task() -> None:

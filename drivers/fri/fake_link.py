@@ -1,0 +1,147 @@
+"""The fake FRI controller's UDP link: a :class:`~drivers.fri.fake_robot.FakeRobot` on real
+UDP on loopback, run from its own thread on absolute deadlines (the second of the fake's three
+layers; :mod:`drivers.fri.fake_controller` runs it as a process).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import threading
+import time
+from typing import Any
+
+from cdmp.bus import RequestQueue
+from cdmp.errors import DriverError
+from cdmp.rate import Rate
+from drivers.fri import wire
+from drivers.fri.fake_robot import FakeRobot
+from drivers.fri.session import Command
+from drivers.fri.sunrise import FakeRobotConfig
+
+__all__ = ["FakeController"]
+
+log = logging.getLogger(__name__)
+
+
+class FakeController:
+    """Run a :class:`FakeRobot` on real UDP from its own thread, paced on absolute deadlines.
+
+    It sends each monitoring message to ``client`` (the FRI client's address: the robot
+    knows where its client runs, as the Sunrise FRI configuration does) from its own socket
+    bound to ``bind``, and takes the answers arriving on that socket.
+
+    Args:
+        config: the fake cell.
+        client: ``(host, port)`` the client listens on.
+        bind: ``(host, port)`` of the controller's socket (port 0: any free one).
+        spin: last part of each wait spent polling the clock [s]: better timing for CPU
+            (0 by default: the development machines here are shared).
+    """
+
+    def __init__(self, config: FakeRobotConfig | None = None, *,
+                 client: tuple[str, int] = ("127.0.0.1", 30200),
+                 bind: tuple[str, int] = ("127.0.0.1", 0), spin: float = 0.0) -> None:
+        self.config = config or FakeRobotConfig()
+        self._client = client
+        self._bind = bind
+        self._spin = min(spin, self.config.send_period / 2)
+        self.robot: FakeRobot | None = None
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._requests = RequestQueue()
+        self._rate: Rate | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The controller socket's address (where answers go)."""
+        if self._sock is None:
+            raise DriverError("the fake FRI controller is not started")
+        return self._sock.getsockname()
+
+    def start(self) -> FakeController:
+        self.robot = FakeRobot(self.config)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(self._bind)
+        self._sock.setblocking(False)
+        self._thread = threading.Thread(target=self._run, name="fake-fri", daemon=True)
+        self._thread.start()
+        self._ready.wait(5.0)
+        return self
+
+    def __enter__(self) -> FakeController:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+        if self._sock is not None:
+            self._sock.close()
+        if self.robot is not None:
+            self.robot.sim.close()
+
+    def script(self, op: str, args: dict[str, Any] | None = None, *,
+               timeout: float = 2.0) -> dict[str, Any]:
+        """Apply a scripted event in the loop, between two cycles (thread-safe)."""
+        if self._thread is None or not self._thread.is_alive():
+            raise DriverError("the fake FRI controller is not running", value=op)
+        return self._requests.submit((op, args or {}), timeout=timeout)
+
+    def timing(self) -> dict[str, float]:
+        """Cycle timing of the loop so far (from its rate object) [us]."""
+        st = self._rate.stats() if self._rate is not None else None
+        if st is None:
+            return {}
+        return {"ticks": st.ticks, "overruns": st.overruns, "missed": st.missed,
+                "period_us_mean": st.period_us_mean, "jitter_us_p50": st.jitter_us_p50,
+                "jitter_us_p99": st.jitter_us_p99, "jitter_us_max": st.jitter_us_max}
+
+    def _apply(self, item: tuple[str, dict]) -> dict:
+        op, args = item
+        out = self.robot.script(op, args)
+        if op == "info":
+            out["timing"] = self.timing()
+        return out
+
+    def _drain(self) -> list[tuple[Command, float]]:
+        out = []
+        sock = self._sock
+        while True:
+            try:
+                data = sock.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # ICMP errors from a client that went away
+                return out
+            try:
+                out.append(wire.decode_command(data))
+            except DriverError:
+                self.robot.stats.malformed += 1
+
+    def _run(self) -> None:
+        robot, sock = self.robot, self._sock
+        self._rate = rate = Rate(1.0 / self.config.send_period, spin=self._spin)
+        self._ready.set()
+        try:
+            while not self._stop.is_set():
+                answers = self._drain()
+                self._requests.drain(self._apply)
+                msg = robot.cycle(answers)
+                if msg is not None:
+                    with contextlib.suppress(OSError):
+                        sock.sendto(wire.encode_monitoring(msg), self._client)
+                    robot.note_sent(msg.seq, time.monotonic())
+                rate.sleep()
+        except BaseException as e:  # keep the reason for the owner, then stop sending
+            self._error = e
+            log.exception("fake FRI controller loop failed")
+
+

@@ -1,0 +1,519 @@
+"""The fake KUKA Sunrise FRI controller's robot: the deterministic core, no I/O, no clock.
+
+It reproduces what the client sees of a real cell (``shared/reference/fri.md``):
+
+- **session state machine**: IDLE until the session opens, MONITORING_WAIT while the link
+  quality is below GOOD, MONITORING_READY once it is enough, COMMANDING_WAIT when an overlay
+  motion is started on the robot side (``auto_start``, or the ``start_motion`` script), then
+  COMMANDING_ACTIVE once the client has answered with the IPO position for
+  ``commanding_wait`` seconds. Quality below GOOD aborts the overlay (-> MONITORING_WAIT);
+  ``stop_motion`` and safety stops end it (-> MONITORING_READY). An answer in
+  COMMANDING_WAIT farther than ``ipo_tolerance`` from the IPO position aborts it too.
+- **cycle timing**: a monitoring message every send period (1, 2, 5 or 10 ms) on absolute
+  deadlines; the client must answer every ``receive_multiplier`` messages.
+- **connection quality** measured from the answers: the answer deadlines of the last
+  ``quality_window`` seconds whose answer was missing or late (not in by the next
+  deadline), as a fraction of a window's worth of deadlines, give EXCELLENT
+  (<= ``loss_limits[0]``), GOOD (<= ``loss_limits[1]``), FAIR (<= ``loss_limits[2]``) or
+  POOR; POOR too until ``min_deadlines`` were seen. The defaults (1 s, 5 / 50 / 80 %) are
+  lenient on purpose: on the shared 2-CPU development VMs here a loaded machine stalls
+  processes for 20-300 ms several times a second, and the stack must still run end to
+  end; a real controller is far stricter (tighten them, e.g. ``quality_window=0.1,
+  loss_limits=(0, 0.05, 0.2)``, to model it). Scripted degradation (``degrade``) caps the
+  quality.
+- **joint-impedance motion** of the arm on the MuJoCo model (:class:`IiwaSim`) with the
+  Sunrise-side joint impedance (stiffness, damping ratio): the robot interpolates each client
+  command linearly over the 1 ms physics steps of a send period, limits it to the joint
+  velocity limits and the joint range, and reports measured, commanded and external torques.
+- **IPO position**: the robot interpolator's position: the hold pose outside
+  COMMANDING_ACTIVE, the position it is applying inside it (so an answer with the IPO
+  position holds the robot where it is commanded). Leaving COMMANDING_ACTIVE, the hold
+  pose is the last applied command: the arm settles there (a joint-impedance tracking lag
+  away from where it was measured at that moment).
+- **tracking performance**: 1.0 while commands arrive on time and within the limits; a
+  missing or late command counts 0, a velocity-limited one the fraction executed, an
+  acceleration beyond ``qdd_max`` the ratio; low-pass filtered (``tracking_time_constant``);
+  0 outside COMMANDING_ACTIVE.
+- **safety**: stop 0 (drives off at once, brakes), stop 1 (brakes on the path for
+  ``brake_time``, then drives off), stop 2 (brakes on the path, drives stay on); release
+  brings the drives back after ``release_time``.
+
+This is the first of three layers: :class:`FakeRobot` here (one :meth:`FakeRobot.cycle` per
+send period), :class:`~drivers.fri.fake_link.FakeController` (runs it on real UDP on loopback
+from a thread) and :mod:`drivers.fri.fake_controller` (runs that as its own process, scripted
+over stdin/stdout JSON lines). Scripted events (:data:`SCRIPT_OPS`) go through
+:meth:`FakeRobot.script`.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cdmp.errors import SimError
+from cdmp.robot import iiwa14
+from drivers.fri.session import (
+    N_JOINTS,
+    ClientCommandMode,
+    Command,
+    ConnectionQuality,
+    DriveState,
+    Monitoring,
+    SafetyState,
+    SessionState,
+)
+from drivers.fri.sunrise import FakeRobotConfig
+
+__all__ = ["FakeRobot", "SCRIPT_OPS"]
+
+log = logging.getLogger(__name__)
+
+SCRIPT_OPS: tuple[str, ...] = (
+    "degrade", "stop_motion", "start_motion", "safety_stop", "safety_release",
+    "close_session", "open_session", "wrench", "clear_wrench", "info",
+)
+
+_BRAKE_STIFFNESS = 5000.0  # holding brakes, as the stiffest joint impedance [N m / rad]
+
+
+@dataclass
+class _Cap:
+    quality: ConnectionQuality
+    start: float
+    end: float
+
+
+@dataclass
+class _Stats:
+    answers: int = 0
+    late: int = 0  # answers that arrived after their deadline
+    missed: int = 0  # answer deadlines with no fresh answer
+    malformed: int = 0
+    aborts: int = 0
+    wait_refused: int = 0  # COMMANDING_WAIT answers far from IPO
+    velocity_limited: int = 0
+    joint_limited: int = 0
+    latency: collections.deque = field(default_factory=lambda: collections.deque(maxlen=4096))
+
+
+class FakeRobot:
+    """The fake controller's core: session, quality, safety, motion. No I/O, no clock.
+
+    Each :meth:`cycle` is one send period: it digests the answers received since the last
+    one, advances the robot (physics on :class:`~drivers.mujoco.sim.IiwaSim`) and returns the
+    monitoring message to send (``None`` in IDLE: no session, nothing is sent).
+    """
+
+    def __init__(self, config: FakeRobotConfig | None = None) -> None:
+        from drivers.mujoco.sim import IiwaSim  # heavy: only when a fake robot is made
+
+        self.config = c = config or FakeRobotConfig()
+        self.sim = IiwaSim.load(c.scene)
+        if c.q0 is not None:
+            self.sim.reset(np.array(c.q0))
+        self._substeps = max(1, round(c.send_period / self.sim.timestep))
+        self._k_sunrise = np.array(c.stiffness)
+        self._zeta_sunrise = np.array(c.damping_ratio)
+        self._qd_max = np.array(iiwa14.QD_MAX)
+        self._qdd_max = np.array(c.qdd_max)
+        self._q_lo = np.array(iiwa14.Q_MIN) + c.limit_margin
+        self._q_hi = np.array(iiwa14.Q_MAX) - c.limit_margin
+        self.k = 0  # the robot's sequence counter of the last message (0: none yet)
+        self.session = SessionState.MONITORING_WAIT  # the application opened the session
+        self.safety = SafetyState.NORMAL_OPERATION
+        self.drive = DriveState.ACTIVE
+        self.quality_measured = ConnectionQuality.POOR
+        self.tracking = 0.0
+        self.stats = _Stats()
+        self.events: collections.deque[tuple[float, str]] = collections.deque(maxlen=64)
+        n_window = max(c.min_deadlines,
+                       round(c.quality_window / (c.send_period * c.receive_multiplier)))
+        self._window: collections.deque[bool] = collections.deque(maxlen=n_window)
+        self._window_bad = 0
+        self._fresh = False  # an answer fit for the next deadline arrived
+        self._cap: _Cap | None = None
+        self._hold = self.sim.q.copy()  # the interpolator's position outside ACTIVE
+        self._q_applied = self._hold.copy()  # ... and inside it
+        self._v_applied = np.zeros(N_JOINTS)
+        self._target: np.ndarray | None = None  # the latest client command (ACTIVE)
+        self._tau_client = np.zeros(N_JOINTS)
+        self._target_fresh = False
+        self._ready_since: float | None = None
+        self._motion_stopped = not c.auto_start  # stop_motion / safety: wait for start_motion
+        self._start_requested = False
+        self._wait_left = 0
+        self._drive_timer = 0.0
+        self._sent_at = np.full(256, np.nan)  # monotonic send time by seq % 256
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def time(self) -> float:
+        """Robot clock [s]: the last message's stamp (sequence counter x send period)."""
+        return self.k * self.config.send_period
+
+    @property
+    def quality(self) -> ConnectionQuality:
+        """Reported quality: measured, capped by an active scripted degradation."""
+        q = self.quality_measured
+        cap = self._cap
+        if cap is not None and cap.start <= self.time < cap.end:
+            q = min(q, cap.quality)
+        return q
+
+    @property
+    def q_ipo(self) -> np.ndarray:
+        return self._q_applied if self.session is SessionState.COMMANDING_ACTIVE else self._hold
+
+    def note_sent(self, seq: int, monotonic: float) -> None:
+        """The shell sent message ``seq`` at ``monotonic`` (for answer latency statistics)."""
+        self._sent_at[seq % 256] = monotonic
+
+    def _event(self, text: str) -> None:
+        self.events.append((round(self.time, 6), text))
+        log.info("fake FRI t=%.3f: %s", self.time, text)
+
+    def _set_session(self, new: SessionState, why: str) -> None:
+        if new is self.session:
+            return
+        self._event(f"{self.session.name} -> {new.name}: {why}")
+        if self.session is SessionState.COMMANDING_ACTIVE:
+            self._hold = self._q_applied.copy()  # the robot holds where it was commanded
+        self.session = new
+        self._q_applied[:] = self._hold
+        self._v_applied[:] = 0.0
+        self._target = self._hold.copy()  # synchronised on IPO: that is the first command
+        self._target_fresh = True
+        self._ready_since = self.time if new is SessionState.MONITORING_READY else None
+        if new is SessionState.COMMANDING_WAIT:
+            self._wait_left = max(1, round(self.config.commanding_wait
+                                           / self.config.send_period))
+        self.tracking = 1.0 if new is SessionState.COMMANDING_ACTIVE else 0.0
+
+    def _abort(self, new: SessionState, why: str) -> None:
+        if self.session in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE):
+            self.stats.aborts += 1
+            self._set_session(new, f"overlay aborted: {why}")
+        elif new is SessionState.MONITORING_WAIT and self.session is not SessionState.IDLE:
+            self._set_session(new, why)
+
+    # ------------------------------------------------------------------ one cycle
+    def cycle(self, answers: list[tuple[Command, float]] = ()) -> Monitoring | None:
+        """One send period.
+
+        Args:
+            answers: the command messages received since the last cycle, each with the
+                client's monotonic send time [s], in arrival order.
+
+        Returns:
+            The monitoring message of this cycle, or ``None`` with no session (IDLE).
+        """
+        c = self.config
+        m = c.receive_multiplier
+        self.k = k = self.k + 1  # this cycle's message, stamped k * send period
+        for cmd, client_time in answers:
+            self._digest(cmd, client_time, k, m)
+        if self.session is not SessionState.IDLE and k % m == 0 and k > 1:
+            self._deadline(self._fresh)
+            self._fresh = False
+        if self._cap is not None and self.time >= self._cap.end:
+            self._cap = None
+        self._update_safety()
+        self._update_session()
+        self._advance()
+        if self.session is SessionState.IDLE:
+            return None
+        return self._monitoring(k)
+
+    def _deadline(self, fresh: bool) -> None:
+        """An answer deadline passed: ``fresh`` = an on-time answer came in for it."""
+        w = self._window
+        if len(w) == w.maxlen and not w[0]:
+            self._window_bad -= 1
+        w.append(fresh)
+        if not fresh:
+            self._window_bad += 1
+            self.stats.missed += 1
+        quality = ConnectionQuality.POOR
+        if len(w) >= self.config.min_deadlines:
+            loss = self._window_bad / w.maxlen  # misses per window's worth of deadlines
+            excellent, good, fair = self.config.loss_limits
+            if loss <= excellent + 1e-12:
+                quality = ConnectionQuality.EXCELLENT
+            elif loss <= good + 1e-12:
+                quality = ConnectionQuality.GOOD
+            elif loss <= fair + 1e-12:
+                quality = ConnectionQuality.FAIR
+        self.quality_measured = quality
+
+    def _digest(self, cmd: Command, client_time: float, k: int, m: int) -> None:
+        st = self.stats
+        st.answers += 1
+        sent = self._sent_at[cmd.reflected_seq % 256]
+        if math.isfinite(sent) and cmd.reflected_seq <= k:
+            st.latency.append(client_time - sent)
+        on_time = cmd.reflected_seq >= k - m
+        if not on_time:
+            st.late += 1
+            return
+        self._fresh = True
+        if self.session is SessionState.COMMANDING_WAIT:
+            if cmd.q is None:
+                return  # no command: the wait does not progress
+            dev = float(np.max(np.abs(cmd.q - self._hold)))
+            if dev > self.config.ipo_tolerance:
+                st.wait_refused += 1
+                self._abort(SessionState.MONITORING_READY,
+                            f"client command in COMMANDING_WAIT {dev:.4f} rad from the IPO "
+                            f"position (max {self.config.ipo_tolerance})")
+                self._motion_stopped = True
+                return
+            self._wait_left -= 1
+        elif (self.session is SessionState.COMMANDING_ACTIVE and cmd.q is not None
+              and np.all(np.isfinite(cmd.q))):
+            self._target = np.array(cmd.q)
+            self._target_fresh = True
+            if cmd.tau is not None and np.all(np.isfinite(cmd.tau)):
+                self._tau_client[:] = np.clip(cmd.tau, -iiwa14.TAU_MAX, iiwa14.TAU_MAX)
+
+    def _update_safety(self) -> None:
+        dt = self.config.send_period
+        if self.drive is DriveState.TRANSITIONING:
+            self._drive_timer -= dt
+            if self._drive_timer <= 0.0:
+                if self.safety is SafetyState.NORMAL_OPERATION:
+                    self.drive = DriveState.ACTIVE
+                    self._event("drives ACTIVE")
+                else:
+                    self.drive = DriveState.OFF
+                    self._event("drives OFF (brakes)")
+
+    def _update_session(self) -> None:
+        s = self.session
+        if s is SessionState.IDLE:
+            return
+        q = self.quality
+        if q < ConnectionQuality.GOOD:
+            if s is not SessionState.MONITORING_WAIT:
+                self._abort(SessionState.MONITORING_WAIT, f"connection quality {q.name}")
+            return
+        if s is SessionState.MONITORING_WAIT:
+            self._set_session(SessionState.MONITORING_READY, f"connection quality {q.name}")
+            s = self.session
+        can_move = (self.safety is SafetyState.NORMAL_OPERATION
+                    and self.drive is DriveState.ACTIVE)
+        if s is SessionState.MONITORING_READY and can_move:
+            auto = (not self._motion_stopped and self._ready_since is not None
+                    and self.time - self._ready_since >= self.config.auto_start_delay - 1e-9)
+            if auto or self._start_requested:
+                self._start_requested = False
+                self._set_session(SessionState.COMMANDING_WAIT, "overlay motion started")
+        elif s is SessionState.COMMANDING_WAIT and self._wait_left <= 0:
+            self._set_session(SessionState.COMMANDING_ACTIVE, "client synchronised on IPO")
+
+    def _advance(self) -> None:
+        """Move the robot one send period (physics in 1 ms steps)."""
+        c = self.config
+        dt = c.send_period
+        sim = self.sim
+        if self.drive is DriveState.OFF:
+            for _ in range(self._substeps):
+                sim.step(self._hold, _BRAKE_STIFFNESS, 1.0)
+            return
+        if self.session is not SessionState.COMMANDING_ACTIVE:
+            for _ in range(self._substeps):
+                sim.step(self._hold, self._k_sunrise, self._zeta_sunrise)
+            return
+        # COMMANDING_ACTIVE: limit the client command, interpolate it over the period
+        q0 = self._q_applied.copy()
+        p = 1.0
+        if self._target is not None:
+            target = np.clip(self._target, self._q_lo, self._q_hi)
+            if not np.array_equal(target, self._target):
+                self.stats.joint_limited += 1
+            step = target - q0
+            vmax = self._qd_max * dt
+            limited = np.clip(step, -vmax, vmax)
+            if np.any(limited != step):
+                self.stats.velocity_limited += 1
+                p = min(p, float(np.linalg.norm(limited) / max(np.linalg.norm(step), 1e-12)))
+            v = limited / dt
+            acc = np.abs(v - self._v_applied) / dt
+            over = float(np.max(acc / self._qdd_max))
+            if over > 1.0:
+                p = min(p, 1.0 / over)
+            self._q_applied += limited
+            self._v_applied = v
+        if self.k % c.receive_multiplier == 0:  # an answer deadline
+            if not self._target_fresh:
+                p = 0.0  # no fresh command for it
+            self._target_fresh = False
+        alpha = min(1.0, dt / c.tracking_time_constant) if c.tracking_time_constant else 1.0
+        self.tracking += (p - self.tracking) * alpha
+        tau = self._tau_client if c.command_mode is ClientCommandMode.TORQUE else None
+        n = self._substeps
+        for i in range(1, n + 1):
+            sim.step(q0 + (self._q_applied - q0) * (i / n), self._k_sunrise, self._zeta_sunrise,
+                     tau)
+
+    def _monitoring(self, seq: int) -> Monitoring:
+        sim = self.sim
+        st = sim.state()
+        active = self.session is SessionState.COMMANDING_ACTIVE
+        return Monitoring(
+            seq=seq, time=self.time, sample_time=self.config.send_period,
+            receive_multiplier=self.config.receive_multiplier, session=self.session,
+            quality=self.quality, safety=self.safety,
+            operation_mode=self.config.operation_mode, drive=self.drive,
+            control_mode=self.config.control_mode, command_mode=self.config.command_mode,
+            q=st.q, q_ipo=self.q_ipo.copy(), q_commanded=self._q_applied.copy(),
+            tau_measured=st.tau_measured, tau_commanded=st.tau_measured.copy(),
+            tau_ext=st.tau_ext, tracking=float(self.tracking) if active else 0.0,
+        )
+
+    # ------------------------------------------------------------------ scripted events
+    def script(self, op: str, args: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Apply a scripted event between two cycles (see :data:`SCRIPT_OPS`).
+
+        It takes effect from the next message (``effective_time`` in the result, the robot
+        time of that message; ``time`` is the last one's).
+
+        - ``degrade``: ``{quality, at=0, duration=None}``: cap the link quality at
+          ``quality`` from ``at`` seconds from now for ``duration`` seconds (``None``:
+          until the next ``degrade``); replaces an earlier cap; ``EXCELLENT`` lifts it.
+        - ``stop_motion``: the application ends the overlay (-> MONITORING_READY); no
+          automatic restart until ``start_motion``.
+        - ``start_motion``: start an overlay motion (needs MONITORING_READY, no safety stop).
+        - ``safety_stop``: ``{level: 0|1|2}``; ``safety_release``.
+        - ``close_session`` (-> IDLE, nothing sent) / ``open_session``.
+        - ``wrench``: ``{body, wrench: [fx fy fz tx ty tz], duration}`` push (world frame);
+          ``clear_wrench``.
+        - ``info``: the fake's state and statistics.
+
+        Raises:
+            SimError: unknown op, bad arguments, or an event impossible in this state.
+        """
+        args = dict(args or {})
+        handler = getattr(self, f"_op_{op}", None)
+        if op not in SCRIPT_OPS or handler is None:
+            raise SimError(f"unknown fake FRI operation {op!r}", value=op,
+                           allowed=list(SCRIPT_OPS))
+        result = handler(args)
+        out = {"session": self.session.name, "quality": self.quality.name,
+               "safety": self.safety.name, "drive": self.drive.name, "time": self.time,
+               "effective_time": self.time + self.config.send_period}
+        out.update(result or {})
+        return out
+
+    def _op_degrade(self, args: dict) -> dict:
+        name = args.get("quality", "FAIR")
+        try:
+            quality = ConnectionQuality[name] if isinstance(name, str) else ConnectionQuality(name)
+        except (KeyError, ValueError):
+            raise SimError(f"unknown connection quality {name!r}", value=name,
+                           allowed=[q.name for q in ConnectionQuality]) from None
+        start = self.time + self.config.send_period + _seconds(args.get("at", 0.0), "at")
+        duration = args.get("duration")
+        end = math.inf if duration is None else start + _seconds(duration, "duration")
+        self._cap = _Cap(quality, start, end)
+        self._event(f"scripted: quality capped at {quality.name} from t={start:.3f}"
+                    + ("" if duration is None else f" for {float(duration):.3f} s"))
+        return {"cap": quality.name, "from": start, "until": end}
+
+    def _op_stop_motion(self, args: dict) -> dict:
+        self._motion_stopped = True
+        self._start_requested = False
+        self._abort(SessionState.MONITORING_READY, "motion stopped by the application")
+        return {}
+
+    def _op_start_motion(self, args: dict) -> dict:
+        if self.session is not SessionState.MONITORING_READY:
+            raise SimError(f"cannot start an overlay motion in {self.session.name} "
+                           "(needs MONITORING_READY)", value=self.session.name,
+                           allowed="MONITORING_READY")
+        if self.safety is not SafetyState.NORMAL_OPERATION or self.drive is not DriveState.ACTIVE:
+            raise SimError(f"cannot start an overlay motion: safety {self.safety.name}, "
+                           f"drives {self.drive.name}", value=self.safety.name)
+        self._motion_stopped = not self.config.auto_start
+        self._start_requested = True
+        return {}
+
+    def _op_safety_stop(self, args: dict) -> dict:
+        level = args.get("level", 1)
+        if level not in (0, 1, 2):
+            raise SimError(f"safety stop level {level!r} must be 0, 1 or 2", value=level,
+                           allowed=[0, 1, 2])
+        self.safety = SafetyState(int(level) + 1)
+        self._motion_stopped = True
+        self._start_requested = False
+        self._abort(SessionState.MONITORING_READY, f"safety stop {level}")
+        if level == 0:
+            self.drive = DriveState.OFF
+        elif level == 1:
+            self.drive = DriveState.TRANSITIONING
+            self._drive_timer = self.config.brake_time
+        self._event(f"scripted: {self.safety.name}, drives {self.drive.name}")
+        return {}
+
+    def _op_safety_release(self, args: dict) -> dict:
+        self.safety = SafetyState.NORMAL_OPERATION
+        if self.drive is not DriveState.ACTIVE:
+            self._hold = self.sim.q.copy()
+            self._q_applied[:] = self._hold
+            self.drive = DriveState.TRANSITIONING
+            self._drive_timer = self.config.release_time
+        self._event("scripted: safety released")
+        return {}
+
+    def _op_close_session(self, args: dict) -> dict:
+        self._abort(SessionState.MONITORING_WAIT, "session closed")
+        self._set_session(SessionState.IDLE, "session closed by the application")
+        return {}
+
+    def _op_open_session(self, args: dict) -> dict:
+        if self.session is SessionState.IDLE:
+            self._window.clear()
+            self._window_bad = 0
+            self.quality_measured = ConnectionQuality.POOR
+            self._set_session(SessionState.MONITORING_WAIT, "session opened")
+        return {}
+
+    def _op_wrench(self, args: dict) -> dict:
+        if "body" not in args or "wrench" not in args:
+            raise SimError("wrench needs 'body' and 'wrench'", value=sorted(args))
+        self.sim.apply_wrench(args["body"], args["wrench"], args.get("duration"))
+        return {}
+
+    def _op_clear_wrench(self, args: dict) -> dict:
+        self.sim.clear_wrenches()
+        return {}
+
+    def _op_info(self, args: dict) -> dict:
+        st = self.stats
+        lat = np.array(st.latency) * 1e6
+        p50, p99, pmax = (np.percentile(lat, (50, 99, 100)).tolist() if lat.size
+                          else (0.0, 0.0, 0.0))
+        return {
+            "seq": self.k, "tracking": self.tracking, "measured_quality":
+            self.quality_measured.name, "config": json.loads(self.config.to_json()),
+            "answers": st.answers, "late": st.late, "missed": st.missed,
+            "malformed": st.malformed, "aborts": st.aborts, "wait_refused": st.wait_refused,
+            "velocity_limited": st.velocity_limited, "joint_limited": st.joint_limited,
+            "answer_latency_us": {"p50": p50, "p99": p99, "max": pmax, "n": int(lat.size)},
+            "q": self.sim.q.tolist(), "q_ipo": self.q_ipo.tolist(),
+            "events": [list(e) for e in self.events],
+        }
+
+
+def _seconds(value: Any, what: str) -> float:
+    if not (isinstance(value, int | float) and not isinstance(value, bool)
+            and math.isfinite(value) and value >= 0):
+        raise SimError(f"{what} must be a number of seconds >= 0, got {value!r}", value=value)
+    return float(value)
+
+

@@ -1,0 +1,286 @@
+"""Run-time obstacles: boxes and cylinders placed in the scene's reserved mocap slots.
+
+The scene reserves mocap bodies ``obstacle_<shape>_<i>``, each with one geom of that shape,
+parked out of the way and invisible. Adding an obstacle takes a free slot, resizes its geom
+(and the bounds MuJoCo's broad and mid phase use), shows it and moves it into place; removing
+it parks the slot again. Changing the scene this way keeps the compiled model and the robot's
+dynamic state: no recompilation, no jump.
+
+Frames and units: world frame, metres, quaternions ``w x y z``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import mujoco
+import numpy as np
+
+from cdmp.errors import DriverError, SimError
+from cdmp.robot import iiwa14
+
+from .inputs import as_unit_quat, as_vector
+
+__all__ = ["OBSTACLE_SHAPES", "Obstacle", "ObstacleSlots"]
+
+OBSTACLE_SHAPES: tuple[str, ...] = ("box", "cylinder")
+_GEOM_TYPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
+_TIME_CONSTANT_RANGE = (0.002, 0.5)  # contact time constant an obstacle may take [s]
+
+
+class Obstacle(NamedTuple):
+    """A run-time obstacle.
+
+    Attributes:
+        name: the caller's name for it.
+        shape: ``"box"`` or ``"cylinder"``.
+        size: MuJoCo half-sizes [m]: box ``(hx, hy, hz)``, cylinder ``(radius, half_height)``.
+        pos: centre in the world frame [m].
+        quat: orientation in the world frame, ``w x y z``.
+    """
+
+    name: str
+    shape: str
+    size: tuple[float, ...]
+    pos: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+
+
+class _Slot(NamedTuple):
+    shape: str
+    mocap: int
+    geom: int
+    bvh: int  # the body's bounding-volume node, -1 if none
+    park: tuple[float, float, float]
+
+
+def _obstacle_slots(m: mujoco.MjModel) -> dict[str, list[_Slot]]:
+    """Obstacle slots by shape: mocap bodies ``obstacle_<shape>_<i>`` with one geom each."""
+    slots: dict[str, list[_Slot]] = {}
+    for shape in OBSTACLE_SHAPES:
+        pool = slots[shape] = []
+        while (
+            bid := mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"obstacle_{shape}_{len(pool)}")
+        ) >= 0:
+            name = f"obstacle_{shape}_{len(pool)}"
+            gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+            if m.body_mocapid[bid] < 0 or gid < 0 or m.geom_bodyid[gid] != bid:
+                raise DriverError(
+                    f"obstacle slot {name!r} must be a mocap body with a geom {name!r}"
+                )
+            if m.body_geomnum[bid] != 1 or m.geom_type[gid] != _GEOM_TYPES[shape]:
+                raise DriverError(f"obstacle slot {name!r} must hold exactly one {shape} geom")
+            bvh = int(m.body_bvhadr[bid]) if m.body_bvhnum[bid] == 1 else -1
+            park = tuple(float(x) for x in m.body_pos[bid])
+            pool.append(_Slot(shape, int(m.body_mocapid[bid]), gid, bvh, park))
+    return slots
+
+
+def _robot_collision_geoms(m: mujoco.MjModel) -> list[int]:
+    """The collision geoms of the arm and the gripper (the tree the arm's first link is in)."""
+    root = m.body_rootid[m.body(iiwa14.ARM_BODIES[1]).id]
+    return [g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == root
+            and (m.geom_contype[g] or m.geom_conaffinity[g])]
+
+
+class ObstacleSlots:
+    """The obstacles of one simulation (see the module docstring).
+
+    Args:
+        model: the compiled scene (its obstacle geoms are resized in place).
+        data: its data (the slots' mocap poses).
+        on_change: called after every change, to recompute what depends on the scene.
+
+    Raises:
+        DriverError: a slot in the scene is malformed.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData,
+                 on_change: Callable[[], None]) -> None:
+        self._model = model
+        self._data = data
+        self._on_change = on_change
+        self._slots = _obstacle_slots(model)
+        self._free = {shape: pool[::-1] for shape, pool in self._slots.items()}
+        self._placed: dict[str, tuple[Obstacle, _Slot]] = {}
+        self._solref_default = model.geom_solref.copy()  # obstacles may be made softer per add
+        self._robot_geoms = _robot_collision_geoms(model)
+
+    @property
+    def placed(self) -> dict[str, Obstacle]:
+        """The obstacles now in the scene, by name."""
+        return {name: obstacle for name, (obstacle, _) in self._placed.items()}
+
+    @property
+    def capacity(self) -> dict[str, int]:
+        """How many obstacles of each shape the scene has slots for."""
+        return {shape: len(pool) for shape, pool in self._slots.items()}
+
+    def geom(self, name: str) -> int:
+        """The MuJoCo geom id an obstacle occupies.
+
+        Raises:
+            SimError: unknown obstacle.
+        """
+        return self._lookup(name)[1].geom
+
+    def add(self, name: str, *, shape: str = "box", size: Any, pos: Any, quat: Any = None,
+            time_constant: float | None = None) -> Obstacle:
+        """Place a static obstacle (it collides with the robot and free objects, not the table).
+
+        Args:
+            name: a new obstacle name.
+            shape: ``"box"`` or ``"cylinder"`` (axis along its local z).
+            size: MuJoCo half-sizes [m], each in (0, 2]: box ``(hx, hy, hz)``, cylinder
+                ``(radius, half_height)``.
+            pos: centre in the world frame [m].
+            quat: orientation ``w x y z`` in the world frame (normalised); default identity.
+            time_constant: contact time constant [s] (MuJoCo ``solref``, critically damped),
+                in [0.002, 0.5]: how soft the obstacle is. Default the scene's (0.02 s: a
+                hard object); ~0.1 s gives way like an operator's stopping hand (thesis 5.7).
+
+        Returns:
+            The obstacle as placed.
+
+        Raises:
+            SimError: duplicate name, unknown shape, bad size/pose, or no free slot.
+        """
+        if not isinstance(name, str) or not name:
+            raise SimError(f"obstacle name must be a non-empty string, got {name!r}", value=name)
+        if name in self._placed:
+            raise SimError(f"obstacle {name!r} already exists", value=name, allowed="a new name")
+        if shape not in OBSTACLE_SHAPES:
+            raise SimError(
+                f"unknown obstacle shape {shape!r}", value=shape, allowed=OBSTACLE_SHAPES
+            )
+        half = as_vector(size, 3 if shape == "box" else 2, f"{shape} size")
+        if np.any(half <= 0.0) or np.any(half > 2.0):
+            raise SimError(
+                f"{shape} half-sizes must be in (0, 2] m, got {half.tolist()}",
+                value=half.tolist(),
+                allowed="(0, 2]",
+            )
+        position = as_vector(pos, 3, "pos")
+        orientation = as_unit_quat(quat)
+        if time_constant is not None:
+            try:
+                tc = float(time_constant)
+            except (TypeError, ValueError):
+                tc = math.nan
+            low, high = _TIME_CONSTANT_RANGE
+            if not low <= tc <= high:  # NaN fails too
+                raise SimError(f"obstacle time_constant must be in [{low}, {high}] s, got "
+                               f"{time_constant!r}", value=time_constant,
+                               allowed=_TIME_CONSTANT_RANGE)
+        free = self._free[shape]
+        if not free:
+            raise SimError(
+                f"no free {shape} slot for {name!r}: all {len(self._slots[shape])} are in use",
+                value=name,
+                allowed=len(self._slots[shape]),
+            )
+        slot = free.pop()
+        m, d = self._model, self._data
+        gid = slot.geom
+        if shape == "box":
+            m.geom_size[gid] = half
+            extent = half
+        else:
+            m.geom_size[gid] = (half[0], half[1], 0.0)
+            extent = np.array([half[0], half[0], half[1]])
+        # The broad and mid phase use these bounds; they were compiled for the placeholder size.
+        m.geom_aabb[gid] = (0.0, 0.0, 0.0, *extent)
+        m.geom_rbound[gid] = float(np.linalg.norm(extent))
+        if slot.bvh >= 0:
+            m.bvh_aabb[slot.bvh] = (0.0, 0.0, 0.0, *extent)
+        m.geom_rgba[gid, 3] = 1.0
+        m.geom_solref[gid] = (self._solref_default[gid] if time_constant is None
+                              else (tc, 1.0))
+        d.mocap_pos[slot.mocap] = position
+        d.mocap_quat[slot.mocap] = orientation
+        obstacle = Obstacle(
+            name, shape, tuple(half.tolist()), tuple(position.tolist()), tuple(orientation.tolist())
+        )
+        self._placed[name] = (obstacle, slot)
+        self._on_change()
+        return obstacle
+
+    def move(self, name: str, pos: Any, quat: Any = None) -> Obstacle:
+        """Move an obstacle (teleport: it is static, contacts resolve on the next step).
+
+        Args:
+            name: an existing obstacle.
+            pos: new centre in the world frame [m].
+            quat: new orientation ``w x y z``; default keep the current one.
+
+        Raises:
+            SimError: unknown obstacle or bad pose.
+        """
+        obstacle, slot = self._lookup(name)
+        position = as_vector(pos, 3, "pos")
+        orientation = np.array(obstacle.quat) if quat is None else as_unit_quat(quat)
+        self._data.mocap_pos[slot.mocap] = position
+        self._data.mocap_quat[slot.mocap] = orientation
+        moved = obstacle._replace(pos=tuple(position.tolist()), quat=tuple(orientation.tolist()))
+        self._placed[name] = (moved, slot)
+        self._on_change()
+        return moved
+
+    def remove(self, name: str) -> None:
+        """Remove an obstacle and free its slot.
+
+        Raises:
+            SimError: unknown obstacle.
+        """
+        _, slot = self._lookup(name)
+        self._park(slot)
+        del self._placed[name]
+        self._free[slot.shape].append(slot)
+        self._on_change()
+
+    def clear(self) -> None:
+        """Remove every obstacle (without calling ``on_change``: the caller recomputes)."""
+        for name in list(self._placed):
+            _, slot = self._placed.pop(name)
+            self._park(slot)
+            self._free[slot.shape].append(slot)
+
+    def restore_poses(self) -> None:
+        """Put every obstacle back where it was placed (after ``MjData`` was reset)."""
+        d = self._data
+        for obstacle, slot in self._placed.values():
+            d.mocap_pos[slot.mocap] = obstacle.pos
+            d.mocap_quat[slot.mocap] = obstacle.quat
+
+    def clearance(self, name: str, distmax: float = 1.0) -> tuple[float, str]:
+        """How far an obstacle is from the robot now: the smallest signed distance [m] between
+        its geom and any collision geom of the arm and gripper (negative: they overlap), and
+        that geom's name. Distances above ``distmax`` are reported as ``distmax``.
+
+        Raises:
+            SimError: unknown obstacle.
+        """
+        _, slot = self._lookup(name)
+        m, d = self._model, self._data
+        best, which = float(distmax), ""
+        for g in self._robot_geoms:
+            dist = mujoco.mj_geomDistance(m, d, slot.geom, g, float(distmax), None)
+            if dist < best:
+                best, which = float(dist), m.geom(g).name or f"geom{g}"
+        return best, which
+
+    def _park(self, slot: _Slot) -> None:
+        self._model.geom_rgba[slot.geom, 3] = 0.0
+        self._model.geom_solref[slot.geom] = self._solref_default[slot.geom]
+        self._data.mocap_pos[slot.mocap] = slot.park
+        self._data.mocap_quat[slot.mocap] = (1.0, 0.0, 0.0, 0.0)
+
+    def _lookup(self, name: str) -> tuple[Obstacle, _Slot]:
+        try:
+            return self._placed[name]
+        except (KeyError, TypeError):
+            raise SimError(
+                f"unknown obstacle {name!r}", value=name, allowed=sorted(self._placed)
+            ) from None

@@ -1,0 +1,113 @@
+"""Offscreen pictures of a simulation: :class:`mujoco.Renderer` frames encoded as PNG.
+
+One renderer per image size, made on first use and kept until :meth:`Snapshots.close`. The
+OpenGL backend is MuJoCo's, chosen by ``MUJOCO_GL`` (``egl`` by default on a Linux machine
+without a display, see :mod:`drivers.mujoco`). The PNG is written by matplotlib's ``imsave``
+(the ``tools`` extra: ``pip install 'compliant-dmp[tools]'``), imported on the first snapshot.
+
+Not thread safe: render from the thread that steps the simulation.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from cdmp.errors import SimError
+
+from .inputs import object_names
+
+__all__ = ["Snapshots", "encode_png"]
+
+_MIN_SIZE = 16  # smallest image side [px]
+
+# MuJoCo aborts the whole process when a renderer is made again after its OpenGL context
+# failed once, so the first failure is remembered and every later snapshot refused with it.
+_gl_failure: list[str] = []
+
+
+def encode_png(rgb: np.ndarray) -> bytes:
+    """An 8-bit RGB image (rows top to bottom), shape (H, W, 3), as PNG bytes.
+
+    Raises:
+        SimError: matplotlib (the ``tools`` extra) is not installed.
+    """
+    try:
+        from matplotlib.image import imsave  # heavy optional dependency (the tools extra)
+    except ImportError as exc:
+        raise SimError("PNG snapshots need matplotlib: pip install 'compliant-dmp[tools]'",
+                       value="png", allowed="matplotlib installed") from exc
+    buffer = io.BytesIO()
+    imsave(buffer, rgb, format="png")
+    return buffer.getvalue()
+
+
+class Snapshots:
+    """Offscreen PNG snapshots of one model (see the module docstring)."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self._model = model
+        self._cameras = {
+            n: i for i, n in enumerate(object_names(model, mujoco.mjtObj.mjOBJ_CAMERA, model.ncam))
+        }
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """Names of the model's cameras."""
+        return tuple(self._cameras)
+
+    def render_png(self, data: mujoco.MjData, path: str | os.PathLike[str] | None = None, *,
+                   camera: str, width: int, height: int) -> bytes:
+        """Render ``data`` from a camera to PNG bytes (see ``IiwaSim.render_png``).
+
+        Raises:
+            SimError: unknown camera, bad size, no usable OpenGL backend, no PNG writer.
+        """
+        if camera not in self._cameras:
+            raise SimError(f"unknown camera {camera!r}", value=camera, allowed=list(self._cameras))
+        vis = self._model.vis.global_
+        for what, value, most in (
+            ("width", width, vis.offwidth),
+            ("height", height, vis.offheight),
+        ):
+            if not isinstance(value, int) or not _MIN_SIZE <= value <= most:
+                raise SimError(
+                    f"image {what} must be an integer in [{_MIN_SIZE}, {most}], got {value!r}",
+                    value=value,
+                    allowed=(_MIN_SIZE, most),
+                )
+        renderer = self._renderer(width, height)
+        renderer.update_scene(data, camera=self._cameras[camera])
+        png = encode_png(renderer.render())
+        if path is not None:
+            Path(path).write_bytes(png)
+        return png
+
+    def close(self) -> None:
+        """Free the renderers (their GL contexts)."""
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
+
+    def _renderer(self, width: int, height: int) -> mujoco.Renderer:
+        key = (width, height)
+        if key not in self._renderers:
+            backend = os.environ.get("MUJOCO_GL") or None
+            if not _gl_failure:
+                try:
+                    self._renderers[key] = mujoco.Renderer(self._model, height=height, width=width)
+                except Exception as exc:  # noqa: BLE001 - any GL failure means no usable backend
+                    _gl_failure.append(str(exc))
+            if _gl_failure:
+                raise SimError(
+                    f"no usable OpenGL backend for offscreen rendering (MUJOCO_GL={backend!r}: "
+                    f"{_gl_failure[0]}); set MUJOCO_GL=egl before MuJoCo is imported",
+                    value=backend,
+                    allowed=("egl", "osmesa", "glfw"),
+                )
+        return self._renderers[key]
