@@ -50,6 +50,13 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+DISCOVERY_S = 2.0
+"""How long a new session may not yet know the others' queryables [s]: a request that no
+queryable answers is asked again within this time after :meth:`Bus.open` (measured: about 1
+command in 40 from a fresh ``cdmp pause`` went out before the supervisor's declaration had
+arrived, at load 20 on 2 cores). Later, no answer means nobody serves the key."""
+_RETRY_S = 0.05  # pause before asking again [s]
+
 DEFAULT_PORT = 7447
 ROLE_PORT_OFFSET = {"driver": 0, "generator": 1, "supervisor": 2, "library": 3, "router": 4}
 """Listening port of each long-running role, relative to the base port."""
@@ -399,6 +406,7 @@ class Bus:
         self.session: zenoh.Session | None = None
         self._closers: list[Callable[[], None]] = []
         self._services: list[Service] = []
+        self._opened = 0.0
 
     def open(self) -> Bus:
         cfg = make_config(self.role, config=self._config, port=self._port)
@@ -406,6 +414,7 @@ class Bus:
             self.session = zenoh.open(cfg)
         except Exception as e:
             raise BusError(f"cannot open Zenoh session: {e}") from None
+        self._opened = time.monotonic()
         return self
 
     def __enter__(self) -> Bus:
@@ -504,17 +513,27 @@ class Bus:
         Raises:
             BusError: nobody answers ``key`` within ``timeout`` or the reply is unreadable.
         """
-        replies = self._s().get(key, payload=encode(message), timeout=timeout)
-        for r in replies:
-            if r.ok is not None:
-                try:
-                    return decode(r.ok.payload, Reply)
-                except ProtocolError as e:
-                    raise BusError(f"unreadable reply from {key}: {e}") from None
-            err = r.err.payload.to_string() if r.err is not None else "?"
-            raise BusError(f"{key} answered with an error: {err}", value=err)
-        raise BusError(f"no answer from {key} within {timeout} s (is the process running?)",
-                       value=key)
+        payload = encode(message)
+        start = time.monotonic()
+        deadline = start + timeout
+        while True:
+            left = deadline - time.monotonic()
+            for r in self._s().get(key, payload=payload, timeout=max(left, 1e-3)):
+                if r.ok is not None:
+                    try:
+                        return decode(r.ok.payload, Reply)
+                    except ProtocolError as e:
+                        raise BusError(f"unreadable reply from {key}: {e}") from None
+                err = r.err.payload.to_string() if r.err is not None else "?"
+                raise BusError(f"{key} answered with an error: {err}", value=err)
+            now = time.monotonic()
+            # no reply at all: in a session's first DISCOVERY_S no queryable may have been
+            # declared to it yet; ask again. Later, nobody serves the key.
+            if now + _RETRY_S > deadline or now - self._opened > DISCOVERY_S:
+                waited = "at once" if now - start < 0.5 * timeout else f"within {timeout} s"
+                raise BusError(f"no answer from {key} {waited} (is the process running?)",
+                               value=key)
+            time.sleep(_RETRY_S)
 
     # liveliness
     def declare_alive(self, process: str):

@@ -204,7 +204,7 @@ def test_a_mode_change_shows_as_mode_generator_state_and_event(system):
     # push the change out of the last one, so look in all of them (each event once, by seq)
     changes = {(e["source"], e["seq"]) for s in snaps for e in s["events"]
                if e["source"] == "supervisor" and e["kind"] == "mode_change"
-               and "HAND_GUIDANCE" in e["message"]}
+               and "-> HAND_GUIDANCE" in e["message"]}
     assert len(changes) == 1, final["events"]
     assert all(t["duplicates"] == 0 for t in final["topics"].values()), final["topics"]
 

@@ -385,3 +385,12 @@ def test_samples_arriving_after_close_are_not_counted(tmp_path):
     rec._on_alive("driver", True)
     after = rec.stats()
     assert (after.received, after.queued) == (st.received, st.queued) == (0, 0)
+
+
+def test_the_record_package_keeps_the_names_the_module_had():
+    import cdmp.record as record
+
+    names = {"BAD_TOPIC", "Liveliness", "TopicStats", "RecorderStats", "Recorder", "Progress",
+             "default_keys", "json_schema", "read_mcap"}
+    assert set(record.__all__) == names
+    assert all(getattr(record, n) is not None for n in names)

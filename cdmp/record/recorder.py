@@ -1,27 +1,5 @@
-"""Record a robot's bus traffic to MCAP (JSON-schema channels: Foxglove opens it); read it back.
-
-The Zenoh callbacks only append ``(payload, key, receive time)`` to a bounded queue; a writer
-thread decodes each payload with :func:`~cdmp.protocol.decode_any`, keeps per-topic counters
-(messages, seq gaps, bad payloads) and writes the message as JSON on one channel per key
-expression. A payload that does not decode is counted and written on the ``_bad`` channel with
-the error text; a message that finds the queue full is counted as dropped. Neither stops the
-recording.
-
-Each message is written as :func:`~cdmp.protocol.to_jsonable` JSON (arrays as lists, enums by
-name; optional fields that are ``None`` left out), and each channel's schema is a JSON schema
-generated from the protocol dataclass (:func:`json_schema`); ``log_time`` is the receive time
-and ``publish_time`` the message's ``stamp`` (both wall clock, ns since the epoch).
-Liveliness changes are written on ``<ns>/alive/<process>`` as ``{process, alive}``.
-
-Example::
-
-    rec = Recorder("run.mcap", ns="iiwa")
-    with Bus(None, ns="iiwa") as bus:
-        rec.start(bus)
-        time.sleep(5.0)
-    stats = rec.close()  # after the bus: no callback runs once the writer is done
-    data = read_mcap("run.mcap")  # {topic: [(log_time [s], message dict), ...]}
-"""
+"""The recorder: Zenoh callbacks fill a bounded queue, a writer thread decodes, counts and
+writes each message to an MCAP file (see :mod:`cdmp.record`)."""
 
 from __future__ import annotations
 
@@ -32,8 +10,6 @@ import json
 import logging
 import os
 import socket
-import struct
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -41,33 +17,26 @@ from pathlib import Path
 from typing import IO, Any, NamedTuple
 
 import zenoh
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from cdmp.errors import ConfigError, ProtocolError
-from cdmp.protocol import MESSAGE_TYPES, Keys, decode_any, to_jsonable
+from cdmp.protocol import Keys, decode_any
+from cdmp.record.schema import (
+    BAD_SCHEMA,
+    BAD_TOPIC,
+    HEAD_BYTES,
+    LIVELINESS_SCHEMA,
+    dumps,
+    json_schema,
+    message_json,
+)
 
-__all__ = [
-    "BAD_TOPIC",
-    "Liveliness",
-    "TopicStats",
-    "RecorderStats",
-    "Recorder",
-    "Progress",
-    "default_keys",
-    "json_schema",
-    "read_mcap",
-]
+__all__ = ["Liveliness", "Recorder", "RecorderStats", "TopicStats", "default_keys"]
 
 log = logging.getLogger(__name__)
 
-BAD_TOPIC = "_bad"
-"""Channel of the payloads that did not decode: ``{key, error, size, head}``."""
 _QUEUE_SIZE = 50_000  # ~25 s of a 1 kHz system's whole traffic, ~40 MB at worst
 _POLL_S = 0.005  # writer wake-up period when the queue is empty [s]
-_HEAD_BYTES = 32  # bytes of a bad payload kept (hex) on the _bad channel
 
 
 class Liveliness(NamedTuple):
@@ -92,168 +61,6 @@ def _without_covered(exprs: Iterable[str]) -> list[str]:
     parsed = [zenoh.KeyExpr(k) for k in unique]
     return [k for i, k in enumerate(unique)
             if not any(j != i and parsed[j].includes(parsed[i]) for j in range(len(unique)))]
-
-
-# --------------------------------------------------------------------------------------------
-# JSON schemas
-
-
-_BAD_SCHEMA = {
-    "title": "BadMessage",
-    "description": "A payload that did not decode as a protocol message.",
-    "type": "object",
-    "properties": {
-        "key": {"type": "string", "description": "key expression it arrived on"},
-        "error": {"type": "string", "description": "why it did not decode"},
-        "size": {"type": "integer", "minimum": 0, "description": "payload size [bytes]"},
-        "head": {"type": "string", "description": f"first {_HEAD_BYTES} bytes, hex"},
-    },
-    "required": ["key", "error", "size", "head"],
-}
-_LIVELINESS_SCHEMA = {
-    "title": "Liveliness",
-    "description": "A process's liveliness token appeared (alive) or went away.",
-    "type": "object",
-    "properties": {"process": {"type": "string"}, "alive": {"type": "boolean"}},
-    "required": ["process", "alive"],
-}
-
-
-def json_schema(message_type: type) -> dict:
-    """A JSON schema of the JSON the recorder writes for ``message_type``: field names, types,
-    array lengths, enum names, ranges.
-
-    The recorder writes :func:`~cdmp.protocol.to_jsonable` minus the optional fields that are
-    ``None`` (so they are simply not ``required``). The schema keeps to what Foxglove's
-    JSON-schema parser accepts: one ``type`` string per field, ``properties`` on every object,
-    arrays of scalars; no ``null`` types, no ``anyOf``.
-
-    Raises:
-        ProtocolError: ``message_type`` is not a protocol message type, or has a field of a
-            kind this function does not know.
-    """
-    tag = getattr(message_type, "TAG", None)
-    if MESSAGE_TYPES.get(tag) is not message_type:
-        raise ProtocolError(f"not a protocol message type: {message_type!r}",
-                            value=message_type, allowed=sorted(MESSAGE_TYPES))
-    props: dict[str, Any] = {"_t": {"type": "string", "const": tag}}
-    required = ["_t"]
-    for f in dataclasses.fields(message_type):
-        spec = f.metadata["spec"]
-        props[f.name] = _field_schema(tag, f.name, spec)
-        if not spec.optional:
-            required.append(f.name)
-    doc = (message_type.__doc__ or "").strip().split("\n\n")[0]
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": tag,
-        "description": " ".join(doc.split()),
-        "type": "object",
-        "properties": props,
-        "required": required,
-        "additionalProperties": False,
-    }
-
-
-def _field_schema(tag: str, name: str, spec: Any) -> dict:
-    kind = spec.kind
-    if kind in ("float", "int"):
-        out: dict[str, Any] = {"type": "number" if kind == "float" else "integer"}
-        if spec.lo is not None:
-            out["minimum"] = spec.lo
-        if spec.hi is not None:
-            out["maximum"] = spec.hi
-        return out
-    if kind == "bool":
-        return {"type": "boolean"}
-    if kind == "str":
-        return {"type": "string", "maxLength": spec.max_len}
-    if kind == "enum":
-        return {"type": "string", "enum": [m.value for m in spec.enum_type]}
-    if kind == "counters":
-        return {"type": "object", "properties": {}, "additionalProperties": {"type": "integer"}}
-    if kind == "map":  # free-form data (a primitive, task arguments)
-        return {"type": "object", "properties": {}}
-    if kind == "array" and spec.shape is not None and len(spec.shape) == 1:
-        out = {"type": "array", "items": {"type": "number"}}
-        if spec.shape[0] is not None:
-            out["minItems"] = out["maxItems"] = spec.shape[0]
-        return out
-    raise ProtocolError(f"{tag}.{name}: no JSON schema for a {kind!r} field of shape "
-                        f"{spec.shape}", value=kind)
-
-
-def _jsonable(msg: Any) -> dict:
-    """What the recorder writes: to_jsonable() without the optional fields that are None."""
-    return {k: v for k, v in to_jsonable(msg).items() if v is not None}
-
-
-# --------------------------------------------------------------------------------------------
-# Progress
-
-
-class Progress:
-    """Progress of a long operation on a stream (stderr by default).
-
-    Silent for operations shorter than ``after`` seconds, then at most one update every
-    ``every`` seconds: a line rewritten in place on a terminal, plain lines otherwise. Call it
-    as ``progress(done, total)``; ``finish()`` ends the line.
-    """
-
-    def __init__(self, what: str, *, unit: str = "", stream: IO[str] | None = None,
-                 after: float = 1.0, every: float = 0.5) -> None:
-        self.what = what
-        self.unit = unit
-        self._stream = stream if stream is not None else sys.stderr
-        self._tty = bool(getattr(self._stream, "isatty", lambda: False)())
-        self._t0 = time.monotonic()
-        self._after = after
-        self._every = every
-        self._last = 0.0
-        self._shown = False
-        self._state: tuple[float, float | None] | None = None
-
-    def __call__(self, done: float, total: float | None = None) -> None:
-        now = time.monotonic()
-        if now - self._t0 < self._after or now - self._last < self._every:
-            return
-        self._last = now
-        self._write(done, total)
-
-    def _write(self, done: float, total: float | None) -> None:
-        unit = f" {self.unit}" if self.unit else ""
-        if total:
-            pct = 100.0 * min(done / total, 1.0)
-            text = f"{self.what}: {_human(done)}/{_human(total)}{unit} ({pct:.0f} %)"
-        else:
-            text = f"{self.what}: {_human(done)}{unit}"
-        text += f" [{time.monotonic() - self._t0:.1f} s]"
-        self._stream.write(f"\r{text}\x1b[K" if self._tty else text + "\n")
-        self._stream.flush()
-        self._shown = True
-        self._state = (done, total)
-
-    def finish(self, done: float | None = None, total: float | None = None) -> None:
-        """Final state (only if progress was shown at all)."""
-        if not self._shown:
-            return
-        if done is not None and self._state != (done, total):
-            self._write(done, total)
-        if self._tty:
-            self._stream.write("\n")
-            self._stream.flush()
-
-
-def _human(n: float) -> str:
-    n = float(n)
-    for suffix, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
-        if abs(n) >= scale:
-            return f"{n / scale:.1f}{suffix}"
-    return f"{n:.0f}"
-
-
-# --------------------------------------------------------------------------------------------
-# Recording
 
 
 @dataclasses.dataclass
@@ -509,12 +316,12 @@ class Recorder:
             with self._stats_lock:
                 self._processed += 1
                 self._decoded += 1
-            self._write(key, "Liveliness", _LIVELINESS_SCHEMA, payload._asdict(), t_ns, t_ns, 0)
+            self._write(key, "Liveliness", LIVELINESS_SCHEMA, payload._asdict(), t_ns, t_ns, 0)
             self._notify(key, t, payload)
             return
         try:
             msg = decode_any(payload)
-            body = _dumps(_jsonable(msg)) if self._writer is not None else None
+            body = dumps(message_json(msg)) if self._writer is not None else None
         except (ProtocolError, ValueError, TypeError) as e:
             self._on_bad(key, payload, t, t_ns, f"{type(e).__name__}: {e}")
             return
@@ -554,8 +361,8 @@ class Recorder:
             ts.last_error = error
         log.debug("recorder: bad payload on %s: %s", key, error)
         record = {"key": key, "error": error[:4000], "size": len(payload),
-                  "head": payload[:_HEAD_BYTES].hex()}
-        self._write(BAD_TOPIC, "BadMessage", _BAD_SCHEMA, record, t_ns, t_ns, 0)
+                  "head": payload[:HEAD_BYTES].hex()}
+        self._write(BAD_TOPIC, "BadMessage", BAD_SCHEMA, record, t_ns, t_ns, 0)
 
     def _notify(self, key: str, t: float, msg: Any) -> None:
         if self._on_message is None:
@@ -575,7 +382,7 @@ class Recorder:
             channel = self._channels.get((topic, schema_name))
             if channel is None:
                 channel = self._register(topic, schema_name, schema)
-            data = body if isinstance(body, bytes) else _dumps(body)
+            data = body if isinstance(body, bytes) else dumps(body)
             self._writer.add_message(channel, log_time=log_ns, data=data,
                                      publish_time=publish_ns, sequence=seq & 0xFFFFFFFF)
             self._written += 1
@@ -624,69 +431,4 @@ class Recorder:
         """The writer thread is alive."""
         return self._thread is not None and self._thread.is_alive()
 
-
-def _dumps(obj: Any) -> bytes:
-    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
-
-
-# --------------------------------------------------------------------------------------------
-# Reading
-
-
-def read_mcap(
-    path: str | os.PathLike,
-    *,
-    topics: Iterable[str] | None = None,
-    progress: Callable[[int, int], None] | None = None,
-) -> dict[str, list[tuple[float, dict]]]:
-    """Read a recording: ``{topic: [(log_time [s since epoch], message dict), ...]}``.
-
-    Messages of each topic are in log-time order. A file cut short (the recorder was killed)
-    is read up to the last complete chunk, with a warning logged.
-
-    Args:
-        topics: only these topics (default all).
-        progress: called as ``progress(bytes_read, file_size)`` while reading.
-
-    Raises:
-        ConfigError: the file does not exist or is not an MCAP file.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"no such recording: {str(path)!r}", value=str(path))
-    wanted = set(topics) if topics is not None else None
-    size = path.stat().st_size
-    channels: dict[int, str] = {}
-    out: dict[str, list[tuple[float, dict]]] = {}
-    undecodable = 0
-    with open(path, "rb") as f:
-        reader = StreamReader(f, record_size_limit=1 << 30)
-        try:
-            for i, record in enumerate(reader.records):
-                if progress is not None and i % 2048 == 0:
-                    progress(f.tell(), size)
-                if isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic is None or (wanted is not None and topic not in wanted):
-                        continue
-                    try:
-                        body = json.loads(record.data)
-                    except ValueError:
-                        undecodable += 1
-                        continue
-                    out.setdefault(topic, []).append((record.log_time * 1e-9, body))
-                elif isinstance(record, Channel):
-                    channels[record.id] = record.topic
-        except (McapError, EOFError, ValueError, OSError, struct.error) as e:
-            if not channels and not out:
-                raise ConfigError(f"{str(path)!r} is not a readable MCAP file ({e})",
-                                  value=str(path)) from None
-            log.warning("%s is cut short (%s): read %d topics up to there", path, e, len(out))
-    if undecodable:
-        log.warning("%s: %d messages were not valid JSON", path, undecodable)
-    if progress is not None:
-        progress(size, size)
-    for rows in out.values():
-        rows.sort(key=lambda r: r[0])
-    return out
 
