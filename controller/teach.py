@@ -15,6 +15,7 @@ import numpy as np
 
 from cdmp.errors import SupervisorError
 from cdmp.protocol import DriverState
+from generator import fit, make_continuous
 
 __all__ = ["Recorder", "DEMO_GROUPS", "build_demo", "learn", "demo_arrays"]
 
@@ -29,9 +30,11 @@ class Recorder:
 
     Args:
         max_seconds: refuse to record longer than this [s] of robot time.
+        started_at: when the recording started [s since epoch] (default: now).
     """
 
-    def __init__(self, *, max_seconds: float = 600.0, rate_hint: float = 1000.0) -> None:
+    def __init__(self, *, max_seconds: float = 600.0, rate_hint: float = 1000.0,
+                 started_at: float | None = None) -> None:
         self.max_seconds = max_seconds
         self._cap = 4096
         self._t = np.empty(self._cap)
@@ -39,7 +42,7 @@ class Recorder:
         self._force = np.empty(self._cap)
         self._n = 0
         self._last_time = -np.inf
-        self.started_at = time.time()
+        self.started_at = time.time() if started_at is None else started_at
 
     def __len__(self) -> int:
         return self._n
@@ -53,7 +56,9 @@ class Recorder:
         if st.robot_time <= self._last_time:
             return False
         if self._n and st.robot_time - self._t[0] > self.max_seconds:
-            raise SupervisorError(f"demonstration longer than {self.max_seconds} s")
+            raise SupervisorError(f"demonstration longer than {self.max_seconds} s",
+                                  value=float(st.robot_time - self._t[0]),
+                                  allowed=f"<= {self.max_seconds} s")
         if self._n == self._cap:
             self._cap *= 2
             self._t = np.resize(self._t, self._cap)
@@ -85,8 +90,6 @@ def build_demo(rec: Recorder, *, label: str = "", min_samples: int = 50,
     Raises:
         SupervisorError: too short, or the arm did not move.
     """
-    from generator import make_continuous
-
     t, y, force = rec.arrays()
     if t.size < min_samples:
         raise SupervisorError(f"demonstration has {t.size} samples, at least {min_samples} "
@@ -137,8 +140,6 @@ def demo_arrays(body: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, dict[str,
 
 def learn(body: dict[str, Any], *, n_kernels: int = 50, **params) -> tuple[Any, dict]:
     """Fit a demo body into a primitive. Returns ``(primitive, fit report)``."""
-    from generator import fit
-
     t, y, groups = demo_arrays(body)
     t0 = time.perf_counter()
     prim = fit(t, y, n_kernels=n_kernels, groups=groups, **params)
