@@ -74,16 +74,21 @@ def test_stream_of_bad_commands_is_rejected_counted_and_robot_holds(procs, clien
             bad.append(_raw_command(1000 + i, q0 + 0.3))  # a jump
         else:
             bad.append(_raw_command(1000 + i, q0, _v=99))  # wrong version
-    for payload in bad:
+    def counted() -> int:
+        c = latest_state(states).counters
+        return c.get("rejected", 0) + c.get("superseded", 0)
+
+    # one command per driver cycle that took it (sample and hold keeps only the newest
+    # command of a cycle: sending on the driver's clock, not ours, makes every one reach the
+    # guard however loaded the machine is)
+    for i, payload in enumerate(bad):
+        before = counted()
         pub.put(payload)
-        time.sleep(0.004)
-    total = wait_for(lambda: (s := latest_state(states)) and (
-        s.counters.get("rejected", 0) + s.counters.get("superseded", 0) >= len(bad)) and s,
-        10, "every bad command counted")
+        wait_for(lambda b=before: counted() > b, 10, f"bad command {i} counted", every=0.0005)
+    total = latest_state(states)
     c = total.counters
     assert c.get("accepted", 0) == 0
-    assert c["rejected"] + c["superseded"] == len(bad)
-    assert c["rejected"] >= 0.9 * len(bad)
+    assert c["rejected"] == len(bad) and c.get("superseded", 0) == 0, c
     for reason in ("bad_payload", "joint_limit", "step"):
         assert c.get(f"rejected_{reason}", 0) > 0, reason
     assert total.status is DriverStatus.IDLE
