@@ -56,6 +56,7 @@ queryable answers is asked again within this time after :meth:`Bus.open` (measur
 command in 40 from a fresh ``cdmp pause`` went out before the supervisor's declaration had
 arrived, at load 20 on 2 cores). Later, no answer means nobody serves the key."""
 _RETRY_S = 0.05  # pause before asking again [s]
+_DEFAULT_TIMEOUT = 10.0  # Zenoh's own default for a get [s]
 
 DEFAULT_PORT = 7447
 ROLE_PORT_OFFSET = {"driver": 0, "generator": 1, "supervisor": 2, "library": 3, "router": 4}
@@ -112,7 +113,9 @@ def free_base_port() -> int:
     """A base port whose role ports are all free on loopback (tests, benchmarks)."""
     span = max(ROLE_PORT_OFFSET.values()) + 1
     for _ in range(200):
-        base = random.randrange(20000, 60000, 8)
+        # below the kernel's ephemeral range (32768-60999): a port an outgoing connection
+        # holds cannot be listened on, and a restarted process must get its own port back
+        base = random.randrange(20000, 32760, 8)
         if all(_port_free(base + i) for i in range(span)):
             return base
     raise BusError("no free port range on loopback")
@@ -507,13 +510,14 @@ class Bus:
         self._services.append(svc)
         return svc
 
-    def request(self, key: str, message: Any, *, timeout: float = 3.0) -> Reply:
+    def request(self, key: str, message: Any, *, timeout: float | None = 3.0) -> Reply:
         """Send a request to a queryable and return its decoded Reply.
 
         Raises:
             BusError: nobody answers ``key`` within ``timeout`` or the reply is unreadable.
         """
         payload = encode(message)
+        timeout = _DEFAULT_TIMEOUT if timeout is None else timeout
         start = time.monotonic()
         deadline = start + timeout
         while True:

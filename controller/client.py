@@ -14,9 +14,9 @@ from pathlib import Path
 
 from cdmp.bus import Bus
 from cdmp.errors import BusError, ConfigError
-from cdmp.protocol import Mode, SupervisorRequest
+from cdmp.protocol import Mode, SimRequest, SupervisorRequest
 
-__all__ = ["main", "request"]
+__all__ = ["main", "request", "launcher_status"]
 
 
 def request(bus: Bus, op: str, args: dict | None = None, *, timeout: float = 30.0) -> dict:
@@ -26,6 +26,42 @@ def request(bus: Bus, op: str, args: dict | None = None, *, timeout: float = 30.
     if not reply.ok:
         raise BusError(f"supervisor refused {op}: {reply.error}", value=reply.error)
     return reply.data or {}
+
+
+def launcher_status(bus: Bus, *, wait: float = 1.0) -> dict | None:
+    """The view of ``cdmp launch`` (``<ns>/launcher/status``: per process pid, state,
+    restarts, last exit), or ``None`` when no launcher answers within ``wait`` [s] (processes
+    started one by one). A new session finds the launcher through gossip, so an unanswered
+    query is tried again until ``wait`` runs out."""
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            reply = bus.request(bus.keys.launcher_status, SimRequest(op="status"), timeout=2.0)
+        except BusError:
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.1)
+            continue
+        if not reply.ok:
+            raise BusError(f"launcher refused status: {reply.error}", value=reply.error)
+        return reply.data or {}
+
+
+def _print_launcher(view: dict | None) -> None:
+    if view is None:
+        print("launcher: none answered (processes started one by one?)")
+        return
+    pol = view.get("policy", {})
+    print(f"launcher: pid {view.get('pid')}, on failure: {view.get('on_failure')} (at most "
+          f"{pol.get('max_restarts')} restarts in {pol.get('window_s')} s, backoff "
+          f"{pol.get('backoff_s')}-{pol.get('backoff_max_s')} s)")
+    for name, p in (view.get("processes") or {}).items():
+        line = (f"  {name:<11} {p.get('state', '?'):<10} pid {p.get('pid')!s:<7} "
+                f"restarts {p.get('restarts')}")
+        if p.get("last_exit") is not None or p.get("last_exit_ago_s") is not None:
+            code = p.get("last_signal") or f"code {p.get('last_exit')}"
+            line += f"  last exit: {code}, {p.get('last_exit_ago_s')} s ago"
+        print(line)
 
 
 def _floats(text: str | None) -> list[float] | None:
@@ -113,12 +149,28 @@ def main(argv: list[str] | None = None) -> int:
     elif op == "goal":
         payload = {"goal": _floats(args.goal)}
     with Bus(None, ns=args.ns, config=args.zenoh_config) as bus:
-        data = request(bus, op, payload)
+        if op != "status":
+            data = request(bus, op, payload)
+        else:  # the supervisor's status, and the launcher's view even if the former is gone
+            try:
+                data, refused = request(bus, op, payload), None
+            except BusError as e:
+                data, refused = {}, e
+            data["launcher"] = launcher_status(bus)
+            if refused is not None:
+                if args.json:
+                    print(json.dumps(data, default=str))
+                else:
+                    _print_launcher(data["launcher"])
+                raise refused
     if args.json:
         print(json.dumps(data, default=str))
     else:
         for k, v in data.items():
-            print(f"{k}: {v}")
+            if k == "launcher":
+                _print_launcher(v)
+            else:
+                print(f"{k}: {v}")
     return 0
 
 

@@ -1,30 +1,37 @@
-"""``cdmp launch``: start the process group; one Ctrl-C stops them all, cleanly.
+"""``cdmp launch``: start the process group and keep it running; Ctrl-C stops them all, cleanly.
 
-The launcher never opens a Zenoh session itself (so starting children is always safe); it
-starts each process with ``subprocess`` (fork + exec), driver first, and watches them. If one
-exits, the others are stopped and the launcher exits non-zero, naming it. On SIGINT / SIGTERM it
-sends SIGTERM to every child (each closes its session in a ``finally`` and the driver leaves
-the robot holding), waits, and kills what is left after ``--grace`` seconds.
+The children start driver first (``subprocess``, fork + exec). A generator, supervisor or
+library that crashes is restarted (backoff 0.2 s doubling to 5 s, at most 5 restarts within
+60 s, then it is given up and the others keep running); a driver that dies is restarted with
+ERROR events (the supervisor stays in FAULT until ``ack``; ``--no-driver-restart`` leaves it
+down). Every exit and restart is an event on ``<ns>/events/launcher`` and shows in
+``cdmp status`` (see :mod:`cdmp.apps.launcher`). ``--config FILE`` takes the processes, the
+namespace, the bus and the restart policy from a cell file (:mod:`cdmp.config`).
+
+Only SIGINT / SIGTERM stop everything (or, with ``--on-failure stop``, for scripts, the first
+exit): each child gets SIGTERM (it closes its session in a ``finally`` and the driver leaves
+the robot holding) and is killed if still there after ``--grace`` seconds.
 """
-
 from __future__ import annotations
 
 import argparse
 import os
 import signal
-import subprocess
 import sys
 import threading
-import time
-from dataclasses import dataclass
+from importlib.util import find_spec
 
-__all__ = ["ProcessGroup", "process_specs", "main"]
+from cdmp.apps.launcher import (
+    Launcher,
+    OnFailure,
+    ProcessGroup,
+    RestartPolicy,
+    Spec,
+)
+from cdmp.config import load_cell
+from cdmp.errors import ConfigError
 
-
-@dataclass(frozen=True)
-class Spec:
-    name: str
-    argv: tuple[str, ...]
+__all__ = ["ProcessGroup", "Spec", "Launcher", "process_specs", "launcher_from_args", "main"]
 
 
 def _cdmp(*args: str) -> tuple[str, ...]:
@@ -43,8 +50,6 @@ def process_specs(args: argparse.Namespace) -> list[Spec]:
     specs = [Spec("driver", _cdmp(*driver)),
              Spec("generator", _cdmp("generator", *common, "--rate", str(args.rate)))]
     if not args.no_supervisor:
-        from importlib.util import find_spec
-
         if find_spec("library.service") is not None:
             lib = ["library", "serve", *common] + (["--root", args.library] if args.library
                                                    else [])
@@ -54,59 +59,90 @@ def process_specs(args: argparse.Namespace) -> list[Spec]:
     return specs
 
 
-class ProcessGroup:
-    """Children started in order and stopped together."""
-
-    def __init__(self, specs: list[Spec], *, env: dict[str, str] | None = None) -> None:
-        self.specs = specs
-        self.env = dict(os.environ if env is None else env)
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def start(self, *, stagger: float = 0.3) -> None:
-        for spec in self.specs:
-            self.procs[spec.name] = subprocess.Popen(spec.argv, env=self.env)
-            time.sleep(stagger)
-
-    def exited(self) -> tuple[str, int] | None:
-        for name, p in self.procs.items():
-            rc = p.poll()
-            if rc is not None:
-                return name, rc
-        return None
-
-    def stop(self, grace: float = 5.0) -> dict[str, int]:
-        for p in reversed(list(self.procs.values())):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace
-        codes = {}
-        for name, p in self.procs.items():
-            try:
-                codes[name] = p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                codes[name] = p.wait()
-        return codes
-
-
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="cdmp launch", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--driver", choices=("sim", "fri"), default="sim",
-                    help="the robot: MuJoCo simulation or the Sunrise FRI driver")
+    ap.add_argument("--config", default=None, metavar="FILE",
+                    help="a cell file (cdmp.config): the processes, namespace, bus and restart "
+                         "policy; the process options below do not combine with it, the "
+                         "restart options override it")
+    ap.add_argument("--driver", choices=("sim", "fri"), default=None,
+                    help="the robot: MuJoCo simulation (default) or the Sunrise FRI driver")
     ap.add_argument("--lockstep", action="store_true", help="sim only: lockstep clock")
     ap.add_argument("--viewer", action="store_true", help="sim only: MuJoCo viewer")
-    ap.add_argument("--rate", type=float, default=1000.0, help="generator rate [Hz]")
-    ap.add_argument("--ns", default="iiwa", help="robot namespace")
+    ap.add_argument("--rate", type=float, default=None, help="generator rate [Hz] (1000)")
+    ap.add_argument("--ns", default=None, help="robot namespace (iiwa)")
     ap.add_argument("--library", default=None, help="library root folder")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
     ap.add_argument("--no-supervisor", action="store_true",
                     help="start only the driver and the generator")
-    ap.add_argument("--grace", type=float, default=5.0, help="shutdown grace [s]")
-    args = ap.parse_args(argv)
-    if args.driver == "fri" and (args.lockstep or args.viewer):
-        ap.error("--lockstep and --viewer are sim options")
+    ap.add_argument("--grace", type=float, default=None, help="shutdown grace [s] (5)")
+    ap.add_argument("--on-failure", choices=[p.value for p in OnFailure], default=None,
+                    help="restart a process that died (default), or stop them all (scripts)")
+    d = RestartPolicy()
+    ap.add_argument("--backoff", type=float, default=None,
+                    help=f"delay before a first restart, doubling with each further one [s] "
+                         f"({d.backoff:g})")
+    ap.add_argument("--backoff-max", type=float, default=None,
+                    help=f"the restart delay's cap [s] ({d.backoff_max:g})")
+    ap.add_argument("--max-restarts", type=int, default=None,
+                    help=f"restarts allowed within --restart-window, then the process is "
+                         f"given up ({d.max_restarts})")
+    ap.add_argument("--restart-window", type=float, default=None,
+                    help=f"window of --max-restarts [s] ({d.window:g})")
+    ap.add_argument("--no-driver-restart", action="store_true",
+                    help="leave a dead driver down (an ERROR event says so) instead of "
+                         "restarting it")
+    return ap
 
-    group = ProcessGroup(process_specs(args))
+
+_PROCESS_OPTIONS = ("driver", "lockstep", "viewer", "rate", "ns", "library", "zenoh_config",
+                    "no_supervisor")
+
+
+def launcher_from_args(args: argparse.Namespace) -> Launcher:
+    """The :class:`Launcher` of a ``cdmp launch`` command line (nothing started).
+
+    Raises:
+        ConfigError: a bad cell file (the message names the key), or process options given
+            together with ``--config``.
+    """
+    restart = {"backoff": args.backoff, "backoff_max": args.backoff_max,
+               "max_restarts": args.max_restarts, "window": args.restart_window}
+    if args.config is not None:
+        mixed = [f"--{o.replace('_', '-')}" for o in _PROCESS_OPTIONS if getattr(args, o)]
+        if mixed:
+            raise ConfigError(f"{' '.join(mixed)}: the cell file {args.config!r} describes the "
+                              "processes; set them there", value=mixed)
+        cell = load_cell(args.config)
+        r = cell.launcher.restart
+        policy = RestartPolicy(**{k: v if v is not None else default for (k, v), default in
+                                  zip(restart.items(), (r.backoff, r.backoff_max, r.limit,
+                                                         r.window), strict=True)})
+        specs = [Spec(name, argv) for name, argv in cell.process_argv(_cdmp()).items()]
+        return Launcher(specs, ns=cell.namespace, zenoh_config=cell.bus.zenoh_config or None,
+                        env={**os.environ, **cell.environment()},
+                        on_failure=args.on_failure or r.on_failure, policy=policy,
+                        restart_driver=not args.no_driver_restart,
+                        stagger=cell.launcher.stagger,
+                        grace=args.grace if args.grace is not None else cell.launcher.grace)
+    if args.driver == "fri" and (args.lockstep or args.viewer):
+        raise ConfigError("--lockstep and --viewer are sim options", value="fri")
+    args = argparse.Namespace(**{**vars(args), "driver": args.driver or "sim",
+                                 "rate": 1000.0 if args.rate is None else args.rate,
+                                 "ns": args.ns or "iiwa"})
+    policy = RestartPolicy(**{k: v for k, v in restart.items() if v is not None})
+    return Launcher(process_specs(args), ns=args.ns, zenoh_config=args.zenoh_config,
+                    on_failure=args.on_failure or OnFailure.RESTART, policy=policy,
+                    restart_driver=not args.no_driver_restart,
+                    grace=5.0 if args.grace is None else args.grace)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    if args.config is None and args.driver == "fri" and (args.lockstep or args.viewer):
+        ap.error("--lockstep and --viewer are sim options")
+    launcher = launcher_from_args(args)
     stop = threading.Event()
 
     def on_signal(signum, _frame):
@@ -114,17 +150,13 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
-    group.start()
-    print("launched: " + ", ".join(f"{n} (pid {p.pid})" for n, p in group.procs.items()),
+    try:
+        launcher.start()
+        print("launched: " + ", ".join(f"{n} (pid {p})" for n, p in launcher.pids().items()),
+              flush=True)
+        rc = launcher.run(stop)
+    finally:
+        launcher.stop()
+    print("stopped: " + ", ".join(f"{n}={c}" for n, c in launcher.exit_codes.items()),
           flush=True)
-    rc = 0
-    while not stop.wait(0.2):
-        gone = group.exited()
-        if gone is not None:
-            print(f"cdmp launch: {gone[0]} exited with code {gone[1]}; stopping the others",
-                  file=sys.stderr)
-            rc = 1
-            break
-    codes = group.stop(args.grace)
-    print("stopped: " + ", ".join(f"{n}={c}" for n, c in codes.items()), flush=True)
     return rc

@@ -82,6 +82,13 @@ class Keys:
         """Queryable for one library operation (``list``, ``get``, ``put``, ``delete``)."""
         return f"{self.ns}/library/{_segment(op)}"
 
+    # launcher
+    @property
+    def launcher_status(self) -> str:
+        """Queryable of ``cdmp launch`` (SimRequest op ``status``): per process pid, state,
+        restarts, last exit."""
+        return f"{self.ns}/launcher/status"
+
     # sim-only control surface
     def sim(self, op: str) -> str:
         """Sim-only queryable (``wrench``, ``obstacle``, ``reset``, ``snapshot``)."""

@@ -1,0 +1,200 @@
+"""The launcher's restart logic: the restart budget (pure) and :class:`Launcher` over real child
+processes (small Python programs that crash, sleep or exit), without a bus. The full cell under
+``cdmp launch`` is tests/scenarios/test_launch_restart.py."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from cdmp.apps.launch import Launcher, ProcessGroup, Spec, _cdmp, process_specs
+from cdmp.apps.launcher import OnFailure, ProcState, RestartBudget, RestartPolicy
+from cdmp.errors import ConfigError
+from cdmp.protocol import Severity
+
+CRASH = Spec("crasher", (sys.executable, "-c", "import sys; sys.exit(3)"))
+SLEEP = Spec("sleeper", (sys.executable, "-c", "import time; time.sleep(120)"))
+
+
+def _poll_until(launcher: Launcher, predicate, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out; status {launcher.status()}"
+        launcher.poll()
+        time.sleep(0.005)
+
+
+# ---------------------------------------------------------------------- the budget (pure)
+def test_backoff_doubles_from_its_first_delay_up_to_its_cap_then_gives_up():
+    budget = RestartBudget(RestartPolicy(backoff=0.2, backoff_max=1.0, max_restarts=5,
+                                         window=60.0))
+    delays = []
+    for now in (0.0, 1.0, 2.0, 3.0, 4.0):
+        delays.append(budget.delay(now))
+        budget.restarted(now)
+    assert delays == [0.2, 0.4, 0.8, 1.0, 1.0]
+    assert budget.delay(5.0) is None  # a sixth death within the window: given up
+
+
+def test_restarts_older_than_the_window_no_longer_count():
+    budget = RestartBudget(RestartPolicy(backoff=0.2, max_restarts=2, window=10.0))
+    budget.restarted(0.0)
+    budget.restarted(1.0)
+    assert budget.delay(5.0) is None
+    assert budget.recent(10.5) == 1
+    assert budget.delay(10.5) == pytest.approx(0.4)
+    assert budget.delay(11.5) == pytest.approx(0.2)  # both aged out: the backoff starts over
+
+
+@pytest.mark.parametrize(("field", "value"), [("backoff", -0.1), ("backoff_max", 0.1),
+                                              ("window", float("nan")), ("max_restarts", -1),
+                                              ("max_restarts", 2.5)])
+def test_a_policy_out_of_range_names_the_setting(field, value):
+    with pytest.raises(ConfigError, match=field):
+        RestartPolicy(**{field: value})
+
+
+def test_an_unknown_on_failure_policy_lists_the_known_ones():
+    with pytest.raises(ConfigError, match="on-failure") as err:
+        Launcher([SLEEP], on_failure="ignore", bus=False)
+    assert err.value.allowed == ["restart", "stop"]
+
+
+# ---------------------------------------------------------------------- real children
+def test_a_process_that_keeps_dying_is_given_up_after_its_restarts_and_the_others_run_on():
+    policy = RestartPolicy(backoff=0.05, backoff_max=0.2, max_restarts=3, window=60.0)
+    with Launcher([SLEEP, CRASH], policy=policy, bus=False, stagger=0.0) as launcher:
+        sleeper_pid = launcher.pids()["sleeper"]
+        _poll_until(launcher, lambda: launcher.status()["processes"]["crasher"]["state"]
+                    == ProcState.GAVE_UP.value)
+        assert launcher.poll()  # the sleeper still runs: the launcher goes on
+        view = launcher.status()["processes"]
+        assert view["crasher"]["restarts"] == 3 and view["crasher"]["last_exit"] == 3
+        assert view["sleeper"] == {**view["sleeper"], "pid": sleeper_pid, "restarts": 0,
+                                   "state": "running"}
+        kinds = [(e.kind, (e.data or {}).get("process")) for e in launcher.events]
+        assert kinds == [("launched", None)] + [("process_exit", "crasher"),
+                                                ("process_restart", "crasher")] * 3 + [
+            ("process_gave_up", "crasher")]
+        restarts = [e for e in launcher.events if e.kind == "process_restart"]
+        assert [e.data["restarts"] for e in restarts] == [1, 2, 3]
+        assert all(e.data["exit_code"] == 3 and e.source == "launcher" for e in restarts)
+        gave_up = launcher.events[-1]
+        assert gave_up.severity is Severity.ERROR and "giving up after 3 restarts" in (
+            gave_up.message)
+        # the backoff was waited: 0.05, 0.1, 0.2 s between a death and its restart
+        exits = [e.stamp for e in launcher.events if e.kind == "process_exit"]
+        waited = [r.stamp - x for x, r in zip(exits, restarts, strict=True)]
+        assert all(w >= d - 0.01 for w, d in zip(waited, (0.05, 0.1, 0.2), strict=True)), waited
+    assert launcher.exit_codes["sleeper"] == -15  # stopped by SIGTERM on the way out
+
+
+def test_on_failure_stop_stops_everything_at_the_first_exit():
+    launcher = Launcher([SLEEP, CRASH], on_failure=OnFailure.STOP, bus=False, stagger=0.0)
+    launcher.start()
+    try:
+        _poll_until(launcher, lambda: launcher.failed is not None)
+        assert not launcher.poll()
+        assert launcher.failed == "crasher"
+    finally:
+        codes = launcher.stop()
+    assert codes == {"sleeper": -15, "crasher": 3}
+    assert [e.kind for e in launcher.events][-2:] == ["process_exit", "stopping"]
+    assert "stopping the others" in launcher.events[-2].message
+
+
+def test_a_dead_driver_is_left_down_loudly_when_asked():
+    driver = Spec("driver", CRASH.argv)
+    with Launcher([SLEEP, driver], restart_driver=False, bus=False, stagger=0.0) as launcher:
+        _poll_until(launcher, lambda: launcher.status()["processes"]["driver"]["state"]
+                    == ProcState.DOWN.value)
+        time.sleep(0.3)
+        launcher.poll()
+        assert launcher.status()["processes"]["driver"]["restarts"] == 0
+        ev = launcher.events[-1]
+        assert ev.kind == "process_exit" and ev.severity is Severity.ERROR
+        assert "left down" in ev.message and ev.data["action"] == "leave"
+
+
+def test_a_restarted_driver_is_announced_as_an_error():
+    driver = Spec("driver", CRASH.argv)
+    policy = RestartPolicy(backoff=0.05, max_restarts=1)
+    with Launcher([driver], policy=policy, bus=False, stagger=0.0) as launcher:
+        _poll_until(launcher, lambda: not launcher.poll())  # restarted once, then given up
+    restart = next(e for e in launcher.events if e.kind == "process_restart")
+    assert restart.severity is Severity.ERROR and "FAULT until ack" in restart.message
+
+
+def test_a_command_that_cannot_start_counts_as_a_death():
+    missing = Spec("ghost", ("/nonexistent/cdmp-ghost",))
+    policy = RestartPolicy(backoff=0.01, max_restarts=2)
+    with Launcher([SLEEP, missing], policy=policy, bus=False, stagger=0.0) as launcher:
+        _poll_until(launcher, lambda: launcher.status()["processes"]["ghost"]["state"]
+                    == ProcState.GAVE_UP.value)
+        assert launcher.status()["processes"]["sleeper"]["state"] == "running"
+
+
+def test_the_process_group_keeps_its_behaviour():
+    group = ProcessGroup([SLEEP, CRASH])
+    group.start(stagger=0.0)
+    deadline = time.monotonic() + 10
+    while group.exited() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    assert group.exited() == ("crasher", 3)
+    assert group.stop(grace=5.0) == {"sleeper": -15, "crasher": 3}
+
+
+def test_launch_lists_the_cell_and_documents_the_failure_options():
+    from argparse import Namespace
+
+    args = Namespace(ns="r2", zenoh_config=None, driver="sim", lockstep=True, viewer=False,
+                     rate=500.0, no_supervisor=False, library="/tmp/lib")
+    specs = process_specs(args)
+    assert [s.name for s in specs] == ["driver", "generator", "library", "supervisor"]
+    assert specs[0].argv == _cdmp("driver", "--ns", "r2", "sim", "--lockstep")
+    out = subprocess.run([sys.executable, "-m", "cdmp.apps.cli", "launch", "--help"],
+                         capture_output=True, text=True, timeout=60, check=True).stdout
+    for option in ("--on-failure", "--max-restarts", "--restart-window", "--backoff",
+                   "--no-driver-restart"):
+        assert option in out
+
+
+def _args(*argv: str):
+    from cdmp.apps.launch import _parser
+
+    return _parser().parse_args(list(argv))
+
+
+def test_a_cell_file_gives_the_processes_the_namespace_and_the_restart_policy(tmp_path):
+    from cdmp.apps.launch import launcher_from_args
+
+    cell = tmp_path / "cell.toml"
+    cell.write_text('namespace = "r7"\n[driver.sim]\nlockstep = true\n'
+                    '[launcher.restart]\nbackoff = 0.3\nlimit = 2\non_failure = "stop"\n')
+    launcher = launcher_from_args(_args("--config", str(cell), "--restart-window", "30"))
+    argv = {s.name: s.argv for s in launcher.group.specs}
+    assert list(argv) == ["driver", "generator", "library", "supervisor"]
+    assert argv["driver"] == _cdmp("driver", "--ns", "r7", "sim", "--lockstep")
+    assert launcher.ns == "r7" and launcher.on_failure is OnFailure.STOP
+    assert (launcher.policy.backoff, launcher.policy.max_restarts, launcher.policy.window) == (
+        0.3, 2, 30.0)  # the command line overrides the file
+    with pytest.raises(ConfigError, match="--lockstep"):
+        launcher_from_args(_args("--config", str(cell), "--lockstep"))
+    cell.write_text("[launcher.restart]\nlimit = -1\n")
+    with pytest.raises(ConfigError, match="launcher.restart.limit"):
+        launcher_from_args(_args("--config", str(cell)))
+
+
+def test_without_a_cell_file_the_defaults_are_those_of_the_old_launch():
+    from cdmp.apps.launch import launcher_from_args
+
+    launcher = launcher_from_args(_args())
+    assert [s.argv for s in launcher.group.specs][:2] == [
+        _cdmp("driver", "--ns", "iiwa", "sim"),
+        _cdmp("generator", "--ns", "iiwa", "--rate", "1000.0")]
+    assert launcher.policy == RestartPolicy() and launcher.grace == 5.0
+    assert launcher.on_failure is OnFailure.RESTART and launcher.restart_driver
