@@ -118,7 +118,8 @@ def launcher_from_args(args: argparse.Namespace) -> Launcher:
         policy = RestartPolicy(**{k: v if v is not None else default for (k, v), default in
                                   zip(restart.items(), (r.backoff, r.backoff_max, r.limit,
                                                          r.window), strict=True)})
-        specs = [Spec(name, argv) for name, argv in cell.process_argv(_cdmp()).items()]
+        argvs = cell.process_argv(_cdmp(), cell_file=args.config)  # the supervisor reads it
+        specs = [Spec(name, argv) for name, argv in argvs.items()]
         return Launcher(specs, ns=cell.namespace, zenoh_config=cell.bus.zenoh_config or None,
                         env={**os.environ, **cell.environment()},
                         on_failure=args.on_failure or r.on_failure, policy=policy,

@@ -78,13 +78,16 @@ class CellConfig(Section):
                                       allowed=(lo, hi))
 
     # --------------------------------------------------------------------------------------
-    def process_argv(self, program: tuple[str, ...] = ("cdmp",)) -> dict[str, tuple[str, ...]]:
+    def process_argv(self, program: tuple[str, ...] = ("cdmp",), *,
+                     cell_file: str | Path | None = None) -> dict[str, tuple[str, ...]]:
         """The command line of each process of the cell, in start order (router if enabled,
         driver, generator, then library and supervisor if enabled).
 
         Args:
             program: what runs ``cdmp``: ``("cdmp",)``, or ``(sys.executable, "-m",
                 "cdmp.apps.cli")`` for a child of this interpreter.
+            cell_file: the file this cell was read from: the supervisor then gets
+                ``--config`` with it and reads its gains, thresholds and retreat settings.
 
         Only a flag whose value is not the process's own default is written (the generator's
         ``--rate`` always is), so the default cell starts exactly what ``cdmp launch`` did.
@@ -133,6 +136,8 @@ class CellConfig(Section):
             sup = ["supervisor", *self._common(self.supervisor.zenoh_config)]
             if self.supervisor.rate != 100.0:
                 sup += ["--rate", str(self.supervisor.rate)]
+            if cell_file is not None:
+                sup += ["--config", str(cell_file)]
             out["supervisor"] = (*program, *sup)
         return out
 

@@ -179,6 +179,8 @@ def test_a_cell_file_gives_the_processes_the_namespace_and_the_restart_policy(tm
     argv = {s.name: s.argv for s in launcher.group.specs}
     assert list(argv) == ["driver", "generator", "library", "supervisor"]
     assert argv["driver"] == _cdmp("driver", "--ns", "r7", "sim", "--lockstep")
+    # the supervisor reads its gains and thresholds from the same file
+    assert argv["supervisor"] == _cdmp("supervisor", "--ns", "r7", "--config", str(cell))
     assert launcher.ns == "r7" and launcher.on_failure is OnFailure.STOP
     assert (launcher.policy.backoff, launcher.policy.max_restarts, launcher.policy.window) == (
         0.3, 2, 30.0)  # the command line overrides the file
