@@ -15,6 +15,7 @@ from pathlib import Path
 from cdmp.bus import Bus
 from cdmp.errors import BusError, ConfigError
 from cdmp.protocol import Mode, SimRequest, SupervisorRequest
+from library.task import load_task
 
 __all__ = ["main", "request", "launcher_status"]
 
@@ -136,8 +137,6 @@ def main(argv: list[str] | None = None) -> int:
         if args.primitive:
             payload = {"primitive": args.task}
         elif path.suffix == ".toml" and path.is_file():
-            from library.task import load_task
-
             payload = {"task_body": load_task(path).to_dict()}
         else:
             payload = {"task": args.task}
