@@ -18,24 +18,20 @@ Exits 0 only if both task runs succeeded.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
 import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from cdmp.apps.launch import ProcessGroup, Spec, _cdmp
-from cdmp.bus import Bus, free_base_port
+from cdmp.apps.cell import Cell
 from cdmp.errors import CdmpError
-from cdmp.protocol import Mode
-from controller.session import OperatorSession
+from cdmp.protocol import GripperAction, Mode, RetreatPolicy, Space
 
-__all__ = ["main", "run_demo", "launch_system", "teach_all", "teach_one", "task_for",
+__all__ = ["main", "run_demo", "launch_cell", "teach_all", "teach_one", "task_for",
            "run_task", "reach_waypoints", "PRIMITIVES", "TASK_REACH_OFFSET"]
 
 PRIMITIVES = ("reach-object-vicinity", "go-down-extended-pose", "turn-and-pull")
@@ -69,13 +65,13 @@ def _ik_q(pos, quat, q0=None) -> list[float]:
 TASK_REACH_OFFSET = (-0.06, -0.08, 0.12)
 
 
-def reach_waypoints(op: OperatorSession, poses: dict, *,
+def reach_waypoints(cell: Cell, poses: dict, *,
                     offset=TASK_REACH_OFFSET) -> np.ndarray:
     """The hand's path for ``reach-object-vicinity`` from the current TCP pose: up and back,
     clear of the housing, to ``approach + offset``, a point near the device (not the object
     itself, as in the thesis). Rows ``[t, x, y, z, qw, qx, qy, qz]``."""
     approach_p, approach_q = _pose(poses["approach"])
-    home = np.array(op.state().tcp_pose)
+    home = np.array(cell.state().tcp_pose)
     offset = np.array(offset, dtype=float)
     if approach_p[1] > 0.0:  # a connector left of the centre plane: its housing is mirrored
         offset[1] = -offset[1]
@@ -88,7 +84,7 @@ def reach_waypoints(op: OperatorSession, poses: dict, *,
     ])
 
 
-def teach_all(op: OperatorSession, poses: dict, *, say: Callable[[str], None] = _say) -> dict:
+def teach_all(cell: Cell, poses: dict, *, say: Callable[[str], None] = _say) -> dict:
     """Hand-guide the three demonstrations and learn them. Returns per-primitive reports."""
     approach_p, approach_q = _pose(poses["approach"])
     grasp_p, grasp_q = _pose(poses["grasp"])
@@ -96,18 +92,18 @@ def teach_all(op: OperatorSession, poses: dict, *, say: Callable[[str], None] = 
     reports = {}
 
     # 1. reach-object-vicinity, taught to a point in front of the device
-    way = reach_waypoints(op, poses)
-    reports[PRIMITIVES[0]] = teach_one(op, PRIMITIVES[0], way, "reach the connector's area",
+    way = reach_waypoints(cell, poses)
+    reports[PRIMITIVES[0]] = teach_one(cell, PRIMITIVES[0], way, "reach the connector's area",
                                        say=say)
 
     # 2. go-down-extended-pose: the operator puts the arm above the connector and goes down
-    op.sup("mode", mode="IDLE")
-    op.sim("reset", q=_ik_q(approach_p, approach_q))
-    op.wait_robot(0.3)
+    cell.mode(Mode.IDLE)
+    cell.sim.reset(_ik_q(approach_p, approach_q))
+    cell.wait_robot(0.3)
     way = np.array([[0.0, *approach_p, *approach_q],
                     [1.5, *(approach_p + 0.55 * (grasp_p - approach_p)), *grasp_q],
                     [3.0, *grasp_p, *grasp_q]])
-    reports[PRIMITIVES[1]] = teach_one(op, PRIMITIVES[1], way, "go down to the connector",
+    reports[PRIMITIVES[1]] = teach_one(cell, PRIMITIVES[1], way, "go down to the connector",
                                        say=say)
 
     # 3. turn-and-pull: turn about the connector axis, then pull (taught slowly, thesis 5.8)
@@ -117,19 +113,19 @@ def teach_all(op: OperatorSession, poses: dict, *, say: Callable[[str], None] = 
                     [3.0, *turned_p, *turned_q],
                     [3.6, *turned_p, *turned_q],
                     [5.6, *pulled_p, *pulled_q]])
-    reports[PRIMITIVES[2]] = teach_one(op, PRIMITIVES[2], way, "turn and pull", say=say)
-    op.sup("mode", mode="IDLE")
+    reports[PRIMITIVES[2]] = teach_one(cell, PRIMITIVES[2], way, "turn and pull", say=say)
+    cell.mode(Mode.IDLE)
     return reports
 
 
-def teach_one(op: OperatorSession, name: str, way: np.ndarray, label: str, *,
+def teach_one(cell: Cell, name: str, way: np.ndarray, label: str, *,
               say: Callable[[str], None] = _say, **learn_params) -> dict:
     """Hand-guide one demonstration along ``way`` and learn it (``learn_params``: the
     supervisor's fit parameters)."""
-    op.sup("mode", mode="HAND_GUIDANCE")
-    demo = op.teach(name, way, label=label, hold=0.4)
-    learned = op.sup("learn", demo=name, name=name, label=label, **learn_params)
-    end = np.array(op.state().tcp_pose[:3])
+    cell.mode(Mode.HAND_GUIDANCE)
+    demo = cell.teach(name, way, label=label, hold=0.4)
+    learned = cell.learn(name, name=name, label=label, **learn_params)
+    end = np.array(cell.state().tcp_pose[:3])
     say(f"taught {name!r}: {demo['duration']:.2f} s, mean hand force "
         f"{demo['mean_tcp_force']:.2f} N; learned in {learned['learn_ms']:.1f} ms, "
         f"max RMSE {max(learned['rmse']):.2e}; TCP reached {np.round(end, 3).tolist()}")
@@ -139,36 +135,36 @@ def teach_one(op: OperatorSession, name: str, way: np.ndarray, label: str, *,
 def task_for(poses: dict) -> dict:
     approach_p, _ = _pose(poses["approach"])
     return {"name": "burndy", "description": "thesis 5.8 in simulation", "steps": [
-        {"kind": "gripper", "action": "open"},
-        {"kind": "primitive", "primitive": PRIMITIVES[0], "space": "task",
+        {"kind": "gripper", "action": GripperAction.OPEN},
+        {"kind": "primitive", "primitive": PRIMITIVES[0], "space": Space.TASK,
          "goal": approach_p.tolist(), "threshold": 0.006, "timeout": 40.0},
-        {"kind": "primitive", "primitive": PRIMITIVES[1], "space": "task",
+        {"kind": "primitive", "primitive": PRIMITIVES[1], "space": Space.TASK,
          "goal": list(poses["grasp"]), "threshold": 0.004, "timeout": 30.0},
-        {"kind": "gripper", "action": "grasp"},
+        {"kind": "gripper", "action": GripperAction.GRASP},
         {"kind": "wait", "seconds": 0.3},
-        {"kind": "primitive", "primitive": PRIMITIVES[2], "space": "task",
+        {"kind": "primitive", "primitive": PRIMITIVES[2], "space": Space.TASK,
          "goal": list(poses["pulled"]), "threshold": 0.008, "timeout": 60.0,
-         "retreat": "retrace"},
+         "retreat": RetreatPolicy.RETRACE},
     ]}
 
 
-def run_task(op: OperatorSession, task: dict, *,
+def run_task(cell: Cell, task: dict, *,
              obstacle: dict | PathObstacle | None = None) -> dict:
     """Run ``task`` from the start pose and wait for its end. ``obstacle``: the sim's
     ``obstacle add`` arguments (placed before the run) or a :class:`PathObstacle` (appears
     while the robot moves); on the collision's HOLD the operator removes it and resumes."""
     appears = obstacle if isinstance(obstacle, PathObstacle) else None
-    op.sup("mode", mode="IDLE")
-    op.sim("reset")
-    op.wait_robot(0.3)
+    cell.mode(Mode.IDLE)
+    cell.sim.reset()
+    cell.wait_robot(0.3)
     if obstacle is not None and appears is None:
-        op.sim("obstacle", action="add", **obstacle)
+        cell.sim.obstacle_add(**obstacle)
     name = None if obstacle is None else appears.name if appears else obstacle["name"]
-    op.new_events()
-    marks = op.marks()
-    t0 = op.robot_time()
-    op.sup("run", task_body=task)
-    op.wait_mode(Mode.AUTONOMOUS, Mode.RETREAT, Mode.HOLD, Mode.IDLE, timeout=30)
+    cell.events()
+    marks = cell.mark()
+    t0 = cell.robot_time()
+    cell.run(task)
+    cell.wait_mode(Mode.AUTONOMOUS, Mode.RETREAT, Mode.HOLD, Mode.IDLE, timeout=30)
     collision = None
     result_extra: dict = {}
     deadline = time.monotonic() + 600
@@ -176,32 +172,32 @@ def run_task(op: OperatorSession, task: dict, *,
         pending = appears is not None and appears.where is None
         if pending:
             appears()
-        st = op.supervisor()
-        if st is not None and st.mode is Mode.RETREAT and "contacts" not in result_extra:
-            result_extra["contacts"] = op.sim("contacts")["contacts"]
+        st = cell.status()
+        if st.mode is Mode.RETREAT and "contacts" not in result_extra:
+            result_extra["contacts"] = cell.sim.contacts()
         placed = obstacle is not None and (appears is None or appears.where is not None)
-        if st is not None and st.mode is Mode.HOLD and placed and collision is None:
-            collision = {"t": op.robot_time() - t0, "step": st.step}
+        if st.mode is Mode.HOLD and placed and collision is None:
+            collision = {"t": cell.robot_time() - t0, "step": st.step}
             _say(f"collision detected in step {st.step + 1}: the robot slowed, retreated and "
                  "holds; the operator removes the obstacle and resumes")
-            op.sim("obstacle", action="remove", name=name)
-            op.wait_robot(0.2)
-            op.sup("resume")
-            op.wait_mode(Mode.AUTONOMOUS)
-        elif st is not None and st.mode is Mode.HOLD:
+            cell.sim.obstacle_remove(name)
+            cell.wait_robot(0.2)
+            cell.resume()
+            cell.wait_mode(Mode.AUTONOMOUS)
+        elif st.mode is Mode.HOLD:
             break  # timed out step without a collision
-        if st is not None and st.mode in (Mode.IDLE, Mode.FAULT) and op.robot_time() > t0 + 0.5:
+        if st.mode in (Mode.IDLE, Mode.FAULT) and cell.robot_time() > t0 + 0.5:
             break
         time.sleep(0.01 if pending else 0.05)
-    events = op.new_events()
-    states, telem = op.recorded(*marks)
-    burndy = op.sim("burndy")
+    events = cell.events()
+    states, telem = cell.recorded(marks)
+    burndy = cell.sim.burndy()
     done = [e for e in events if e.kind == "step_done"]
     ok = any(e.kind == "task_done" for e in events) and bool(burndy["disconnected"])
     result = {"ok": ok, "events": events, "states": states, "telemetry": telem,
               "burndy": burndy, "steps": [(e.message, (e.data or {}).get("duration"))
                                           for e in done],
-              "duration": op.robot_time() - t0, "collision": collision, **result_extra}
+              "duration": cell.robot_time() - t0, "collision": collision, **result_extra}
     if appears is not None:
         result["obstacle"] = appears.spec()
         result["obstacle_at"] = appears.at  # the TCP's arc fraction when it appeared
@@ -234,10 +230,10 @@ class PathObstacle:
     fraction then) and ``refused`` (the first few refusals, why).
     """
 
-    def __init__(self, op: OperatorSession, path: np.ndarray, *, name: str = "crate",
+    def __init__(self, cell: Cell, path: np.ndarray, *, name: str = "crate",
                  size=OBSTACLE_SIZE, window: tuple[float, float] = (0.3, 0.8),
                  lead: float = 0.10, clearance: float = 0.01) -> None:
-        self.op, self.name, self.size = op, name, list(size)
+        self.cell, self.name, self.size = cell, name, list(size)
         self.window, self.lead, self.clearance = window, lead, clearance
         self.path = np.asarray(path, dtype=float).reshape(-1, 3)
         seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
@@ -249,7 +245,7 @@ class PathObstacle:
     def __call__(self) -> None:
         if self.where is not None or len(self.path) < 2:
             return
-        tcp = np.array(self.op.state().tcp_pose[:3])
+        tcp = np.array(self.cell.state().tcp_pose[:3])
         i = int(np.argmin(np.linalg.norm(self.path - tcp, axis=1)))
         if not self.window[0] <= self.arc[i] <= self.window[1]:
             return
@@ -258,8 +254,8 @@ class PathObstacle:
             return
         where = self.path[i + int(ahead[0])]
         try:
-            self.op.sim("obstacle", action="add", name=self.name, shape="box", size=self.size,
-                        pos=where.tolist(), clearance=self.clearance)
+            self.cell.sim.obstacle_add(self.name, shape="box", size=self.size,
+                                       pos=where.tolist(), clearance=self.clearance)
         except CdmpError as e:
             if len(self.refused) < 5:
                 self.refused.append(f"{self.arc[i]:.2f}: {e}")
@@ -282,54 +278,23 @@ def _reach_path(run: dict) -> np.ndarray:
     return np.array([s.tcp_pose[:3] for s in states if starts[0] <= s.stamp <= dones[0]])
 
 
-def _snapshot(op: OperatorSession, out: Path, name: str) -> str | None:
+def _snapshot(cell: Cell, out: Path, name: str) -> str | None:
     try:
-        op.sim("snapshot", camera="burndy", width=640, height=480, path=str(out / name),
-               timeout=30)
-        op.wait_robot(0.2)  # the render paused the simulation: let the loop settle
+        cell.sim.snapshot(str(out / name), camera="burndy", width=640, height=480, timeout=30)
+        cell.wait_robot(0.2)  # the render paused the simulation: let the loop settle
         return name
     except CdmpError as e:
         _say(f"no render ({e})")
         return None
 
 
-@contextlib.contextmanager
-def launch_system(*, burndy: list[float] | None = None, libdir: Path | None = None,
-                  say: Callable[[str], None] = _say, record: bool = True,
-                  ready_timeout: float = 90.0) -> Iterator[OperatorSession]:
-    """Launch driver (sim, lockstep, burndy scene at ``burndy`` = ``[x, y, z(, yaw)]`` or the
-    nominal pose), generator, library (``libdir``, else a temporary folder removed on exit) and
-    supervisor on a free loopback port; yield a ready :class:`OperatorSession`; stop all."""
-    own_lib = libdir is None
-    libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-")) if own_lib else libdir
-    port = free_base_port()
-    env = {**os.environ, "CDMP_BUS_PORT": str(port), "MUJOCO_GL": os.environ.get(
-        "MUJOCO_GL", "egl")}
-    old_port = os.environ.get("CDMP_BUS_PORT")
-    os.environ["CDMP_BUS_PORT"] = str(port)
-    pose = [] if burndy is None else [f"{v:.6f}" for v in burndy]
-    specs = [Spec("driver", _cdmp("driver", "sim", "--lockstep", "--burndy", *pose)),
-             Spec("generator", _cdmp("generator")),
-             Spec("library", _cdmp("library", "serve", "--root", str(libdir))),
-             Spec("supervisor", _cdmp("supervisor"))]
-    group = ProcessGroup(specs, env=env)
-    say(f"launching driver (sim, lockstep, burndy scene), generator, library ({libdir}), "
-        f"supervisor on loopback port {port}")
-    group.start(stagger=0.2)
-    try:
-        with Bus(None) as bus:
-            op = OperatorSession(bus, record=record)
-            op.wait_ready(timeout=ready_timeout)
-            yield op
-    finally:
-        codes = group.stop()
-        say(f"processes stopped: {codes}")
-        if own_lib:
-            shutil.rmtree(libdir, ignore_errors=True)
-        if old_port is None:
-            os.environ.pop("CDMP_BUS_PORT", None)
-        else:
-            os.environ["CDMP_BUS_PORT"] = old_port
+def launch_cell(*, burndy: list[float] | None = None, library: Path | None = None,
+                say: Callable[[str], None] = _say) -> Cell:
+    """The demo's cell: lockstep sim with the burndy scene (at ``burndy`` = ``[x, y, z(,
+    yaw)]``, or nominal), recording, on a free loopback port; ``library``: its root (default
+    a temporary folder removed on close)."""
+    return Cell.launch(lockstep=True, burndy=True if burndy is None else burndy,
+                       library=library, record=True, say=say)
 
 
 def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
@@ -337,16 +302,16 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
     libdir = Path(tempfile.mkdtemp(prefix="cdmp-demo-lib-"))
     t_wall = time.monotonic()
     try:
-        with launch_system(libdir=libdir) as op:
-            poses = op.sim("burndy")
+        with launch_cell(library=libdir) as cell:
+            poses = cell.sim.burndy()
             _say("system ready; connector at "
                  f"{np.round(poses['position'], 3).tolist()}")
-            renders = [_snapshot(op, out, "scene_start.png")]
-            reports = teach_all(op, poses)
+            renders = [_snapshot(cell, out, "scene_start.png")]
+            reports = teach_all(cell, poses)
             task = task_for(poses)
             _say("running the task with reach-object-vicinity's goal moved to the connector")
-            run1 = run_task(op, task)
-            renders.append(_snapshot(op, out, "scene_task_done.png"))
+            run1 = run_task(cell, task)
+            renders.append(_snapshot(cell, out, "scene_task_done.png"))
             if not run1["ok"]:
                 for e in run1["events"]:
                     _say(f"  event {e.source}/{e.kind}: {e.message}")
@@ -354,11 +319,11 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
             _say(f"task run: {'SUCCESS' if run1['ok'] else 'FAILED'} in "
                  f"{run1['duration']:.1f} s (connector disconnected: "
                  f"{run1['burndy']['disconnected']})")
-            crate = PathObstacle(op, _reach_path(run1), lead=0.2)
+            crate = PathObstacle(cell, _reach_path(run1), lead=0.2)
             _say("running again; a crate will appear in the reach path, 20 cm ahead of the "
                  "TCP once it is 30 % along")
-            run2 = run_task(op, task, obstacle=crate)
-            renders.append(_snapshot(op, out, "scene_after_collision_run.png"))
+            run2 = run_task(cell, task, obstacle=crate)
+            renders.append(_snapshot(cell, out, "scene_after_collision_run.png"))
             if crate.where is not None:
                 _say(f"the crate appeared at {np.round(crate.where, 3).tolist()} with the TCP "
                      f"{crate.at:.0%} along the reach path")

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from cdmp.apps import bench_soak
+from cdmp.apps import bench_soak, soak_metrics
 
 PROCESSES = {"driver", "generator", "library", "supervisor", "soak"}
 
@@ -27,7 +27,7 @@ def test_bursts_are_runs_of_intervals_with_misses():
 
 
 def test_driver_cycle_bursts_are_runs_of_late_states():
-    gaps = bench_soak._CycleGaps(0.001)  # noqa: SLF001 - the monitor's accounting
+    gaps = soak_metrics.CycleGaps(0.001)
     for gap_ms in (1.0, 1.0, 3.0, 5.0, 1.0, 1.0, 10.0, 1.1, 0.9):
         gaps.add(gap_ms)
     s = gaps.summary(minutes=0.5)

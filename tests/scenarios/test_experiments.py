@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from cdmp.apps.demo import launch_cell
 from cdmp.apps.experiments import EXPERIMENTS, _module, main
 from cdmp.apps.experiments.common import THESIS, Lab
 
@@ -22,14 +23,12 @@ pytestmark = pytest.mark.scenario
 
 class _Shared:
     def __init__(self, out, libdir) -> None:
-        from cdmp.apps.demo import launch_system
-
         self.stack = contextlib.ExitStack()
-        op = self.stack.enter_context(launch_system(libdir=libdir, say=print))
-        self.lab = Lab(op, out, quick=True, runs=1, seed=3, say=print, libdir=libdir)
+        cell = self.stack.enter_context(launch_cell(library=libdir, say=print))
+        self.lab = Lab(cell, out, quick=True, runs=1, seed=3, say=print, libdir=libdir)
 
     def close(self) -> None:
-        self.lab.op = None
+        self.lab.cell = None
         self.stack.close()
 
 
@@ -46,7 +45,7 @@ def shared(tmp_path_factory):
 
 def _run(shared, key: str):
     lab = shared.lab
-    if lab.op is None:
+    if lab.cell is None:
         pytest.skip("the shared system was closed by an earlier test")
     res = lab.attempt(_module(key).run)  # one retry after a load-induced supervisor FAULT
     for f in res.figures:
@@ -136,7 +135,7 @@ def test_5_7_collision_stops_and_retreats_with_both_policies(shared):
 
 def test_5_8_burndy_task_succeeds_at_a_random_connector_pose(shared):
     lab = shared.lab
-    if lab.op is None:
+    if lab.cell is None:
         pytest.skip("the shared system was closed")
     mod = _module("5.8")
     lab.attempt(mod.prepare)

@@ -45,6 +45,7 @@ import pytest
 from relay import RelayProcess, client_config
 from support import latest_state, request_ok, wait_for
 
+from cdmp.apps.cell import Cell, Mark
 from cdmp.bus import Bus
 from cdmp.errors import BusError, SupervisorError
 from cdmp.protocol import (
@@ -61,7 +62,6 @@ from cdmp.protocol import (
     decode,
 )
 from cdmp.robot import iiwa14
-from controller.session import OperatorSession
 from drivers.contract import IIWA14_LIMITS
 from generator import fit
 
@@ -181,12 +181,12 @@ def _drift(states: list[DriverState]) -> float:
     return float(np.max(np.abs(q - q[0])))
 
 
-def _hold_drift(op: OperatorSession, *, settle: float = 1.5, window: float = 1.0) -> float:
+def _hold_drift(op: Cell, *, settle: float = 1.5, window: float = 1.0) -> float:
     """Let the arm settle (robot time), then measure its drift over ``window`` [rad]."""
     op.wait_robot(settle)
-    mark = op.marks()[0]
+    mark = op.mark()
     op.wait_robot(window)
-    states = op.recorded(mark)[0]
+    states = op.recorded(mark).states
     assert _cycles(states)[-1].robot_time - _cycles(states)[0].robot_time > 0.8 * window
     return _drift(states)
 
@@ -209,29 +209,29 @@ TASK = {"name": "out-and-back", "steps": [
 ]}
 
 
-def _events(op: OperatorSession, kind: str, source: str | None = None) -> list[Event]:
-    op.new_events()
-    return [e for e in op.events if e.kind == kind and (source is None or e.source == source)]
+def _events(op: Cell, kind: str, source: str | None = None) -> list[Event]:
+    op.events()
+    return [e for e in op.event_log if e.kind == kind and (source is None or e.source == source)]
 
 
-def _mid_motion(op: OperatorSession, primitive: str = "out", phase: float = 0.6) -> None:
+def _mid_motion(op: Cell, primitive: str = "out", phase: float = 0.6) -> None:
     """Wait until ``primitive`` runs and its phase has dropped below ``phase``."""
-    op.wait_until(lambda: (g := op.generator()) is not None and g.state is (
+    op.wait(lambda: (g := op.generator()) is not None and g.state is (
         GeneratorState.RUNNING) and g.primitive == primitive and g.phase < phase,
         timeout=60, what=f"{primitive!r} mid-motion")
 
 
-def _start_task(op: OperatorSession, q0: np.ndarray) -> int:
+def _start_task(op: Cell, q0: np.ndarray) -> Mark:
     """Store out (q0 -> q0 + SWING) and back, run the task; returns the recording mark."""
     _put_primitive(op.bus, "out", _swing_primitive(q0, q0 + SWING))
     _put_primitive(op.bus, "back", _swing_primitive(q0 + SWING, q0))
-    mark = op.marks()[0]
-    op.new_events()
-    op.sup("run", task_body=TASK)
+    mark = op.mark()
+    op.events()
+    op.run(TASK)
     return mark
 
 
-def _finish(op: OperatorSession, goal: np.ndarray, timeout: float = 180.0) -> None:
+def _finish(op: Cell, goal: np.ndarray, timeout: float = 180.0) -> None:
     op.wait_mode(Mode.IDLE, timeout=timeout)
     op.wait_robot(0.5)
     err = np.max(np.abs(np.array(op.state().q) - goal))
@@ -241,7 +241,7 @@ def _finish(op: OperatorSession, goal: np.ndarray, timeout: float = 180.0) -> No
 @pytest.fixture
 def system(procs, client, tmp_path):
     """Lockstep driver, generator, library and supervisor; an operator session recording."""
-    op = OperatorSession(client, record=True)
+    op = Cell.attach(bus=client, record=True, ready_timeout=None)
     procs.start("driver", "driver", "sim", "--lockstep")
     procs.start("generator", "generator")
     procs.start("library", "library", "serve", "--root", str(tmp_path / "library"))
@@ -259,26 +259,26 @@ def test_supervisor_death_pauses_the_motion_and_a_restarted_supervisor_adopts_it
     mark = _start_task(op, q0)
     _mid_motion(op)
     procs.kill("supervisor", signal.SIGKILL)
-    g = op.wait_until(lambda: (g := op.generator()) is not None and g.state is (
+    g = op.wait(lambda: (g := op.generator()) is not None and g.state is (
         GeneratorState.PAUSED) and g, timeout=10, what="the generator to pause")
     assert "supervisor lost" in g.message, g.message
     assert _events(op, "supervisor_lost", "generator")
     drift = _hold_drift(op)
     assert drift < 1e-3, f"drift {drift * 1e3:.3f} mrad with the supervisor dead"
     # a restarted supervisor adopts the halted motion: FAULT, and nothing commanded
-    hold_mark = op.marks()[0]
+    hold_mark = op.mark()
     procs.start("supervisor-2", "supervisor")
     status = op.wait_mode(Mode.FAULT, timeout=60)
     assert "supervisor" in status.fault and "paused" in status.fault, status.fault
     op.wait_robot(0.5)
-    assert _drift(op.recorded(hold_mark)[0]) < 1e-3  # the restart moved nothing
+    assert _drift(op.recorded(hold_mark).states) < 1e-3  # the restart moved nothing
     assert op.generator().state is GeneratorState.PAUSED
     with pytest.raises(SupervisorError, match="mode is FAULT"):
-        op.sup("run", task_body=TASK)
-    assert op.sup("ack")["mode"] == Mode.HOLD.value
-    op.sup("resume")
+        op.run(TASK)
+    assert op.ack()["mode"] == Mode.HOLD.value
+    op.resume()
     _finish(op, q0 + SWING)  # the adopted step was "out"; "back" died with the supervisor
-    states = op.recorded(mark)[0]
+    states = op.recorded(mark).states
     prof = _assert_smooth(states, "run, pause on supervisor loss, resume")
     assert states[-1].counters.get("rejected", 0) == 0
     print(f"supervisor kill: max setpoint step {prof['step'].max() * 1e3:.3f} mrad/cycle, "
@@ -295,8 +295,8 @@ def test_library_death_finishes_the_primitive_then_faults_before_the_next_step(
     procs.kill("library", signal.SIGKILL)
     status = op.wait_mode(Mode.FAULT, timeout=120)
     assert "library" in status.fault, status.fault
-    events = op.new_events()
-    kinds = [(e.kind, e.message) for e in op.events]
+    events = op.events()
+    kinds = [(e.kind, e.message) for e in op.event_log]
     assert any(k == "library_lost" for k, _ in kinds), kinds
     assert any(k == "step_done" and "'out'" in m for k, m in kinds), kinds  # finished
     assert not any(k == "step_start" and "'back'" in m for k, m in kinds), kinds
@@ -306,15 +306,15 @@ def test_library_death_finishes_the_primitive_then_faults_before_the_next_step(
     drift = _hold_drift(op)
     assert drift < 1e-3, f"drift {drift * 1e3:.3f} mrad with the library dead"
     with pytest.raises(SupervisorError, match="cannot clear the fault yet.*library"):
-        op.sup("ack")
+        op.ack()
     procs.start("library-2", "library", "serve", "--root", str(tmp_path / "library"))
-    op.wait_until(lambda: "library" in op.sup("status")["alive"], timeout=60,
-                  what="the library back")
-    summary = op.sup("ack")
+    op.wait(lambda: "library" in op.summary()["alive"], timeout=60,
+            what="the library back")
+    summary = op.ack()
     assert summary["mode"] == Mode.HOLD.value and summary["step"] == 1, summary
-    op.sup("resume")
+    op.resume()
     _finish(op, q0)
-    states = op.recorded(mark)[0]
+    states = op.recorded(mark).states
     prof = _assert_smooth(states, "out, library loss, FAULT, back")
     print(f"library kill: max setpoint step {prof['step'].max() * 1e3:.3f} mrad/cycle, "
           f"setpoint acc {prof['acc_setpoint']:.2f} rad/s^2, measured acc "
@@ -331,25 +331,25 @@ def test_generator_death_faults_and_a_restarted_generator_continues_without_a_ju
     status = op.wait_mode(Mode.FAULT, timeout=30)
     assert "generator" in status.fault, status.fault
     stale_before = op.state().counters.get("rejected_stale", 0)
-    restart_mark = op.marks()[0]
+    restart_mark = op.mark()
     procs.start("generator-2", "generator")
     # the new generator adopts the driver's setpoint and continues its command seq
-    op.wait_until(lambda: (g := op.generator()) is not None and g.state is GeneratorState.IDLE
-                  and op.state().status is DriverStatus.COMMANDING, timeout=60,
-                  what="the restarted generator commanding")
+    op.wait(lambda: (g := op.generator()) is not None and g.state is GeneratorState.IDLE
+            and op.state().status is DriverStatus.COMMANDING, timeout=60,
+            what="the restarted generator commanding")
     drift = _hold_drift(op)
     assert drift < 1e-3, f"drift {drift * 1e3:.3f} mrad before the operator acked"
     assert op.state().counters.get("rejected_stale", 0) == stale_before
-    assert op.supervisor().mode is Mode.FAULT  # nothing moved on its own
-    assert op.sup("ack")["mode"] == Mode.HOLD.value
-    op.sup("resume")  # re-runs "out" from where the arm is, then "back"
+    assert op.status().mode is Mode.FAULT  # nothing moved on its own
+    assert op.ack()["mode"] == Mode.HOLD.value
+    op.resume()  # re-runs "out" from where the arm is, then "back"
     _finish(op, q0)
-    states = op.recorded(mark)[0]
+    states = op.recorded(mark).states
     # a dead generator cannot ramp down: the lockstep driver keeps its last setpoint (in real
     # time its watchdog holds the measured pose), so the velocity stops at once there; what
     # the system commands itself, from the restart on, is smooth
     assert np.all(_profile(states)["step"] < STEP_BOUND)
-    prof = _assert_smooth(op.recorded(restart_mark)[0], "generator restart, out again, back")
+    prof = _assert_smooth(op.recorded(restart_mark).states, "generator restart, out again, back")
     assert states[-1].counters.get("rejected", 0) == 0
     print(f"generator kill: max setpoint step {prof['step'].max() * 1e3:.3f} mrad/cycle, "
           f"setpoint acc {prof['acc_setpoint']:.2f} rad/s^2, measured acc "
@@ -362,7 +362,7 @@ def test_driver_death_faults_within_a_bound_and_a_restarted_driver_is_adopted(
     q0 = np.array(op.state().q_cmd)
     _start_task(op, q0)
     _mid_motion(op)
-    op.new_events()
+    op.events()
     t_kill = time.time()
     procs.kill("driver", signal.SIGKILL)
     status = op.wait_mode(Mode.FAULT, timeout=30)
@@ -372,11 +372,11 @@ def test_driver_death_faults_within_a_bound_and_a_restarted_driver_is_adopted(
                         "the FAULT event")[0]
     to_fault = fault_ev.stamp - t_kill
     # the generator stopped the motion (the supervisor's STOP, then no fresh state)
-    g = op.wait_until(lambda: (g := op.generator()) is not None and g.state is not (
+    g = op.wait(lambda: (g := op.generator()) is not None and g.state is not (
         GeneratorState.RUNNING) and g.stamp > t_kill and g, timeout=10,
         what="the generator to leave RUNNING")
     to_stop = g.stamp - t_kill
-    g = op.wait_until(lambda: (g := op.generator()) is not None and g.state is (
+    g = op.wait(lambda: (g := op.generator()) is not None and g.state is (
         GeneratorState.NO_DRIVER) and g, timeout=30, what="the generator to see no driver")
     to_no_driver = g.stamp - t_kill
     reply = client.request(client.keys.generator_control, GeneratorControl(
@@ -385,18 +385,18 @@ def test_driver_death_faults_within_a_bound_and_a_restarted_driver_is_adopted(
     # a new driver: adopted where it measures itself, nothing moves until the operator acks
     new_log = StateLog(client, client.keys.driver_state)
     procs.start("driver-2", "driver", "sim", "--lockstep")
-    op.wait_until(lambda: op.generator().state is GeneratorState.IDLE and (
+    op.wait(lambda: op.generator().state is GeneratorState.IDLE and (
         op.state().status is DriverStatus.COMMANDING), timeout=60,
         what="the generator to adopt the new driver")
     drift = _hold_drift(op)
     assert drift < 1e-3, f"drift {drift * 1e3:.3f} mrad before the ack"
-    assert op.supervisor().mode is Mode.FAULT
+    assert op.status().mode is Mode.FAULT
     first = new_log.states()
     assert _profile(first)["step"].max() < 1e-6, "the setpoint moved before the ack"
     assert np.max(np.abs(np.array(first[-1].q_cmd) - np.array(first[0].q))) < 1e-6
     assert first[-1].counters.get("rejected", 0) == 0, first[-1].counters
-    assert op.sup("ack")["mode"] == Mode.HOLD.value
-    op.sup("resume")
+    assert op.ack()["mode"] == Mode.HOLD.value
+    op.resume()
     _finish(op, q0)
     prof = _assert_smooth(new_log.states(), "adopted by the generator, then out and back")
     print(f"driver kill: supervisor FAULT after {to_fault * 1e3:.1f} ms, generator left "
@@ -659,14 +659,14 @@ def _loss_profile(states: list[DriverState], *, bursts_as_loss: bool = False) ->
             "late": int(late.sum())}
 
 
-def _resume_until_done(op: OperatorSession, goal: np.ndarray, attempts: int = 4) -> None:
+def _resume_until_done(op: Cell, goal: np.ndarray, attempts: int = 4) -> None:
     """``resume`` from HOLD and wait for the task to end; a real-time run a VM stall holds
     again (the driver's watchdog, seen by the supervisor) is resumed again, as an operator
     would."""
     for _ in range(attempts):
         t_req = time.time()
-        op.sup("resume")
-        status = op.wait_until(lambda t_req=t_req: (s := op.supervisor()) is not None and (
+        op.resume()
+        status = op.wait(lambda t_req=t_req: (s := op.status()) is not None and (
             s.stamp > t_req + 0.2) and s.mode in (Mode.IDLE, Mode.HOLD, Mode.FAULT) and s,
             timeout=120, what="the resumed task to end")
         if status.mode is Mode.IDLE:
@@ -674,13 +674,13 @@ def _resume_until_done(op: OperatorSession, goal: np.ndarray, attempts: int = 4)
             return
         warnings.warn(f"held again ({status.fault or status.message}); resuming", stacklevel=1)
         if status.mode is Mode.FAULT:
-            op.wait_until(lambda: _try_ack(op), timeout=30, what="the fault to clear")
+            op.wait(lambda: _try_ack(op), timeout=30, what="the fault to clear")
     pytest.skip(f"the loaded VM stalled the real-time loop in all {attempts} resumes")
 
 
-def _try_ack(op: OperatorSession) -> bool:
+def _try_ack(op: Cell) -> bool:
     try:
-        op.sup("ack")
+        op.ack()
     except (SupervisorError, BusError):
         return False
     return True
@@ -697,10 +697,10 @@ def test_a_stalled_link_holds_the_arm_and_motion_resumes_only_through_the_operat
     drv_log = StateLog(client, DRV.driver_state)
     drv_states = client.latest(DRV.driver_state)
     with Bus(None, ns=GEN.ns, config=client_config(tmp_path / "gen-client.json5")) as gen_bus:
-        op = OperatorSession(gen_bus)
+        op = Cell.attach(bus=gen_bus, ready_timeout=None)
         op.wait_ready(timeout=90)
-        op.wait_until(lambda: (s := op.supervisor()) is not None and _idle(op, s),
-                      timeout=60, what="the supervisor IDLE")
+        op.wait(lambda: (s := op.status()) is not None and _idle(op, s),
+                timeout=60, what="the supervisor IDLE")
         q0 = np.array(_wait_commanding(drv_states).q_cmd)
         _start_task_rt(op, q0)
         trips = latest_state(drv_states).counters.get("watchdog_trips", 0)
@@ -721,7 +721,7 @@ def test_a_stalled_link_holds_the_arm_and_motion_resumes_only_through_the_operat
         time.sleep(1.0)
         drift = _drift(drv_log.states(mark))
         assert drift < 1e-3, f"drift {drift * 1e3:.3f} mrad after the stall"
-        assert op.supervisor().mode is status.mode
+        assert op.status().mode is status.mode
         after = latest_state(drv_states).counters
         refused = sum(after.get(f"rejected_{r}", 0) - before.get(f"rejected_{r}", 0)
                       for r in ("stale", "far_from_hold"))
@@ -731,7 +731,7 @@ def test_a_stalled_link_holds_the_arm_and_motion_resumes_only_through_the_operat
         # the operator path: ack (after a fault), resume; the task ends at its goal
         resume_mark = drv_log.mark()
         if status.mode is Mode.FAULT:
-            assert op.sup("ack")["mode"] == Mode.HOLD.value
+            assert op.ack()["mode"] == Mode.HOLD.value
         _resume_until_done(op, q0)
         steps = _resume_steps(drv_log.states(resume_mark))
         step = steps["commanding"]
@@ -748,50 +748,50 @@ def test_a_stalled_link_holds_the_arm_and_motion_resumes_only_through_the_operat
               f"{steps['reentry'] * 1e3:.3f} mrad out of HOLD ({steps['holds']} holds)")
 
 
-def _start_task_rt(op: OperatorSession, q0: np.ndarray, attempts: int = 4) -> None:
+def _start_task_rt(op: Cell, q0: np.ndarray, attempts: int = 4) -> None:
     """Run the task in real time until "out" is mid-motion. A start the loaded VM spoils (a
     stall holds the arm or stales the state: the supervisor holds or faults) is not a false
     failure: back to IDLE (the arm returns to q0 with "back") and again."""
     _put_primitive(op.bus, "out", _swing_primitive(q0, q0 + SWING))
     _put_primitive(op.bus, "back", _swing_primitive(q0 + SWING, q0))
     for attempt in range(attempts):
-        op.wait_until(lambda: (s := op.supervisor()) is not None and _idle(op, s),
-                      timeout=60, what="the supervisor IDLE")
-        op.new_events()
+        op.wait(lambda: (s := op.status()) is not None and _idle(op, s),
+                timeout=60, what="the supervisor IDLE")
+        op.events()
         try:
-            op.sup("run", task_body=TASK)
+            op.run(TASK)
             _mid_motion(op)
-            if op.supervisor().mode is Mode.AUTONOMOUS:
+            if op.status().mode is Mode.AUTONOMOUS:
                 return
         except SupervisorError:
             pass
         warnings.warn(f"start {attempt + 1} spoiled by a VM stall "
-                      f"({op.supervisor().fault or op.supervisor().message}); again",
+                      f"({op.status().fault or op.status().message}); again",
                       stacklevel=1)
-        op.wait_until(lambda: (s := op.supervisor()) is not None and s.mode in (
+        op.wait(lambda: (s := op.status()) is not None and s.mode in (
             Mode.IDLE, Mode.HOLD, Mode.FAULT), timeout=120, what="the run to end")
-        if op.supervisor().mode is Mode.HOLD:
-            op.sup("abort")
-        op.wait_until(lambda: (s := op.supervisor()) is not None and _idle(op, s),
-                      timeout=60, what="the supervisor IDLE")
+        if op.status().mode is Mode.HOLD:
+            op.abort()
+        op.wait(lambda: (s := op.status()) is not None and _idle(op, s),
+                timeout=60, what="the supervisor IDLE")
         with contextlib.suppress(SupervisorError):
-            op.sup("run", primitive="back", space="joint")  # to q0 (a DMP from anywhere)
+            op.run(primitive="back", space="joint")  # to q0 (a DMP from anywhere)
         time.sleep(0.5)
-        op.wait_until(lambda: (s := op.supervisor()) is not None and s.mode is not (
+        op.wait(lambda: (s := op.status()) is not None and s.mode is not (
             Mode.AUTONOMOUS), timeout=120, what="back at the start")
-        if op.supervisor().mode is Mode.HOLD:
-            op.sup("abort")
-        elif op.supervisor().mode is Mode.FAULT:
+        if op.status().mode is Mode.HOLD:
+            op.abort()
+        elif op.status().mode is Mode.FAULT:
             _try_ack(op)
     pytest.skip(f"the loaded VM stalled the real-time loop in all {attempts} starts")
 
 
-def _idle(op: OperatorSession, status) -> bool:
+def _idle(op: Cell, status) -> bool:
     """IDLE; a start-up fault (a real-time process stalled while the system came up) is
     acknowledged as an operator would."""
     if status.mode is Mode.FAULT:
         _try_ack(op)
     elif status.mode is Mode.HOLD:
         with contextlib.suppress(SupervisorError, BusError):
-            op.sup("abort")
+            op.abort()
     return status.mode is Mode.IDLE

@@ -55,6 +55,7 @@ from fuzzcases import (
 )
 from support import request_ok, request_until_up, wait_for
 
+from cdmp.apps.cell import Cell
 from cdmp.bus import Bus
 from cdmp.errors import ProtocolError
 from cdmp.protocol import (
@@ -78,7 +79,6 @@ from cdmp.protocol import (
 )
 from cdmp.robot import iiwa14
 from controller.process import OPS as SUPERVISOR_OPS
-from controller.session import OperatorSession
 from drivers.mujoco.driver import SIM_OPS
 from generator import fit
 from library.service import LibraryService
@@ -558,11 +558,11 @@ def test_bad_input_everywhere_is_refused_counted_and_never_reaches_the_robot(
     drift = max(np.max(np.abs(np.array(end.q) - q0)), np.max(np.abs(np.array(end.q) - q_before)))
     assert drift < 1e-3, f"the robot moved {drift * 1e3:.3f} mrad"
 
-    op = OperatorSession(client)
+    op = Cell.attach(bus=client, ready_timeout=None)
     run = op.run_primitive("fz-swing", space="joint", threshold=0.01, timeout=120)
-    assert run["mode"] is Mode.IDLE, [e.message for e in run["events"]][-5:]
-    wait_for(lambda: op.new_events() is not None and "task_done" in [e.kind for e in op.events],
-             10, "the task_done event", show=lambda: [(e.kind, e.message) for e in op.events])
+    assert run.mode is Mode.IDLE, [e.message for e in run.events][-5:]
+    wait_for(lambda: op.events() is not None and "task_done" in [e.kind for e in op.event_log],
+             10, "the task_done event", show=lambda: [(e.kind, e.message) for e in op.event_log])
     q_end = np.array(op.state().q)
     assert np.max(np.abs(q_end - (q0 + SWING))) < 0.01, q_end - (q0 + SWING)
     total = len(iso_cases) + n + len(status_cases) + len(commands) + sum(per_key.values())

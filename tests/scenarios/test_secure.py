@@ -20,6 +20,7 @@ import pytest
 import zenoh
 from support import latest_state, wait_for
 
+from cdmp.apps.cell import Cell as OperatorCell
 from cdmp.bus import ROLE_PORT_OFFSET, Bus
 from cdmp.errors import BusError
 from cdmp.protocol import DriverStatus, GeneratorControl, GeneratorOp, Mode
@@ -202,8 +203,6 @@ def test_only_the_supervisor_certificate_may_control_the_generator(cell):
 
 
 def test_whole_system_runs_with_its_own_certificates(cell, procs):
-    from controller.session import OperatorSession
-
     argv = {"driver": ["driver", "{zenoh}", "sim", "--lockstep"],
             "generator": ["generator", "{zenoh}"],
             "library": ["library", "serve", "--root", str(cell.tmp_path / "lib"), "{zenoh}"],
@@ -213,13 +212,13 @@ def test_whole_system_runs_with_its_own_certificates(cell, procs):
         i = args.index("{zenoh}")
         procs.start(role, *args[:i], *zenoh_args, *args[i + 1:])
     with Bus(None, config=cell.config("operator")) as bus:
-        op = OperatorSession(bus)
+        op = OperatorCell.attach(bus=bus, ready_timeout=None)
         states = bus.latest(bus.keys.driver_state)
         op.wait_ready(timeout=50)  # liveliness of all four, supervisor queries, driver state
-        op.sup("mode", mode="HAND_GUIDANCE")  # the supervisor controls the generator
-        wait_for(lambda: op.sup("status")["generator"] == "FOLLOW", 10,
+        op.mode(Mode.HAND_GUIDANCE)  # the supervisor controls the generator
+        wait_for(lambda: op.summary()["generator"] == "FOLLOW", 10,
                  "the generator to follow the hand", every=0.1)
-        op.sup("mode", mode="IDLE")
+        op.mode(Mode.IDLE)
         assert op.wait_mode(Mode.IDLE, timeout=10).mode is Mode.IDLE
         s = wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING
                      and s, 10, "the driver commanding")

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from cdmp.errors import SupervisorError
-from cdmp.protocol import Mode
+from cdmp.apps.cell import Cell
+from cdmp.errors import SimError, SupervisorError
+from cdmp.protocol import Mode, Space
 from cdmp.robot import iiwa14
-from controller.session import OperatorSession
 
 pytestmark = pytest.mark.scenario
 
@@ -19,7 +19,7 @@ pytestmark = pytest.mark.scenario
 @pytest.fixture
 def system(procs, client, tmp_path):
     lib = tmp_path / "library"
-    op = OperatorSession(client, record=True)
+    op = Cell.attach(bus=client, record=True, ready_timeout=None)
     procs.start("driver", "driver", "sim", "--lockstep")
     procs.start("generator", "generator")
     procs.start("library", "library", "serve", "--root", str(lib))
@@ -28,12 +28,12 @@ def system(procs, client, tmp_path):
     return op
 
 
-def _teach_reach(op: OperatorSession, name="reach", offset=(0.12, 0.12, -0.08)):
-    op.sup("mode", mode="HAND_GUIDANCE")
+def _teach_reach(op: Cell, name="reach", offset=(0.12, 0.12, -0.08)):
+    op.mode(Mode.HAND_GUIDANCE)
     way = op.path_from_here([np.array(offset) * 0.5, np.array(offset) * 0.5], [1.2, 1.2])
     demo = op.teach(name, way)
-    learned = op.sup("learn", demo=name, name=name)
-    op.sup("mode", mode="IDLE")
+    learned = op.learn(name, name=name)
+    op.mode(Mode.IDLE)
     return way, demo, learned
 
 
@@ -48,27 +48,27 @@ def test_teach_learn_run_reaches_the_demonstrated_goal(system):
     demo_end = np.array(op.state().tcp_pose[:3])
     assert np.linalg.norm(demo_end - way[-1, 1:4]) < 0.02  # the hand got the arm there
     # put the robot back where the demonstration started and run the primitive
-    op.sim("reset")
+    op.sim.reset()
     op.wait_robot(0.3)
     assert np.linalg.norm(np.array(op.state().tcp_pose[:3]) - start) < 0.01
-    op.sup("run", primitive="reach", space="task", threshold=0.005)
+    op.run(primitive="reach", space="task", threshold=0.005)
     op.wait_mode(Mode.AUTONOMOUS)
     op.wait_mode(Mode.IDLE, timeout=120)
     end = np.array(op.state().tcp_pose[:3])
     assert np.linalg.norm(end - demo_end) < 0.01
-    kinds = [e.kind for e in op.new_events()]
+    kinds = [e.kind for e in op.events()]
     assert "task_done" in kinds and "collision" not in kinds
 
 
 def test_three_step_task_completes_in_order(system):
     op = system
-    op.sup("mode", mode="HAND_GUIDANCE")
+    op.mode(Mode.HAND_GUIDANCE)
     for i, off in enumerate([(0.1, 0.0, -0.05), (0.0, 0.12, 0.0), (-0.05, 0.0, 0.08)]):
         op.teach(f"m{i}", op.path_from_here([off], [1.5]))
-        op.sup("learn", demo=f"m{i}", name=f"m{i}")
-    op.sup("mode", mode="IDLE")
+        op.learn(f"m{i}", name=f"m{i}")
+    op.mode(Mode.IDLE)
     end_of_demo = np.array(op.state().tcp_pose[:3])
-    op.sim("reset")
+    op.sim.reset()
     op.wait_robot(0.3)
     task = {"name": "three", "steps": [
         {"kind": "primitive", "primitive": "m0", "space": "task", "threshold": 0.005},
@@ -77,11 +77,11 @@ def test_three_step_task_completes_in_order(system):
         {"kind": "wait", "seconds": 0.2},
         {"kind": "primitive", "primitive": "m2", "space": "task", "threshold": 0.005},
     ]}
-    op.new_events()
-    op.sup("run", task_body=task)
+    op.events()
+    op.run(task)
     op.wait_mode(Mode.AUTONOMOUS)
     op.wait_mode(Mode.IDLE, timeout=180)
-    events = op.new_events()
+    events = op.events()
     done = [e.message for e in events if e.kind == "step_done"]
     assert [m.split(":")[1].strip().split()[0] for m in done] == ["'m0'", "'m1'", "'m2'"]
     assert events[-1].kind in ("task_done", "mode_change")
@@ -95,29 +95,29 @@ def test_three_step_task_completes_in_order(system):
 def test_obstacle_in_the_path_triggers_stop_and_retreat(system, policy):
     op = system
     _teach_reach(op, offset=(0.0, 0.25, 0.0))
-    op.sim("reset")
+    op.sim.reset()
     op.wait_robot(0.3)
     p = np.array(op.state().tcp_pose[:3])
     # a box across the path, halfway along, placed only clear of the arm: one through the
     # gripper is refused and not left in the scene
-    with pytest.raises(SupervisorError, match="not placed"):
-        op.sim("obstacle", action="add", name="wall", shape="box", size=[0.1, 0.02, 0.15],
-               pos=p.tolist(), clearance=0.02)
-    assert op.sim("obstacle", action="list")["obstacles"] == {}
+    with pytest.raises(SimError, match="not placed"):
+        op.sim.obstacle_add("wall", shape="box", size=[0.1, 0.02, 0.15], pos=p.tolist(),
+                            clearance=0.02)
+    assert op.sim.obstacles() == {}
     for bad in ("far", -0.1, 5.0, True):  # refused before anything is placed (NaN: protocol)
-        with pytest.raises(SupervisorError, match="clearance must be"):
-            op.sim("obstacle", action="add", name="wall", shape="box", size=[0.1, 0.02, 0.15],
-                   pos=[p[0], p[1] + 0.14, p[2]], clearance=bad)
-    assert op.sim("obstacle", action="list")["obstacles"] == {}
-    placed = op.sim("obstacle", action="add", name="wall", shape="box",
-                    size=[0.1, 0.02, 0.15], pos=[p[0], p[1] + 0.14, p[2]], clearance=0.02)
+        with pytest.raises(SimError, match="clearance must be"):
+            op.sim.obstacle_add("wall", shape="box", size=[0.1, 0.02, 0.15],
+                                pos=[p[0], p[1] + 0.14, p[2]], clearance=bad)
+    assert op.sim.obstacles() == {}
+    placed = op.sim.obstacle_add("wall", shape="box", size=[0.1, 0.02, 0.15],
+                                 pos=[p[0], p[1] + 0.14, p[2]], clearance=0.02)
     assert placed["clearance"] >= 0.02, placed
-    marks = op.marks()
-    op.new_events()
-    op.sup("run", primitive="reach", space="task", retreat=policy)
+    marks = op.mark()
+    op.events()
+    op.run(primitive="reach", space="task", retreat=policy)
     op.wait_mode(Mode.RETREAT, timeout=60)
     op.wait_mode(Mode.HOLD, timeout=60)
-    states, telem = op.recorded(*marks)
+    states, telem = op.recorded(marks)
     force = np.array([np.linalg.norm(s.wrench_tcp[:3]) for s in states])
     t = np.array([s.robot_time for s in states])
     contact = force > 5.0
@@ -130,26 +130,26 @@ def test_obstacle_in_the_path_triggers_stop_and_retreat(system, policy):
     y_tcp = np.array([s.tcp_pose[1] for s in states])
     assert y_tcp[-1] < y_tcp.max() - 0.01  # it retreated
     assert force[-50:].max() < 5.0  # and is free of the obstacle while holding
-    kinds = [e.kind for e in op.new_events()]
+    kinds = [e.kind for e in op.events()]
     assert "collision" in kinds
     # the operator decides: abort
-    op.sup("abort")
+    op.abort()
     op.wait_mode(Mode.IDLE)
 
 
 def test_robot_guidance_advances_only_under_force(system):
     op = system
     _teach_reach(op, offset=(0.0, 0.2, 0.0))
-    op.sim("reset")
+    op.sim.reset()
     op.wait_robot(0.3)
     p0 = np.array(op.state().tcp_pose[:3])
-    op.sup("mode", mode="ROBOT_GUIDANCE", primitive="reach", space="task")
+    op.mode(Mode.ROBOT_GUIDANCE, primitive="reach", space=Space.TASK)
     op.wait_robot(1.5)
     g = op.generator()
     assert g.phase > 0.95, f"phase advanced to {g.phase} with no operator force"
     assert np.linalg.norm(np.array(op.state().tcp_pose[:3]) - p0) < 0.01
     # the operator pushes along the path: the primitive advances
-    op.guide(op.path_from_here([(0.0, 0.1, 0.0)], [2.0]), max_force=15.0)
+    op.sim.guide(op.path_from_here([(0.0, 0.1, 0.0)], [2.0]), max_force=15.0)
     g2 = op.generator()
     assert g2.phase < g.phase - 0.2, (g.phase, g2.phase)
     # let go: it stops advancing (saturated at zero, never reverses)
@@ -158,24 +158,24 @@ def test_robot_guidance_advances_only_under_force(system):
     op.wait_robot(1.0)
     ph2 = op.generator().phase
     assert ph2 <= ph + 1e-6 and ph - ph2 < 0.05
-    op.sup("mode", mode="IDLE")
+    op.mode(Mode.IDLE)
 
 
 def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     op = system
     q = np.array(iiwa14.Q_HOME)
     q[0] = math.radians(130)  # A1 just outside the restricted zone (136 deg)
-    op.sim("reset", q=q.tolist())
+    op.sim.reset(q.tolist())
     op.wait_robot(0.3)
     c0 = dict(op.state().counters)  # the driver's counters since launch: this test's are deltas
-    op.sup("mode", mode="HAND_GUIDANCE")
+    op.mode(Mode.HAND_GUIDANCE)
     # the operator pushes the arm round A1 towards +170 deg, hard, for 3 s
     pose = np.array(op.state().tcp_pose)
     r = np.hypot(pose[0], pose[1])
     tangent = np.array([-pose[1], pose[0], 0.0]) / r
-    op.sim("wrench", body="tcp", wrench=[*(25.0 * tangent), 0, 0, 0], duration=3.0)
+    op.sim.wrench("tcp", wrench=[*(25.0 * tangent), 0, 0, 0], duration=3.0)
     op.wait_robot(3.2)
-    states, _ = op.recorded(*(0, 0))
+    states, _ = op.recorded()
     a1 = np.array([s.q[0] for s in states])
     span = iiwa14.Q_MAX[0] - iiwa14.Q_MIN[0]
     blocking_edge = iiwa14.Q_MAX[0] - 0.02 * span
@@ -187,21 +187,21 @@ def test_joint_limit_zones_stop_the_arm_before_the_limit(system):
     # a VM stall's burst can cost a step rejection or two (of thousands accepted): that is not
     # what kept the arm off the limit
     assert new["rejected_step"] <= 2, (new, c)
-    op.sup("mode", mode="IDLE")
+    op.mode(Mode.IDLE)
 
 
 def test_bad_requests_are_refused_with_clear_errors(system):
     op = system
     with pytest.raises(SupervisorError, match="unknown mode"):
-        op.sup("mode", mode="DANCE")
+        op.mode("DANCE")
     with pytest.raises(SupervisorError, match="resume needs HOLD"):
-        op.sup("resume")
+        op.resume()
     with pytest.raises(SupervisorError, match="no primitive named .no-such-primitive."):
-        op.sup("run", primitive="no-such-primitive")
-    op.sup("mode", mode="HAND_GUIDANCE")
+        op.run(primitive="no-such-primitive")
+    op.mode(Mode.HAND_GUIDANCE)
     with pytest.raises(SupervisorError, match="name"):
-        op.sup("teach", action="start", name="../etc/passwd")
+        op.teach_start("../etc/passwd")
     with pytest.raises(SupervisorError, match="cannot go from HAND_GUIDANCE to ROBOT_GUIDANCE"):
-        op.sup("mode", mode="ROBOT_GUIDANCE", primitive="x")
-    status = op.sup("status")
+        op.mode(Mode.ROBOT_GUIDANCE, primitive="x")
+    status = op.summary()
     assert status["mode"] in ("IDLE", "HAND_GUIDANCE")

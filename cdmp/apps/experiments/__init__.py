@@ -2,7 +2,7 @@
 
 Each experiment is a scenario over the real multi-process system in lockstep (MuJoCo driver
 with the burndy scene, generator, supervisor, library on a temporary folder, private loopback
-bus), driven by a scripted operator (:class:`~controller.session.OperatorSession`):
+bus), driven by a scripted operator (:class:`~cdmp.apps.cell.Cell`):
 
 - 5.2 hand-guidance force (Table 5.3), 5.3 learning accuracy (Table 5.4),
 - 5.4 goal change, static and online (Table 5.5, Figs. 5.15-5.17),
@@ -71,7 +71,7 @@ def _failed(key: str, err: BaseException):
 def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = False,
                     runs: int = 10, seed: int = 0, say=_say) -> list:
     """Run the chosen experiments; write the report; return their Results (in order)."""
-    from cdmp.apps.demo import launch_system
+    from cdmp.apps.demo import launch_cell
     from cdmp.apps.experiments.common import Lab
 
     keys = only if only else list(EXPERIMENTS)
@@ -86,10 +86,10 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
     t0 = time.monotonic()
     shared = [k for k in keys if k != "5.8"]
     try:
-        with launch_system(libdir=libdir, say=say) as op:
-            lab.op = op
+        with launch_cell(library=libdir, say=say) as cell:
+            lab.cell = cell
             for key in shared + (["5.8"] if "5.8" in keys else []):
-                w0, r0 = time.monotonic(), op.robot_time()
+                w0, r0 = time.monotonic(), cell.robot_time()
                 try:
                     if key == "5.8":
                         say("5.8: teaching the task's three primitives (nominal connector)")
@@ -97,7 +97,7 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
                         continue
                     say(f"{key}: {_title(_module(key))}")
                     res = lab.attempt(_module(key).run)
-                    res.wall, res.robot = time.monotonic() - w0, op.robot_time() - r0
+                    res.wall, res.robot = time.monotonic() - w0, cell.robot_time() - r0
                     say(f"{key}: {res.headline} (thesis {res.thesis}) -> {res.verdict} "
                         f"[{res.wall:.0f} s wall]")
                 except Exception as e:  # one experiment's failure must not hide the others
@@ -109,7 +109,7 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
                         say(f"  reset after the failure failed too: {e2}")
                     continue
                 results[key] = res
-            lab.op = None
+            lab.cell = None
         if "5.8" in keys and "5.8" not in results:
             w0 = time.monotonic()
             say(f"5.8: {lab.runs} task runs, connector randomised within +-5 cm (seed {seed})")

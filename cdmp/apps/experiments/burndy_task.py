@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from cdmp.apps.demo import PRIMITIVES, launch_system, run_task, task_for, teach_all
+from cdmp.apps.demo import PRIMITIVES, launch_cell, run_task, task_for, teach_all
 from cdmp.apps.experiments.common import THESIS, Lab, Result
 from cdmp.apps.report import pyplot, table
 
@@ -25,8 +25,8 @@ SPREAD = 0.05  # [m], half-width of the randomisation cube
 def prepare(lab: Lab) -> None:
     """Teach and learn the three primitives (in the shared launch, nominal connector pose)."""
     lab.reset()
-    poses = lab.op.sim("burndy")
-    lab.cache["burndy_teach"] = teach_all(lab.op, poses, say=lab.say)
+    poses = lab.cell.sim.burndy()
+    lab.cache["burndy_teach"] = teach_all(lab.cell, poses, say=lab.say)
     lab.cache["burndy_nominal"] = np.asarray(poses["position"], float)
 
 
@@ -97,10 +97,10 @@ def run(lab: Lab) -> Result:
 
 def _task_run(lab: Lab, pos: np.ndarray) -> tuple[dict, str]:
     """One task run in a fresh launch with the connector at ``pos``; (result, fault)."""
-    with launch_system(burndy=pos.tolist(), libdir=lab.libdir, say=lambda m: None) as op:
-        poses = op.sim("burndy")
-        r = run_task(op, task_for(poses))
-        st = op.supervisor()
+    with launch_cell(burndy=pos.tolist(), library=lab.libdir, say=lambda m: None) as cell:
+        poses = cell.sim.burndy()
+        r = run_task(cell, task_for(poses))
+        st = cell.status()
         faults = int(st.counters.get("faults", 0)) if st is not None else 0
         return r, (st.fault or "FAULT") if faults else ""
 

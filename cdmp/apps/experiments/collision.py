@@ -16,6 +16,7 @@ import numpy as np
 from cdmp.apps.demo import PathObstacle
 from cdmp.apps.experiments.common import REACH, THESIS, Lab, Result, track, versus
 from cdmp.apps.report import pyplot, table
+from cdmp.protocol import Space
 
 __all__ = ["run", "POLICIES", "CONTACT_N"]
 
@@ -35,27 +36,27 @@ class _Hand(PathObstacle):
     ``CLEARANCE`` from every link (:class:`cdmp.apps.demo.PathObstacle`)."""
 
     def __init__(self, lab: Lab, path: np.ndarray) -> None:
-        super().__init__(lab.op, path, name="hand", size=BOX, window=WINDOW, lead=LEAD,
+        super().__init__(lab.cell, path, name="hand", size=BOX, window=WINDOW, lead=LEAD,
                          clearance=CLEARANCE)
 
 
 def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
-    op = lab.op
+    cell = lab.cell
     lab.reset()
-    start = np.array(op.state().tcp_pose[:3])
+    start = np.array(cell.state().tcp_pose[:3])
     hand = _Hand(lab, path)
-    res = op.run_primitive(REACH, space="task", retreat=policy, threshold=0.002, timeout=40.0,
-                           during=hand)
+    res = cell.run_primitive(REACH, space=Space.TASK, retreat=policy, threshold=0.002, timeout=40.0,
+                             during=hand)
     if hand.where is None:
         raise RuntimeError("the box found no place in the path clear of the arm: "
                            + "; ".join(hand.refused or ["the TCP never got into the window"]))
     where = hand.where
-    states, events = res["states"], res["events"]
+    states, events = res.states, res.events
     f = np.linalg.norm(np.array([s.wrench_tcp[:3] for s in states]), axis=1)
     t = np.array([s.robot_time for s in states])
     contact = f > CONTACT_N
     collided = any(e.kind == "collision" for e in events)
-    out = {"policy": policy, "collided": collided, "mode": res["mode"].value,
+    out = {"policy": policy, "collided": collided, "mode": res.mode.value,
            "box": where.tolist(), "box_at": hand.at,
            "peak_force": float(f.max()) if f.size else 0.0,
            # the impact is a spike of a few cycles; the 10 ms mean says what was pressed
@@ -63,7 +64,7 @@ def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
            if f.size >= 10 else 0.0,
            "contact_s": float(np.sum(np.diff(t)[contact[1:]])) if t.size > 1 else 0.0,
            "states": states, "events": events}
-    tr = track(res["telemetry"])
+    tr = track(res.telemetry)
     out["track"] = tr
     if contact.any():
         t_contact = t[int(np.argmax(contact))]
@@ -80,7 +81,7 @@ def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
         out["to_start_farthest"] = float(d.max())  # pressed on after the first touch
         out["to_start_at_end"] = float(d[-1])
         out["force_end"] = float(f[-50:].max())
-    op.sup("stop")
+    cell.stop()
     return out
 
 

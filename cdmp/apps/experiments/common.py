@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from cdmp.apps.cell import Cell
 from cdmp.protocol import GeneratorState, Mode
-from controller.session import OperatorSession
 
 __all__ = ["THESIS", "Lab", "Result", "Track", "track", "fk_many", "rmse", "versus",
            "REACH", "REACH_OFFSET", "RUNNING_STATES", "wait_generator", "write_report"]
@@ -88,7 +88,7 @@ class Lab:
     """A launched system and its operator, with the experiment's settings.
 
     Args:
-        op: the operator session of a ready system (recording).
+        cell: a ready, recording cell (``None`` until it is launched).
         out: report folder (figures go there).
         quick: the reduced form (fewer demonstrations, runs and goals).
         runs: 5.8 repetitions.
@@ -96,10 +96,10 @@ class Lab:
         say: progress printer.
     """
 
-    def __init__(self, op: OperatorSession | None, out: Path, *, quick: bool = False,
+    def __init__(self, cell: Cell | None, out: Path, *, quick: bool = False,
                  runs: int = 10, seed: int = 0, say: Callable[[str], None] = print,
                  libdir: Path | None = None) -> None:
-        self.op = op
+        self.cell = cell
         self.out = out
         self.quick = quick
         self.runs = runs
@@ -114,20 +114,20 @@ class Lab:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Back to IDLE at home, no obstacles, no hand: the state every experiment starts in."""
-        op = self.op
-        st = op.supervisor()
+        cell = self.cell
+        st = cell.status()
         if st is not None and st.mode is Mode.FAULT:
-            self.op.wait_until(self._ack, timeout=60, what="the fault to clear")
-            st = op.supervisor()
+            self.cell.wait(self._ack, timeout=60, what="the fault to clear")
+            st = cell.status()
         if st is not None and st.mode not in (Mode.IDLE, Mode.FAULT):
-            op.sup("stop")
-        op.sim("hand", action="stop")
-        op.sim("reset", clear_obstacles=True)
-        op.wait_robot(0.3)
+            cell.stop()
+        cell.sim.hand_stop()
+        cell.sim.reset(clear_obstacles=True)
+        cell.wait_robot(0.3)
 
     def faults(self) -> tuple[int, str]:
         """The supervisor's fault count and its last fault reason."""
-        st = self.op.supervisor()
+        st = self.cell.status()
         return (0, "") if st is None else (int(st.counters.get("faults", 0)), st.fault)
 
     def attempt(self, fn: Callable[[Lab], Result | None]) -> Result | None:
@@ -140,7 +140,7 @@ class Lab:
             return fn(self)
         except Exception as e:  # noqa: BLE001 - a load-induced failure gets one retry
             after, why = self.faults()
-            st = self.op.supervisor()
+            st = self.cell.status()
             faulted = after > before or (st is not None and st.mode is Mode.FAULT)
             timeout = any(w in str(e) for w in ("Timeout", "timed out", "no answer"))
             if not (faulted or timeout):
@@ -148,8 +148,8 @@ class Lab:
             why = why if faulted else f"{type(e).__name__}: {e}"
             self.say(f"  {'supervisor FAULT' if faulted else 'a timeout'} during the "
                      f"experiment ({why}); running it again")
-            self.op.wait_ready(timeout=120)  # every process alive again
-            self.op.wait_until(lambda: self._ack(), timeout=60, what="the fault to clear")
+            self.cell.wait_ready(timeout=120)  # every process alive again
+            self.cell.wait(lambda: self._ack(), timeout=60, what="the fault to clear")
             self.reset()
             res = fn(self)
             if res is None:
@@ -159,11 +159,11 @@ class Lab:
             return res
 
     def _ack(self) -> bool:
-        st = self.op.supervisor()
+        st = self.cell.status()
         if st is None or st.mode is not Mode.FAULT:
             return True
         try:
-            self.op.sup("ack")
+            self.cell.ack()
         except Exception as e:  # noqa: BLE001 - not clearable yet: try again
             if "no fault to acknowledge" in str(e):
                 return True  # the status we read was older than the ack
@@ -178,14 +178,14 @@ class Lab:
 
             self.reset()
             if self.poses is None:
-                self.poses = self.op.sim("burndy")
-            way = reach_waypoints(self.op, self.poses, offset=REACH_OFFSET)
-            marks = self.op.marks()
-            self.reach_report = teach_one(self.op, REACH, way, "reach (experiments)",
+                self.poses = self.cell.sim.burndy()
+            way = reach_waypoints(self.cell, self.poses, offset=REACH_OFFSET)
+            marks = self.cell.mark()
+            self.reach_report = teach_one(self.cell, REACH, way, "reach (experiments)",
                                           say=self.say)
             self.reach_report["waypoints"] = way
-            self.reach_report["states"], _ = self.op.recorded(*marks)
-            self.op.sup("mode", mode="IDLE")
+            self.reach_report["states"], _ = self.cell.recorded(marks)
+            self.cell.mode(Mode.IDLE)
         return self.reach_report
 
     def primitive(self, name: str = REACH):
@@ -193,7 +193,7 @@ class Lab:
         from controller.process import primitive_dict
         from generator import Primitive
 
-        body = self.op.library_get("primitive", name)
+        body = self.cell.library.get("primitive", name)
         return Primitive.from_dict(primitive_dict(body))
 
     def figure(self, name: str) -> Path:
@@ -283,10 +283,10 @@ def versus(what: str, ours: float, thesis: float, unit: str, *, lower_is_better:
     return verdict, sentence
 
 
-def wait_generator(op: OperatorSession, states: tuple, *, timeout: float = 120.0):
+def wait_generator(cell: Cell, states: tuple, *, timeout: float = 120.0):
     """Wait for the generator to report one of ``states``."""
-    return op.wait_until(lambda: (g := op.generator()) is not None and g.state in states and g,
-                         timeout=timeout, what=f"generator {[s.value for s in states]}")
+    return cell.wait(lambda: (g := cell.generator()) is not None and g.state in states and g,
+                     timeout=timeout, what=f"generator {[s.value for s in states]}")
 
 
 def write_report(out: Path, results: list[Result], *, quick: bool, wall: float, runs: int,

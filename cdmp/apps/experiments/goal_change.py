@@ -12,7 +12,7 @@ import numpy as np
 
 from cdmp.apps.experiments.common import REACH, THESIS, Lab, Result, Track, track, versus
 from cdmp.apps.report import pyplot, table
-from cdmp.protocol import GeneratorState, Mode
+from cdmp.protocol import GeneratorState, Mode, Space
 
 __all__ = ["run", "STEP"]
 
@@ -59,7 +59,7 @@ def _acceleration(tr: Track, run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run(lab: Lab) -> Result:
-    op = lab.op
+    cell = lab.cell
     lab.ensure_reach()
     prim = lab.primitive().select("position", "quaternion")
     g0 = np.asarray(prim.goal[:3], float)
@@ -69,11 +69,11 @@ def run(lab: Lab) -> Result:
     for k in offsets:
         lab.reset()
         goal = g0 + np.array([k * STEP, 0.0, 0.0])
-        res = op.run_primitive(REACH, space="task", goal=goal.tolist(), threshold=0.002,
-                               timeout=40.0)
-        tr = track(res["telemetry"])
+        res = cell.run_primitive(REACH, space=Space.TASK, goal=goal.tolist(), threshold=0.002,
+                                 timeout=40.0)
+        tr = track(res.telemetry)
         a = _analyse(tr, goal, duration)
-        a.update(offset=k * STEP, goal=goal, mode=res["mode"].value)
+        a.update(offset=k * STEP, goal=goal, mode=res.mode.value)
         static.append(a)
         tracks[k] = tr
         lab.say(f"5.4 static goal {k * STEP:+.2f} m: error at T {a['err_T_mm']:.2f} mm, "
@@ -81,17 +81,17 @@ def run(lab: Lab) -> Result:
     # online: one step along +X at 35 % of the motion
     lab.reset()
     goal_new = g0 + np.array([STEP, 0.0, 0.0])
-    marks = op.marks()
-    op.new_events()
-    op.sup("run", primitive=REACH, space="task", threshold=0.002, timeout=40.0)
-    op.wait_mode(Mode.AUTONOMOUS, timeout=30)
-    op.wait_robot(0.35 * duration)
-    g = op.generator()
+    marks = cell.mark()
+    cell.events()
+    cell.run(primitive=REACH, space=Space.TASK, threshold=0.002, timeout=40.0)
+    cell.wait_mode(Mode.AUTONOMOUS, timeout=30)
+    cell.wait_robot(0.35 * duration)
+    g = cell.generator()
     s_change = float(g.phase) if g is not None else 0.0
-    op.sup("goal", goal=goal_new.tolist())
-    op.wait_mode(Mode.IDLE, Mode.HOLD, timeout=120)
-    _, telem = op.recorded(*marks)
-    op.new_events()
+    cell.goal(goal_new.tolist())
+    cell.wait_mode(Mode.IDLE, Mode.HOLD, timeout=120)
+    _, telem = cell.recorded(marks)
+    cell.events()
     tr_on = track(telem)
     on = _analyse(tr_on, goal_new, duration)
     _, acc_on = _acceleration(tr_on, _running(tr_on))

@@ -12,7 +12,7 @@ import numpy as np
 
 from cdmp.apps.experiments.common import REACH, Lab, Result, track
 from cdmp.apps.report import pyplot, table
-from cdmp.protocol import Mode
+from cdmp.protocol import Mode, Space
 
 __all__ = ["run"]
 
@@ -26,49 +26,49 @@ def _path(prim, frac: tuple[float, float], duration: float, n: int = 6) -> np.nd
 
 
 def run(lab: Lab) -> Result:
-    op = lab.op
+    cell = lab.cell
     lab.ensure_reach()
     prim = lab.primitive().select("position")
     lab.reset()
-    marks = op.marks()
-    op.sup("mode", mode="ROBOT_GUIDANCE", primitive=REACH, space="task")
-    t_start = op.robot_time()
+    marks = cell.mark()
+    cell.mode(Mode.ROBOT_GUIDANCE, primitive=REACH, space=Space.TASK)
+    t_start = cell.robot_time()
     phases = []
 
     def mark(label: str) -> None:
-        g = op.generator()
-        phases.append((label, op.robot_time() - t_start, g.phase if g else float("nan")))
+        g = cell.generator()
+        phases.append((label, cell.robot_time() - t_start, g.phase if g else float("nan")))
 
-    op.wait_robot(0.5)
+    cell.wait_robot(0.5)
     mark("no force (0.5 s)")
     push = 1.6 if lab.quick else 2.5
     # 1. along the path, from where the robot is
     way = _path(prim, (0.0, 0.45), push)
-    way[:, 1:] += np.array(op.state().tcp_pose[:3]) - way[0, 1:]
-    op.guide(way, max_force=15.0)
+    way[:, 1:] += np.array(cell.state().tcp_pose[:3]) - way[0, 1:]
+    cell.sim.guide(way, max_force=15.0)
     mark("pushed along the path")
     # 2. away from the path: sideways (horizontal, normal to the path direction), and hold
-    here = np.array(op.state().tcp_pose[:3])
+    here = np.array(cell.state().tcp_pose[:3])
     d = np.diff(prim.rollout().y[:, :3], axis=0).sum(axis=0)
     side = np.cross(d, [0.0, 0.0, 1.0])
     side = side / (np.linalg.norm(side) + 1e-12)
     away = np.array([[0.0, *here], [1.0, *(here + 0.06 * side)], [2.0, *(here + 0.06 * side)]])
-    op.guide(away, max_force=30.0)
+    cell.sim.guide(away, max_force=30.0)
     mark("pushed away and held")
-    op.wait_robot(1.0)
+    cell.wait_robot(1.0)
     mark("let go (1 s)")
     # 3. along the rest of the path
-    g = op.generator()
+    g = cell.generator()
     s = min(max(g.phase if g else 0.5, prim.phase_end), 1.0)
     done = float(np.log(s) / np.log(prim.phase_end))  # fraction of the duration behind us
     rest = _path(prim, (min(0.95, done), 1.0), push)
-    rest[:, 1:] += np.array(op.state().tcp_pose[:3]) - rest[0, 1:]
-    op.guide(rest, max_force=15.0)
-    op.wait_robot(0.5)
+    rest[:, 1:] += np.array(cell.state().tcp_pose[:3]) - rest[0, 1:]
+    cell.sim.guide(rest, max_force=15.0)
+    cell.wait_robot(0.5)
     mark("pushed along the rest")
-    states, telem = op.recorded(*marks)
-    op.sup("mode", mode="IDLE")
-    op.wait_mode(Mode.IDLE)
+    states, telem = cell.recorded(marks)
+    cell.mode(Mode.IDLE)
+    cell.wait_mode(Mode.IDLE)
     tr = track(telem, t0=t_start)
     guided = tr.t >= 0
     ph = tr.phase[guided]

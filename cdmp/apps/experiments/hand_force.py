@@ -11,6 +11,7 @@ import numpy as np
 
 from cdmp.apps.experiments.common import THESIS, Lab, Result, versus
 from cdmp.apps.report import pyplot, table
+from cdmp.protocol import Mode
 
 __all__ = ["run", "PATHS"]
 
@@ -25,21 +26,21 @@ PATHS: list[tuple[str, list, list]] = [
 
 
 def run(lab: Lab) -> Result:
-    op = lab.op
+    cell = lab.cell
     reach = lab.ensure_reach()
     rows = [("reach (demo's reach-object-vicinity)", reach["demo"], reach["states"])]
     paths = PATHS[:1] if lab.quick else PATHS
     for i, (label, offsets, durations) in enumerate(paths):
         lab.reset()
-        op.sup("mode", mode="HAND_GUIDANCE")
-        marks = op.marks()
-        demo = op.teach(f"exp-hand-{i + 2}", op.path_from_here(offsets, durations),
+        cell.mode(Mode.HAND_GUIDANCE)
+        marks = cell.mark()
+        demo = cell.teach(f"exp-hand-{i + 2}", cell.path_from_here(offsets, durations),
                         label=label, hold=0.4)
-        states, _ = op.recorded(*marks)
+        states, _ = cell.recorded(marks)
         rows.append((label, demo, states))
         lab.say(f"5.2 demonstration {len(rows)} ({label}): {demo['duration']:.2f} s, mean "
                 f"TCP force {demo['mean_tcp_force']:.2f} N")
-    op.sup("mode", mode="IDLE")
+    cell.mode(Mode.IDLE)
     ref = THESIS["5.3"]
     cells = []
     for i, (label, demo, _) in enumerate(rows):

@@ -33,15 +33,15 @@ def _reproduction(prim, demo: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run(lab: Lab) -> Result:
-    op = lab.op
+    cell = lab.cell
     lab.ensure_reach()
-    demo = op.library_get("demo", REACH)
+    demo = cell.library.get("demo", REACH)
     rows, curves, figures = [], {}, []
     for label, params in PARAMETER_SETS.items():
         params = dict(params)
         name = params.pop("name")
         if name != REACH:
-            learned = op.sup("learn", demo=REACH, name=name, label=label, **params)
+            learned = cell.learn(REACH, name=name, label=label, **params)
         else:
             learned = lab.reach_report["learned"]
         prim = lab.primitive(name)

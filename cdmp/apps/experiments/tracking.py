@@ -27,7 +27,7 @@ from cdmp.apps.experiments.common import (
     wait_generator,
 )
 from cdmp.apps.report import pyplot, table
-from cdmp.protocol import GeneratorOp, GeneratorState
+from cdmp.protocol import GeneratorOp, GeneratorState, Space
 
 __all__ = ["run", "measure"]
 
@@ -62,11 +62,11 @@ def measure(tr: Track) -> dict:
 def run(lab: Lab) -> Result:
     from controller.process import AUTONOMOUS_STIFFNESS, DAMPING, autonomous_coupling
 
-    op = lab.op
+    cell = lab.cell
     lab.ensure_reach()
     lab.reset()
-    res = op.run_primitive(REACH, space="task", threshold=0.002, timeout=40.0)
-    normal_tr = track(res["telemetry"])
+    res = cell.run_primitive(REACH, space=Space.TASK, threshold=0.002, timeout=40.0)
+    normal_tr = track(res.telemetry)
     normal = measure(normal_tr)
     lab.say(f"5.6 normal stiffness: TCP RMSE {np.round(normal['cart'][:3], 3).tolist()} mm "
             f"(IK {np.round(normal['ik_mm'], 3).tolist()}, joint servo "
@@ -76,8 +76,8 @@ def run(lab: Lab) -> Result:
     speed = path_speed(normal_tr, normal["mask"])
     tau_slow = max(1.0, speed / THESIS_SPEED)
     lab.reset()
-    res = op.run_primitive(REACH, space="task", threshold=0.002, timeout=90.0, tau=tau_slow)
-    slow_tr = track(res["telemetry"])
+    res = cell.run_primitive(REACH, space=Space.TASK, threshold=0.002, timeout=90.0, tau=tau_slow)
+    slow_tr = track(res.telemetry)
     slow = measure(slow_tr)
     slow_speed = path_speed(slow_tr, slow["mask"])
     lab.say(f"5.6 normal stiffness at tau {tau_slow:.2f} ({slow_speed * 1e3:.1f} mm/s, thesis "
@@ -86,18 +86,18 @@ def run(lab: Lab) -> Result:
     # half stiffness, straight to the generator (blended in before the motion starts)
     lab.reset()
     k = np.array(AUTONOMOUS_STIFFNESS)
-    marks = op.marks()
-    op.generator_request(GeneratorOp.HOLD, stiffness=0.5 * k, damping_ratio=np.array(DAMPING))
-    op.wait_robot(0.6)
-    op.generator_request(GeneratorOp.RUN, name=REACH, space="task", stiffness=0.5 * k,
-                         damping_ratio=np.array(DAMPING), coupling=autonomous_coupling("task"),
-                         options={"retreat": "phase"})
-    wait_generator(op, (GeneratorState.RUNNING, GeneratorState.DONE), timeout=30)
-    wait_generator(op, (GeneratorState.DONE, GeneratorState.STOPPED, GeneratorState.IDLE),
+    marks = cell.mark()
+    cell.generator_control(GeneratorOp.HOLD, stiffness=0.5 * k, damping_ratio=np.array(DAMPING))
+    cell.wait_robot(0.6)
+    cell.generator_control(GeneratorOp.RUN, name=REACH, space=Space.TASK, stiffness=0.5 * k,
+                           damping_ratio=np.array(DAMPING), coupling=autonomous_coupling("task"),
+                           options={"retreat": "phase"})
+    wait_generator(cell, (GeneratorState.RUNNING, GeneratorState.DONE), timeout=30)
+    wait_generator(cell, (GeneratorState.DONE, GeneratorState.STOPPED, GeneratorState.IDLE),
                    timeout=120)
-    op.wait_robot(0.1)
-    op.generator_request(GeneratorOp.HOLD, stiffness=k, damping_ratio=np.array(DAMPING))
-    _, telem = op.recorded(*marks)
+    cell.wait_robot(0.1)
+    cell.generator_control(GeneratorOp.HOLD, stiffness=k, damping_ratio=np.array(DAMPING))
+    _, telem = cell.recorded(marks)
     half_tr = track(telem)
     half = measure(half_tr)
     lab.say(f"5.6 half stiffness: TCP RMSE {np.round(half['cart'][:3], 3).tolist()} mm "
