@@ -28,8 +28,10 @@ from pathlib import Path
 import numpy as np
 
 from cdmp.apps.cell import Cell
+from cdmp.apps.report import write_demo_report
 from cdmp.errors import CdmpError
 from cdmp.protocol import GripperAction, Mode, RetreatPolicy, Space
+from cdmp.robot.kinematics import Kinematics
 
 __all__ = ["main", "run_demo", "launch_cell", "teach_all", "teach_one", "task_for",
            "run_task", "reach_waypoints", "PRIMITIVES", "TASK_REACH_OFFSET"]
@@ -47,8 +49,6 @@ def _pose(v) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _ik_q(pos, quat, q0=None) -> list[float]:
-    from cdmp.robot.kinematics import Kinematics
-
     kin = Kinematics.from_mjcf()
     q, _ = kin.ik(kin.q_home if q0 is None else np.asarray(q0), pos, quat)
     return np.asarray(q).tolist()
@@ -337,7 +337,6 @@ def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:
     finally:
         if not keep_library:
             shutil.rmtree(libdir, ignore_errors=True)
-    from cdmp.apps.report import write_demo_report
 
     summary = write_demo_report(out, reports=reports, runs={"task": run1, "obstacle": run2},
                                 renders=[r for r in renders if r], wall=time.monotonic() - t_wall)

@@ -3,7 +3,6 @@
 Each experiment is a scenario over the real multi-process system in lockstep (MuJoCo driver
 with the burndy scene, generator, supervisor, library on a temporary folder, private loopback
 bus), driven by a scripted operator (:class:`~cdmp.apps.cell.Cell`):
-
 - 5.2 hand-guidance force (Table 5.3), 5.3 learning accuracy (Table 5.4),
 - 5.4 goal change, static and online (Table 5.5, Figs. 5.15-5.17),
 - 5.5 robot guidance (Figs. 5.18-5.19), 5.6 tracking at normal and half stiffness
@@ -16,7 +15,6 @@ and PNG figures into ``--out``; prints progress and a summary table. Exits 0 whe
 experiment ran and its behaviour held (beating the thesis's figures is not required).
 
 Examples::
-
     cdmp experiments --quick --out /tmp/exp      # the reduced forms (a few minutes)
     cdmp experiments --only 5.6,5.7              # two experiments, full form
 """
@@ -32,6 +30,8 @@ import time
 import traceback
 from pathlib import Path
 
+from cdmp.apps.demo import launch_cell
+from cdmp.apps.experiments.common import Lab, Result, write_report
 from cdmp.errors import ConfigError
 
 __all__ = ["EXPERIMENTS", "main", "run_experiments"]
@@ -62,8 +62,6 @@ def _module(key: str):
 
 
 def _failed(key: str, err: BaseException):
-    from cdmp.apps.experiments.common import Result
-
     return Result(key, f"{key} (failed)", f"FAILED: {type(err).__name__}: {err}", "", "error",
                   ok=False, text=["```", traceback.format_exc()[-3000:], "```"])
 
@@ -71,8 +69,6 @@ def _failed(key: str, err: BaseException):
 def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = False,
                     runs: int = 10, seed: int = 0, say=_say) -> list:
     """Run the chosen experiments; write the report; return their Results (in order)."""
-    from cdmp.apps.demo import launch_cell
-    from cdmp.apps.experiments.common import Lab
 
     keys = only if only else list(EXPERIMENTS)
     unknown = [k for k in keys if k not in EXPERIMENTS]
@@ -124,7 +120,6 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
     finally:
         shutil.rmtree(libdir, ignore_errors=True)
     ordered = [results[k] for k in keys if k in results]
-    from cdmp.apps.experiments.common import write_report
 
     summary = write_report(out, ordered, quick=quick, wall=time.monotonic() - t0,
                            runs=runs, seed=seed)

@@ -17,7 +17,12 @@ from typing import Any
 import numpy as np
 
 from cdmp.apps.cell import Cell
+from cdmp.apps.demo import reach_waypoints, teach_one
+from cdmp.apps.report import table
 from cdmp.protocol import GeneratorState, Mode
+from cdmp.robot.kinematics import Kinematics
+from controller.policy import primitive_dict
+from generator import Primitive
 
 __all__ = ["THESIS", "Lab", "Result", "Track", "track", "fk_many", "rmse", "versus",
            "REACH", "REACH_OFFSET", "RUNNING_STATES", "wait_generator", "write_report"]
@@ -174,8 +179,6 @@ class Lab:
     def ensure_reach(self) -> dict:
         """Teach and learn :data:`REACH` once (scripted hand, default fit parameters)."""
         if self.reach_report is None:
-            from cdmp.apps.demo import reach_waypoints, teach_one
-
             self.reset()
             if self.poses is None:
                 self.poses = self.cell.sim.burndy()
@@ -190,8 +193,6 @@ class Lab:
 
     def primitive(self, name: str = REACH):
         """The learned primitive (from the library), restricted to TCP position + quaternion."""
-        from controller.process import primitive_dict
-        from generator import Primitive
 
         body = self.cell.library.get("primitive", name)
         return Primitive.from_dict(primitive_dict(body))
@@ -223,7 +224,6 @@ class Track:
 
 def fk_many(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """TCP positions and quaternions of joint rows (Pinocchio)."""
-    from cdmp.robot.kinematics import Kinematics
 
     kin = Kinematics.from_mjcf()
     pos = np.zeros((len(q), 3))
@@ -292,7 +292,6 @@ def wait_generator(cell: Cell, states: tuple, *, timeout: float = 120.0):
 def write_report(out: Path, results: list[Result], *, quick: bool, wall: float, runs: int,
                  seed: int) -> str:
     """Write ``experiments.md`` into ``out``; return the summary table (text)."""
-    from cdmp.apps.report import table
 
     rows = [[r.key, r.title, r.headline, r.thesis, r.verdict, "yes" if r.ok else "NO",
              f"{r.wall:.0f}"] for r in results]

@@ -28,6 +28,7 @@ from cdmp.apps.experiments.common import (
 )
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import GeneratorOp, GeneratorState, Space
+from controller.policy import AUTONOMOUS_STIFFNESS, DAMPING, autonomous_coupling
 
 __all__ = ["run", "measure"]
 
@@ -60,8 +61,6 @@ def measure(tr: Track) -> dict:
 
 
 def run(lab: Lab) -> Result:
-    from controller.process import AUTONOMOUS_STIFFNESS, DAMPING, autonomous_coupling
-
     cell = lab.cell
     lab.ensure_reach()
     lab.reset()
