@@ -4,11 +4,10 @@ recorded demonstration."""
 from __future__ import annotations
 
 import pytest
+from supervisor_bench import Bench, swing_states
 
 from cdmp.robot.kinematics import Kinematics
 from controller.teach import Recorder, build_demo
-
-from .bench import Bench, swing_states
 
 
 @pytest.fixture(scope="session")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from supervisor_bench import Bench, store_primitive, swing_states
 
 from cdmp.errors import CdmpError, ConfigError, SupervisorError
 from cdmp.protocol import (
@@ -24,8 +25,6 @@ from cdmp.protocol import (
 from controller.modes import ALLOWED
 from controller.policy import AUTONOMOUS_STIFFNESS, SupervisorPolicy
 from controller.ports import Reply, RequestTimeout, Target
-
-from .bench import Bench, store_primitive, swing_states
 
 S = GeneratorState
 

@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from supervisor_bench import SWING, make_state, swing_states
 
 from cdmp.errors import DmpError, SupervisorError
 from controller.teach import DEMO_GROUPS, Recorder, build_demo, demo_arrays, learn
 from generator import Primitive
-
-from .bench import SWING, make_state, swing_states
 
 
 def _recorded(states, **kw) -> Recorder:

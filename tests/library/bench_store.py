@@ -1,6 +1,6 @@
 """Save/load timings of the library (prints, asserts nothing).
 
-    .venv/bin/python -m tests.library.bench_store [ROOT]
+    PYTHONPATH=tests/_lib .venv/bin/python tests/library/bench_store.py [ROOT]
 
 ROOT defaults to a temporary folder; pass one on the file system the library will live on.
 """
@@ -14,10 +14,9 @@ import time
 from typing import Any
 
 import msgpack
+from library_helpers import demo_body, primitive_body
 
 from library.store import Library
-
-from .helpers import demo_body, primitive_body
 
 
 def _bench(lib: Library, kind: str, name: str, body: dict[str, Any], n: int) -> None:

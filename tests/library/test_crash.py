@@ -19,11 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from library_save_loop import body_for
 
 from cdmp.errors import LibraryError
 from library.store import Library
-
-from .save_loop import body_for
 
 REPO = Path(__file__).resolve().parents[2]
 ROUNDS = 30
@@ -45,10 +44,11 @@ class _Harness:
     def run_round(self, index: int) -> None:
         """One child: start, save until killed at a random moment, then check every entry."""
         log_path, err_path = self.tmp / f"child{index}.log", self.tmp / f"child{index}.err"
-        argv = [sys.executable, "-m", "tests.library.save_loop", str(self.root)]
+        argv = [sys.executable, "-m", "library_save_loop", str(self.root)]
         argv += [str(index * 1_000_000), str(BODY_BYTES), *NAMES]
         argv += ["--naive"] if self.naive else []
-        env = dict(os.environ, PYTHONPATH=str(REPO))
+        env = dict(os.environ,
+                   PYTHONPATH=os.pathsep.join([str(REPO / "tests" / "_lib"), str(REPO)]))
         with log_path.open("wb") as log, err_path.open("wb") as err:
             proc = subprocess.Popen(argv, stdout=log, stderr=err, cwd=REPO, env=env)
         try:

@@ -10,14 +10,13 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+from library_helpers import BODIES, demo_body, from_nd, primitive_body
 
 from cdmp.errors import LibraryError
 from library import archive as archive_mod
 from library import envelope as envelope_mod
 from library import store as store_mod
 from library.store import ENTRY_MAGIC, KINDS, Library
-
-from .helpers import BODIES, demo_body, from_nd, primitive_body
 
 
 def _tree(root: Path) -> dict[str, bytes]:

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
+from library_helpers import EXAMPLES
 
 from cdmp.errors import LibraryError
 from cdmp.protocol import GripperAction, RetreatPolicy, Space
@@ -19,8 +20,6 @@ from library.task import (
     WaitStep,
     load_task,
 )
-
-from .helpers import EXAMPLES
 
 HEAD = 'name = "t"\n'
 

@@ -1,6 +1,7 @@
 """Child process of the crash test: saves entries back to back until it is killed.
 
-    python -m tests.library.save_loop ROOT FIRST_VERSION BODY_BYTES NAME [NAME ...] [--naive]
+    PYTHONPATH=tests/_lib python -m library_save_loop ROOT FIRST_VERSION BODY_BYTES NAME...
+        [--naive]
 
 Before each save it writes ``start <name> <version>`` to stdout, after it ``done <name>
 <version>`` (unbuffered ``os.write``, one line per call, so a kill never leaves half a line).

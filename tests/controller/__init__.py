@@ -1,1 +1,0 @@
-"""Unit tests of the controller package (the supervisor core, modes, teaching)."""
