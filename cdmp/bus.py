@@ -163,14 +163,6 @@ def _empty(cfg: zenoh.Config, key: str) -> bool:
     return value in ([], {}, None) or (isinstance(value, dict) and not any(value.values()))
 
 
-
-
-
-
-
-
-
-
 class Latest:
     """A latest-value subscription: the callback only stores the newest payload.
 

@@ -16,6 +16,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cdmp.bus import Bus
 from cdmp.errors import CdmpError, LibraryError
 from cdmp.protocol import LibraryRequest, ProcessStats, encode
@@ -95,8 +97,6 @@ def _check_primitive(name: str, body: dict[str, Any]) -> None:
 
 def _plain(value: Any) -> Any:
     """Bus data back to msgpack-able data: numpy arrays to the ``__nd__`` form."""
-    import numpy as np
-
     if isinstance(value, np.ndarray):
         a = np.asarray(value, dtype="<f8")
         return {"__nd__": [list(a.shape), a.tobytes()]}

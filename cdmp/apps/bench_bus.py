@@ -13,6 +13,7 @@ Prints p50/p99/p99.9/max round trip in microseconds; asserts nothing.
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import json
 import os
@@ -60,8 +61,6 @@ def _echo(duration: float, rt_priority: int = 0) -> int:
     """The echo side: answers raw pings untouched and state pings after a full decode."""
     tune_gil()
     realtime_priority(rt_priority)
-    import collections
-
     inbox: collections.deque = collections.deque()
     wake = threading.Event()
 

@@ -38,6 +38,7 @@ Scripted events of the fake controller (:data:`FRI_OPS`, served as ``<ns>/sim/<o
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -346,7 +347,6 @@ def make_backend(args) -> FriBackend:
     Raises:
         ConfigError: an invalid option.
     """
-    import json
 
     def opt(name, default=None):
         v = getattr(args, name, None)

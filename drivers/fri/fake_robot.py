@@ -69,6 +69,7 @@ from drivers.fri.session import (
     SessionState,
 )
 from drivers.fri.sunrise import FakeRobotConfig
+from drivers.mujoco.sim import IiwaSim
 
 __all__ = ["FakeRobot", "SCRIPT_OPS"]
 
@@ -111,8 +112,6 @@ class FakeRobot:
     """
 
     def __init__(self, config: FakeRobotConfig | None = None) -> None:
-        from drivers.mujoco.sim import IiwaSim  # heavy: only when a fake robot is made
-
         self.config = c = config or FakeRobotConfig()
         self.sim = IiwaSim.load(c.scene)
         if c.q0 is not None:

@@ -30,6 +30,7 @@ import numpy as np
 
 from cdmp.errors import DriverError
 from drivers.fri import wire
+from drivers.fri.fake_controller import FakeControllerProcess
 from drivers.fri.session import (
     ClientCommandMode,
     Command,
@@ -136,8 +137,6 @@ class FakeTransport:
         if self._spawn is None or not _is_loopback(self.host):
             log.info("FRI fake transport: waiting for the controller at %s", self.host)
             return
-        from drivers.fri.fake_controller import FakeControllerProcess
-
         log.info("FRI fake transport: starting a fake controller for port %d", self.port)
         self.process = FakeControllerProcess(self._spawn, client=("127.0.0.1", self.port))
         try:
