@@ -205,6 +205,7 @@ class SupervisorCore(TaskSequencer, Operations):
             self._gen is not None and self._gen.state is GeneratorState.DONE
         ):
             self.message = "robot guidance: primitive finished"
+        self._expire_ops()
         while self._job is None and self._ops:
             self._start_op(self._ops.popleft())
         out.events, self._events = self._events, []
@@ -273,6 +274,20 @@ class SupervisorCore(TaskSequencer, Operations):
         while self._job is None and self._pending:
             p = self._pending.popleft()
             self._begin(_Running(p.job, p.what, None, p.on_error))
+
+    def _expire_ops(self) -> None:
+        """Refuse the queued operator requests whose submitter stopped waiting."""
+        if not any(self.now >= req.deadline for req in self._ops):
+            return
+        kept: collections.deque[OperatorRequest] = collections.deque()
+        for req in self._ops:
+            if self.now < req.deadline:
+                kept.append(req)
+                continue
+            self.bump("operator_expired")
+            self._out.replies.append(OperatorReply(req.id, error=SupervisorError(
+                f"{req.op} expired after {req.timeout:g} s: not run", value=req.op)))
+        self._ops = kept
 
     def _start_op(self, req: OperatorRequest) -> None:
         try:
@@ -343,6 +358,8 @@ class SupervisorCore(TaskSequencer, Operations):
         if run is None:
             return
         run.job.close()
+        if run.request is not None:  # not sent yet, perhaps: it must not be
+            self._out.cancelled.append(run.request)
         if run.op_id is not None:
             self._out.replies.append(OperatorReply(run.op_id, error=SupervisorError(
                 f"{run.what} interrupted: {why}")))

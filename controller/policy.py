@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from cdmp.config import load_cell
-from cdmp.errors import SupervisorError
+from cdmp.errors import ConfigError
 from cdmp.protocol import CanonicalMode, Law, Space
+from cdmp.robot import iiwa14
 from generator.handguide import D_FREE, K_FREE
 
 __all__ = [
@@ -29,18 +30,21 @@ __all__ = [
     "primitive_dict",
 ]
 
-AUTONOMOUS_STIFFNESS = [300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0]
+AUTONOMOUS_STIFFNESS = list(iiwa14.AUTONOMOUS_STIFFNESS)
 """Table 5.6 joint stiffness [N m / rad], damping ratio 0.9."""
-GUIDANCE_STIFFNESS = [150.0, 75.0, 75.0, 75.0, 75.0, 75.0, 75.0]
+GUIDANCE_STIFFNESS = list(iiwa14.GUIDANCE_STIFFNESS)
 """Robot guidance joint stiffness [N m / rad]: half the autonomous one."""
-DAMPING = [0.9] * 7
+DAMPING = list(iiwa14.DAMPING_RATIO)
 """Damping ratio of every joint [-] (Lehr's)."""
 
 
 def _seven(name: str, value: Any, lo: float, hi: float) -> tuple[float, ...]:
-    v = np.asarray(value, dtype=float)
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):  # not numbers at all
+        v = np.full(1, np.nan)
     if v.shape != (7,) or not np.all(np.isfinite(v)) or np.any(v < lo) or np.any(v > hi):
-        raise SupervisorError(f"policy {name} must be 7 finite values in [{lo:g}, {hi:g}], "
+        raise ConfigError(f"policy {name} must be 7 finite values in [{lo:g}, {hi:g}], "
                               f"got {value!r}", value=value, allowed=f"7 values in [{lo}, {hi}]")
     return tuple(float(x) for x in v)
 
@@ -76,6 +80,9 @@ class SupervisorPolicy:
         retry_delay: the wait between those tries [s].
     Learning:
         n_kernels: kernels per DOF when a learn request names none.
+
+    Raises:
+        ConfigError: a field out of range (names the field, its value and what is allowed).
     """
 
     autonomous_stiffness: tuple[float, ...] = tuple(AUTONOMOUS_STIFFNESS)
@@ -114,12 +121,12 @@ class SupervisorPolicy:
             if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0.0 or (
                 v == float("inf")
             ):
-                raise SupervisorError(f"policy {name} must be a finite number >= 0, got {v!r}",
+                raise ConfigError(f"policy {name} must be a finite number >= 0, got {v!r}",
                                       value=v, allowed=">= 0")
         for name in ("generator_attempts", "n_kernels"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise SupervisorError(f"policy {name} must be an integer >= 1, got {v!r}",
+                raise ConfigError(f"policy {name} must be an integer >= 1, got {v!r}",
                                       value=v, allowed=">= 1")
 
     @classmethod

@@ -15,6 +15,7 @@ gets its :class:`Reply` back) or a :class:`Wait` (resumed once the clock passes 
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Generator
 from dataclasses import dataclass, field
 from typing import Any
@@ -115,11 +116,16 @@ class Alive:
 
 @dataclass(frozen=True, slots=True)
 class OperatorRequest:
-    """An operator request (``op`` is the supervisor queryable's last key segment)."""
+    """An operator request (``op`` is the supervisor queryable's last key segment).
+
+    ``deadline`` is on the supervisor's clock [s]: its submitter stops waiting then
+    (``timeout`` [s] after it asked), so a request not started by then is refused, not run."""
 
     id: int
     op: str
     args: dict = field(default_factory=dict)
+    timeout: float = math.inf  # [s]
+    deadline: float = math.inf  # [s]
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,8 +170,11 @@ class Inputs:
 
 @dataclass(slots=True)
 class Outputs:
-    """What one step produced: requests to send, operator answers, events to publish."""
+    """What one step produced: requests to send, operator answers, events to publish, and
+    the requests sent earlier that are no longer wanted (their job was cancelled: a request
+    still waiting to go out must not)."""
 
     requests: list[Request] = field(default_factory=list)
+    cancelled: list[Request] = field(default_factory=list)
     replies: list[OperatorReply] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)

@@ -19,6 +19,7 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Callable
 
 from cdmp.bus import Bus
 from cdmp.errors import BusError, CdmpError, ConfigError, ProtocolError, SupervisorError
@@ -29,6 +30,7 @@ from cdmp.protocol import (
     decode,
     encode,
 )
+from cdmp.protocol import Reply as WireReply
 from cdmp.rt import install_stop_signals, tune_gil
 from controller.core import SupervisorCore
 from controller.operations import OPS
@@ -46,6 +48,8 @@ __all__ = [
     "AUTONOMOUS_STIFFNESS",
     "DAMPING",
     "OPS",
+    "Requester",
+    "Send",
     "SupervisorNode",
     "autonomous_coupling",
     "guidance_coupling",
@@ -56,7 +60,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-_OPERATOR_TIMEOUT = 30.0  # how long a queryable waits for the loop's answer [s]
+_OPERATOR_TIMEOUT = 28.0  # an operator request not started by then is refused [s]
+_ANSWER_GRACE = 1.0  # how much longer a queryable waits for that refusal [s]
+# (both under the CLI's 30 s, controller.client.request, so the operator reads the answer)
 _STATUS_PERIOD = 0.1  # SupervisorStatus publication period [s]
 
 
@@ -70,15 +76,25 @@ class _OperatorInbox:
         self._waiting: dict[int, tuple[threading.Event, list]] = {}
         self._lock = threading.Lock()
 
-    def submit(self, req: SupervisorRequest, *, timeout: float = _OPERATOR_TIMEOUT) -> dict:
-        """(a queryable's thread) Hand ``req`` to the loop; its answer, or raise its error."""
+    def submit(self, req: SupervisorRequest, *, timeout: float = _OPERATOR_TIMEOUT,
+               grace: float = _ANSWER_GRACE) -> dict:
+        """(a queryable's thread) Hand ``req`` to the loop; its answer, or raise its error.
+
+        The loop refuses ``req`` if it could not start it within ``timeout`` [s] (on
+        ``time.monotonic``, the loop's clock); this waits ``grace`` [s] longer for that
+        answer.
+
+        Raises:
+            BusError: no answer at all (the loop is stuck).
+        """
         rid = next(self._ids)
         done, box = threading.Event(), []
         with self._lock:
             self._waiting[rid] = (done, box)
-        self._incoming.put(OperatorRequest(rid, req.op, dict(req.args or {})))
+        self._incoming.put(OperatorRequest(rid, req.op, dict(req.args or {}), timeout,
+                                           time.monotonic() + timeout))
         self._wake.set()
-        if not done.wait(timeout):
+        if not done.wait(timeout + grace):
             with self._lock:
                 self._waiting.pop(rid, None)
             raise BusError(f"the supervisor did not answer {req.op} within {timeout} s",
@@ -105,46 +121,89 @@ class _OperatorInbox:
             done.set()
 
 
-class _Requester:
-    """Sends the core's requests, one worker thread per target (each in order), and
-    collects the replies. A request nobody answered comes back ``timed_out``."""
+Send = Callable[[Request, float], WireReply]
+"""Sends a request and returns its answer within a time-out [s] (the node's: over the bus).
+Raises BusError for no (readable) answer, another CdmpError for a request it cannot send."""
 
-    def __init__(self, bus: Bus, wake: threading.Event) -> None:
-        self._bus = bus
+
+class Requester:
+    """Sends the core's requests, one worker thread per target (each in order), and
+    collects the replies. A request nobody answered comes back ``timed_out``.
+
+    A request still queued once its deadline (``time.monotonic``, the core's clock) has
+    passed, or once the core cancelled it, is dropped unsent (the core has given up on it
+    already) and counted (``counters``). A request that goes out gets what is left until its
+    deadline. A failure of ``send`` itself is logged and answered as an error reply.
+    """
+
+    def __init__(self, send: Send, wake: threading.Event) -> None:
+        self._send = send
         self._wake = wake
         self._replies: queue.SimpleQueue[Reply] = queue.SimpleQueue()
         self._queues: dict[Target, queue.SimpleQueue[Request | None]] = {}
+        self._cancelled: dict[Target, set[int]] = {t: set() for t in Target}
+        self._lock = threading.Lock()
+        self.counters = {"requests_expired_unsent": 0, "requests_cancelled_unsent": 0,
+                         "request_send_errors": 0}
         self._threads: list[threading.Thread] = []
         for target in Target:
             q: queue.SimpleQueue[Request | None] = queue.SimpleQueue()
             self._queues[target] = q
-            t = threading.Thread(target=self._work, args=(q,), daemon=True,
+            t = threading.Thread(target=self._work, args=(q, target), daemon=True,
                                  name=f"supervisor-{target.value}")
             t.start()
             self._threads.append(t)
 
-    def _key(self, req: Request) -> str:
-        keys = self._bus.keys
-        if req.target is Target.GENERATOR:
-            return keys.generator_control
-        if req.target is Target.LIBRARY:
-            return keys.library(req.message.op)
-        return keys.driver("gripper")
+    def _count(self, key: str) -> None:
+        with self._lock:
+            self.counters[key] += 1
 
-    def _work(self, q: queue.SimpleQueue) -> None:
+    def _dropped(self, req: Request) -> bool:
+        """``req`` is not to be sent (cancelled, or past its deadline)."""
+        with self._lock:
+            cancelled = self._cancelled[req.target]
+            hit = req.id in cancelled
+            # the queue is in id order: no earlier request of this target is still to come
+            cancelled.difference_update([i for i in cancelled if i <= req.id])
+        if hit:
+            self._count("requests_cancelled_unsent")
+            return True
+        if time.monotonic() >= req.deadline:
+            self._count("requests_expired_unsent")
+            return True
+        return False
+
+    def _work(self, q: queue.SimpleQueue, target: Target) -> None:
         while (req := q.get()) is not None:
+            if self._dropped(req):
+                continue
             try:
-                r = self._bus.request(self._key(req), req.message, timeout=req.timeout)
+                r = self._send(req, max(req.deadline - time.monotonic(), 1e-3))
                 reply = Reply(req.id, r.ok, r.data or {}, r.error)
             except BusError as e:  # no (readable) answer
                 reply = Reply(req.id, False, error=str(e), timed_out=True)
             except CdmpError as e:  # the request itself could not be encoded
                 reply = Reply(req.id, False, error=str(e))
+            except Exception as e:  # noqa: BLE001 - a bug here must not end the worker
+                log.exception("sending request %d to the %s failed", req.id, target.value)
+                self._count("request_send_errors")
+                reply = Reply(req.id, False, error=f"internal error sending to the "
+                                                   f"{target.value}: {type(e).__name__}: {e}")
             self._replies.put(reply)
             self._wake.set()
 
     def send(self, req: Request) -> None:
         self._queues[req.target].put(req)
+
+    def counted(self) -> dict[str, int]:
+        """A copy of ``counters``."""
+        with self._lock:
+            return dict(self.counters)
+
+    def cancel(self, req: Request) -> None:
+        """Do not send ``req`` if it has not gone out yet."""
+        with self._lock:
+            self._cancelled[req.target].add(req.id)
 
     def take(self) -> list[Reply]:
         out = []
@@ -159,6 +218,15 @@ class _Requester:
             q.put(None)
         for t in self._threads:
             t.join(timeout=1.0)
+
+
+def _key(keys, req: Request) -> str:
+    """The key expression ``req`` goes to."""
+    if req.target is Target.GENERATOR:
+        return keys.generator_control
+    if req.target is Target.LIBRARY:
+        return keys.library(req.message.op)
+    return keys.driver("gripper")
 
 
 class SupervisorNode:
@@ -177,7 +245,7 @@ class SupervisorNode:
         self._examined = 0
         self._seq = 0
         self._inbox = _OperatorInbox(self.wake)
-        self._requester: _Requester | None = None
+        self._requester: Requester | None = None
 
     def open(self) -> None:
         bus, keys = self.bus, self.keys
@@ -185,7 +253,9 @@ class SupervisorNode:
         bus.subscribe(keys.driver_state, self._on_state)
         bus.subscribe(keys.generator_status, self._on_gen_status)
         bus.watch_alive(lambda name, up: self._alive.append(Alive(name, up)))
-        self._requester = _Requester(bus, self.wake)
+        self._requester = Requester(
+            lambda req, timeout: bus.request(_key(keys, req), req.message, timeout=timeout),
+            self.wake)
         for op in OPS:
             bus.serve(keys.supervisor(op), SupervisorRequest,
                       lambda req, op=op: self._inbox.submit(_for_op(req, op)),
@@ -237,6 +307,8 @@ class SupervisorNode:
             # freshness from the arrival time, so a busy supervisor never calls it stale
             driver_state_age=self._state_latest.age, recorded=recorded, generator=statuses,
             replies=self._requester.take(), operator=self._inbox.take()))
+        for req in out.cancelled:
+            self._requester.cancel(req)
         for req in out.requests:
             self._requester.send(req)
         for reply in out.replies:
@@ -251,6 +323,8 @@ class SupervisorNode:
         self._seq += 1
         core = self.core
         core.counters.update({f"svc_{k}": v for k, v in dict(self.svc_counters).items()})
+        if self._requester is not None:
+            core.counters.update(self._requester.counted())
         self._status_pub.put(encode(core.status(self._seq)))
 
 

@@ -10,6 +10,7 @@ says what the generator replied.
 from __future__ import annotations
 
 import itertools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +87,7 @@ class Bench:
         self.state_on = True  # the driver publishes a state each step
         self.outstanding: list[Request] = []  # sent, not answered yet
         self.sent: list[Request] = []
+        self.cancelled: list[Request] = []  # sent, then no longer wanted by the core
         self.replies: dict[int, OperatorReply] = {}
         self.events = []
         self._ids = itertools.count(1)
@@ -111,6 +113,7 @@ class Bench:
             replies=list(replies), operator=list(operator)))
         self.outstanding += out.requests
         self.sent += out.requests
+        self.cancelled += out.cancelled
         for r in out.replies:
             assert r.id not in self.replies, f"request {r.id} answered twice"
             self.replies[r.id] = r
@@ -148,9 +151,10 @@ class Bench:
         return self
 
     # ------------------------------------------------------------------ operator
-    def ask(self, op: str, **args) -> int:
+    def ask(self, op: str, /, *, within: float = math.inf, **args) -> int:
+        """Submit ``op``; its submitter waits ``within`` [s] for the answer, then gives up."""
         rid = next(self._ids)
-        self.step(operator=[OperatorRequest(rid, op, args)])
+        self.step(operator=[OperatorRequest(rid, op, args, within, self.now + within)])
         return rid
 
     def result(self, rid: int) -> dict:

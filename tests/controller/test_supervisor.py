@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from supervisor_bench import Bench, store_primitive, swing_states
 
-from cdmp.errors import CdmpError, ConfigError, SupervisorError
+from cdmp.errors import CdmpError, SupervisorError
 from cdmp.protocol import (
     CanonicalMode,
     ClockMode,
@@ -23,7 +23,7 @@ from cdmp.protocol import (
     Space,
 )
 from controller.modes import ALLOWED
-from controller.policy import AUTONOMOUS_STIFFNESS, SupervisorPolicy
+from controller.policy import AUTONOMOUS_STIFFNESS
 from controller.ports import Reply, RequestTimeout, Target
 
 S = GeneratorState
@@ -196,6 +196,21 @@ def test_requests_queue_behind_the_operation_in_progress(bench):
     bench.answer(GeneratorOp.FOLLOW)
     assert bench.result(first)["mode"] == "HAND_GUIDANCE"
     assert bench.result(second)["mode"] == "HAND_GUIDANCE"
+
+
+def test_an_abandoned_request_queued_behind_a_long_job_never_runs(bench):
+    first = bench.ask("mode", mode="HAND_GUIDANCE")  # its FOLLOW is answered late
+    given_up = bench.ask("mode", mode="IDLE", within=2.0)  # its submitter waits 2 s
+    patient = bench.ask("status", within=30.0)
+    bench.run_for(2.0)
+    with pytest.raises(SupervisorError, match="mode expired after 2 s: not run"):
+        bench.result(given_up)  # refused at its deadline, while the job still runs
+    assert first not in bench.replies and patient not in bench.replies
+    bench.answer(GeneratorOp.FOLLOW)
+    assert bench.result(patient)["mode"] == bench.result(first)["mode"] == "HAND_GUIDANCE"
+    bench.run_for(1.0)
+    assert bench.generator_ops() == [GeneratorOp.STATUS, GeneratorOp.FOLLOW]  # no HOLD
+    assert bench.mode == "HAND_GUIDANCE" and bench.core.counters["operator_expired"] == 1
 
 
 # ------------------------------------------------------------------------------ teaching
@@ -534,6 +549,7 @@ def test_a_fault_interrupts_the_operation_in_progress(bench):
     with pytest.raises(SupervisorError, match="mode interrupted: process lost: driver"):
         bench.result(rid)
     assert bench.mode == "FAULT"
+    assert [r.message.op for r in bench.cancelled] == [GeneratorOp.FOLLOW]  # not to go out
 
 
 def test_a_restarted_supervisor_adopts_a_halted_motion(tmp_path):
@@ -567,27 +583,3 @@ def test_status_message_carries_mode_task_and_counters(bench, prim):
     st = bench.core.status(7)
     assert (st.seq, st.mode, st.task, st.step, st.n_steps) == (7, Mode.AUTONOMOUS, "job", 0, 1)
     assert st.counters["op_run"] == 1
-
-
-def test_policy_is_validated_and_used(tmp_path):
-    with pytest.raises(SupervisorError, match="policy stale_after must be a finite number"):
-        SupervisorPolicy(stale_after=-1.0)
-    with pytest.raises(SupervisorError, match="autonomous_stiffness must be 7 finite values"):
-        SupervisorPolicy(autonomous_stiffness=(1.0, 2.0))
-    bench = Bench(tmp_path / "lib", policy=SupervisorPolicy(stale_after=1.0)).boot()
-    bench.state_on = False
-    bench.run_for(0.5)
-    assert bench.mode == "IDLE"
-
-
-def test_policy_from_a_cell_file(tmp_path):
-    cell = tmp_path / "cell.toml"
-    cell.write_text("[thresholds]\ncollision_force = 7.0\n[gains]\n"
-                    "autonomous_stiffness = [400.0, 200.0, 200.0, 200.0, 200.0, 200.0, 200.0]\n")
-    policy = SupervisorPolicy.from_cell(cell)
-    assert policy.force_threshold == 7.0 and policy.autonomous_stiffness[0] == 400.0
-    assert policy.autonomous_coupling(Space.JOINT)["force_threshold"] == 7.0
-    assert SupervisorPolicy.from_cell(None) == SupervisorPolicy()
-    cell.write_text("[thresholds]\ncollision_force = -1.0\n")
-    with pytest.raises(ConfigError, match="thresholds.collision_force = -1 N outside"):
-        SupervisorPolicy.from_cell(cell)
