@@ -28,6 +28,17 @@ How the factor is used depends on ``mode`` (thesis 4.2.2 and 4.2.3):
   towards the crossing for good.
 - ``"guidance"`` (robot-guidance): the phase only advances while a force above the threshold
   is felt, and the factor is saturated at 0: a large deviation pauses, it never reverses.
+  Departure from the thesis, which puts 3.14/3.17 on the phase only: here the factor scales
+  the time of the *whole* DMP, ``tau_eff = tau / rho`` in the canonical system (3.5) and the
+  transformation system (3.9) alike, the one ``tau`` that gives a DMP its temporal scaling
+  (Ijspeert et al. 2013), driven online by the coupling. With the phase alone frozen the
+  transformation system goes on converging to the frozen phase's attractor and the command
+  coasts (37.5 mm after letting go at 0.375 m/s with K 400, D 40; 430 mm in 2 s with Table
+  5.4's K 50, D 80); now it stops where it is. So that the command's velocity and
+  acceleration stay continuous, the force gate opens and closes over ``gate_time`` (a
+  smoothstep) and the saturation at 0 is rounded (C1) below :data:`SOFT_ZERO`
+  (:class:`GuidanceRate`); the error ahead along the path is not a deviation
+  (:mod:`generator.tracking`).
 
 The state machine that applies these rules is :class:`generator.runner.Runner`; this module
 holds the configuration and the pure rate laws.
@@ -43,7 +54,11 @@ import numpy as np
 from cdmp.errors import DmpError
 from cdmp.protocol import CanonicalMode, Law
 
-__all__ = ["Coupling", "decay_rate", "phase", "LAWS", "MODES"]
+__all__ = ["Coupling", "GuidanceRate", "decay_rate", "phase", "soft_zero", "LAWS", "MODES",
+           "SOFT_ZERO"]
+
+SOFT_ZERO = 0.05
+"""Below this guidance rate factor the saturation at 0 is rounded (see :func:`soft_zero`)."""
 
 LAWS = tuple(Law)
 """The coupling laws, :class:`~cdmp.protocol.Law` (equal to ``"plain"``, ``"error"``,
@@ -67,6 +82,19 @@ def decay_rate(duration: float, phase_end: float, phase_start: float = 1.0) -> f
 def phase(t, alpha: float, *, tau: float = 1.0, phase_start: float = 1.0):
     """Closed-form plain phase ``s0 * exp(-alpha * t / tau)`` at time(s) ``t`` [s]."""
     return phase_start * np.exp(-alpha * np.asarray(t, dtype=float) / tau)
+
+
+def soft_zero(rho: float, eps: float = SOFT_ZERO) -> float:
+    """``max(rho, 0)`` rounded to C1 on ``[0, eps]``: ``rho`` above ``eps``, 0 below 0, and the
+    cubic ``rho^2 (2 eps - rho) / eps^2`` between (value and slope match at both ends).
+
+    The guidance factor scales the command's velocity (``dy/dt = rho z / tau``); a kink where
+    it saturates would step the command's acceleration by ``drho/dt z / tau``."""
+    if rho >= eps:
+        return rho
+    if rho <= 0.0:
+        return 0.0
+    return rho * rho * (2.0 * eps - rho) / (eps * eps)
 
 
 @dataclass(frozen=True)
@@ -96,6 +124,10 @@ class Coupling:
             slowly, a rigid obstacle makes the phase creep towards the zero crossing without
             ever reaching it (the error grows only as fast as the slowed phase advances), and
             the arm would press on it for good; ``None`` = only the zero crossing counts.
+        gate_time: guidance mode: the force gate opens and closes over this time [s] (a
+            smoothstep of the DMP's time rate), so letting go brakes the command within
+            about ``speed * gate_time / 2`` and pushing again starts it without a velocity
+            or acceleration step; 0 = a step (the velocity then steps too).
     """
 
     law: Law = Law.PLAIN
@@ -111,6 +143,7 @@ class Coupling:
     rate_min: float = -1.0
     stall_rate: float = 0.1  # with a = 1, c = 0.1: an error above 88 % of the crossing
     stall_time: float | None = 0.25
+    gate_time: float = 0.1
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -145,6 +178,7 @@ class Coupling:
                            value=self.stall_rate, allowed=(0.0, 1.0))
         if self.stall_time is not None:
             _positive("stall_time", self.stall_time)
+        _positive("gate_time", self.gate_time, allow_zero=True)
         if not (-1e6 < self.rate_min < 0.0):
             raise DmpError(f"rate_min must be negative, got {self.rate_min!r}",
                            value=self.rate_min)
@@ -194,6 +228,68 @@ class Coupling:
         if e2 == math.inf:
             return self.rate_min
         return max(-self.a * math.log10(self.b * e2 + self.c), self.rate_min)
+
+
+class GuidanceRate:
+    """The guidance mode's rate factor as a time rate of the whole DMP, stepped once a tick.
+
+    ``rate = smoothstep(u) * soft_zero(rho)``: ``u`` ramps linearly to 1 while pushed and to 0
+    when let go, over ``gate_time`` [s]; ``rho`` is the coupling law's factor (3.17). Both
+    parts are C1 in time, so ``dy/dt = rate z / tau`` is continuous and so is
+    ``d2y/dt2 = rate^2 (tau dz/dt) / tau^2 + rate_dot z / tau``. ``rate`` reaches exactly 0
+    ``gate_time`` after letting go (or when the error reaches the log law's crossing): from
+    then on nothing moves. Without a push the rate never rises.
+
+    Args:
+        gate_time: the gate's ramp [s] (0 = a step).
+        pushed: whether the gate starts open (no force threshold: always open).
+        rho: the factor before the first step (for ``rate_dot``).
+    """
+
+    __slots__ = ("_time", "_u", "_rho", "rate", "rate_dot")
+
+    def __init__(self, gate_time: float, *, pushed: bool = False, rho: float = 1.0) -> None:
+        self._time = gate_time
+        self._u = 1.0 if pushed else 0.0
+        self._rho = soft_zero(rho)
+        self.rate = self._u * self._rho
+        self.rate_dot = 0.0
+
+    @classmethod
+    def of(cls, coupling: Coupling) -> GuidanceRate | None:
+        """The time rate of a guidance ``coupling`` (None for other modes and the plain law)."""
+        if coupling.mode is not CanonicalMode.GUIDANCE or coupling.law is Law.PLAIN:
+            return None
+        return cls(coupling.gate_time, pushed=coupling.force_threshold is None,
+                   rho=coupling.nominal_rate)
+
+    def step(self, dt: float, pushed: bool, rho: float) -> float:
+        """Advance by ``dt`` [s] with the gate ``pushed`` and the law's factor ``rho``;
+        returns ``rate`` (``rate_dot`` [1/s] is its time derivative)."""
+        u, t = self._u, self._time
+        if t == 0.0:
+            u = 1.0 if pushed else 0.0
+        elif pushed:
+            u = 1.0 if u + dt / t > 1.0 - 1e-9 else u + dt / t
+        else:
+            u = 0.0 if u - dt / t < 1e-9 else u - dt / t
+        self._u = u
+        gate = u * u * (3.0 - 2.0 * u)
+        gate_dot = 0.0 if (u <= 0.0 or u >= 1.0 or t == 0.0) else \
+            6.0 * u * (1.0 - u) * (1.0 if pushed else -1.0) / t
+        r = soft_zero(rho)
+        rate = gate * r
+        if not pushed and rate > self.rate:
+            # let go: the DMP only slows down, even if the error vanishes at the same time
+            # (the gate is set back to the rate held, so a new push ramps up from there)
+            rate = self.rate
+            self._u = 0.5 - math.sin(math.asin(1.0 - 2.0 * rate / r) / 3.0)
+            self.rate_dot = 0.0
+        else:
+            self.rate_dot = gate_dot * r + gate * (r - self._rho) / dt
+        self._rho = r
+        self.rate = rate
+        return rate
 
 
 def _positive(name: str, value, *, allow_zero: bool = False) -> None:

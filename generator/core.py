@@ -193,7 +193,7 @@ class GeneratorCore:
             out.command = self._last_cmd = JointCommand(
                 seq=self.seq, stamp=stamp, q_des=tick.q_des.copy(),
                 stiffness=tick.stiffness.copy(), damping_ratio=tick.damping_ratio.copy(),
-                state_seq=st.seq)
+                tau_ff=None if tick.tau_ff is None else tick.tau_ff.copy(), state_seq=st.seq)
             if self.seq % self._telem_every == 0:
                 self._telem_seq += 1
                 out.telemetry = m.telemetry(self._telem_seq, stamp)

@@ -38,6 +38,7 @@ from cdmp.robot.kinematics import Kinematics
 
 from .blend import Blend
 from .canonical import Coupling
+from .feedforward import FeedForward
 from .handguide import HandGuidance
 from .primitive import Primitive
 from .runner import Runner, RunnerState
@@ -74,6 +75,7 @@ class Tick(NamedTuple):
     q_des: np.ndarray  # [rad]
     stiffness: np.ndarray  # [N m / rad]
     damping_ratio: np.ndarray  # [-]
+    tau_ff: np.ndarray | None = None  # [N m], the RUN's ``feedforward`` option
 
 
 class GeneratorMachine:
@@ -146,6 +148,7 @@ class GeneratorMachine:
         self._supervised = False  # the running motion was started under a live supervisor
         self.interrupted = ""  # why a supervised motion was halted (supervisor lost), or ""
         self._halting = ""  # a stop ramping the runner's speed to zero, then idle (why)
+        self._ff: FeedForward | None = None  # the running motion's feed-forward torque
 
     # --------------------------------------------------------------- inputs
     def bump(self, key: str) -> None:
@@ -339,7 +342,7 @@ class GeneratorMachine:
             coupling = Coupling(**(req.coupling or {}))
         except TypeError as e:
             raise DmpError(f"bad coupling parameters: {e}", value=req.coupling) from None
-        policy = run_options(req.options)
+        policy, feedforward = run_options(req.options)
         goal = None if req.goal is None else np.asarray(req.goal, dtype=float)
         runner = prim.runner(start=start, goal=goal, tau=req.tau, coupling=coupling)
         self._policy = policy
@@ -347,6 +350,7 @@ class GeneratorMachine:
         self._hist_n = 0
         self._retrace_i = -1
         self._runner = runner
+        self._ff = FeedForward(self.kinematics, self._q_des) if feedforward else None
         self._motion_name = req.name
         self._space = space
         self._y = np.array(runner.y, dtype=float)
@@ -365,7 +369,7 @@ class GeneratorMachine:
         except (TypeError, ValueError) as e:
             raise GeneratorError(f"bad FOLLOW options {sorted(opts)}: {e}",
                                  value=sorted(opts)) from None
-        self._runner = None
+        self._runner = self._ff = None
         self._follow = follow
         follow.reset(self._q_des)
         self._set_impedance(req)
@@ -386,7 +390,7 @@ class GeneratorMachine:
         return self._q_des.copy()
 
     def _to_idle(self, why: str) -> None:
-        self._runner = None
+        self._runner = self._ff = None
         self._follow = None
         self._halting = ""
         self.state = GeneratorState.IDLE
@@ -413,7 +417,7 @@ class GeneratorMachine:
             self.events.append(("driver_lost", f"{why}: not commanding", Severity.ERROR))
             if self._runner is not None:
                 self._runner.stop()
-        self._runner = None
+        self._runner = self._ff = None
         self._follow = None
         self._halting = ""
         self.state = GeneratorState.NO_DRIVER
@@ -490,8 +494,11 @@ class GeneratorMachine:
                 k = k_override
         elif self._runner is not None and dt > 0.0:
             self._step_runner(dt, st)
+            ff = self._ff  # not while retracing the recorded setpoints
+            tau_ff = ff.step(self._q_des, dt, k, d) if ff and self._retrace_i < 0 else None
             if self._halting and self._runner.speed == 0.0:
                 self._to_idle(self._halting)
+            return Tick(self._q_des, k, d, tau_ff)
         return Tick(self._q_des, k, d)
 
     def _step_retrace(self, dt: float) -> None:

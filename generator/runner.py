@@ -21,13 +21,13 @@ Each :meth:`Runner.step` (thesis 4.2.1 and Fig. 4.14):
 ``kappa`` in [0, 1] is a speed factor that :meth:`pause`, :meth:`resume` and :meth:`stop` ramp
 with a smoothstep over ``ramp_time``: the whole system (phase, transformation, goal dynamics)
 runs at ``kappa`` times real time, so pausing never jumps in position and the velocity goes to
-zero (and back) continuously.
+zero (and back) continuously. In guidance the coupling's factor scales time alike (``tau_eff =
+tau / rho`` in 3.5 and 3.9, :class:`~generator.canonical.GuidanceRate`): at 0 all stands still.
 
 Goal dynamics: the thesis prints eq. 3.19 as ``tau dg/dt = alpha_g g (g0 - g)``; the extra
 factor ``g`` makes the filter unstable for negative goals (and goals across zero must work),
 so the runner uses the first-order filter ``tau dg/dt = alpha_g (g0 - g)`` (Ijspeert 2013),
-integrated exactly. ``g`` is continuous, so the acceleration never steps. Quaternion goals
-move along the geodesic.
+integrated exactly: ``g`` is continuous, the acceleration never steps; quaternions: geodesic.
 
 The arrays returned by :meth:`Runner.step` and the ``y``/``yd``/``ydd`` properties are
 read-only views of the runner's buffers, overwritten by the next step: copy them to keep them.
@@ -44,7 +44,7 @@ import numpy as np
 from cdmp.errors import DmpError
 from cdmp.protocol import CanonicalMode, Law
 
-from .canonical import Coupling
+from .canonical import Coupling, GuidanceRate
 from .forcing import EXP_FLOOR
 from .layout import QUATERNION
 from .scalar_quat import conj as _conj
@@ -90,9 +90,8 @@ class Runner:
             :meth:`set_goal` a step.
         ramp_time: duration [s] of the pause/resume/stop speed ramps (0 = immediate).
         max_dt: longest Euler sub-step [s]; a longer ``dt`` is split evenly (``None`` = one
-            step per call, as in 4.8). Independently, a ``dt`` beyond a quarter of forward
-            Euler's stability limit for this K, D and tau (25 ms for the default K=400, D=40)
-            is always split: a too-slow caller never makes the setpoints diverge.
+            step per call, 4.8). A ``dt`` beyond a quarter of Euler's stability limit for this
+            K, D, tau (25 ms for K 400, D 40) is always split: the setpoints never diverge.
         goal_tol: the runner is DONE once the nominal duration has elapsed (phase at
             ``phase_end``) and every linear coordinate is within ``goal_tol`` of the goal
             (eqs. 4.9/4.10; DOF units, rad for the rotation vector of quaternion groups).
@@ -197,6 +196,9 @@ class Runner:
         self._goal_moving = False
         self._collisions = 0
         self._acc_valid = False
+        self._gate = GuidanceRate.of(self._coupling)  # guidance: rho is the DMP's time rate
+        self._ahead = np.zeros(nd)  # guidance: the path's tangent in the layout (z, else dz/dt)
+        self._tangent = [(self._ahead[d], self._v[lin], self._acc[lin]) for d, lin in self._runs]
         self._evaluate()
         self._write_outputs(1.0, 0.0, None)
 
@@ -217,7 +219,7 @@ class Runner:
 
     @property
     def rate(self) -> float:
-        """The rate factor ``rho`` of the last step (1 = demonstration speed)."""
+        """Rate factor ``rho`` of the last step (1 = demo speed; guidance: the DMP's time rate)."""
         return self._rho
 
     @property
@@ -367,6 +369,8 @@ class Runner:
         kappa = u * u * (3.0 - 2.0 * u)
         kdot = 0.0 if (u <= 0.0 or u >= 1.0 or self._ramp == 0.0) else \
             6.0 * u * (1.0 - u) * self._dir / self._ramp
+        if self._gate is not None and rho >= 0.0:  # guidance: rho scales all of the DMP's time
+            kdot, kappa, rho = kdot * rho + kappa * self._rate_dot, kappa * rho, 1.0
         if kappa == 0.0:
             self._yd.fill(0.0)
             self._ydd.fill(0.0)
@@ -497,6 +501,7 @@ class Runner:
 
     def _rate(self, dt: float, measured, force) -> float:
         cp = self._coupling
+        self._rate_dot = 0.0
         state = self._state
         if state is _COLLIDED:
             state = self._state = _RETREATING
@@ -533,11 +538,14 @@ class Runner:
                 self._retreat_clock = 0.0
                 return -min(max(abs(rho), cp.retreat_min), -cp.rate_min)
             return rho
-        # guidance: move only while pushed, never reverse
-        if thr is not None and not (force is not None and force > thr):
-            return 0.0
-        rho = cp.rate(0.0 if measured is None else self._error2(measured))
-        return rho if rho > 0.0 else 0.0
+        # guidance: only while pushed, never back; C1 gate and 0; error ahead left out (tracking)
+        k = 1 if self._v.any() else 2
+        for t in self._tangent:
+            np.copyto(t[0], t[k])
+        e2 = 0.0 if measured is None else self._error2(measured, self._ahead)
+        rho = self._gate.step(dt, thr is None or (force is not None and force > thr), cp.rate(e2))
+        self._rate_dot = self._gate.rate_dot
+        return rho
 
     def _advance_state(self, dt: float) -> None:
         state = self._state

@@ -4,6 +4,12 @@
 over the coupling's DOFs: scalar DOFs by their difference, a quaternion group by
 ``2 - 2 |<q_measured, q>|`` (sign-invariant, about angle^2 / 4 for small angles). Evaluated
 every step, it allocates nothing.
+
+In robot guidance the scalar part leaves out the error *ahead* along the path (``ahead``: the
+DMP's velocity, the path's tangent): an operator pushing the arm along the path is not a
+deviation, pushing it off the path or back is. Without this a push more than the log law's
+crossing ahead of the command would freeze a DMP whose time is coupled to the rate
+(``Coupling.mode`` guidance) for good.
 """
 
 from __future__ import annotations
@@ -53,8 +59,10 @@ class TrackingError:
         self._buf2 = np.zeros(len(scalar))
         self._any = bool(scalar)
 
-    def __call__(self, measured) -> float:
-        """``e2`` for ``measured`` in the layout (same size as ``y``)."""
+    def __call__(self, measured, ahead: np.ndarray | None = None) -> float:
+        """``e2`` for ``measured`` in the layout (same size as ``y``); with ``ahead`` (a
+        direction in the layout, e.g. the command's velocity) less the squared part of the
+        scalar error along ``ahead`` when it is positive (the arm ahead on the path)."""
         y = self._y
         m = np.asarray(measured, dtype=float)
         if m.shape != y.shape:
@@ -70,6 +78,16 @@ class TrackingError:
                 np.take(y, self._idx, out=self._buf2)
                 buf -= self._buf2
             e2 = float(np.dot(buf, buf))
+            if ahead is not None:
+                d = self._buf2
+                if self._slice is not None:
+                    np.copyto(d, ahead[self._slice])
+                else:
+                    np.take(ahead, self._idx, out=d)
+                dd = float(np.dot(d, d))
+                along = float(np.dot(buf, d))
+                if dd > 0.0 and along > 0.0:
+                    e2 = max(e2 - along * along / dd, 0.0)
         for d in self._q:
             a = m[d:d + 4].tolist()
             b = y[d:d + 4].tolist()

@@ -4,6 +4,7 @@ offending value and what would have been accepted."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import numpy as np
 
@@ -12,7 +13,8 @@ from cdmp.protocol import RetreatPolicy, Space
 
 from .primitive import Primitive
 
-__all__ = ["select_space", "check_vector", "check_start", "run_options", "MAX_START_OFFSET"]
+__all__ = ["select_space", "check_vector", "check_start", "run_options", "RunOptions",
+           "MAX_START_OFFSET"]
 
 MAX_START_OFFSET = 0.05
 """How far a RUN's start override may lie from the current setpoint [rad or m]."""
@@ -68,15 +70,31 @@ def check_start(start, start_now: np.ndarray) -> np.ndarray:
     return start
 
 
-def run_options(options: Mapping | None) -> RetreatPolicy:
-    """The RUN's ``options``: only ``retreat``, one of :class:`RetreatPolicy`."""
+class RunOptions(NamedTuple):
+    """A RUN's options."""
+
+    retreat: RetreatPolicy  # how a collision backs out
+    feedforward: bool  # send the commanded motion's model torque (generator.feedforward)
+
+
+def run_options(options: Mapping | None) -> RunOptions:
+    """The RUN's ``options``: ``retreat``, one of :class:`RetreatPolicy` (default ``phase``),
+    and ``feedforward``, a bool (default False).
+
+    Raises:
+        GeneratorError: an unknown option, retreat policy or a non-bool ``feedforward``.
+    """
     options = dict(options or {})
-    unknown = set(options) - {"retreat"}
+    unknown = set(options) - {"retreat", "feedforward"}
     if unknown:
         raise GeneratorError(f"unknown RUN options {sorted(unknown)}", value=sorted(unknown),
-                             allowed=["retreat"])
+                             allowed=["retreat", "feedforward"])
     policy = options.get("retreat", RetreatPolicy.PHASE)
     if policy not in tuple(RetreatPolicy):
         raise GeneratorError(f"unknown retreat policy {policy!r}", value=policy,
                              allowed=[p.value for p in RetreatPolicy])
-    return RetreatPolicy(policy)
+    ff = options.get("feedforward", False)
+    if not isinstance(ff, bool):
+        raise GeneratorError(f"feedforward must be true or false, got {ff!r}", value=ff,
+                             allowed=[True, False])
+    return RunOptions(RetreatPolicy(policy), ff)

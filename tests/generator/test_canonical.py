@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cdmp.errors import DmpError
-from generator.canonical import Coupling, decay_rate, phase
+from generator.canonical import SOFT_ZERO, Coupling, GuidanceRate, decay_rate, phase, soft_zero
 
 
 def test_decay_rate_reaches_phase_end_at_the_duration():
@@ -77,3 +77,43 @@ def test_rules_3_18_and_friends_are_enforced(kw, field):
 def test_unknown_keyword_is_a_type_error():
     with pytest.raises(TypeError):
         Coupling(lawz="log")
+
+
+def test_soft_zero_is_max_rho_0_rounded_to_c1():
+    eps = SOFT_ZERO
+    assert soft_zero(1.0) == 1.0 and soft_zero(eps) == eps  # untouched above eps
+    assert soft_zero(0.0) == 0.0 and soft_zero(-3.0) == 0.0
+    r = np.linspace(-0.02, 2 * eps, 2001)
+    v = np.array([soft_zero(x) for x in r])
+    slope = np.diff(v) / np.diff(r)
+    assert np.all(slope >= 0.0) and np.all(slope <= 4.0 / 3.0 + 1e-6)  # monotone, bounded
+    assert np.all(v <= np.maximum(r, 0.0))  # never faster than the law
+    assert np.abs(np.diff(slope)).max() < 1e-2  # no kink: the slope is continuous
+
+
+def test_guidance_rate_ramps_to_exactly_zero_and_never_rises_unpushed():
+    dt, gate = 0.001, 0.1
+    g = GuidanceRate(gate)
+    assert g.rate == 0.0  # a threshold: closed until pushed
+    up = [g.step(dt, True, 1.0) for _ in range(150)]
+    assert up[-1] == 1.0 and int(np.argmax(np.array(up) == 1.0)) + 1 == pytest.approx(100, abs=1)
+    assert np.abs(np.diff(up)).max() <= 1.5 * dt / gate * 1.001  # smoothstep: peak 1.5 / T
+    rates, dots = [], []
+    for _ in range(150):
+        rates.append(g.step(dt, False, 1.0))
+        dots.append(g.rate_dot)
+    assert rates[99] == 0.0 and rates[98] > 0.0  # exactly 0 gate_time after letting go
+    dots = np.array(dots)  # the analytic derivative, checked by the trapezoidal rule
+    np.testing.assert_allclose(np.diff(rates)[:98], 0.5 * (dots[1:99] + dots[:98]) * dt,
+                               atol=1e-5)
+    assert g.step(dt, False, 1.0) == 0.0  # the error vanishing does not move it either
+    half = GuidanceRate(gate, pushed=True)
+    for _ in range(50):
+        half.step(dt, False, 1.0)
+    held = half.step(dt, False, 0.4)  # let go and pulled: slows...
+    assert half.step(dt, False, 1.0) <= held  # ...and never speeds up again unpushed
+    again = half.step(dt, True, 1.0)  # a new push ramps up from where it is
+    assert again - held == pytest.approx(0.0, abs=0.02)
+    assert Coupling.guidance().gate_time == 0.1
+    with pytest.raises(DmpError, match="gate_time"):
+        Coupling.guidance(gate_time=-0.1)

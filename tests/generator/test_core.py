@@ -31,6 +31,7 @@ from cdmp.protocol import (
 from cdmp.robot.kinematics import Kinematics
 from generator import fit, make_continuous
 from generator.core import GeneratorCore
+from generator.feedforward import FeedForward
 from generator.machine import DEFAULT_STIFFNESS, LOCKSTEP_STALE
 
 Q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])  # the start pose [rad]
@@ -276,6 +277,53 @@ def test_pause_holds_still_and_resume_goes_on(kin, reach):
     cell.until(S.DONE)
 
 
+@pytest.mark.parametrize("space", ["task", "joint"])
+@pytest.mark.parametrize("halt", ["let go", "pause"])
+def test_robot_guidance_let_go_or_paused_stays_put(kin, reach, space, halt):
+    """The commanded TCP stands still (< 1 mm over 2 s of robot time) once the phase rate is
+    0 after letting go in guidance (it coasted 28 mm here before the time coupling), or
+    past the speed ramp of a PAUSE; the reach is let go at 0.45 s, near its peak speed."""
+    cell = started(kin, reach)
+    guidance = {"law": "log", "mode": "guidance", "force_threshold": 2.0}
+    cell.force = 10.0
+    cell.request(Op.RUN, name="reach", space=space, coupling=guidance)
+    cell.run(450)
+    if halt == "pause":
+        cell.request(Op.PAUSE)
+    else:
+        cell.force = 0.0
+    if halt == "pause":
+        cell.run(250)  # past the 0.2 s speed ramp
+    ticks = 0
+    while halt == "let go" and cell.request(Op.STATUS)["alpha"] != 0.0:
+        cell.step()
+        ticks += 1
+        assert ticks < 300, "the phase rate never reached 0"
+    tcp = kin.fk(cell.last.q_des)[0]
+    for _ in range(2000):
+        cell.step()
+        assert np.linalg.norm(kin.fk(cell.last.q_des)[0] - tcp) < 1e-3
+    assert cell.core.state is (S.PAUSED if halt == "pause" else S.RUNNING)
+
+
+@pytest.mark.parametrize("space", ["task", "joint"])
+def test_the_feedforward_option_sends_the_setpoints_inverse_dynamics(kin, reach, space):
+    cell = started(kin, reach)
+    cell.request(Op.RUN, name="reach", space=space)
+    assert cell.step().command.tau_ff is None  # off by default
+    cell = started(kin, reach)
+    cell.request(Op.RUN, name="reach", space=space, options={"feedforward": True})
+    ff = FeedForward(kin, cell.q_cmd)
+    for _ in range(400):
+        cmd = cell.step().command
+        want = ff.step(cmd.q_des, cell.cycle, cmd.stiffness, cmd.damping_ratio)
+        np.testing.assert_allclose(cmd.tau_ff, want, rtol=1e-8, atol=1e-8)  # dt: robot time
+    assert np.abs(cmd.tau_ff).max() > 0.5  # the reach is under way: a torque is sent
+    cell.until(S.DONE)
+    cell.request(Op.STOP)
+    assert cell.step().command.tau_ff is None  # idle: none
+
+
 def test_goal_moves_the_running_primitive_and_refuses_a_wrong_size(kin, reach):
     cell = started(kin, reach)
     cell.request(Op.RUN, name="reach")
@@ -361,7 +409,9 @@ def test_run_without_a_driver_state_is_refused(kin, reach):
     ({"name": "reach", "options": {"retreat": "teleport"}}, "unknown retreat policy",
      "teleport", ["phase", "retrace"]),
     ({"name": "reach", "options": {"speed": 2}}, r"unknown RUN options \['speed'\]",
-     ["speed"], ["retreat"]),
+     ["speed"], ["retreat", "feedforward"]),
+    ({"name": "reach", "options": {"feedforward": 1}}, "feedforward must be true or false",
+     1, [True, False]),
     ({"name": "reach", "start": np.zeros(3)}, "start has 3 values, space has 7", 3, 7),
     ({"name": "reach", "start": Q0 + 0.1}, "more than 0.05 away", pytest.approx(0.1), 0.05),
 ])

@@ -370,3 +370,136 @@ def test_a_too_long_dt_is_split_so_setpoints_never_diverge(reach):
         runner.step(0.2)
         np.testing.assert_allclose(runner.y, fine.y[200 * (i + 1)], atol=0.05)
     np.testing.assert_allclose(runner.y, reach.goal, atol=2e-3)
+
+
+# ------------------------------------------------------------------ robot guidance stays put
+# A 0.2 m minimum-jerk reach in 1 s (peak 0.375 m/s at 0.5 s), K, D of our defaults and of
+# the thesis's Table 5.4. Before the time coupling, letting go at the peak coasted the
+# command 37.5 mm (K 400, D 40) and 430 mm in 2 s (K 50, D 80) with the phase frozen.
+STAY_KD = [(400.0, 40.0), (50.0, 80.0)]
+PUSH = 10.0  # [N], above guidance's 2 N threshold
+
+
+def _line(k: float, d: float):
+    t = np.linspace(0.0, 1.0, 1001)
+    mj = 10 * t**3 - 15 * t**4 + 6 * t**5
+    return fit(t, np.column_stack([0.2 * mj, 0.0 * mj, 0.0 * mj]), stiffness=k, damping=d)
+
+
+def _guided(runner, n, force, offset=lambda i: 0.0):
+    """``n`` steps pushed with ``force(i)`` [N], the arm measured at the command plus
+    ``offset(i)`` [m] sideways; returns the commands and the rates."""
+    ys, rates = [], []
+    for i in range(n):
+        m = runner.y.copy()
+        m[1] += offset(i)
+        y, _, _ = runner.step(DT, measured=m, force=force(i))
+        ys.append(y.copy())
+        rates.append(runner.rate)
+    return np.array(ys), np.array(rates)
+
+
+def _still_after(ys, rates, start: int) -> tuple[int, float]:
+    """First step from ``start`` with rate 0, and the command's drift [m] over 2 s from it."""
+    i0 = start + int(np.argmax(rates[start:] == 0.0))
+    assert rates[i0] == 0.0, "the rate never reached 0"
+    return i0, float(np.linalg.norm(ys[i0 + 2000] - ys[i0]))
+
+
+def _accel(ys):
+    return np.diff(ys, 2, axis=0) / DT**2
+
+
+@pytest.mark.parametrize(("k", "d"), STAY_KD)
+def test_guidance_release_stops_the_command_where_it_is(k, d):
+    runner = _line(k, d).runner(coupling=Coupling.guidance())
+    gate = runner._coupling.gate_time
+    ys, rates = _guided(runner, 3000, lambda i: PUSH if i < 500 else 0.0)
+    speed = np.linalg.norm(ys[499] - ys[498]) / DT
+    assert speed > 0.35  # let go near the peak speed
+    i0, drift = _still_after(ys, rates, 500)
+    assert (i0 - 500) * DT <= gate + DT  # the rate is 0 gate_time after letting go...
+    assert drift < 1e-3  # ...and the command stays put (was 37.5 / 430 mm)
+    braking = np.linalg.norm(ys[i0] - ys[499])
+    assert braking <= 1.05 * speed * gate / 2  # a smoothstep's stop: speed * gate_time / 2
+    acc = _accel(ys[400:i0 + 50])
+    assert np.abs(acc).max() <= 1.5 / gate * speed * 1.1  # no velocity step at letting go
+
+
+@pytest.mark.parametrize(("k", "d"), STAY_KD)
+def test_guidance_large_deviation_stops_the_command_where_it_is(k, d):
+    # pushed all along; from 0.4 s the arm is pulled sideways at 0.1 m/s until the error
+    # saturates the log law at 0 (2 cm)
+    runner = _line(k, d).runner(coupling=Coupling.guidance(b=0.9 / CROSSING**2))
+    ys, rates = _guided(runner, 3000, lambda i: PUSH,
+                        offset=lambda i: min(max(i - 400, 0) * DT * 0.1, 0.03))
+    i0, drift = _still_after(ys, rates, 400)
+    assert drift < 1e-3
+    assert np.all(rates[i0:] == 0.0)  # pulled away, it never moves on or back
+
+
+@pytest.mark.parametrize(("k", "d"), STAY_KD)
+def test_guidance_push_again_moves_on_without_a_step(k, d):
+    prim = _line(k, d)
+    runner = prim.runner(coupling=Coupling.guidance())
+    gate = runner._coupling.gate_time
+    push = lambda i: PUSH if i < 500 or i >= 1500 else 0.0  # noqa: E731
+    ys, rates = _guided(runner, 3500, push)
+    i0 = 500 + int(np.argmax(rates[500:] == 0.0))
+    assert i0 < 1000 and np.linalg.norm(ys[1499] - ys[i0]) < 1e-3  # still until pushed
+    acc = _accel(ys)
+    # what the ramps imply: the demonstration's own acceleration plus the gate's
+    # d(rate)/dt = 1.5 / gate_time times the DMP velocity held through the stop
+    ref, _ = _guided(prim.runner(), 1000, lambda i: 0.0)
+    held = np.linalg.norm(ys[499] - ys[498]) / DT
+    bound = np.abs(_accel(ref)).max() + 1.5 / gate * held
+    around = acc[1400:1700]
+    assert np.abs(around).max() <= 1.05 * bound
+    # no acceleration step: it changes at most by the ramps' jerk over a step
+    jerk = np.abs(np.diff(_accel(ref), axis=0)).max() / DT + 6.0 / gate**2 * held
+    assert np.abs(np.diff(around, axis=0)).max() <= 1.5 * jerk * DT
+    assert rates[-1] > 0.99 and ys[-1, 0] > ys[1499, 0] + 0.05  # moving on at full rate
+
+
+@pytest.mark.parametrize(("k", "d"), STAY_KD)
+def test_pause_stops_the_command_where_it_is_and_resumes_without_a_step(k, d):
+    prim = _line(k, d)
+    runner = prim.runner(coupling=Coupling.autonomous(), ramp_time=0.2)
+    ys, sp = [], []
+    for i in range(4000):
+        if i == 500:
+            runner.pause()
+        if i == 3000:
+            runner.resume()
+        y, _, _ = runner.step(DT, measured=runner.y.copy(), force=0.0)
+        ys.append(y.copy())
+        sp.append(runner.speed)
+    ys, sp = np.array(ys), np.array(sp)
+    _, drift = _still_after(ys, sp, 500)
+    assert drift < 1e-3
+    acc = _accel(ys)
+    ref, _ = _guided(prim.runner(), 1000, lambda i: 0.0)
+    held = np.linalg.norm(ys[499] - ys[498]) / DT
+    bound = np.abs(_accel(ref)).max() + 1.5 / 0.2 * held
+    assert np.abs(acc[400:]).max() <= 1.05 * bound
+
+
+def test_guidance_pushed_ahead_along_the_path_moves_on_and_behind_stops():
+    # the arm pushed 3 cm (beyond the 2 cm crossing) ahead along the path is not a deviation;
+    # held 3 cm behind it is
+    def run(offset):
+        runner = _line(400.0, 40.0).runner(coupling=Coupling.guidance(b=0.9 / CROSSING**2))
+        _guided(runner, 200, lambda i: PUSH)
+        ys, rates = [], []
+        for _ in range(300):
+            m = runner.y.copy()
+            m[0] += offset
+            y, _, _ = runner.step(DT, measured=m, force=PUSH)
+            ys.append(y[0])
+            rates.append(runner.rate)
+        return np.array(ys), np.array(rates)
+
+    ys, rates = run(+0.03)
+    assert rates.min() > 0.99 and ys[-1] - ys[0] > 0.05
+    ys, rates = run(-0.03)
+    assert rates[-1] == 0.0 and ys[-1] - ys[0] < 0.01
