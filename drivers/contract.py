@@ -91,9 +91,9 @@ IIWA14_LIMITS = GuardLimits(
 )
 """The iiwa 14 R820 figures of ``shared/reference/iiwa14.md`` (see cdmp.robot.iiwa14)."""
 
-HOLD_STIFFNESS = np.array([300.0, 300.0, 150.0, 150.0, 150.0, 100.0, 100.0])
-"""Impedance used before the first command (the thesis's autonomous figures) [N m / rad]."""
-HOLD_DAMPING = np.full(N_JOINTS, 0.9)
+HOLD_STIFFNESS = np.array(iiwa14.HOLD_STIFFNESS)
+"""Impedance used before the first command (cdmp.robot.iiwa14.HOLD_STIFFNESS) [N m / rad]."""
+HOLD_DAMPING = np.array(iiwa14.DAMPING_RATIO)
 
 
 @dataclass

@@ -28,9 +28,9 @@ from cdmp.robot import iiwa14
 
 __all__ = ["HandGuidance", "K_FREE", "D_FREE", "TAU_BLOCK", "K_HOLD"]
 
-K_FREE = np.array([2.0, 2.0, 2.0, 2.0, 1.0, 0.5, 0.5])
+K_FREE = np.array(iiwa14.HAND_STIFFNESS)
 """Table 5.2 hand-guidance stiffness [N m / rad]."""
-D_FREE = np.full(7, 0.9)
+D_FREE = np.array(iiwa14.DAMPING_RATIO)
 TAU_BLOCK = np.array([40.0, 40.0, 25.0, 25.0, 12.0, 6.0, 6.0])
 """Joint torque pushing back at the blocking edge, higher towards the base [N m]: about
 50 N at the TCP for the base joints, ten times the force that moves the arm (Table 5.3)."""

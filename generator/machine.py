@@ -34,6 +34,7 @@ from cdmp.protocol import (
     decode,
 )
 from cdmp.rate import RateStats
+from cdmp.robot import iiwa14
 from cdmp.robot.kinematics import Kinematics
 
 from .blend import Blend
@@ -47,9 +48,9 @@ from .validate import check_start, check_vector, run_options, select_space
 __all__ = ["GeneratorMachine", "Tick", "DEFAULT_STIFFNESS", "DEFAULT_DAMPING",
            "LOCKSTEP_STALE", "RETREAT_POLICIES"]
 
-DEFAULT_STIFFNESS = np.array([300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0])
+DEFAULT_STIFFNESS = np.array(iiwa14.AUTONOMOUS_STIFFNESS)
 """The thesis's autonomous joint stiffness (Table 5.6) [N m / rad]."""
-DEFAULT_DAMPING = np.full(N_JOINTS, 0.9)
+DEFAULT_DAMPING = np.array(iiwa14.DAMPING_RATIO)
 
 LOCKSTEP_STALE = 2.0
 """A lockstep driver silent for this long is gone [s] (the supervisor uses the same bound)."""

@@ -28,7 +28,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -37,6 +37,7 @@ import numpy as np
 from cdmp.apps.cell_controls import LibraryAccess, SimControls
 from cdmp.apps.launch import ProcessGroup, Spec, _cdmp
 from cdmp.bus import Bus, free_base_port
+from cdmp.config import CellConfig, override
 from cdmp.errors import BusError, CdmpError, ConfigError, GeneratorError, SupervisorError
 from cdmp.protocol import (
     DriverState,
@@ -55,7 +56,7 @@ from cdmp.protocol import (
 )
 from library.task import Task, load_task
 
-__all__ = ["Cell", "Mark", "Recording", "RunRecord", "PROCESSES"]
+__all__ = ["Cell", "Mark", "Recording", "RunRecord", "PROCESSES", "launch_config"]
 
 PROCESSES = ("driver", "generator", "library", "supervisor")
 """The processes of a cell, in start order."""
@@ -134,67 +135,63 @@ class Cell:
 
     # ------------------------------------------------------------------ life cycle
     @classmethod
-    def launch(cls, *, driver: str = "sim", lockstep: bool = True,
-               burndy: Sequence[float] | bool = False, scene: str | None = None,
-               library: str | Path | None = None, ns: str = "iiwa", port: int | None = None,
-               zenoh_config: str | Path | None = None, rate: float = 1000.0,
-               command_timeout: float | None = None, record: bool = False,
+    def launch(cls, config: CellConfig | None = None, *, record: bool = False,
                logdir: str | Path | None = None, env: Mapping[str, str] | None = None,
                ready_timeout: float = 90.0, grace: float = 5.0,
-               say: Callable[[str], None] | None = None) -> Cell:
-        """Start driver, generator, library and supervisor and return a ready cell.
+               say: Callable[[str], None] | None = None, **overrides: Any) -> Cell:
+        """Start a cell's processes (driver, generator, library, supervisor); return it ready.
+
+        The processes and their options are ``config``'s (:meth:`CellConfig.process_argv`)
+        with ``overrides`` over it (:func:`launch_config`); ``None``: the default cell, in
+        lockstep for the simulation. A given ``config`` is also written to a temporary cell
+        file for the supervisor's ``--config`` (gains, thresholds, retreat time). ``bus.port``
+        0: a free port on loopback; ``library.root`` "": a temporary folder removed on close.
 
         Args:
-            driver: ``sim`` (MuJoCo) or ``fri`` (the Sunrise FRI driver, fake controller).
-            lockstep: sim only: the lockstep clock (deterministic, faster than real time).
-            burndy: sim only: the burndy-connector scene: ``True`` at its nominal pose, or
-                ``[x, y, z(, yaw)]`` [m, rad].
-            scene: sim only: a scene MJCF instead of the packaged one.
-            library: the library root; ``None``: a temporary folder removed on close.
-            ns: robot namespace.
-            port: the bus's base port; ``None``: a free one on loopback.
-            zenoh_config: a Zenoh JSON5 file for every process instead of the local profile.
-            rate: generator rate [Hz].
-            command_timeout: the driver's watchdog [s] (``None``: the driver's default).
+            config: the cell (:func:`cdmp.config.load_cell`).
             record: record states and telemetry (see :meth:`recorded`).
             logdir: write each process's output to ``logdir/<name>.log`` (default: inherit).
             env: extra environment variables for the processes.
             ready_timeout: wall time allowed for every process to come up [s].
             grace: shutdown grace before the processes are killed [s].
             say: progress printer.
+            overrides: cell keys by dotted name (``**{"driver.sim.viewer": True}``) or short
+                name (``_LAUNCH_KEYS``): ``driver`` (``sim``, ``fri``), ``lockstep``,
+                ``scene``, ``burndy`` (``True``: the burndy scene, nominal pose, or ``[x, y,
+                z(, yaw)]`` [m, rad]), ``command_timeout`` [s], ``rate`` [Hz], ``library``,
+                ``ns``, ``port``, ``zenoh_config``; ``None`` leaves the key as it is.
 
         Raises:
-            ConfigError: an option that does not fit the driver.
+            ConfigError: an unknown override or a value the cell does not allow (names the
+                key), or a cell without the supervisor.
             BusError: the cell was not ready within ``ready_timeout``.
         """
-        if driver not in ("sim", "fri"):
-            raise ConfigError(f"unknown driver {driver!r}", value=driver, allowed=["sim", "fri"])
-        if driver == "fri" and (lockstep or burndy or scene):
-            raise ConfigError("lockstep, burndy and scene are sim options", value=driver)
-        if rate <= 0 or (command_timeout is not None and command_timeout <= 0):
-            raise ConfigError(f"rate {rate!r} Hz and command timeout {command_timeout!r} s "
-                              "must be positive", value=(rate, command_timeout))
-        port = free_base_port() if port is None else port
-        own_lib = library is None
-        libdir = Path(tempfile.mkdtemp(prefix="cdmp-cell-lib-")) if own_lib else Path(library)
-        common = ["--ns", ns] + (["--zenoh-config", str(zenoh_config)] if zenoh_config else [])
-        drv = ["driver", *common] + (["--command-timeout", str(command_timeout)]
-                                     if command_timeout is not None else []) + [driver]
-        if driver == "sim":
-            drv += (["--lockstep"] if lockstep else []) + (["--scene", scene] if scene else [])
-            if burndy is not False:
-                drv += ["--burndy"] + ([] if burndy is True else [f"{v:.6f}" for v in burndy])
-        argvs = {"driver": drv, "generator": ["generator", *common, "--rate", str(rate)],
-                 "library": ["library", "serve", *common, "--root", str(libdir)],
-                 "supervisor": ["supervisor", *common]}
-        specs = [Spec(n, _logged(_cdmp(*argvs[n]), logdir, n)) for n in PROCESSES]
-        child_env = {**os.environ, "CDMP_BUS_PORT": str(port), "PYTHONUNBUFFERED": "1",
-                     "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})}
+        cell = launch_config(config, **overrides)
+        if not cell.supervisor.enabled:
+            raise ConfigError("supervisor.enabled = false: a Cell acts through the supervisor",
+                              value=False, allowed=(True,))
+        own_lib = not cell.library.root
+        libdir = Path(tempfile.mkdtemp(prefix="cdmp-cell-lib-")) if own_lib else Path(
+            cell.library.root)
+        port = cell.bus.port or free_base_port()
+        cell = override(cell, {"bus.port": port, "library.root": str(libdir)})
+        cell_file = None
+        if config is not None:  # the supervisor reads the gains from the file
+            fd, cell_file = tempfile.mkstemp(prefix="cdmp-cell-", suffix=".toml")
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(cell.to_toml())
+        argvs = cell.process_argv(_cdmp(), cell_file=cell_file)
+        specs = [Spec(n, _logged(argv, logdir, n)) for n, argv in argvs.items()]
+        child_env = {**os.environ, "PYTHONUNBUFFERED": "1",
+                     "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **cell.environment(),
+                     **(env or {})}
         group = ProcessGroup(specs, env=child_env)
+        d = cell.driver
         if say is not None:
-            clock = "lockstep" if lockstep and driver == "sim" else "real time"
-            say(f"launching driver ({driver}, {clock}{', burndy scene' if burndy else ''}), "
-                f"generator, library ({libdir}), supervisor on loopback port {port}")
+            clock = "lockstep" if d.sim.lockstep and d.kind == "sim" else "real time"
+            scene = ", burndy scene" if d.kind == "sim" and d.sim.burndy else ""
+            say(f"launching driver ({d.kind}, {clock}{scene}), generator, library ({libdir}), "
+                f"supervisor on loopback port {port}")
         stopped: dict[str, int] = {}
 
         def stop_group() -> None:
@@ -203,24 +200,28 @@ class Cell:
                 say(f"processes stopped: {stopped}")
             if own_lib:
                 shutil.rmtree(libdir, ignore_errors=True)
+            if cell_file is not None:
+                Path(cell_file).unlink(missing_ok=True)
 
         group.start(stagger=0.2)
+        zenoh_config = cell.bus.zenoh_config or None
         try:
-            cell = cls(_opened_bus(ns, port, zenoh_config), record=record).open()
+            op = cls(_opened_bus(cell.namespace, port, zenoh_config), record=record).open()
         except BaseException:
             stop_group()
             raise
-        cell._closers += [stop_group, cell.bus.close]
-        cell.group, cell.port, cell.library_root, cell.exit_codes = group, port, libdir, stopped
+        op._closers += [stop_group, op.bus.close]
+        op.group, op.port, op.library_root, op.exit_codes = group, port, libdir, stopped
         try:
-            cell.wait_ready(timeout=ready_timeout)
+            op.wait_ready(timeout=ready_timeout,
+                          processes=tuple(n for n in argvs if n in PROCESSES))
         except BaseException as e:
             gone = {n: p.poll() for n, p in group.procs.items() if p.poll() is not None}
-            cell.close()
+            op.close()
             if isinstance(e, CdmpError) and gone:
                 raise BusError(f"{e}; exited: {gone}", value=gone) from None
             raise
-        return cell
+        return op
 
     @classmethod
     def attach(cls, *, ns: str = "iiwa", port: int | None = None,
@@ -541,6 +542,47 @@ class Cell:
         if not reply.ok:
             raise GeneratorError(f"generator {op.value}: {reply.error}", value=reply.error)
         return reply.data or {}
+
+
+def launch_config(config: CellConfig | None = None, **overrides: Any) -> CellConfig:
+    """The cell :meth:`Cell.launch` starts for these arguments (before its port and library)."""
+    changes = {} if config is not None else {
+        "driver.sim.lockstep": overrides.get("driver") in (None, "sim")}
+    cell = override(config or CellConfig(), {**changes, **_launch_changes(overrides)})
+    sim_only = [n for n in ("burndy", "scene") if overrides.get(n) not in (None, False, "")]
+    if cell.driver.kind == "fri" and sim_only:
+        raise ConfigError(f"{', '.join(sim_only)}: sim options, but driver.kind = \"fri\"",
+                          value=sim_only, allowed="driver.kind = \"sim\"")
+    return cell
+
+
+_LAUNCH_KEYS = {"driver": "driver.kind", "lockstep": "driver.sim.lockstep",
+                "scene": "driver.sim.scene", "command_timeout": "driver.command_timeout",
+                "rate": "generator.rate", "library": "library.root", "ns": "namespace",
+                "port": "bus.port", "zenoh_config": "bus.zenoh_config"}
+""":meth:`Cell.launch`'s short names of cell keys."""
+
+
+def _launch_changes(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """:meth:`Cell.launch`'s keyword overrides as dotted cell keys (``None``: no change)."""
+    changes: dict[str, Any] = {}
+    for name, value in overrides.items():
+        if value is None:
+            continue
+        if name == "burndy":
+            if value is not False:
+                changes["driver.sim.burndy"] = True
+                if value is not True:
+                    changes["driver.sim.burndy_pose"] = tuple(_floats(value, "burndy"))
+            continue
+        if name not in _LAUNCH_KEYS and "." not in name and name not in {
+                f.name for f in fields(CellConfig)}:
+            raise ConfigError(f"Cell.launch: unknown option {name!r}", value=name,
+                              allowed=("burndy", *_LAUNCH_KEYS, "a dotted cell key"))
+        if isinstance(value, Path):
+            value = str(value)
+        changes[_LAUNCH_KEYS.get(name, name)] = value
+    return changes
 
 
 def _logged(argv: tuple[str, ...], logdir: str | Path | None, name: str) -> tuple[str, ...]:

@@ -2,10 +2,13 @@
 
 ``cdmp deploy units --config CELL --out DIR`` writes one systemd unit per process
 (``cdmp-<name>.service``) and ``cdmp.target``; ``--check`` compares instead of writing (exit 1
-on a difference). ``cdmp deploy cell --out FILE`` writes the documented cell file (every key,
-its unit, range and default). ``cdmp deploy check --config CELL`` reads a cell file and prints
-each process's command line and environment. ``deploy/systemd/`` and ``deploy/cell.toml`` are
-these outputs for the default cell (tests/deploy/test_units.py keeps them so).
+on a difference); ``--cell-file`` is where the cell file is installed on the robot PC (default
+``/etc/cdmp/cell.toml``): the supervisor's unit reads its gains and thresholds from it.
+``cdmp deploy cell --out FILE`` writes the documented cell file (every key, its unit, range and
+default). ``cdmp deploy check --config CELL`` reads a cell file, prints each process's command
+line (as ``cdmp launch --config CELL`` runs it) and environment, and warns of each key it
+changes that no process reads yet. ``deploy/systemd/`` and ``deploy/cell.toml`` are these
+outputs for the default cell (tests/deploy/test_units.py keeps them so).
 """
 
 from __future__ import annotations
@@ -18,10 +21,12 @@ from pathlib import Path
 
 from cdmp.config import PROCESSES, CellConfig, load_cell, override
 
-__all__ = ["render_units", "render_cell_file", "main"]
+__all__ = ["CELL_FILE", "render_units", "render_cell_file", "main"]
 
 _ROLES = PROCESSES
 _STATE = "/var/lib/cdmp"
+CELL_FILE = "/etc/cdmp/cell.toml"
+"""Where the units expect the installed cell file (``cdmp deploy units --cell-file``)."""
 
 _ABOUT = {
     "router": ("Zenoh router (cdmp router)", [
@@ -109,7 +114,7 @@ def _unit(cell: CellConfig, role: str, argv: tuple[str, ...], *, exe: str, user:
 
 
 def render_units(cell: CellConfig, *, exe: str = "/opt/cdmp/.venv/bin/cdmp",
-                 user: str = "cdmp") -> dict[str, str]:
+                 user: str = "cdmp", cell_file: str = CELL_FILE) -> dict[str, str]:
     """File name -> text of every systemd unit of ``cell``.
 
     Every process gets a unit (the router's is written even when ``router.enabled`` is false:
@@ -119,9 +124,14 @@ def render_units(cell: CellConfig, *, exe: str = "/opt/cdmp/.venv/bin/cdmp",
     Args:
         exe: the installed ``cdmp`` executable.
         user: the system user (and group) the processes run as.
+        cell_file: the installed cell file (``cell`` as the robot PC has it), given to the
+            supervisor as ``--config`` so it runs the cell's gains, thresholds and retreat
+            time; ``""``: none (the supervisor's built-in values). Outside ``/home`` (the
+            units set ``ProtectHome=yes``) and readable by ``user``.
     """
     enabled = cell.process_argv()
-    argvs = override(cell, {"router.enabled": True}).process_argv()
+    argvs = override(cell, {"router.enabled": True}).process_argv(
+        cell_file=cell_file or None)
     out = {f"cdmp-{role}.service": _unit(cell, role, argvs[role], exe=exe, user=user)
            for role in _ROLES if role in argvs}
     wanted = [r for r in _ROLES if r in enabled and r != "router"]
@@ -153,6 +163,13 @@ def render_cell_file(cell: CellConfig | None = None) -> str:
         "# The systemd units in deploy/systemd/ are generated from this file:",
         "#   cdmp deploy units --config deploy/cell.toml --out deploy/systemd",
         "# This file itself is `cdmp deploy cell --out deploy/cell.toml` (the defaults).",
+        "#",
+        "# Who reads what: each process its own section through its flags (cdmp launch --config",
+        "# and the units pass them); the supervisor the gains, thresholds and retreat time marked",
+        "# \"Read by the supervisor\" from this file (cdmp supervisor --config; the units expect",
+        f"# it at {CELL_FILE}, `cdmp deploy units --cell-file` to change). A key marked \"Not",
+        "# read by any process yet\" is documented for the processes to adopt: changing it has",
+        "# no effect today, and `cdmp deploy check` warns of it.",
         "", cell.to_toml(comments=True)])
 
 
@@ -181,6 +198,10 @@ def main(argv: list[str] | None = None) -> int:
     units.add_argument("--exe", default="/opt/cdmp/.venv/bin/cdmp",
                        help="the installed cdmp executable (default /opt/cdmp/.venv/bin/cdmp)")
     units.add_argument("--user", default="cdmp", help="system user of the processes")
+    units.add_argument("--cell-file", default=CELL_FILE, metavar="PATH",
+                       help=f"where the cell file is installed on the robot PC: the "
+                            f"supervisor's unit runs with --config PATH (default {CELL_FILE}; "
+                            f"\"\": none, the built-in gains)")
     units.add_argument("--check", action="store_true",
                        help="compare with the files in --out instead of writing (exit 1 if any "
                             "differs)")
@@ -193,15 +214,16 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cfg = load_cell(args.config)
     if args.what == "units":
-        return _write_or_check(render_units(cfg, exe=args.exe, user=args.user), args.out,
-                               args.check)
+        return _write_or_check(render_units(cfg, exe=args.exe, user=args.user,
+                                            cell_file=args.cell_file), args.out, args.check)
     if args.what == "cell":
         return _write_or_check({args.out.name: render_cell_file(cfg)}, args.out.parent,
                                args.check)
-    for name, line in cfg.shell_commands().items():
+    for name, line in cfg.shell_commands(cell_file=args.config).items():
         print(f"{name}: {line}")
     for k, v in cfg.environment().items():
         print(f"environment: {k}={v}")
     for key in cfg.unapplied_keys():
-        print(f"not applied yet (no process reads it): {key}", file=sys.stderr)
+        print(f"not applied yet (no process reads it): {key} (the built-in value applies)",
+              file=sys.stderr)
     return 0

@@ -15,16 +15,30 @@ A bad file (bad TOML, an unknown key, a wrong type, a value out of range) raises
 allowed: ``generator.rate = 0.5 Hz outside [10, 5000]``.
 
 What reaches the processes: :meth:`CellConfig.process_argv` passes every option a process has a
-flag for (``cdmp driver --command-timeout``, ``cdmp generator --rate``...). The gains,
-thresholds, limits and retreat policy are the processes' built-in values today (the defaults
-here equal them, which tests/cdmp/test_config.py checks); no process reads them from the cell
-yet, and :meth:`CellConfig.unapplied_keys` names those a file changed.
-:meth:`CellConfig.guard_limits` and :meth:`CellConfig.supervisor_policy` are them as the keyword
-arguments of ``drivers.contract.GuardLimits`` and ``controller.policy.SupervisorPolicy``, for
-the processes to adopt.
+flag for (``cdmp driver --command-timeout``, ``cdmp generator --rate``...) and, given the file
+the cell was read from, ``cdmp supervisor --config FILE``: the supervisor then reads its gains,
+thresholds and retreat time (:data:`~cdmp.config.cell.SUPERVISOR_KEYS`,
+:meth:`CellConfig.supervisor_policy`). ``cdmp launch --config``, the systemd units (``cdmp
+deploy units --cell-file``) and ``Cell.launch(config)`` pass it. No process reads the rest of
+the gains, thresholds, limits, retreat and sensing sections yet (:func:`unread_keys`: the
+driver's guard limits and hold impedance, the task steps' defaults, the retreat policy, the
+sensing model): their defaults equal the processes' built-in values (tests/cdmp/test_config.py
+checks it), and :meth:`CellConfig.unapplied_keys` names those a file changed.
+:meth:`CellConfig.guard_limits` is ``limits`` as the keyword arguments of
+``drivers.contract.GuardLimits``, for the driver to adopt. The default impedances are
+:mod:`cdmp.robot.iiwa14`'s (``AUTONOMOUS_STIFFNESS``, ``HOLD_STIFFNESS``, ``DAMPING_RATIO``...),
+which the supervisor's policy and the driver's hold take too.
 """
 
-from cdmp.config.cell import PROCESSES, CellConfig, cell_keys, load_cell, parse_cell
+from cdmp.config.cell import (
+    PROCESSES,
+    SUPERVISOR_KEYS,
+    CellConfig,
+    cell_keys,
+    load_cell,
+    parse_cell,
+    unread_keys,
+)
 from cdmp.config.schema import KeyDoc, override
 from cdmp.config.sections import (
     BusConfig,
@@ -63,7 +77,9 @@ __all__ = [
     "RestartConfig",
     "KeyDoc",
     "PROCESSES",
+    "SUPERVISOR_KEYS",
     "cell_keys",
+    "unread_keys",
     "load_cell",
     "parse_cell",
     "override",

@@ -28,10 +28,31 @@ from cdmp.config.sections import (
 from cdmp.errors import ConfigError, ProtocolError
 from cdmp.protocol import Keys
 
-__all__ = ["CellConfig", "PROCESSES", "cell_keys", "parse_cell", "load_cell"]
+__all__ = ["CellConfig", "PROCESSES", "SUPERVISOR_KEYS", "cell_keys", "unread_keys", "parse_cell",
+           "load_cell"]
 
 PROCESSES = ("router", "driver", "generator", "library", "supervisor")
 """Every process a cell can run, in start order."""
+
+SUPERVISOR_KEYS: dict[str, str] = {
+    "gains.autonomous_stiffness": "autonomous_stiffness",
+    "gains.guidance_stiffness": "guidance_stiffness",
+    "gains.hand_stiffness": "hand_stiffness",
+    "gains.damping_ratio": "damping_ratio",
+    "gains.hand_damping": "hand_damping_ratio",
+    "thresholds.collision_force": "force_threshold",
+    "thresholds.guidance_force": "guidance_force_threshold",
+    "thresholds.crossing_task": "crossing_task",
+    "thresholds.crossing_joint": "crossing_joint",
+    "retreat.time": "retreat_time",
+}
+"""Cell key -> the ``controller.policy.SupervisorPolicy`` field it sets: what the supervisor
+reads from the cell file it is started with (``cdmp supervisor --config``)."""
+
+_NO_FLAG = ("gains", "thresholds", "limits", "retreat", "sensing")
+"""The sections no process has a flag for: of their keys only :data:`SUPERVISOR_KEYS` are
+read (the driver's guard limits and hold impedance, the task steps' defaults, the retreat
+policy and the sensing model are the processes' built-in values)."""
 
 
 @dataclass(frozen=True)
@@ -52,8 +73,6 @@ class CellConfig(Section):
     sensing: SensingConfig = section(SensingConfig)
     retreat: RetreatConfig = section(RetreatConfig)
     launcher: LauncherConfig = section(LauncherConfig)
-
-    _UNAPPLIED: ClassVar[tuple[str, ...]] = ("gains", "thresholds", "limits", "retreat")
 
     def _check(self) -> None:
         try:
@@ -86,8 +105,9 @@ class CellConfig(Section):
         Args:
             program: what runs ``cdmp``: ``("cdmp",)``, or ``(sys.executable, "-m",
                 "cdmp.apps.cli")`` for a child of this interpreter.
-            cell_file: the file this cell was read from: the supervisor then gets
-                ``--config`` with it and reads its gains, thresholds and retreat settings.
+            cell_file: the file this cell was read from (or will be, where it is
+                installed): the supervisor then gets ``--config`` with it and reads its
+                gains, thresholds and retreat time (:data:`SUPERVISOR_KEYS`).
 
         Only a flag whose value is not the process's own default is written (the generator's
         ``--rate`` always is), so the default cell starts exactly what ``cdmp launch`` did.
@@ -151,11 +171,10 @@ class CellConfig(Section):
         return {"CDMP_BUS_PORT": str(self.bus.port)} if self.bus.port else {}
 
     def unapplied_keys(self) -> tuple[str, ...]:
-        """Dotted keys this cell sets away from their default that no process reads yet (no
-        process has a flag for them: the gains, thresholds, limits and retreat policy)."""
+        """Dotted keys this cell sets away from their default that no process reads yet (see
+        :func:`unread_keys`), in file order: ``cdmp deploy check`` warns of each."""
         default = CellConfig()
-        return tuple(k.key for k in cell_keys() if k.key.split(".")[0] in self._UNAPPLIED
-                     and _get(self, k.key) != _get(default, k.key))
+        return tuple(k for k in unread_keys() if _get(self, k) != _get(default, k))
 
     def guard_limits(self) -> dict[str, float]:
         """``limits`` as keyword arguments of ``drivers.contract.GuardLimits`` (SI units: the
@@ -167,16 +186,10 @@ class CellConfig(Section):
                 "max_age": lim.max_age}
 
     def supervisor_policy(self) -> dict[str, Any]:
-        """The gains, thresholds and retreat time as keyword arguments of
-        ``controller.policy.SupervisorPolicy``, for a supervisor that takes them from the
-        cell."""
-        g, t = self.gains, self.thresholds
-        return {"autonomous_stiffness": g.autonomous_stiffness,
-                "guidance_stiffness": g.guidance_stiffness, "hand_stiffness": g.hand_stiffness,
-                "damping_ratio": g.damping_ratio, "hand_damping_ratio": g.hand_damping,
-                "force_threshold": t.collision_force, "guidance_force_threshold":
-                t.guidance_force, "crossing_task": t.crossing_task,
-                "crossing_joint": t.crossing_joint, "retreat_time": self.retreat.time}
+        """The gains, thresholds and retreat time (:data:`SUPERVISOR_KEYS`) as keyword
+        arguments of ``controller.policy.SupervisorPolicy``: what the supervisor takes from
+        the cell file of its ``--config``."""
+        return {field: _get(self, k) for k, field in SUPERVISOR_KEYS.items()}
 
     def to_toml(self, *, comments: bool = False) -> str:
         """This cell as a TOML cell file (every key; :func:`parse_cell` reads it back).
@@ -186,12 +199,19 @@ class CellConfig(Section):
                 the allowed values and the default (how ``deploy/cell.toml`` is written).
         """
         lines: list[str] = []
-        dump(self, "", lines, comments)
+        notes = {**{k: _READ_BY_SUPERVISOR for k in SUPERVISOR_KEYS},
+                 **{k: _UNREAD for k in unread_keys()}}
+        dump(self, "", lines, comments, notes)
         return "\n".join(lines).lstrip("\n") + "\n"
 
-    def shell_commands(self) -> dict[str, str]:
+    def shell_commands(self, *, cell_file: str | Path | None = None) -> dict[str, str]:
         """:meth:`process_argv` as shell command lines."""
-        return {name: shlex.join(argv) for name, argv in self.process_argv().items()}
+        return {name: shlex.join(argv)
+                for name, argv in self.process_argv(cell_file=cell_file).items()}
+
+
+_READ_BY_SUPERVISOR = "Read by the supervisor (from its --config cell file)."
+_UNREAD = "Not read by any process yet: the built-in value applies."
 
 
 def _opt(flag: str, value: str) -> list[str]:
@@ -207,6 +227,15 @@ def _get(obj: Any, dotted: str) -> Any:
 def cell_keys() -> tuple[KeyDoc, ...]:
     """Every key of the cell file, in file order, with its default and documentation."""
     return keys_of(CellConfig)
+
+
+def unread_keys() -> tuple[str, ...]:
+    """The dotted keys no process reads yet, in file order: those of the sections no process
+    has a flag for (gains, thresholds, limits, retreat, sensing) but the supervisor's
+    (:data:`SUPERVISOR_KEYS`): the guard limits, the hold impedance, the task steps' goal
+    and time-out, the retreat policy and the sensing model."""
+    return tuple(k.key for k in cell_keys()
+                 if k.key.split(".")[0] in _NO_FLAG and k.key not in SUPERVISOR_KEYS)
 
 
 def parse_cell(text: str, *, source: str = "<cell>") -> CellConfig:

@@ -17,6 +17,7 @@ import json
 import math
 import textwrap
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, NamedTuple
 
@@ -183,7 +184,10 @@ def join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 
 
-def dump(section: Any, prefix: str, lines: list[str], comments: bool) -> None:
+def dump(section: Any, prefix: str, lines: list[str], comments: bool,
+         notes: Mapping[str, str] | None = None) -> None:
+    """Append ``section``'s TOML to ``lines``; ``comments``: each key's documentation above
+    it, followed by ``notes[dotted key]`` where there is one."""
     subs = []
     for f in fields(section):
         spec = f.metadata.get("key")
@@ -191,7 +195,8 @@ def dump(section: Any, prefix: str, lines: list[str], comments: bool) -> None:
             subs.append(f)
             continue
         if comments:
-            lines += _comment(_describe(spec, f.default))
+            note = (notes or {}).get(join(prefix, f.name))
+            lines += _comment(_describe(spec, f.default) + (f" {note}" if note else ""))
         lines.append(f"{f.name} = {toml_value(getattr(section, f.name))}")
     for f in subs:
         key = join(prefix, f.name)
@@ -200,7 +205,7 @@ def dump(section: Any, prefix: str, lines: list[str], comments: bool) -> None:
         if comments:
             lines += _comment(inspect.getdoc(type(sub)) or "")
         lines.append(f"[{key}]")
-        dump(sub, key, lines, comments)
+        dump(sub, key, lines, comments, notes)
 
 
 def _describe(spec: Spec, default: Any) -> str:

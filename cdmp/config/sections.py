@@ -155,26 +155,24 @@ class GainsConfig(Section):
 
     PATH: ClassVar[str] = "gains"
     autonomous_stiffness: tuple[float, ...] = _gain(
-        (300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0),
-        "joint stiffness of autonomous runs (thesis table 5.6)", "N m/rad", 0.0, _K_MAX)
+        iiwa14.AUTONOMOUS_STIFFNESS, "joint stiffness of autonomous runs (thesis table 5.6)",
+        "N m/rad", 0.0, _K_MAX)
     guidance_stiffness: tuple[float, ...] = _gain(
-        (150.0, 75.0, 75.0, 75.0, 75.0, 75.0, 75.0),
-        "joint stiffness of robot guidance", "N m/rad", 0.0, _K_MAX)
+        iiwa14.GUIDANCE_STIFFNESS, "joint stiffness of robot guidance", "N m/rad", 0.0, _K_MAX)
     damping_ratio: tuple[float, ...] = _gain(
-        (0.9,) * 7, "damping ratio (Lehr) of autonomous runs and guidance", "-", _D_LO, _D_HI,
-        lo_open=False)
+        iiwa14.DAMPING_RATIO, "damping ratio (Lehr) of autonomous runs and guidance", "-",
+        _D_LO, _D_HI, lo_open=False)
     hand_stiffness: tuple[float, ...] = _gain(
-        (2.0, 2.0, 2.0, 2.0, 1.0, 0.5, 0.5),
-        "joint stiffness of hand guidance, nearly free (thesis table 5.2)", "N m/rad", 0.0,
-        _K_MAX)
+        iiwa14.HAND_STIFFNESS, "joint stiffness of hand guidance, nearly free (thesis table "
+        "5.2)", "N m/rad", 0.0, _K_MAX)
     hand_damping: tuple[float, ...] = _gain(
-        (0.9,) * 7, "damping ratio of hand guidance", "-", _D_LO, _D_HI, lo_open=False)
+        iiwa14.DAMPING_RATIO, "damping ratio of hand guidance", "-", _D_LO, _D_HI, lo_open=False)
     hold_stiffness: tuple[float, ...] = _gain(
-        (300.0, 300.0, 150.0, 150.0, 150.0, 100.0, 100.0),
-        "the driver's impedance before the first command", "N m/rad", 0.0, _K_MAX)
+        iiwa14.HOLD_STIFFNESS, "the driver's impedance before the first command", "N m/rad",
+        0.0, _K_MAX)
     hold_damping: tuple[float, ...] = _gain(
-        (0.9,) * 7, "the driver's damping ratio before the first command", "-", _D_LO, _D_HI,
-        lo_open=False)
+        iiwa14.DAMPING_RATIO, "the driver's damping ratio before the first command", "-",
+        _D_LO, _D_HI, lo_open=False)
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,11 @@ __all__ = [
     "FLANGE_SITE",
     "STIFFNESS_MAX",
     "DAMPING_RATIO_RANGE",
+    "AUTONOMOUS_STIFFNESS",
+    "GUIDANCE_STIFFNESS",
+    "HAND_STIFFNESS",
+    "HOLD_STIFFNESS",
+    "DAMPING_RATIO",
 ]
 
 _ASSETS = Path(__file__).resolve().parent / "assets"
@@ -70,3 +75,20 @@ STIFFNESS_MAX = 5000.0
 
 DAMPING_RATIO_RANGE: tuple[float, float] = (0.1, 1.0)
 """Damping ratio ("Lehr's damping") accepted by the Sunrise controller."""
+
+# The default joint impedance per mode (A1..A7): the one spelling the cell file's defaults
+# (cdmp.config), the supervisor's policy, the generator and the driver's hold start from.
+AUTONOMOUS_STIFFNESS: tuple[float, ...] = (300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0)
+"""Joint stiffness of autonomous runs, the thesis's table 5.6 [N*m/rad]."""
+
+GUIDANCE_STIFFNESS: tuple[float, ...] = (150.0, 75.0, 75.0, 75.0, 75.0, 75.0, 75.0)
+"""Joint stiffness of robot guidance: half the autonomous one [N*m/rad]."""
+
+HAND_STIFFNESS: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0, 1.0, 0.5, 0.5)
+"""Joint stiffness of hand guidance, nearly free, the thesis's table 5.2 [N*m/rad]."""
+
+HOLD_STIFFNESS: tuple[float, ...] = (300.0, 300.0, 150.0, 150.0, 150.0, 100.0, 100.0)
+"""The driver's joint stiffness before the first command [N*m/rad]."""
+
+DAMPING_RATIO: tuple[float, ...] = (0.9,) * N_JOINTS
+"""Damping ratio (Lehr's) of every mode, the hold included [-]."""

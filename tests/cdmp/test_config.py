@@ -16,12 +16,22 @@ from pathlib import Path
 
 import pytest
 
+from cdmp.apps.cell import launch_config
 from cdmp.apps.launch import process_specs
 from cdmp.bus import DEFAULT_PORT, Bus, free_base_port, make_config
-from cdmp.config import CellConfig, cell_keys, load_cell, override, parse_cell
+from cdmp.config import (
+    SUPERVISOR_KEYS,
+    CellConfig,
+    cell_keys,
+    load_cell,
+    override,
+    parse_cell,
+    unread_keys,
+)
 from cdmp.config.schema import show
 from cdmp.errors import BusError, ConfigError
 from cdmp.protocol import RetreatPolicy
+from cdmp.robot import iiwa14
 
 CELL_FILE = Path(__file__).resolve().parents[2] / "deploy" / "cell.toml"
 KEYS = {k.key: k for k in cell_keys()}
@@ -212,7 +222,7 @@ def test_all_keys_changed_at_once_round_trip():
     cell = override(CellConfig(), changes)
     assert parse_cell(cell.to_toml()) == cell
     assert set(cell.unapplied_keys()) == {k for k in changes if k.split(".")[0] in (
-        "gains", "thresholds", "limits", "retreat")}
+        "gains", "thresholds", "limits", "retreat") and k not in SUPERVISOR_KEYS}
 
 
 # ------------------------------------------------------------------------------------------
@@ -393,8 +403,114 @@ def test_environment_carries_the_bus_port_only_when_set():
 def test_unapplied_keys_name_what_no_process_reads_yet():
     assert CellConfig().unapplied_keys() == ()
     cell = override(CellConfig(), {"thresholds.collision_force": 8.0, "generator.rate": 500.0,
-                                   "retreat.policy": "retrace"})
-    assert cell.unapplied_keys() == ("thresholds.collision_force", "retreat.policy")
+                                   "retreat.policy": "retrace", "retreat.time": 3.0,
+                                   "gains.hold_stiffness": (100.0,) * 7,
+                                   "gains.autonomous_stiffness": (200.0,) * 7,
+                                   "limits.max_age": 0.5, "thresholds.goal": 0.02})
+    # the supervisor reads its keys from --config; the driver's guard and hold, the steps'
+    # defaults and the retreat policy are built in
+    assert cell.unapplied_keys() == ("gains.hold_stiffness", "thresholds.goal",
+                                     "limits.max_age", "retreat.policy")
+    unread = set(unread_keys())
+    assert unread.isdisjoint(SUPERVISOR_KEYS) and set(SUPERVISOR_KEYS) <= set(KEYS)
+    assert unread | set(SUPERVISOR_KEYS) == {
+        k for k in KEYS if k.split(".")[0] in ("gains", "thresholds", "limits", "retreat",
+                                                "sensing")}
+    assert {k for k in unread if not k.startswith("limits.")} == {
+        "gains.hold_stiffness", "gains.hold_damping", "thresholds.goal",
+        "thresholds.step_timeout", "sensing.ideal", "retreat.policy"}
+
+
+def test_the_supervisor_policy_is_exactly_the_supervisor_keys():
+    from controller.policy import SupervisorPolicy
+
+    cell = CellConfig()
+    for i, k in enumerate(SUPERVISOR_KEYS):  # each key reaches its own policy field
+        value = 0.01 + i / 1000 if KEYS[k].type is float else (0.5 + i / 100,) * 7
+        changed = SupervisorPolicy(**override(cell, {k: value}).supervisor_policy())
+        assert getattr(changed, SUPERVISOR_KEYS[k]) == value, k
+        others = [f for f in SUPERVISOR_KEYS.values() if f != SUPERVISOR_KEYS[k]]
+        assert all(getattr(changed, f) == getattr(SupervisorPolicy(), f) for f in others), k
+
+
+def test_the_cell_file_says_which_keys_no_process_reads():
+    text = " ".join(CELL_FILE.read_text().replace("# ", "").split())
+    for k in cell_keys():
+        name = k.key.rpartition(".")[2]
+        doc = text[text.index(f"Default: {show(k.default)}.", text.index(
+            " ".join(k.doc.split()))):text.index(f" {name} = ")]
+        assert ("Not read by any process yet" in doc) == (k.key in unread_keys()), k.key
+        assert ("Read by the supervisor" in doc) == (k.key in SUPERVISOR_KEYS), k.key
+
+
+def test_default_gains_are_the_robot_models():
+    from controller.policy import AUTONOMOUS_STIFFNESS, DAMPING, GUIDANCE_STIFFNESS
+    from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS
+
+    g = CellConfig().gains
+    assert g.autonomous_stiffness == iiwa14.AUTONOMOUS_STIFFNESS == tuple(AUTONOMOUS_STIFFNESS)
+    assert g.guidance_stiffness == iiwa14.GUIDANCE_STIFFNESS == tuple(GUIDANCE_STIFFNESS)
+    assert g.hand_stiffness == iiwa14.HAND_STIFFNESS
+    assert g.hold_stiffness == iiwa14.HOLD_STIFFNESS == tuple(HOLD_STIFFNESS)
+    assert g.damping_ratio == g.hand_damping == g.hold_damping == iiwa14.DAMPING_RATIO == tuple(
+        DAMPING) == tuple(HOLD_DAMPING)
+
+
+# ------------------------------------------------------------------------------------------
+# Cell.launch starts the cell's processes
+
+
+_PY = (sys.executable, "-m", "cdmp.apps.cli")
+_CELL_LAUNCH_CASES = {  # Cell.launch's options -> the driver and generator it started before
+    "default": ({}, ("driver", "--ns", "iiwa", "sim", "--lockstep"), "1000.0"),
+    "demo": ({"lockstep": True, "burndy": True, "library": Path("/tmp/lib")},
+             ("driver", "--ns", "iiwa", "sim", "--lockstep", "--burndy"), "1000.0"),
+    "demo-pose": ({"burndy": [0.6, 0.1, 0.2, 0.5]},
+                  ("driver", "--ns", "iiwa", "sim", "--lockstep", "--burndy", "0.600000",
+                   "0.100000", "0.200000", "0.500000"), "1000.0"),
+    "soak": ({"lockstep": False, "rate": 500.0, "command_timeout": 0.05, "port": 27800,
+              "scene": "/tmp/scene.xml", "ns": "r2", "zenoh_config": Path("/tmp/z.json5")},
+             ("driver", "--ns", "r2", "--zenoh-config", "/tmp/z.json5", "--command-timeout",
+              "0.05", "sim", "--scene", "/tmp/scene.xml"), "500.0"),
+    "fri": ({"driver": "fri"}, ("driver", "--ns", "iiwa", "fri"), "1000.0"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(_CELL_LAUNCH_CASES))
+def test_cell_launch_options_start_what_they_started_before(case):
+    options, driver, rate = _CELL_LAUNCH_CASES[case]
+    cell = launch_config(None, **options)
+    argv = cell.process_argv(_PY)
+    assert list(argv) == ["driver", "generator", "library", "supervisor"]
+    assert argv["driver"] == (*_PY, *driver)
+    common = driver[1:driver.index("sim" if "sim" in driver else "fri")]
+    common = tuple(w for i, w in enumerate(common) if w != "--command-timeout" and (
+        i == 0 or common[i - 1] != "--command-timeout"))
+    assert argv["generator"] == (*_PY, "generator", *common, "--rate", rate)
+    assert argv["supervisor"] == (*_PY, "supervisor", *common)
+    root = options.get("library")
+    assert argv["library"] == (*_PY, "library", "serve", *common,
+                               *(("--root", str(root)) if root else ()))
+    if "port" in options:
+        assert cell.environment() == {"CDMP_BUS_PORT": "27800"}
+
+
+def test_cell_launch_takes_a_cell_and_dotted_keys_and_names_a_bad_option():
+    cell = override(CellConfig(), {"generator.rate": 250.0, "gains.hand_stiffness": (1.0,) * 7})
+    got = launch_config(cell, **{"driver.sim.viewer": True, "ns": "r3"})
+    assert got == override(cell, {"driver.sim.viewer": True, "namespace": "r3"})
+    assert not got.driver.sim.lockstep  # a given cell keeps its own clock
+    assert launch_config(None, rate=None) == launch_config(None)  # None: unchanged
+    with pytest.raises(ConfigError, match="unknown option 'lokstep'"):
+        launch_config(None, lokstep=True)
+    with pytest.raises(ConfigError, match=r"^driver\.kind = \"ur5\" is not one of"):
+        launch_config(None, driver="ur5")
+    with pytest.raises(ConfigError, match=r"^burndy: sim options, but driver\.kind = \"fri\""):
+        launch_config(None, driver="fri", burndy=True)
+    with pytest.raises(ConfigError, match=r"^driver\.sim\.lockstep = true needs driver\.kind"):
+        launch_config(None, driver="fri", lockstep=True)
+    with pytest.raises(ConfigError, match=r"^generator\.rate = 0\.5 Hz outside"):
+        launch_config(None, rate=0.5)
 
 
 # ------------------------------------------------------------------------------------------

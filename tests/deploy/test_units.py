@@ -208,9 +208,34 @@ def test_deploy_check_prints_the_commands_and_warns_of_what_no_process_reads(tmp
     assert out.splitlines() == ["driver: cdmp driver --ns iiwa sim",
                                 "generator: cdmp generator --ns iiwa --rate 1000.0",
                                 "library: cdmp library serve --ns iiwa",
-                                "supervisor: cdmp supervisor --ns iiwa",
+                                f"supervisor: cdmp supervisor --ns iiwa --config {path}",
                                 "environment: CDMP_BUS_PORT=27800"]
-    assert "thresholds.collision_force" in err
+    assert err == ""  # the supervisor reads collision_force from --config
+    path.write_text("[thresholds]\ncollision_force = 8\ngoal = 0.02\n[gains]\n"
+                    "hold_stiffness = [100, 100, 100, 100, 100, 100, 100]\n"
+                    "[limits]\nmax_age = 0.5\n[retreat]\npolicy = \"retrace\"\n")
+    assert deploy_main(["check", "--config", str(path)]) == 0
+    err = capsys.readouterr().err
+    warned = [line.split(": ", 1)[1].split()[0] for line in err.splitlines()]
+    assert warned == ["gains.hold_stiffness", "thresholds.goal", "limits.max_age",
+                      "retreat.policy"]
     path.write_text("[generator]\nrate = 0.5\n")
     with pytest.raises(ConfigError, match=r"^generator\.rate = 0\.5 Hz outside \[10, 5000\]$"):
         deploy_main(["check", "--config", str(path)])
+
+
+def test_the_supervisor_unit_reads_the_installed_cell_file(tmp_path, services):
+    argv = shlex.split(services["supervisor"]["Service"]["ExecStart"])
+    assert argv[argv.index("--config") + 1] == "/etc/cdmp/cell.toml"
+    for role in ("router", "driver", "generator", "library"):  # only the supervisor reads it
+        assert "/etc/cdmp/cell.toml" not in services[role]["Service"]["ExecStart"], role
+    out = tmp_path / "units"
+    assert deploy_main(["units", "--out", str(out), "--cell-file", "/srv/cdmp/cell1.toml"]) == 0
+    sup = shlex.split(unit_at(out / "cdmp-supervisor.service")["Service"]["ExecStart"])
+    assert sup[-2:] == ["--config", "/srv/cdmp/cell1.toml"]
+    assert deploy_main(["units", "--out", str(out), "--cell-file", ""]) == 0
+    sup = shlex.split(unit_at(out / "cdmp-supervisor.service")["Service"]["ExecStart"])
+    assert "--config" not in sup
+    help_text = subprocess.run([sys.executable, "-m", "cdmp.apps.cli", "deploy", "units",
+                                "--help"], capture_output=True, text=True, timeout=60).stdout
+    assert "--cell-file" in help_text and "/etc/cdmp/cell.toml" in help_text
