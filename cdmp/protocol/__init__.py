@@ -2,9 +2,13 @@
 
 Every process imports this module; nothing else spells a key expression or a wire field.
 
-Wire format: a msgpack map ``{"_t": <type tag>, "_v": <schema version>, <field>: <value>...}``.
-Numpy arrays travel as ``[shape, raw little-endian float64 bytes]``; enums by name; nested
-free-form data (a primitive's dict, a task) as plain msgpack maps. Decoding is strict: a wrong
+Wire format (schema version 2): a msgpack map ``{"_t": <type tag>, "_v": <schema version>,
+<field>: <value>...}``. The fixed-layout hot messages (DriverState, JointCommand,
+GeneratorTelemetry) carry their fixed-size float fields in one little-endian float64 block
+under ``"_f64"`` (layout: :mod:`cdmp.protocol.block`, :func:`block_layout`); other numpy arrays
+travel as ``[shape, raw little-endian float64 bytes]``; enums by value; nested free-form data (a
+primitive's dict, a task) as plain msgpack maps. Schema version 1 (every array in its own
+field) is refused, naming both versions. Decoding is strict: a wrong
 type, shape, dtype, a NaN or inf, a value out of its range, an unknown field, an unknown or newer
 schema version, truncated or garbage bytes all raise :class:`~cdmp.errors.ProtocolError` with a
 message that says which field of which message was wrong. Never pickle.
@@ -19,6 +23,7 @@ Example::
 
 from __future__ import annotations
 
+from cdmp.protocol.block import BLOCK_KEY, block_layout
 from cdmp.protocol.codec import decode, decode_any, encode, to_jsonable
 from cdmp.protocol.enums import (
     CanonicalMode,
@@ -76,6 +81,8 @@ __all__ = [
     "Event",
     "ProcessStats",
     "MESSAGE_TYPES",
+    "BLOCK_KEY",
+    "block_layout",
     "encode",
     "decode",
     "decode_any",

@@ -9,10 +9,11 @@ import enum
 from dataclasses import dataclass, field
 from typing import Any
 
-SCHEMA_VERSION = 1
-"""Schema version written into every message."""
-MIN_SCHEMA_VERSION = 1
-"""Oldest schema version this code still decodes."""
+SCHEMA_VERSION = 2
+"""Schema version written into every message (2: the hot messages' float64 block)."""
+MIN_SCHEMA_VERSION = 2
+"""Oldest schema version this code still decodes (version 1 kept every array in its own field;
+it is refused, naming both versions)."""
 N_JOINTS = 7
 MAX_PAYLOAD_BYTES = 32 * 1024 * 1024
 """Payloads larger than this are refused before msgpack sees them [bytes]."""
@@ -20,7 +21,6 @@ _MAX_ARRAY_ELEMENTS = 4_000_000
 _MAX_TEXT = 4096
 _MAX_MAP_ITEMS = 256
 _MAX_NEST_DEPTH = 16
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -82,5 +82,3 @@ def mapping(*, optional: bool = True):
 
 def counters():
     return field(default_factory=dict, metadata={"spec": _Spec("counters")})
-
-

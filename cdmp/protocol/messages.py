@@ -9,6 +9,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from cdmp.protocol.block import Block
 from cdmp.protocol.enums import (
     ClockMode,
     DriverStatus,
@@ -41,6 +42,10 @@ class _Message:
     """Base of every message type: a type tag, a schema version, ``seq`` and ``stamp``."""
 
     TAG: ClassVar[str]
+    FIXED_LAYOUT: ClassVar[bool] = False
+    """True for the hot messages whose fixed-size float fields travel in one float64 block
+    (:mod:`cdmp.protocol.block`)."""
+    _BLOCK: ClassVar[Block | None]
     _SPECS: ClassVar[tuple[tuple[str, _Spec], ...]]
     _NAMES: ClassVar[frozenset[str]]
     _REQUIRED: ClassVar[frozenset[str]]
@@ -55,6 +60,7 @@ class DriverState(_Message):
     """
 
     TAG: ClassVar[str] = "DriverState"
+    FIXED_LAYOUT: ClassVar[bool] = True
     seq: int = integer()
     stamp: float = num(lo=0.0)  # wall time of the sample [s since epoch]
     robot_time: float = num(lo=0.0)  # robot clock [s]
@@ -80,6 +86,7 @@ class JointCommand(_Message):
     """Joint-impedance setpoint, published by the generator every tick."""
 
     TAG: ClassVar[str] = "JointCommand"
+    FIXED_LAYOUT: ClassVar[bool] = True
     seq: int = integer()
     stamp: float = num(lo=0.0)  # wall time of the tick [s]
     q_des: np.ndarray = arr(N_JOINTS, lo=-_JOINT_RANGE, hi=_JOINT_RANGE)  # [rad]
@@ -137,6 +144,7 @@ class GeneratorStatus(_Message):
 @dataclass(frozen=True, slots=True)
 class GeneratorTelemetry(_Message):
     TAG: ClassVar[str] = "GeneratorTelemetry"
+    FIXED_LAYOUT: ClassVar[bool] = True
     seq: int = integer()
     stamp: float = num(lo=0.0)
     robot_time: float = num(lo=0.0)
@@ -264,5 +272,4 @@ for _cls in MESSAGE_TYPES.values():
         for f in dataclasses.fields(_cls)
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
     )
-
-
+    _cls._BLOCK = Block(_cls.TAG, _cls._SPECS) if _cls.FIXED_LAYOUT else None

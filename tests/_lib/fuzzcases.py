@@ -7,10 +7,13 @@ reproduces every case, see :func:`rng_for`):
   type: random bytes, truncated and bit-flipped valid messages, msgpack of the wrong type, a
   wrong or missing ``_t`` / ``_v``, unknown and missing fields, one field corrupted (NaN, inf,
   wrong type, dtype, shape, huge shapes, out of range, over-long or path-like text, deep or
-  non-finite nested maps), and optionally huge payloads up to and beyond
+  non-finite nested maps); for the fixed-layout types, a NaN, inf or out-of-range value
+  anywhere in the float64 block, a block of the wrong size, type or dtype, a block field sent
+  on its own (the schema 1 layout); and optionally huge payloads up to and beyond
   :data:`~cdmp.protocol.MAX_PAYLOAD_BYTES`. Every case is checked here: it is kept only if
   ``decode`` raises :class:`~cdmp.errors.ProtocolError`, and its ``expect`` is that error's
-  exact message (what a queryable must answer).
+  exact message (what a queryable must answer). :func:`repack` overwrites fields of a valid
+  payload in the wire layout (the block included), for hand-made bad payloads elsewhere.
 - :func:`request` and the ``*_semantic`` tables: well-formed requests with bad content
   (unknown primitive names, path-like names, out-of-range arguments, an ``op`` that is not the
   queryable's), each with a regular expression the error Reply must match.
@@ -31,13 +34,15 @@ import numpy as np
 
 from cdmp.errors import CdmpError, ProtocolError
 from cdmp.protocol import (
+    BLOCK_KEY,
     MAX_PAYLOAD_BYTES,
     MESSAGE_TYPES,
+    block_layout,
     decode,
     encode,
 )
 
-__all__ = ["FUZZ_SEQ_BASE", "PATHS", "Case", "rng_for", "base_seed", "protocol_cases",
+__all__ = ["FUZZ_SEQ_BASE", "PATHS", "Case", "rng_for", "base_seed", "protocol_cases", "repack",
            "request", "expect_refused", "broken_primitives", "library_cases", "supervisor_cases",
            "generator_cases", "driver_cases"]
 
@@ -78,6 +83,27 @@ def rng_for(target: str, seed: int | None = None) -> random.Random:
 
 def _pack(obj: Any) -> bytes:
     return msgpack.packb(obj, use_bin_type=True)
+
+
+def repack(payload: bytes, message_type: type, **fields: Any) -> bytes:
+    """``payload`` (a valid encoding of ``message_type``) with ``fields`` overwritten past the
+    encoder's validation, in the wire layout: a field of the float64 block is written into
+    the block (any float64 values, NaN included), any other field replaces its map entry
+    (an ``np.ndarray`` as ``[shape, bytes]``)."""
+    obj = msgpack.unpackb(payload, raw=False)
+    layout = {name: (off, size) for name, off, size in block_layout(message_type)}
+    block = np.frombuffer(obj[BLOCK_KEY], dtype="<f8").copy() if layout else None
+    for name, value in fields.items():
+        if name in layout:
+            off, size = layout[name]
+            block[off:off + size] = value
+        elif isinstance(value, np.ndarray):
+            obj[name] = _nd(list(value.shape), value.astype("<f8").tobytes())
+        else:
+            obj[name] = value
+    if block is not None:
+        obj[BLOCK_KEY] = block.tobytes()
+    return _pack(obj)
 
 
 def _nd(shape: list, data: bytes) -> list:
@@ -167,6 +193,37 @@ def _f64(values) -> bytes:
     return np.asarray(values, dtype="<f8").tobytes()
 
 
+def _bad_block_values(spec, size: int, rng: random.Random) -> list[np.ndarray]:
+    """Values of one block field (``size`` float64) with one element NaN, inf, -inf, above
+    ``hi`` or below ``lo``: each must be refused naming the field."""
+    good = np.zeros(size)
+    if spec.lo is not None and spec.hi is not None:
+        good = np.full(size, (spec.lo + spec.hi) / 2.0)
+    elif spec.lo is not None:
+        good = np.full(size, spec.lo + 1.0)
+    bad = [math.nan, math.inf, -math.inf]
+    if spec.hi is not None:
+        bad.append(spec.hi + 1.0 + abs(spec.hi) * 0.01)
+    if spec.lo is not None:
+        bad += [spec.lo - 1.0 - abs(spec.lo) * 0.01, -1e308]
+    out = []
+    for value in bad:
+        a = good.copy()
+        a[rng.randrange(size)] = value
+        out.append(a)
+    return out
+
+
+def _bad_blocks(nbytes: int, huge: bool) -> list[Any]:
+    """Raw blocks of the wrong size, type or dtype."""
+    out = [b"", b"\x00" * (nbytes - 8), b"\x00" * (nbytes + 8), b"\x00" * (nbytes - 3),
+           b"\x00" * (nbytes + 1), np.zeros(nbytes // 8, "<f4").tobytes(), None, 7, 1.5, "x",
+           [0.0] * (nbytes // 8), [[nbytes // 8], b"\x00" * nbytes], {"q": 1}, True]
+    if huge:
+        out.append(bytes(24_000_000))
+    return out
+
+
 def protocol_cases(template: Any, n: int, rng: random.Random, *, huge: bool = False,
                    obj_hook: Callable[[dict, int], dict] | None = None) -> list[Case]:
     """``n`` payloads that must fail to decode as ``type(template)``.
@@ -183,9 +240,13 @@ def protocol_cases(template: Any, n: int, rng: random.Random, *, huge: bool = Fa
     cls = type(template)
     valid = encode(template)
     base = msgpack.unpackb(valid, raw=False)
+    layout = {name: (off, size) for name, off, size in block_layout(cls)}
     names = [name for name, _ in cls._SPECS]
     specs = dict(cls._SPECS)
-    required = sorted(cls._REQUIRED)
+    required = sorted(n for n in cls._REQUIRED if n not in layout)
+    if layout:
+        required.append(BLOCK_KEY)
+        nbytes = 8 * sum(size for _, size in layout.values())
     other_tags = sorted(t for t in MESSAGE_TYPES if t != cls.TAG)
     cases: list[Case] = []
 
@@ -203,7 +264,12 @@ def protocol_cases(template: Any, n: int, rng: random.Random, *, huge: bool = Fa
 
     if huge:
         obj = fresh(0)
-        field = next((nm for nm in names if specs[nm].kind == "array"), None)
+        field = next((nm for nm in names if specs[nm].kind == "array" and nm not in layout),
+                     None)
+        if layout:  # a 24 MB block: below the payload limit, refused for its size
+            obj[BLOCK_KEY] = bytes(24_000_000)
+            add("huge_block", _pack(obj))
+            obj = fresh(0)
         if field is not None:
             obj[field] = _nd([3_000_000], bytes(24_000_000))
             add(f"huge_array:{field}", _pack(obj))
@@ -216,6 +282,8 @@ def protocol_cases(template: Any, n: int, rng: random.Random, *, huge: bool = Fa
 
     makers = ("random_bytes", "truncated", "bitflip", "wrong_top", "tag", "version",
               "unknown_field", "missing_field", "field", "field", "field", "field", "nonstr_key")
+    if layout:
+        makers += ("block", "old_layout")
     attempts = 0
     while len(cases) < n + (3 if huge else 0) and attempts < 50 * n:
         attempts += 1
@@ -245,7 +313,7 @@ def protocol_cases(template: Any, n: int, rng: random.Random, *, huge: bool = Fa
                 obj["_t"] = tag
             add(f"{what}:{str(tag)[:24]!r}", _pack(obj))
         elif what == "version":
-            v = rng.choice([0, -1, 2, 3, 99, 2**63 - 1, 2**64 - 1, -(2**63), "1", 1.0, 1.5,
+            v = rng.choice([0, 1, -1, 2, 3, 99, 2**63 - 1, 2**64 - 1, -(2**63), "1", 1.0, 1.5,
                             math.nan, None, True, False, [1], {"v": 1}])
             if v is None and rng.random() < 0.5:
                 del obj["_v"]
@@ -268,8 +336,22 @@ def protocol_cases(template: Any, n: int, rng: random.Random, *, huge: bool = Fa
         elif what == "nonstr_key":
             obj[rng.choice([1, 2.5, True, b"k"])] = 1
             add(what, _pack(obj))
+        elif what == "block":
+            raw = rng.choice(_bad_blocks(nbytes, huge=False))
+            obj[BLOCK_KEY] = raw
+            add(f"block:{_short(raw)}", _pack(obj))
+        elif what == "old_layout":  # a block field sent on its own, schema 1 style
+            name = rng.choice(sorted(layout))
+            obj[name] = _nd([layout[name][1]], _f64(np.zeros(layout[name][1])))
+            add(f"{what}:{name}", _pack(obj))
+        elif (name := rng.choice(names)) in layout:
+            off, size = layout[name]
+            value = rng.choice(_bad_block_values(specs[name], size, rng))
+            block = np.frombuffer(obj[BLOCK_KEY], dtype="<f8").copy()
+            block[off:off + size] = value
+            obj[BLOCK_KEY] = block.tobytes()
+            add(f"block_field:{name}:{_short(value)}", _pack(obj))
         else:
-            name = rng.choice(names)
             value = rng.choice(_bad_values(specs[name], rng, huge=False))
             obj[name] = value
             add(f"field:{name}:{_short(value)}", _pack(obj))

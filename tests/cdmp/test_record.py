@@ -9,6 +9,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+from fuzzcases import repack
 from mcap.reader import make_reader
 from support import Procs, free_base_port, wait_for
 
@@ -63,13 +64,12 @@ def _stop(procs: Procs, grace: float = 2.0) -> None:
 def _nan_state() -> bytes:
     """A well-formed DriverState whose q holds a NaN (protocol decoding must refuse it)."""
     z = np.zeros(7)
-    obj = msgpack.unpackb(P.encode(P.DriverState(
+    payload = P.encode(P.DriverState(
         seq=1, stamp=time.time(), robot_time=0.0, q=z, qd=z, tau_measured=z, tau_ext=z,
         wrench_tcp=np.zeros(6), tcp_pose=np.array([0.5, 0, 0.5, 1, 0, 0, 0.0]), q_cmd=z,
         last_command_seq=-1, status=P.DriverStatus.IDLE, clock=P.ClockMode.REALTIME,
-        driver="sim")), raw=False)
-    obj["q"] = [[7], np.full(7, np.nan).tobytes()]
-    return msgpack.packb(obj, use_bin_type=True)
+        driver="sim"))
+    return repack(payload, P.DriverState, q=np.full(7, np.nan))  # written into the block
 
 
 BAD_PAYLOADS = [b"\xc1 not msgpack at all", msgpack.packb([1, 2, 3]), _nan_state()]

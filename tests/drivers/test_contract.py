@@ -8,8 +8,17 @@ import time
 import msgpack
 import numpy as np
 import pytest
+from fuzzcases import repack
 
-from cdmp.protocol import ClockMode, DriverState, DriverStatus, JointCommand, decode, encode
+from cdmp.protocol import (
+    SCHEMA_VERSION,
+    ClockMode,
+    DriverState,
+    DriverStatus,
+    JointCommand,
+    decode,
+    encode,
+)
 from drivers.contract import IIWA14_LIMITS, DriverCore, Measured, Setpoint
 
 HOME = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, 0.0, 0.0])
@@ -53,7 +62,8 @@ def test_small_step_is_accepted_and_commands(core):
     "make,reason",
     [
         (lambda: b"\x93garbage", "bad_payload"),
-        (lambda: msgpack.packb({"_t": "JointCommand", "_v": 1, "seq": 1}), "bad_payload"),
+        (lambda: msgpack.packb({"_t": "JointCommand", "_v": SCHEMA_VERSION, "seq": 1}),
+         "bad_payload"),
         (lambda: _nan_payload(), "bad_payload"),
         (lambda: _cmd(1, np.r_[HOME[:6], math.radians(175)]), "joint_limit"),
         (lambda: _cmd(1, np.r_[3.0, HOME[1:]]), "joint_limit"),
@@ -77,10 +87,7 @@ def test_guard_rejects_counts_and_keeps_setpoint(core, make, reason):
 
 def _raw(**arrays):
     """A command payload with arrays written past the encoder's validation."""
-    obj = msgpack.unpackb(_cmd(1, HOME), raw=False)
-    for k, v in arrays.items():
-        obj[k] = [[7], np.asarray(v, "<f8").tobytes()]
-    return msgpack.packb(obj, use_bin_type=True)
+    return repack(_cmd(1, HOME), JointCommand, **arrays)  # in the wire layout (the block)
 
 
 def _nan_payload():

@@ -6,9 +6,9 @@ import math
 import signal
 import time
 
-import msgpack
 import numpy as np
 import pytest
+from fuzzcases import repack
 from support import latest_state, wait_for
 
 from cdmp.protocol import DriverStatus, JointCommand, encode
@@ -41,12 +41,10 @@ def test_sigkill_of_generator_makes_driver_hold_within_timeout(procs, client):
 
 
 def _raw_command(seq, q, **over):
-    obj = msgpack.unpackb(encode(JointCommand(
+    payload = encode(JointCommand(
         seq=seq, stamp=time.time(), q_des=np.asarray(q, float), stiffness=np.full(7, 300.0),
-        damping_ratio=np.full(7, 0.9))), raw=False)
-    for k, v in over.items():
-        obj[k] = [[len(v)], np.asarray(v, "<f8").tobytes()] if isinstance(v, np.ndarray) else v
-    return msgpack.packb(obj, use_bin_type=True)
+        damping_ratio=np.full(7, 0.9)))
+    return repack(payload, JointCommand, **over)  # arrays into the block, the rest in the map
 
 
 def test_stream_of_bad_commands_is_rejected_counted_and_robot_holds(procs, client):
