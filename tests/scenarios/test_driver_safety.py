@@ -32,10 +32,11 @@ def test_sigkill_of_generator_makes_driver_hold_within_timeout(procs, client):
     silence_ms = float(held.reason.split("for ")[1].split(" ms")[0])
     assert 20.0 <= silence_ms <= 35.0, held.reason
     q_hold = np.array(held.q)
-    time.sleep(1.0)
-    later = latest_state(states)
+    # the simulation keeps running while it holds: judged in robot time (a loaded machine
+    # slows the real-time clock's progress per wall second, not what the hold does)
+    later = wait_for(lambda: (s := latest_state(states)) and s.robot_time - held.robot_time
+                     > 1.0 and s, 30, "1 s of robot time holding")
     assert later.status is DriverStatus.HOLD
-    assert later.robot_time - held.robot_time > 0.5  # the simulation kept running
     drift = np.max(np.abs(np.array(later.q) - q_hold))
     assert drift < 1e-3, f"joint drift {drift * 1e3:.3f} mrad while holding"
 
