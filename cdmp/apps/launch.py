@@ -3,10 +3,11 @@
 The children start driver first (``subprocess``, fork + exec). A generator, supervisor or
 library that crashes is restarted (backoff 0.2 s doubling to 5 s, at most 5 restarts within
 60 s, then it is given up and the others keep running); a driver that dies is restarted with
-ERROR events (the supervisor stays in FAULT until ``ack``; ``--no-driver-restart`` leaves it
-down). Every exit and restart is an event on ``<ns>/events/launcher`` and shows in
-``cdmp status`` (see :mod:`cdmp.apps.launcher`). ``--config FILE`` takes the processes, the
-namespace, the bus and the restart policy from a cell file (:mod:`cdmp.config`).
+ERROR events (the supervisor, when one runs, stays in FAULT until ``ack``; the events say
+which; ``--no-driver-restart`` leaves it down). Every exit and restart is an event on
+``<ns>/events/launcher`` and shows in ``cdmp status`` (see :mod:`cdmp.apps.launcher`).
+``--config FILE`` takes the processes, the namespace, the bus and the restart policy from a
+cell file (:mod:`cdmp.config`).
 
 Only SIGINT / SIGTERM stop everything (or, with ``--on-failure stop``, for scripts, the first
 exit): each child gets SIGTERM (it closes its session in a ``finally`` and the driver leaves
@@ -28,7 +29,7 @@ from cdmp.apps.launcher import (
     RestartPolicy,
     Spec,
 )
-from cdmp.config import load_cell
+from cdmp.config import CellConfig, load_cell, override
 from cdmp.errors import ConfigError
 
 __all__ = ["ProcessGroup", "Spec", "Launcher", "process_specs", "launcher_from_args", "main"]
@@ -39,24 +40,22 @@ def _cdmp(*args: str) -> tuple[str, ...]:
 
 
 def process_specs(args: argparse.Namespace) -> list[Spec]:
-    """The processes of a launch, in start order (driver first)."""
-    common = ["--ns", args.ns] + (["--zenoh-config", args.zenoh_config]
-                                  if args.zenoh_config else [])
-    if args.driver == "sim":
-        driver = ["driver", *common, "sim"] + (["--lockstep"] if args.lockstep else []) + (
-            ["--viewer"] if args.viewer else [])
-    else:
-        driver = ["driver", *common, "fri"]
-    specs = [Spec("driver", _cdmp(*driver)),
-             Spec("generator", _cdmp("generator", *common, "--rate", str(args.rate)))]
-    if not args.no_supervisor:
-        if find_spec("library.service") is not None:
-            lib = ["library", "serve", *common] + (["--root", args.library] if args.library
-                                                   else [])
-            specs.append(Spec("library", _cdmp(*lib)))
-        if find_spec("controller.process") is not None:
-            specs.append(Spec("supervisor", _cdmp("supervisor", *common)))
-    return specs
+    """The processes of a launch without a cell file, in start order (driver first): the
+    default cell with the command line's options over it (:meth:`CellConfig.process_argv`);
+    the library and the supervisor only where their packages are installed.
+
+    Raises:
+        ConfigError: an option the cell does not allow (names the key).
+    """
+    supervised = not args.no_supervisor
+    cell = override(CellConfig(), {
+        "namespace": args.ns, "bus.zenoh_config": args.zenoh_config or "",
+        "driver.kind": args.driver, "driver.sim.lockstep": bool(args.lockstep),
+        "driver.sim.viewer": bool(args.viewer), "generator.rate": args.rate,
+        "library.root": args.library or "",
+        "library.enabled": supervised and find_spec("library.service") is not None,
+        "supervisor.enabled": supervised and find_spec("controller.process") is not None})
+    return [Spec(name, argv) for name, argv in cell.process_argv(_cdmp()).items()]
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -24,15 +24,21 @@ in FAULT until the operator's ``ack`` (tests/scenarios/test_faults.py holds both
 down instead would leave a cell that only a full relaunch recovers, which also loses the
 interrupted task the supervisor keeps for ``ack`` + ``resume``; the deployed units restart it
 as well (``deploy/systemd``). ``restart_driver=False`` (``--no-driver-restart``) leaves it
-down (an ERROR event says so), for a cell where someone must look at the robot first.
+down (an ERROR event says so), for a cell where someone must look at the robot first. The
+events promise the supervisor's FAULT only while a supervisor runs (not under
+``--no-supervisor``, nor once it was given up): then they say no supervisor runs.
 
 **The bus session.** The launcher opens one tool Zenoh session (role ``None``) after its
 children started; with the local profile it also listens on an ephemeral loopback port, so
 other tools (``cdmp status``) find it through gossip. Restarting a child later, while that
 session's threads run, is safe: ``subprocess`` forks and execs at once, running only
 async-signal-safe code in between, and closes every inherited descriptor (``close_fds``), so
-no child shares the launcher's sockets or locks. A session that cannot be opened costs the
-events and the status, never the supervision.
+no child shares the launcher's sockets or locks. A session that cannot be opened (any error,
+the bus's or Zenoh's) costs the events and the status, never the supervision: the launcher
+says so on stderr and ``cdmp status`` finds no launcher. The events publisher drops under
+congestion rather than block, since it publishes from :meth:`Launcher.poll`: a stalled
+subscriber never delays a restart. The status is answered on the session's serving thread
+while :meth:`Launcher.poll` runs; both read and write the children under one lock.
 """
 
 from __future__ import annotations
@@ -146,28 +152,37 @@ class RestartPolicy:
 
 
 class RestartBudget:
-    """The restarts one process has left (pure: times in, decisions out)."""
+    """The restarts one process has left (pure: times in, decisions out).
+
+    Not thread-safe: :class:`Launcher` calls it under its lock. :meth:`recent` only reads
+    (a status request may ask at any time); :meth:`delay` and :meth:`restarted`, the
+    supervision loop's, also forget restarts that left the window.
+    """
 
     def __init__(self, policy: RestartPolicy) -> None:
         self.policy = policy
         self._restarts: collections.deque[float] = collections.deque()
 
     def recent(self, now: float) -> int:
-        """Restarts within the window before ``now`` (monotonic [s])."""
-        while self._restarts and now - self._restarts[0] > self.policy.window:
-            self._restarts.popleft()
-        return len(self._restarts)
+        """Restarts within the window before ``now`` (monotonic [s]); changes nothing."""
+        return sum(1 for t in self._restarts if now - t <= self.policy.window)
 
     def delay(self, now: float) -> float | None:
         """The backoff [s] before restarting a process that died at ``now``, or ``None``
         when it has used its ``max_restarts`` within the window (give it up)."""
-        n = self.recent(now)
+        self._forget(now)
+        n = len(self._restarts)
         if n >= self.policy.max_restarts:
             return None
         return min(self.policy.backoff * 2.0**n, self.policy.backoff_max)
 
     def restarted(self, now: float) -> None:
+        self._forget(now)
         self._restarts.append(now)
+
+    def _forget(self, now: float) -> None:
+        while self._restarts and now - self._restarts[0] > self.policy.window:
+            self._restarts.popleft()
 
 
 class OnFailure(enum.StrEnum):
@@ -335,6 +350,7 @@ class Launcher:
             for child in self._children.values():
                 child.state = ProcState.STOPPED
         if self._bus is not None:
+            self._events_pub = None
             self._bus.close()
             self._bus = None
         return codes
@@ -395,10 +411,11 @@ class Launcher:
             with self._lock:
                 child.state = ProcState.DOWN
             self._event("process_exit", f"driver (pid {old_pid}) {how}; left down "
-                        "(--no-driver-restart): the supervisor holds FAULT, nothing moves",
+                        f"(--no-driver-restart){self._fault_note('nothing moves')}",
                         Severity.ERROR, {**data, "action": "leave"})
             return
-        delay = child.budget.delay(now)
+        with self._lock:
+            delay = child.budget.delay(now)
         if delay is None:
             with self._lock:
                 child.state = ProcState.GAVE_UP
@@ -416,19 +433,29 @@ class Launcher:
 
     def _restart(self, child: _Child, now: float) -> None:
         name, old_pid, rc = child.spec.name, child.pid, child.last_exit
-        child.budget.restarted(now)
         with self._lock:
+            child.budget.restarted(now)
             child.restarts += 1
         if not self._spawn(child):
             self._on_exit(child, None, now)
             return
-        note = (": the supervisor stays in FAULT until ack; the new driver is adopted at its "
-                "measured pose" if name == "driver" else "")
+        note = self._fault_note("the new driver is adopted at its measured pose") if (
+            name == "driver") else ""
         self._event("process_restart", f"{name} restarted (pid {old_pid} -> {child.pid}, "
                     f"restart {child.restarts}; it {_exit_text(rc)}){note}",
                     Severity.ERROR if name == "driver" else Severity.WARNING,
                     {"process": name, "pid": child.pid, "old_pid": old_pid, "exit_code": rc,
                      "signal": _signal_name(rc), "restarts": child.restarts})
+
+    def _fault_note(self, then: str) -> str:
+        """What holds the cell after a driver's death: the supervisor's FAULT, but only when
+        a supervisor runs (not under ``--no-supervisor``, nor once it was given up)."""
+        with self._lock:
+            sup = self._children.get("supervisor")
+            running = sup is not None and sup.state is ProcState.RUNNING
+        if running:
+            return f": the supervisor stays in FAULT until ack; {then}"
+        return f": no supervisor runs (no FAULT to ack); {then}"
 
     def _event(self, kind: str, message: str, severity: Severity, data: dict | None = None):
         self._seq += 1
@@ -455,16 +482,24 @@ class Launcher:
             finally:
                 if self._listen_file is not None:
                     self._listen_file.unlink(missing_ok=True)
-            bus.serve(bus.keys.launcher_status, SimRequest, self._answer_status, {})
-            self._events_pub = bus.event_publisher(bus.keys.events_of("launcher"))
-        except CdmpError as e:
-            log.warning("launcher: no bus session (%s): no events, no status", e)
-            self._say(f"no bus session ({e}): supervising without events or status")
+            pub = self._declare(bus)
+        except Exception as e:  # CdmpError or Zenoh's own: the bus is a window, not the job
+            log.warning("launcher: no bus session (%s: %s): no events, no status",
+                        type(e).__name__, e)
+            self._say(f"no bus session ({type(e).__name__}: {e}): supervising without events "
+                      "or status (`cdmp status` shows no launcher)")
             if bus is not None:
                 with contextlib.suppress(Exception):
                     bus.close()
             return
-        self._bus = bus
+        self._bus, self._events_pub = bus, pub
+
+    def _declare(self, bus: Bus):
+        """The status queryable and the events publisher on ``bus``; returns the latter."""
+        bus.serve(bus.keys.launcher_status, SimRequest, self._answer_status, {})
+        # dropping, never blocking: the events go out from poll(), and a stalled subscriber
+        # must never hold up a restart
+        return bus.event_publisher(bus.keys.events_of("launcher"), hot_loop=True)
 
     def _tool_config(self) -> str | Path | None:
         """The local profile plus an ephemeral loopback listener (a tool that only connects

@@ -4,14 +4,18 @@ processes (small Python programs that crash, sleep or exit), without a bus. The 
 
 from __future__ import annotations
 
+import io
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
+import zenoh
 
 from cdmp.apps.launch import Launcher, ProcessGroup, Spec, _cdmp, process_specs
 from cdmp.apps.launcher import OnFailure, ProcState, RestartBudget, RestartPolicy
+from cdmp.bus import Bus
 from cdmp.errors import ConfigError
 from cdmp.protocol import Severity
 
@@ -47,6 +51,16 @@ def test_restarts_older_than_the_window_no_longer_count():
     assert budget.recent(10.5) == 1
     assert budget.delay(10.5) == pytest.approx(0.4)
     assert budget.delay(11.5) == pytest.approx(0.2)  # both aged out: the backoff starts over
+
+
+def test_reading_the_budget_changes_nothing():
+    """``recent`` is what a status request calls, from another thread: it only reads (the
+    restarts that aged out for a later ``now`` still count for an earlier one)."""
+    budget = RestartBudget(RestartPolicy(backoff=0.2, max_restarts=2, window=10.0))
+    budget.restarted(0.0)
+    budget.restarted(1.0)
+    assert budget.recent(100.0) == 0
+    assert budget.recent(5.0) == 2 and budget.delay(5.0) is None
 
 
 @pytest.mark.parametrize(("field", "value"), [("backoff", -0.1), ("backoff_max", 0.1),
@@ -121,11 +135,109 @@ def test_a_dead_driver_is_left_down_loudly_when_asked():
 
 def test_a_restarted_driver_is_announced_as_an_error():
     driver = Spec("driver", CRASH.argv)
+    supervisor = Spec("supervisor", SLEEP.argv)
     policy = RestartPolicy(backoff=0.05, max_restarts=1)
-    with Launcher([driver], policy=policy, bus=False, stagger=0.0) as launcher:
-        _poll_until(launcher, lambda: not launcher.poll())  # restarted once, then given up
+    with Launcher([driver, supervisor], policy=policy, bus=False, stagger=0.0) as launcher:
+        _poll_until(launcher, lambda: launcher.status()["processes"]["driver"]["state"]
+                    == ProcState.GAVE_UP.value)  # restarted once, then given up
     restart = next(e for e in launcher.events if e.kind == "process_restart")
     assert restart.severity is Severity.ERROR and "FAULT until ack" in restart.message
+
+
+@pytest.mark.parametrize("supervisor", ["absent", "given up"])
+def test_a_driver_restart_promises_no_fault_when_no_supervisor_runs(supervisor):
+    """Under ``--no-supervisor``, or once the supervisor was given up, nothing holds FAULT:
+    the driver's restart event must not say it does."""
+    driver = Spec("driver", SLEEP.argv)
+    specs = [driver] + ([Spec("supervisor", CRASH.argv)] if supervisor == "given up" else [])
+    policy = RestartPolicy(backoff=0.01, max_restarts=1)
+    with Launcher(specs, policy=policy, bus=False, stagger=0.0) as launcher:
+        if supervisor == "given up":
+            _poll_until(launcher, lambda: launcher.status()["processes"]["supervisor"][
+                "state"] == ProcState.GAVE_UP.value)
+        launcher.group.procs["driver"].kill()
+        _poll_until(launcher, lambda: any(e.kind == "process_restart" and e.data["process"]
+                                          == "driver" for e in launcher.events))
+    restart = next(e for e in launcher.events if e.kind == "process_restart"
+                   and e.data["process"] == "driver")
+    assert restart.severity is Severity.ERROR
+    assert "FAULT" not in restart.message.replace("no FAULT", "") and (
+        "no supervisor runs" in restart.message), restart.message
+    left = Launcher([driver], restart_driver=False, bus=False, stagger=0.0)
+    with left:
+        left.group.procs["driver"].kill()
+        _poll_until(left, lambda: left.status()["processes"]["driver"]["state"] == "down")
+    leave = next(e for e in left.events if e.kind == "process_exit")
+    assert "no supervisor runs" in leave.message, leave.message
+
+
+def test_status_from_another_thread_never_breaks_the_restarts():
+    """``status()`` runs on the bus's serving thread while ``poll()`` restarts: a crasher
+    restarted back to back, with a window so short that its restarts keep ageing out, and a
+    thread asking for the status all the while. Neither side may raise, and the restarts
+    go on."""
+    policy = RestartPolicy(backoff=0.0, backoff_max=0.0, max_restarts=1000, window=0.02)
+    errors: list[BaseException] = []
+    done = threading.Event()
+    views = 0
+
+    def hammer() -> None:
+        nonlocal views
+        while not done.is_set():
+            try:
+                launcher.status()
+                views += 1
+            except BaseException as e:  # noqa: BLE001 - reported below
+                errors.append(e)
+                return
+
+    fast = Spec("crasher", ("/bin/false",))  # ~1 ms a start: hundreds of restarts a second
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)  # the threads interleave as finely as they can
+    with Launcher([fast], policy=policy, bus=False, stagger=0.0) as launcher:
+        reader = threading.Thread(target=hammer, daemon=True)
+        reader.start()
+        try:
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline and not errors:
+                assert launcher.poll(), launcher.status()
+        finally:
+            done.set()
+            reader.join(5.0)
+            sys.setswitchinterval(switch)
+        restarts = launcher.status()["processes"]["crasher"]["restarts"]
+    assert not errors, errors
+    assert restarts >= 50 and views >= 100, (restarts, views)
+    print(f"\n{restarts} restarts, {views} status reads from another thread, no error")
+
+
+class _ZenohRefuses(Launcher):
+    """A launcher whose declarations on its (real) session fail with Zenoh's own error, as a
+    declare_queryable refused by Zenoh does (not a CdmpError)."""
+
+    def _declare(self, bus: Bus):
+        return bus.session.declare_queryable("no?such/key")  # '?' is forbidden: ZError
+
+
+def test_a_zenoh_error_on_the_bus_costs_the_events_never_the_supervision(bus_port):
+    out = io.StringIO()
+    policy = RestartPolicy(backoff=0.01, max_restarts=2)
+    with _ZenohRefuses([SLEEP, CRASH], policy=policy, stagger=0.0, out=out) as launcher:
+        assert launcher._bus is None and launcher._events_pub is None
+        _poll_until(launcher, lambda: launcher.status()["processes"]["crasher"]["state"]
+                    == ProcState.GAVE_UP.value)
+        assert launcher.poll() and launcher.status()["processes"]["sleeper"]["state"] == (
+            "running")
+    said = out.getvalue()
+    assert "no bus session (ZError" in said and "cdmp status" in said, said
+    assert [e.kind for e in launcher.events].count("process_restart") == 2
+
+
+def test_the_events_publisher_drops_rather_than_blocks(bus_port):
+    """The events go out from poll(): a stalled subscriber must not hold up a restart."""
+    with Launcher([SLEEP], stagger=0.0) as launcher:
+        assert launcher._events_pub is not None
+        assert launcher._events_pub.congestion_control == zenoh.CongestionControl.DROP
 
 
 def test_a_command_that_cannot_start_counts_as_a_death():

@@ -15,6 +15,14 @@ How the arm is held after each kill (the fault semantics of tests/scenarios/test
 - **library**: the primitive in flight needs no library and finishes at its goal, where the
   arm holds; the supervisor faults at the step boundary.
 
+- **driver** (killed while commanding, mid-motion): ERROR events for its exit and restart,
+  the supervisor in FAULT; the generator adopts the restarted driver where it measures
+  itself (a new sim starts at its home pose) and nothing moves until ``ack``; ``ack`` +
+  ``resume`` finish the interrupted task (ending where ``back`` ends).
+
+A VM stall measured in real time (a stale driver state, watchdog trips in the kill window)
+skips the real-time test and says what was measured; the lockstep tests never skip.
+
 Each test prints its figures (``-s``): the robot time from the kill to the held setpoint (and
 to the driver's HOLD for the generator in real time), the wall time from the kill to the new
 liveliness token, and whether the task finished after ``resume``.
@@ -232,10 +240,20 @@ def _teach(cell: _Watch, q0: np.ndarray) -> None:
         assert reply.ok, reply.error
 
 
-def _through_vm_holds(cell: _Watch, predicate, timeout: float, what: str):
+def _vm_stall(clock: str, why: str) -> None:
+    """A measured VM stall: a real-time test skips, saying what was measured; a lockstep test
+    never does (its clock waits for the processes, so a stall cannot excuse it)."""
+    if clock == "lockstep":
+        pytest.fail(f"in lockstep, where no VM stall may matter: {why}")
+    pytest.skip(f"the loaded VM stalled the real-time loop: {why}")
+
+
+def _through_vm_holds(cell: _Watch, predicate, timeout: float, what: str,
+                      clock: str = "realtime"):
     """Wait for ``predicate``; a task the driver's watchdog held because the loaded VM
     starved the real-time loop (the supervisor's HOLD "driver held the arm") is resumed, as
-    an operator would: the VM, not the system under test, stopped it."""
+    an operator would: the VM, not the system under test, stopped it. (In lockstep neither
+    can happen; if it does, the test fails.)"""
     deadline = time.monotonic() + timeout
     held = 0
     while time.monotonic() < deadline:
@@ -244,12 +262,15 @@ def _through_vm_holds(cell: _Watch, predicate, timeout: float, what: str):
             return value
         s = cell.supervisor()
         if s is not None and s.mode is Mode.FAULT and "stale" in s.fault:
-            pytest.skip(f"the loaded VM stalled the real-time driver ({s.fault})")
+            _vm_stall(clock, f"the supervisor faulted ({s.fault}) waiting for {what}")
         if s is not None and s.mode is Mode.HOLD and "driver held the arm" in s.message:
             held += 1
+            if clock == "lockstep":
+                _vm_stall(clock, f"the supervisor held ({s.message}) waiting for {what}")
             warnings.warn(f"a VM stall held the arm ({s.message}); resumed", stacklevel=2)
             if held > 5:
-                pytest.skip("the loaded VM stalled the real-time loop over and over")
+                _vm_stall(clock, f"{held} watchdog holds of the driver ({s.message}) "
+                          f"waiting for {what}")
             with contextlib.suppress(AssertionError):
                 cell.sup("resume")
             time.sleep(0.2)
@@ -258,10 +279,10 @@ def _through_vm_holds(cell: _Watch, predicate, timeout: float, what: str):
                 f"{cell.supervisor()}, generator {cell.generator()}")
 
 
-def _mid_motion(cell: _Watch, phase: float = 0.6) -> None:
+def _mid_motion(cell: _Watch, clock: str, phase: float = 0.6, after: float = 0.0) -> None:
     _through_vm_holds(cell, lambda: (g := cell.generator()) is not None and g.state is (
-        GeneratorState.RUNNING) and g.primitive == "out" and g.phase < phase, 120,
-        "'out' mid-motion")
+        GeneratorState.RUNNING) and g.primitive == "out" and after <= g.phase < phase, 120,
+        "'out' mid-motion", clock)
 
 
 def _cycles(states: list[DriverState]) -> list[DriverState]:
@@ -305,7 +326,7 @@ def test_a_killed_process_is_back_within_3_s_and_the_task_finishes_after_ack_and
     _clear_startup_fault(cell)
     cell.sup("run", task_body=TASK)
     cell.recording = True
-    _mid_motion(cell)
+    _mid_motion(cell, clock)
     t_kill_robot = cell.state().robot_time
     t_kill, stamp_kill = time.monotonic(), time.time()
     os.kill(before[victim]["pid"], signal.SIGKILL)
@@ -313,6 +334,8 @@ def test_a_killed_process_is_back_within_3_s_and_the_task_finishes_after_ack_and
     # back: a new liveliness token within 3 s, a new pid, the others untouched
     t_up = wait_for(lambda: cell.came_up(victim, t_kill), 30, f"{victim}'s token back")
     restart_s = t_up - t_kill
+    print(f"\n{victim} SIGKILL ({clock}): back (new token) after {restart_s:.2f} s wall")
+    assert restart_s < RESTART_BOUND, f"{victim} back after {restart_s:.2f} s"
     after = wait_for(lambda: (v := cell.launcher())[victim]["pid"] != before[victim]["pid"]
                      and v[victim]["state"] == "running" and v, 10, "the launcher's view")
     assert after[victim]["restarts"] == 1 and after[victim]["last_signal"] == "SIGKILL"
@@ -328,6 +351,8 @@ def test_a_killed_process_is_back_within_3_s_and_the_task_finishes_after_ack_and
 
     # the supervisor faults (the library: once "out" is done) and stays in FAULT
     fault = cell.wait_mode(Mode.FAULT, after=stamp_kill)
+    if victim not in fault.fault and "stale" in fault.fault:
+        _vm_stall(clock, f"the supervisor faulted on {fault.fault!r}, not on the {victim}")
     assert victim in fault.fault, fault.fault
     cell.wait_robot(0.5)
     assert cell.supervisor().mode is Mode.FAULT, "the fault cleared without the operator"
@@ -339,8 +364,8 @@ def test_a_killed_process_is_back_within_3_s_and_the_task_finishes_after_ack_and
     if trips > (victim == "generator" and clock == "realtime"):
         # a second fault on top of the kill (the supervisor then holds or drops the task, as
         # it should): the loaded VM, not the restart, decided what happens next
-        pytest.skip(f"the loaded VM starved the real-time loop during the kill window "
-                    f"({trips} watchdog trips): not the restart under test")
+        _vm_stall(clock, f"{trips} watchdog trips in the kill window: not the restart under "
+                  "test")
     held_s = _held_at(states) - t_kill_robot
     note = ""
     if victim == "generator" and clock == "realtime":
@@ -370,7 +395,7 @@ def test_a_killed_process_is_back_within_3_s_and_the_task_finishes_after_ack_and
     resumed = cell.cli("resume")
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     done = _through_vm_holds(cell, lambda: cell.events("task_done", "supervisor", t_resume),
-                             180, "the task done")[0]
+                             180, "the task done", clock)[0]
     cell.wait_mode(Mode.IDLE, after=t_resume)
     cell.wait_robot(0.5)
     # the supervisor's restart adopted "out" alone ("back" died with the supervisor)
@@ -381,10 +406,9 @@ def test_a_killed_process_is_back_within_3_s_and_the_task_finishes_after_ack_and
     assert status.returncode == 0, status.stderr
     view = json.loads(status.stdout)["launcher"]["processes"]
     assert view[victim]["restarts"] == 1 and view[victim]["pid"] == after[victim]["pid"]
-    print(f"\n{victim} SIGKILL ({clock}): setpoint held {held_s * 1e3:.1f} ms of robot time "
+    print(f"{victim} SIGKILL ({clock}): setpoint held {held_s * 1e3:.1f} ms of robot time "
           f"after the kill{note}; back (new token) after {restart_s:.2f} s wall; task "
           f"completed after resume: {done.message}")
-    assert restart_s < RESTART_BOUND, f"{victim} back after {restart_s:.2f} s"
 
 
 # ---------------------------------------------------------------------- limits and stop
@@ -462,3 +486,89 @@ def test_a_dead_driver_is_restarted_loudly_and_nothing_moves_before_the_ack(proc
     assert np.abs(q_cmd - q_cmd[0]).max() < 1e-6, "the setpoint moved before the ack"
     acked = cell.cli("ack")
     assert acked.returncode == 0 and "mode: IDLE" in acked.stdout, acked.stdout + acked.stderr
+
+
+def _new_driver(states: list[DriverState]) -> list[DriverState]:
+    """The cycles of the restarted driver: its sim starts at robot time 0 again, so they
+    follow the last step back in robot time (late samples of the dead one come before)."""
+    drops = [i for i in range(1, len(states)) if states[i].robot_time < states[i - 1].robot_time]
+    return _cycles(states[drops[-1]:] if drops else states)
+
+
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+def test_a_driver_killed_while_commanding_is_restarted_loudly_and_the_task_resumes_after_ack(
+        procs, client, clock):
+    """A driver SIGKILLed mid-motion is restarted, never silently: ERROR events for its exit
+    and its restart, the supervisor in FAULT naming it, the generator adopting the new
+    driver where it measures itself (a new sim starts at its home pose) and nothing moving
+    before ``ack``; ``ack`` + ``resume`` finish the interrupted task (out, then back)."""
+    _launch(procs, *(["--lockstep"] if clock == "lockstep" else []))
+    cell = _Watch(client, procs.env)
+    before = cell.wait_ready()
+    q0 = np.array(cell.state().q_cmd)
+    _teach(cell, q0)
+    _clear_startup_fault(cell)
+    cell.sup("run", task_body=TASK)
+    _mid_motion(cell, clock, phase=0.2, after=0.05)  # the phase decays from 1: half-way
+    q_kill = np.array(cell.state().q)
+    assert cell.state().status is DriverStatus.COMMANDING  # killed while commanding
+    t_kill, stamp_kill = time.monotonic(), time.time()
+    os.kill(before["driver"]["pid"], signal.SIGKILL)
+    cell.recording = True
+
+    t_up = wait_for(lambda: cell.came_up("driver", t_kill), 30, "the driver's token back")
+    restart_s = t_up - t_kill
+    print(f"\ndriver SIGKILL mid-motion ({clock}): back (new token) after {restart_s:.2f} s")
+    assert restart_s < RESTART_BOUND, f"the driver back after {restart_s:.2f} s"
+    fault = cell.wait_mode(Mode.FAULT, after=stamp_kill)
+    assert "driver" in fault.fault, fault.fault
+    exit_ev = wait_for(lambda: cell.events("process_exit", "launcher", stamp_kill), 10,
+                       "the exit event")[0]
+    restart = wait_for(lambda: cell.events("process_restart", "launcher", stamp_kill), 10,
+                       "the restart event")[0]
+    new_pid = wait_for(lambda: (v := cell.launcher()["driver"])["pid"] != before["driver"][
+        "pid"] and v["state"] == "running" and v["pid"], 10, "the launcher's view")
+    assert exit_ev.severity is Severity.ERROR and exit_ev.data["action"] == "restart"
+    assert exit_ev.data["signal"] == "SIGKILL"
+    assert restart.severity is Severity.ERROR and "FAULT until ack" in restart.message
+    assert restart.data == {"process": "driver", "pid": new_pid, "old_pid": before["driver"][
+        "pid"], "exit_code": -9, "signal": "SIGKILL", "restarts": 1}, restart.data
+    others = cell.launcher()
+    for name in ("generator", "library", "supervisor"):
+        assert others[name]["pid"] == before[name]["pid"] and others[name]["restarts"] == 0
+    wait_for(lambda: (g := cell.generator()) is not None and g.state is GeneratorState.IDLE
+             and g.stamp > stamp_kill and cell.state().status is DriverStatus.COMMANDING, 60,
+             "the generator to adopt the new driver", show=cell.generator)
+    cell.wait_robot(1.0)
+    cell.recording = False
+    assert cell.supervisor().mode is Mode.FAULT, "the fault cleared without the operator"
+    # nothing moved from the restart on, judged in the new driver's robot time
+    new = _new_driver(cell.states())
+    span = new[-1].robot_time - new[0].robot_time
+    assert span >= 1.0 or clock == "lockstep" and span >= 0.5, span
+    q = np.array([s.q for s in new])
+    q_cmd = np.array([s.q_cmd for s in new])
+    moved = np.abs(q - q[0]).max()
+    stepped = np.abs(q_cmd - q[0]).max()
+    assert moved < 1e-3, f"the arm moved {moved * 1e3:.3f} mrad before the ack"
+    assert stepped < (1e-6 if clock == "lockstep" else HELD_TOL), (
+        f"the setpoint left the pose at restart by {stepped * 1e3:.3f} mrad before the ack")
+    jump = np.abs(q[0] - q_kill).max()  # the new sim starts at home, not where it died
+
+    acked = cell.cli("ack")
+    assert acked.returncode == 0, acked.stdout + acked.stderr
+    assert "mode: HOLD" in acked.stdout, acked.stdout
+    t_resume = time.time()
+    resumed = cell.cli("resume")
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    done = _through_vm_holds(cell, lambda: cell.events("task_done", "supervisor", t_resume),
+                             180, "the task done", clock)[0]
+    cell.wait_mode(Mode.IDLE, after=t_resume)
+    cell.wait_robot(0.5)
+    err = np.max(np.abs(np.array(cell.state().q) - q0))
+    assert err < 0.01, f"ended {err:.4f} rad from the goal"
+    print(f"driver SIGKILL mid-motion ({clock}): ERROR exit and restart events, supervisor "
+          f"FAULT ({fault.fault}); over {span:.2f} s of the new driver's robot time before the "
+          f"ack the arm moved {moved * 1e3:.4f} mrad, the setpoint {stepped * 1e3:.4f} mrad "
+          f"from the pose at restart (the new sim's home, {jump:.3f} rad from the pose at the "
+          f"kill); task completed after ack + resume: {done.message}")
