@@ -73,7 +73,10 @@ class SupervisorPolicy:
         hold_margin: a driver HOLD this long after a step started is the step's [s].
     Health:
         stale_after: the driver state is stale after this silence, real time [s].
-        stale_after_lockstep: the same in lockstep (a simulation may pause) [s].
+        stale_after_lockstep: the same in lockstep [s]: a silent lockstep driver has stopped
+            its robot clock, so nothing moves; only a hung driver is a fault (a dead one is
+            caught by its liveliness at once). Long, so a loaded machine's stall (2 s was
+            reached by a first snapshot under load) is no fault.
     Requests (on the supervisor's clock):
         generator_timeout, library_timeout, gripper_timeout: time-outs [s].
         generator_attempts: tries of a generator request refused for no fresh driver state.
@@ -100,7 +103,7 @@ class SupervisorPolicy:
     reached_phase: float = 0.1
     hold_margin: float = 0.05
     stale_after: float = 0.3
-    stale_after_lockstep: float = 2.0
+    stale_after_lockstep: float = 10.0
     generator_timeout: float = 5.0
     library_timeout: float = 10.0
     gripper_timeout: float = 5.0

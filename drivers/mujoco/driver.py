@@ -42,6 +42,7 @@ from cdmp.protocol import GripperAction
 from drivers.contract import Measured, Setpoint
 from drivers.mujoco.burndy import BurndyTask
 from drivers.mujoco.hand import ScriptedHand
+from drivers.mujoco.render import preload_png_encoder
 from drivers.mujoco.sim import IiwaSim
 
 __all__ = ["SimBackend", "SIM_OPS"]
@@ -76,6 +77,7 @@ class SimBackend:
         self.reset_pending = False
 
     def open(self) -> Measured:
+        preload_png_encoder()  # the first snapshot must not stall the loop that serves it
         if self._burndy is not None:
             self.task = BurndyTask()
             self.sim = self.task.make_sim(self._burndy.get("pos"), self._burndy.get("yaw"))

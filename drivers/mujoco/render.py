@@ -10,8 +10,10 @@ Not thread safe: render from the thread that steps the simulation.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
+import threading
 from pathlib import Path
 
 import mujoco
@@ -28,6 +30,21 @@ _MIN_SIZE = 16  # smallest image side [px]
 # MuJoCo aborts the whole process when a renderer is made again after its OpenGL context
 # failed once, so the first failure is remembered and every later snapshot refused with it.
 _gl_failure: list[str] = []
+
+
+def preload_png_encoder() -> threading.Thread:
+    """Import the PNG writer (matplotlib, about 0.7 s of CPU) in a background thread, so the
+    first snapshot does not stall the driver loop that serves it (a lockstep driver that is
+    silent that long faults the supervisor on stale state). Missing matplotlib is reported by
+    :func:`encode_png`, not here."""
+
+    def load() -> None:
+        with contextlib.suppress(ImportError):
+            import matplotlib.image  # noqa: F401  heavy optional dependency (the tools extra)
+
+    thread = threading.Thread(target=load, name="png-preload", daemon=True)
+    thread.start()
+    return thread
 
 
 def encode_png(rgb: np.ndarray) -> bytes:

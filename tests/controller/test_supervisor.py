@@ -486,7 +486,8 @@ def test_lockstep_allows_a_longer_silence(bench):
     bench.driver["clock"] = ClockMode.LOCKSTEP
     bench.step()
     bench.state_on = False
-    bench.run_for(1.5)
+    bound = bench.core.policy.stale_after_lockstep
+    bench.run_for(bound - 0.5)  # far beyond the real-time bound: still no fault
     assert bench.mode == "IDLE"
     bench.run_for(0.6)
     assert bench.mode == "FAULT" and "stale" in bench.core.fault
