@@ -147,6 +147,7 @@ class SupervisorCore(TaskSequencer, Operations):
         self._event_seq = 0
         self._collisions = 0
         self._paused = False
+        self._resumed_epoch = 0.0  # wall time the generator answered the last RESUME [s]
         self._healthy_once = False
         self._adopted: dict | None = None  # a motion halted while no supervisor watched
         self._library_wait = False  # the library is lost; a primitive step is finishing

@@ -248,6 +248,9 @@ class Operations:
     def _resume_job(self: SupervisorCore) -> Job:
         if self._paused and self._gen is not None and self._gen.state is GeneratorState.PAUSED:
             yield from self._generator(GeneratorOp.RESUME)
+            # statuses stamped before the generator's answer may still say PAUSED: they are
+            # not a new pause (_sequence judges only those stamped after this)
+            self._resumed_epoch = self.wall
         else:  # after a retreat or timeout: run the step again from where the robot is
             yield from self._start_step(self._step.index)
         self._paused = False

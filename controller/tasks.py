@@ -144,7 +144,7 @@ class TaskSequencer:
         mode = self.modes.mode
         if state is GeneratorState.PAUSED and mode is Mode.AUTONOMOUS and (
             "supervisor lost" in gen.message
-        ):
+        ) and gen.stamp > self._resumed_epoch:
             # the generator lost sight of us for a moment (a starved link) and paused
             self._paused = True
             self.event("generator_paused", gen.message, Severity.WARNING)

@@ -371,6 +371,13 @@ def test_the_generator_pausing_for_a_lost_supervisor_holds_the_task(bench, prim)
     assert bench.mode == "HOLD" and "generator_paused" in bench.kinds()
     bench.call("resume")
     assert bench.generator_ops()[-1] is GeneratorOp.RESUME
+    assert bench.mode == "AUTONOMOUS"
+    # a status the generator published before it answered RESUME arrives late: no new pause
+    # (seen after a supervisor restart: the task ran to its end while the supervisor held)
+    bench.status(S.PAUSED, primitive=prim, message="supervisor lost for 0.4 s", age=0.05)
+    assert bench.mode == "AUTONOMOUS" and bench.kinds().count("generator_paused") == 1
+    bench.status(S.PAUSED, primitive=prim, message="supervisor lost for 0.1 s")  # a new one
+    assert bench.mode == "HOLD" and bench.kinds().count("generator_paused") == 2
 
 
 def test_goal_change_of_a_running_primitive(bench, prim):
