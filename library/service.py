@@ -16,11 +16,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from cdmp.bus import Bus
 from cdmp.errors import CdmpError, LibraryError
-from cdmp.protocol import LibraryRequest, ProcessStats, encode
+from cdmp.protocol import LibraryRequest, ProcessStats, encode, to_plain
 from cdmp.rt import install_stop_signals
 from generator import Primitive
 from library.store import KINDS, EntryInfo, Library, default_root
@@ -79,7 +77,8 @@ class LibraryService:
                 if req.kind == "primitive":
                     self.library.path(req.kind, req.name)  # a bad name is named first
                     _check_primitive(req.name, req.body)
-                info = self.library.put(req.kind, req.name, _plain(req.body),
+                body = to_plain(req.body, what="library body")
+                info = self.library.put(req.kind, req.name, body,
                                         label=req.label or None)
                 return {"info": info_dict(info)}
             self.library.delete(req.kind, req.name)
@@ -94,17 +93,6 @@ def _check_primitive(name: str, body: dict[str, Any]) -> None:
     except (CdmpError, TypeError, ValueError) as e:
         raise LibraryError(f"primitive {name!r} does not load: {e}", value=name) from None
 
-
-def _plain(value: Any) -> Any:
-    """Bus data back to msgpack-able data: numpy arrays to the ``__nd__`` form."""
-    if isinstance(value, np.ndarray):
-        a = np.asarray(value, dtype="<f8")
-        return {"__nd__": [list(a.shape), a.tobytes()]}
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_plain(v) for v in value]
-    return value
 
 
 def serve(root: Path, *, ns: str = "iiwa", config=None, stop: threading.Event) -> None:

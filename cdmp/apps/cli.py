@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import logging
 import os
 import sys
@@ -65,18 +64,6 @@ _EXTRAS = {"matplotlib": "tools", "movement_primitives": "bench", "pytransform3d
            "scipy": "bench", "cryptography": "deploy"}
 
 
-def _available(table: dict[str, tuple[str, str]]) -> dict[str, tuple[str, str]]:
-    """Only the commands whose module exists in this checkout."""
-    out = {}
-    for name, (module, text) in table.items():
-        try:
-            spec = importlib.util.find_spec(module)
-        except (ImportError, ValueError):
-            spec = None
-        if spec is not None:
-            out[name] = (module, text)
-    return out
-
 
 def _parser(commands, benches) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -120,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     # one BLAS thread: on a 2-core robot PC a second one only fights the 1 kHz loops
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     argv = list(sys.argv[1:] if argv is None else argv)
-    commands, benches = _available(COMMANDS), _available(BENCHES)
+    commands, benches = COMMANDS, BENCHES
     ap = _parser(commands, benches)
     verbose = 0
     while argv[:1] and argv[0] in ("-v", "-vv", "--verbose"):  # global flags come first

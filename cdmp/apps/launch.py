@@ -20,7 +20,6 @@ import os
 import signal
 import sys
 import threading
-from importlib.util import find_spec
 
 from cdmp.apps.launcher import (
     Launcher,
@@ -53,8 +52,7 @@ def process_specs(args: argparse.Namespace) -> list[Spec]:
         "driver.kind": args.driver, "driver.sim.lockstep": bool(args.lockstep),
         "driver.sim.viewer": bool(args.viewer), "generator.rate": args.rate,
         "library.root": args.library or "",
-        "library.enabled": supervised and find_spec("library.service") is not None,
-        "supervisor.enabled": supervised and find_spec("controller.process") is not None})
+        "library.enabled": supervised, "supervisor.enabled": supervised})
     return [Spec(name, argv) for name, argv in cell.process_argv(_cdmp()).items()]
 
 

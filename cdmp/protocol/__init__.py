@@ -55,6 +55,7 @@ from cdmp.protocol.messages import (
     SupervisorRequest,
     SupervisorStatus,
 )
+from cdmp.protocol.values import to_plain
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -87,6 +88,7 @@ __all__ = [
     "decode",
     "decode_any",
     "to_jsonable",
+    "to_plain",
     "Space",
     "Law",
     "CanonicalMode",

@@ -18,7 +18,7 @@ from cdmp.errors import ProtocolError
 from cdmp.protocol.checks import check_array, check_counters, check_scalar, check_text
 from cdmp.protocol.fields import _MAX_ARRAY_ELEMENTS, _MAX_NEST_DEPTH, _Spec
 
-__all__ = ["ABSENT", "encode_value", "decode_value"]
+__all__ = ["ABSENT", "encode_value", "decode_value", "to_plain"]
 
 ABSENT = object()
 """A field not in the message map."""
@@ -68,6 +68,17 @@ def encode_value(cls_name: str, name: str, spec: _Spec, value: Any) -> Any:
     if kind == "map":
         return _plain(cls_name, name, value, 0)
     raise AssertionError(kind)  # pragma: no cover - spec kinds are closed
+
+
+def to_plain(value: Any, *, what: str = "data") -> Any:
+    """Free-form data as plain msgpack types, the bus's one array encoding (numpy arrays as
+    ``{"__nd__": [shape, little-endian float64 bytes]}``), validated as on the bus.
+
+    Raises:
+        ProtocolError: a non-finite number, a too deep or too large map, a type that cannot
+            go on the bus; the message names ``what``.
+    """
+    return _plain(what, "value", value, 0)
 
 
 def _plain(cls_name: str, name: str, value: Any, depth: int) -> Any:

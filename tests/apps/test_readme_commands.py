@@ -6,6 +6,7 @@ its ``--help`` works), and every operator command the client knows is a ``cdmp``
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import re
 import shlex
 from pathlib import Path
@@ -138,8 +139,8 @@ def test_every_operator_command_of_the_client_is_a_cdmp_command_and_back():
 
 
 def test_every_command_module_exists_so_none_is_hidden():
-    assert cli._available(cli.COMMANDS) == cli.COMMANDS
-    assert cli._available(cli.BENCHES) == cli.BENCHES
+    for name, (module, _) in {**cli.COMMANDS, **cli.BENCHES}.items():
+        assert importlib.util.find_spec(module) is not None, (name, module)
 
 
 @pytest.mark.parametrize("op", sorted(_client_ops()))

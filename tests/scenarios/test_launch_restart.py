@@ -241,11 +241,13 @@ def _teach(cell: _Watch, q0: np.ndarray) -> None:
 
 
 def _vm_stall(clock: str, why: str) -> None:
-    """A measured VM stall: a real-time test skips, saying what was measured; a lockstep test
-    never does (its clock waits for the processes, so a stall cannot excuse it)."""
-    if clock == "lockstep":
-        pytest.fail(f"in lockstep, where no VM stall may matter: {why}")
-    pytest.skip(f"the loaded VM stalled the real-time loop: {why}")
+    """A second fault on top of the kill (a stale driver state, extra watchdog trips): the
+    test fails, saying what was measured, in either clock. It never skips: a real-time cell
+    that a loaded machine stalls this much is a finding, not a pass (in lockstep the clock
+    waits for the processes, so it cannot happen there at all)."""
+    where = "in lockstep, where no VM stall may matter" if clock == "lockstep" else (
+        "in real time (a VM stall or a defect: both are to be found, not skipped)")
+    pytest.fail(f"{where}: {why}")
 
 
 def _through_vm_holds(cell: _Watch, predicate, timeout: float, what: str,
