@@ -5,6 +5,7 @@ The DriverState is the one ``cdmp bench bus`` sends. Best and median of 31 round
 calls each, garbage collection off while timing.
 
     .venv/bin/python scripts/measure/codec.py
+    PYTHONPATH=<a checkout of 0ce4edc> .venv/bin/python scripts/measure/codec.py   # before
 """
 
 from __future__ import annotations
@@ -18,7 +19,11 @@ import msgpack
 import numpy as np
 
 from cdmp import protocol as P
-from cdmp.apps.bench_bus import _sample_state
+
+try:
+    from cdmp.apps.bench_bus import _sample_state
+except ImportError:  # an older tree (PYTHONPATH=<checkout of 0ce4edc>): the bench sat in cdmp/
+    from cdmp.bench_bus import _sample_state
 
 
 def command() -> P.JointCommand:
