@@ -468,11 +468,13 @@ class Cell:
     def run(self, task: str | Path | Mapping | Task | None = None, *,
             primitive: str | None = None, space: Space | None = None, goal=None,
             tau: float | None = None, threshold: float | None = None,
-            timeout: float | None = None, retreat: RetreatPolicy | None = None) -> dict:
+            timeout: float | None = None, retreat: RetreatPolicy | None = None,
+            feedforward: bool | None = None) -> dict:
         """Start a task in AUTONOMOUS mode and return at once: ``task`` a library task name,
         a ``.toml`` file, a task body or a :class:`Task`; or one ``primitive`` with the step's
         ``space``, ``goal``, ``tau`` [s], ``threshold`` [m or rad], ``timeout`` [s] and
-        ``retreat`` policy."""
+        ``retreat`` policy. ``feedforward``: the generator's model torque for every step
+        (the supervisor's default: off; needs the driver's ``torque``)."""
         if (task is None) == (primitive is None):
             raise ConfigError("run needs a task or a primitive, not both",
                               value={"task": task, "primitive": primitive})
@@ -480,15 +482,15 @@ class Cell:
             return self._supervisor(
                 "run", primitive=primitive, space=None if space is None else Space(space).value,
                 goal=None if goal is None else _floats(goal, "goal"), tau=tau,
-                threshold=threshold, timeout=timeout,
+                threshold=threshold, timeout=timeout, feedforward=feedforward,
                 retreat=None if retreat is None else RetreatPolicy(retreat).value)
         if isinstance(task, Path) or (isinstance(task, str) and task.endswith(".toml")):
             task = load_task(task)
         if isinstance(task, Task):
             task = task.to_dict()
         if isinstance(task, Mapping):
-            return self._supervisor("run", task_body=dict(task))
-        return self._supervisor("run", task=task)
+            return self._supervisor("run", task_body=dict(task), feedforward=feedforward)
+        return self._supervisor("run", task=task, feedforward=feedforward)
 
     def run_primitive(self, name: str, *, timeout: float = 300.0,
                       during: Callable[[], object] | None = None, **step) -> RunRecord:

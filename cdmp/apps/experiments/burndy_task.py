@@ -4,7 +4,11 @@ The demo's three primitives (reach-object-vicinity, go-down-extended-pose, turn-
 taught once by the scripted hand with the connector at its nominal pose (in the shared launch);
 then each run launches a fresh system with the connector moved to a seeded random pose within
 +-5 cm (``--burndy X Y Z``), on the same library, and runs the task with the goals moved to the
-connector: success (the connector out of its socket) and per-primitive durations.
+connector: success (the connector out of its socket) and per-primitive durations. The task
+runs as the demo's, without the generator's feed-forward torque (:data:`FEEDFORWARD`).
+
+The verdict compares the success rate and the durations with the thesis's: one success on
+the real robot after several tries (:data:`THESIS_TRIES`), Table 5.12's durations.
 """
 
 from __future__ import annotations
@@ -14,12 +18,37 @@ import time
 import numpy as np
 
 from cdmp.apps.demo import PRIMITIVES, launch_cell, run_task, task_for, teach_all
-from cdmp.apps.experiments.common import THESIS, Lab, Result
+from cdmp.apps.experiments.common import THESIS, Check, Lab, Result, versus
 from cdmp.apps.report import pyplot, table
 
-__all__ = ["prepare", "run", "SPREAD"]
+__all__ = ["prepare", "run", "checks", "success_verdict", "SPREAD", "FEEDFORWARD"]
 
 SPREAD = 0.05  # [m], half-width of the randomisation cube
+FEEDFORWARD = False
+"""Whether the task runs with the generator's model feed-forward torque (the demo's run:
+no)."""
+THESIS_TRIES = ("parts of the task took several tries as the robot configuration managed to "
+                "pass through singularities and did not perform well in these cases")
+"""The thesis on its attempts (5.8, quoted): one success reported, after several tries."""
+THESIS_RATE_BOUND = 0.5
+"""The thesis's success rate per try, at most: a part that took several (at least two) tries
+for its one success."""
+
+
+def success_verdict(successes: int, runs: int) -> str:
+    """Our first-attempt success rate against the thesis's (at most
+    :data:`THESIS_RATE_BOUND` per try): ``beats`` above it, ``misses`` at 0, else
+    ``not comparable`` (the thesis does not state its rate)."""
+    rate = successes / runs if runs else 0.0
+    if rate > THESIS_RATE_BOUND:
+        return "beats"
+    return "misses" if successes == 0 else "not comparable"
+
+
+def checks(successes: int, runs: int) -> list[Check]:
+    """"Behaviour held" of 5.8: every run took the connector out of its socket."""
+    return [Check("runs that took the connector out of its socket, share", successes / runs
+                  if runs else 0.0, 1.0 - 1e-9, above=True)]
 
 
 def prepare(lab: Lab) -> None:
@@ -54,45 +83,62 @@ def run(lab: Lab) -> Result:
                 f"{'SUCCESS' if r['ok'] else 'FAILED'} in {r['duration']:.1f} s robot time "
                 f"({time.monotonic() - w0:.0f} s wall)")
     ok_runs = [r for r in runs if r["ok"]]
+    first = [r for r in ok_runs if r["attempts"] == 1]
     retried = [i + 1 for i, r in enumerate(runs) if r["attempts"] > 1]
     rows = [[i + 1, *np.round(r["pos"] * 1e3, 1).tolist(), "yes" if r["ok"] else "NO",
-             *[r["steps"].get(p, float("nan")) for p in PRIMITIVES], r["duration"]]
-            for i, r in enumerate(runs)]
+             r["attempts"], *[r["steps"].get(p, float("nan")) for p in PRIMITIVES],
+             r["duration"]] for i, r in enumerate(runs)]
     th = THESIS["5.12"]
-    rows.append(["thesis", "", "", "", "yes", *[th[p] for p in PRIMITIVES], sum(th.values())])
-    tab = table(rows, ["run", "connector x [mm]", "y [mm]", "z [mm]", "success",
+    th_total = sum(th.values())
+    rows.append(["thesis", "", "", "", "yes (after several tries)", "", *[th[p] for p in
+                                                                           PRIMITIVES],
+                 th_total])
+    tab = table(rows, ["run", "connector x [mm]", "y [mm]", "z [mm]", "success", "launches",
                        *[f"{p} [s]" for p in PRIMITIVES], "task [s]"])
     th11 = THESIS["5.11"]
     goal_change = float(np.linalg.norm(np.subtract(th11["new"], th11["original"])))
-    text = [f"{len(ok_runs)} of {n} runs succeeded with the connector within +-"
-            f"{SPREAD * 1e3:.0f} mm of its nominal pose (the thesis ran the task once, on the "
-            f"real robot, with reach-object-vicinity's goal moved by {goal_change:.0f} mm, "
-            "Table 5.11)."]
+    v_success = success_verdict(len(first), n)
+    text = [f"{len(ok_runs)} of {n} runs succeeded ({len(first)} in their first launch) with "
+            f"the connector within +-{SPREAD * 1e3:.0f} mm of its nominal pose. The thesis ran "
+            f"the task on the real robot with reach-object-vicinity's goal moved by "
+            f"{goal_change:.0f} mm (Table 5.11) and reports one success, but \"{THESIS_TRIES}"
+            f"\" (5.8): its rate per try is not stated, at most {THESIS_RATE_BOUND:.0%} for "
+            f"those parts; our first-launch rate {len(first) / n:.0%} -> {v_success}.",
+            f"The task ran {'with' if FEEDFORWARD else 'without'} the generator's model "
+            "feed-forward torque."]
     if retried:
-        text.append(f"Runs {retried} were run twice: the first attempt ended in a supervisor "
-                    "FAULT from the machine's load (a process starved for over 2 s).")
+        text.append(f"Runs {retried} were launched again: the first launch ended in a "
+                    "supervisor FAULT (named in the progress log).")
+    teach = lab.cache["burndy_teach"]
+    v_dur = "-"
     if ok_runs:
         mean = {p: float(np.mean([r["steps"][p] for r in ok_runs if p in r["steps"]]))
                 for p in PRIMITIVES}
+        total = float(np.mean([r["duration"] for r in ok_runs]))
+        steps_total = sum(mean.values())
+        v_dur, s_dur = versus("Mean duration of the three primitives", steps_total, th_total,
+                              "s")
+        text.append(s_dur + f" (the whole task, grasp and waits included: {total:.1f} s; the "
+                    "thesis's about 45 s).")
         for p in PRIMITIVES:
-            faster = mean[p] < th[p]
-            text.append(f"{p}: {mean[p]:.2f} s here vs {th[p]:.2f} s in the thesis - "
-                        + ("faster: the scripted operator taught it in "
-                           "a few seconds, and the simulation's setpoint is followed without "
-                           "the thesis's added command delay (5.6)" if faster else
-                           "slower: the autonomous coupling slowed the phase while the "
-                           "tracking error was large"))
+            taught = float(teach[p]["demo"]["duration"])
+            _, sp = versus(p, mean[p], th[p], "s")
+            text.append(sp[:-1] + f"; its demonstration here lasted {taught:.2f} s (the run "
+                        f"{mean[p] / taught:.2f}x that).")
+    cks = checks(len(ok_runs), n)
     figures = [_figure(lab, runs)]
     return Result("5.8", "Multi-DMP task: unscrewing the burndy connector",
-                  f"{len(ok_runs)}/{n} successes; mean task "
-                  + (f"{np.mean([r['duration'] for r in ok_runs]):.1f} s" if ok_runs else "-"),
-                  f"1/1 success; {sum(th.values()):.1f} s (Table 5.12)",
-                  "beats" if len(ok_runs) == n and n > 1 else
-                  "matches" if len(ok_runs) == n else "misses",
-                  ok=len(ok_runs) == n, tables=[tab], text=text, figures=figures,
-                  data={"successes": len(ok_runs), "runs": n,
+                  f"{len(ok_runs)}/{n} successes ({len(first)} first launch); mean task "
+                  + (f"{np.mean([r['duration'] for r in ok_runs]):.1f} s" if ok_runs else "-")
+                  + f"; feed-forward {'on' if FEEDFORWARD else 'off'}",
+                  f"1 success after several tries; {th_total:.1f} s of primitives (Table 5.12)",
+                  f"{v_success} (success), {v_dur} (durations)",
+                  ok=all(c.held for c in cks), tables=[tab], checks=cks, text=text,
+                  figures=figures,
+                  data={"successes": len(ok_runs), "first_launch": len(first), "runs": n,
                         "durations": [r["duration"] for r in runs],
-                        "steps": [r["steps"] for r in runs]})
+                        "steps": [r["steps"] for r in runs], "feedforward": FEEDFORWARD,
+                        "verdict_success": v_success, "verdict_durations": v_dur})
 
 
 def _task_run(lab: Lab, pos: np.ndarray) -> tuple[dict, str]:

@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 
 from cdmp.apps.demo import PathObstacle
-from cdmp.apps.experiments.common import REACH, THESIS, Lab, Result, track, versus
+from cdmp.apps.experiments.common import REACH, THESIS, Check, Lab, Result, track, versus
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import Space
 
-__all__ = ["run", "POLICIES", "CONTACT_N", "retreat_along_path"]
+__all__ = ["run", "checks", "POLICIES", "CONTACT_N", "retreat_along_path"]
 
 POLICIES = ("phase", "retrace")
 CONTACT_N = 5.0  # |F| TCP above this counts as contact [N]
@@ -133,6 +133,22 @@ def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
     return out
 
 
+def checks(results: dict[str, dict]) -> list[Check]:
+    """"Behaviour held" of 5.7 from each policy's measured run: the collision was detected,
+    the TCP came back from its farthest point towards the start, it holds with under
+    :data:`CONTACT_N` on the TCP, clear of the box."""
+    out = []
+    for p, r in results.items():
+        out += [Check(f"{p}: collision events", float(r["collided"]), 0.5, above=True),
+                Check(f"{p}: TCP came back from its farthest point towards the start",
+                      (r.get("to_start_farthest", np.nan) - r.get("to_start_at_end", np.nan))
+                      * 1e3, 0.0, "mm", above=True),
+                Check(f"{p}: |F| TCP when holding", r.get("force_end", np.nan), CONTACT_N, "N"),
+                Check(f"{p}: clearance from the box when holding", r["box_clearance"] * 1e3,
+                      0.0, "mm", above=True)]
+    return out
+
+
 def run(lab: Lab) -> Result:
     lab.ensure_reach()
     prim = lab.primitive().select("position")
@@ -170,22 +186,12 @@ def run(lab: Lab) -> Result:
     ph = results["phase"]
     text = []
     verdict, s = versus("Contact duration (phase retreat)", ph["contact_s"],
-                        THESIS["5.7_contact_s"], "s",
-                        why_better="a rigid box stops the arm at once, so the force crosses "
-                        "the detection threshold within a few cycles; the thesis's obstacle was "
-                        "a yielding hand",
-                        why_worse="the box stays put while the DMP slows down: the impedance "
-                        "keeps pressing until the decay rate has turned negative")
+                        THESIS["5.7_contact_s"], "s")
     text.append(s)
     if "max_cart" in ph:
         ours = float(np.max(ph["max_cart"][:3]))
         _, s = versus("Largest TCP position error during the collision (phase retreat)", ours,
-                      max(THESIS["5.9"][:3]), "mm",
-                      why_better="the collision is detected earlier (force and error "
-                      "coupling at 1 kHz), so the setpoint runs ahead of the blocked robot for "
-                      "less time",
-                      why_worse="a rigid obstacle blocks the TCP completely while the setpoint "
-                      "keeps moving until alpha_s has dropped")
+                      max(THESIS["5.9"][:3]), "mm")
         text.append(s)
     for p, r in results.items():
         if "to_start_at_end" in r:
@@ -200,15 +206,15 @@ def run(lab: Lab) -> Result:
                         f"{r['path_deviation'] * 1e3:.1f} mm off it (the thesis reports the "
                         "retreat qualitatively).")
     figures = [_figure(lab, results)]
-    ok = all(r["collided"] and r.get("to_start_at_end", 1e9) < r.get("to_start_farthest", 0)
-             and r.get("force_end", 1e9) < CONTACT_N and r["box_clearance"] > 0.0
-             for r in results.values())
+    cks = checks(results)
+    ok = all(c.held for c in cks)
     return Result("5.7", "Collision stop and retreat",
                   f"contact {ph['contact_s']:.2f} s, peak {ph['peak_force_10ms']:.0f} N "
                   f"(10 ms) (phase); {results['retrace']['contact_s']:.2f} s, "
                   f"{results['retrace']['peak_force_10ms']:.0f} N (retrace)",
                   f"contact ~{THESIS['5.7_contact_s']} s; max X/Z error 15.4/16.8 mm",
-                  verdict, ok=ok, tables=[tab_c, tab_j, tab_s], text=text, figures=figures,
+                  verdict, ok=ok, tables=[tab_c, tab_j, tab_s], checks=cks, text=text,
+                  figures=figures,
                   data={p: {k: v for k, v in r.items() if k not in ("states", "events", "track")}
                         for p, r in results.items()})
 

@@ -25,7 +25,7 @@ from cdmp.robot.kinematics import Kinematics
 from controller.policy import primitive_dict
 from generator import Primitive
 
-__all__ = ["THESIS", "Lab", "Result", "Track", "track", "fk_many", "rmse", "versus",
+__all__ = ["THESIS", "Check", "Lab", "Result", "Track", "track", "fk_many", "rmse", "versus",
            "REACH", "REACH_OFFSET", "RUNNING_STATES", "wait_generator", "write_report"]
 
 REACH = "exp-reach"
@@ -72,9 +72,35 @@ THESIS: dict[str, Any] = {
 }
 
 
+@dataclass(frozen=True)
+class Check:
+    """One criterion of an experiment's "behaviour held": a measured ``value`` against a
+    stated ``bound`` (held when ``value < bound``, or ``value > bound`` with ``above``; a NaN
+    value never holds)."""
+
+    what: str
+    value: float
+    bound: float
+    unit: str = ""
+    above: bool = False
+
+    @property
+    def held(self) -> bool:
+        v = float(self.value)
+        return bool(np.isfinite(v) and (v > self.bound if self.above else v < self.bound))
+
+    def line(self) -> str:
+        """The criterion and its outcome, one report line."""
+        op = ">" if self.above else "<"
+        unit = f" {self.unit}" if self.unit else ""
+        return (f"- {'held' if self.held else 'NOT HELD'}: {self.what}: {float(self.value):.4g}"
+                f"{unit} (criterion {op} {self.bound:.4g}{unit})")
+
+
 @dataclass
 class Result:
-    """One experiment's outcome: what the report and the summary print."""
+    """One experiment's outcome: what the report and the summary print. ``ok`` is the
+    experiment's "behaviour held": all of its ``checks`` held (see :class:`Check`)."""
 
     key: str  # "5.2" ...
     title: str
@@ -83,6 +109,7 @@ class Result:
     verdict: str  # beats / misses / matches, one word
     ok: bool  # the experiment ran and its behaviour held (not: it beat the thesis)
     tables: list[str] = field(default_factory=list)
+    checks: list[Check] = field(default_factory=list)  # what "behaviour held" was judged on
     text: list[str] = field(default_factory=list)  # measured-value sentences
     figures: list[str] = field(default_factory=list)
     data: dict[str, Any] = field(default_factory=dict)  # figures for tests
@@ -274,22 +301,19 @@ def rmse(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def versus(what: str, ours: float, thesis: float, unit: str, *, lower_is_better: bool = True,
-           why_better: str = "", why_worse: str = "", tol: float = 0.1) -> tuple[str, str]:
-    """``(verdict, sentence)`` comparing a measured figure with the thesis's, with the reason
-    matching the direction the numbers actually went (within ``tol`` relative: matches)."""
+           tol: float = 0.1) -> tuple[str, str]:
+    """``(verdict, sentence)`` comparing a measured figure with the thesis's (within ``tol``
+    relative: matches). The sentence states the two figures and their ratio, nothing else:
+    a reason is the caller's, computed from what it measured."""
     ratio = (np.inf if ours else 1.0) if thesis == 0 else ours / thesis
     if abs(ratio - 1.0) <= tol:
         verdict = "matches"
-        reason = ""
     elif (ratio < 1.0) == lower_is_better:
         verdict = "beats"
-        reason = why_better
     else:
         verdict = "misses"
-        reason = why_worse
     sentence = (f"{what}: {ours:.4g} {unit} here vs {thesis:.4g} {unit} in the thesis "
-                f"({ratio:.2f}x) - the simulation {verdict} the thesis"
-                + (f": {reason}" if reason else "."))
+                f"({ratio:.2f}x) - the simulation {verdict} the thesis.")
     return verdict, sentence
 
 
@@ -321,6 +345,9 @@ def write_report(out: Path, results: list[Result], *, quick: bool, wall: float, 
         for t in r.tables:
             lines += [t, ""]
         lines += [*r.text, ""]
+        if r.checks:
+            lines += [f"Behaviour held: {'yes' if r.ok else 'NO'}, judged on:", "",
+                      *(c.line() for c in r.checks), ""]
         for f in r.figures:
             lines += [f"![{f}]({f})", ""]
     (out / "experiments.md").write_text("\n".join(lines))

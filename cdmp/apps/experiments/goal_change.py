@@ -1,8 +1,11 @@
 """5.4 Dynamic goal change (Table 5.5, Figures 5.15-5.17).
 
 Static: the reach primitive runs in AUTONOMOUS (task space) with its goal moved along X in
-steps; the error of the DMP output at the expected finishing time (the demonstration's
-duration) and the time it needs to settle within 1 mm. Online: the goal is moved by one step
+steps of :data:`STEP`; the error of the DMP output at the expected finishing time (the
+demonstration's duration) and the time it needs to settle within 1 mm. The thesis's own steps
+(+-200 and +-400 mm, Table 5.5) are run as the thesis reports them, the DMP's prediction at
+the expected finishing time: the primitive's position DOFs rolled out open loop (no robot),
+with our steps beside them. Online: the goal is moved by one step
 while the primitive runs; goal dynamics must keep the acceleration free of a step.
 """
 
@@ -10,16 +13,65 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdmp.apps.experiments.common import REACH, THESIS, Lab, Result, Track, track, versus
+from cdmp.apps.experiments.common import (
+    REACH,
+    THESIS,
+    Check,
+    Lab,
+    Result,
+    Track,
+    track,
+    versus,
+)
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import GeneratorState, Mode, Space
 
-__all__ = ["run", "STEP"]
+__all__ = ["run", "checks", "open_loop", "STEP", "THESIS_STEPS"]
 
 STEP = 0.05
 """Goal step along X [m]: the thesis used 200 mm on a ~460 mm motion; ours moves ~0.4 m in a
 smaller free space around the device, so a quarter of the thesis's step."""
 SETTLE = 0.001  # [m]
+THESIS_STEPS = (0.4, 0.2, 0.0, -0.2, -0.4)
+"""The thesis's goal offsets along X [m] (Table 5.5: A, B, original, C, D)."""
+FINAL_MM = 2.0  # the DMP must end within this of its goal [mm]
+ROBOT_FINAL_MM = 10.0  # ... and the compliant robot within this [mm]
+STEP_SHARE = 0.3  # the largest 10 ms change of acceleration, share of an instant goal jump
+
+
+def checks(static: list[dict], online: dict, acc_jump: float, acc_step: float) -> list[Check]:
+    """"Behaviour held" of 5.4 from the measured runs: each static run's DMP ended within
+    :data:`FINAL_MM` of its goal and the robot within :data:`ROBOT_FINAL_MM`; the online run's
+    DMP reached the new goal; the online change moved the DMP's acceleration by less than
+    :data:`STEP_SHARE` of what an instantaneous goal jump would (``acc_jump`` against
+    ``acc_step`` [m/s^2])."""
+    out = []
+    for a in static:
+        off = f"goal {a['offset'] * 1e3:+.0f} mm"
+        out += [Check(f"{off}: DMP final error", a["final_err_mm"], FINAL_MM, "mm"),
+                Check(f"{off}: robot final error", a["robot_final_err_mm"], ROBOT_FINAL_MM,
+                      "mm")]
+    out += [Check("online change: DMP final error from the new goal", online["final_err_mm"],
+                  FINAL_MM, "mm"),
+            Check("online change: largest 10 ms change of the DMP acceleration, share of an "
+                  "instant goal jump's", acc_jump / max(acc_step, 1e-12), STEP_SHARE)]
+    return out
+
+
+def open_loop(prim, offsets) -> list[dict]:
+    """The position DOFs of ``prim`` rolled out open loop with the goal moved along X by each
+    of ``offsets`` [m]: X at the expected finishing time (the demonstration's duration) and
+    its error [mm], as Table 5.5."""
+    pos = prim.select("position")
+    g0 = np.asarray(pos.goal[:3], float)
+    out = []
+    for off in offsets:
+        goal = g0 + np.array([off, 0.0, 0.0])
+        roll = pos.rollout(goal=goal)
+        x_t = float(roll.y[-1, 0])
+        out.append({"offset": float(off), "goal_x": float(goal[0]), "x_at_T": x_t,
+                    "err_x_T_mm": abs(x_t - goal[0]) * 1e3})
+    return out
 
 
 def _running(tr: Track) -> np.ndarray:
@@ -106,59 +158,68 @@ def run(lab: Lab) -> Result:
             f"(an instant goal jump: {step_equiv:.1f} m/s^2), peak {peak_on:.3f} m/s^2 "
             f"(unchanged run {peak_nom:.3f}), final error {on['final_err_mm']:.2f} mm")
 
-    thesis = {round(r[1] - 436.06): r for r in THESIS["5.5"]}
-    rows = []
-    for a in static:
-        th = thesis.get(round(a["offset"] / STEP * THESIS["5.5_step_mm"]))
-        rows.append([f"{a['offset'] * 1e3:+.0f}", a["goal"][0] * 1e3, a["x_at_T"] * 1e3,
-                     a["err_x_T_mm"], a["err_T_mm"], a["robot_err_T_mm"], a["settle_s"],
-                     a["robot_final_err_mm"], th[0] if th else "", th[3] if th else ""])
+    rows = [[f"{a['offset'] * 1e3:+.0f}", a["goal"][0] * 1e3, a["x_at_T"] * 1e3,
+             a["err_x_T_mm"], a["err_T_mm"], a["robot_err_T_mm"], a["settle_s"],
+             a["final_err_mm"], a["robot_final_err_mm"]] for a in static]
     tab = table(rows, ["goal offset X [mm]", "set goal X [mm]", "DMP X at T [mm]",
                        "X error at T [mm]", "3-D error at T [mm]", "robot error at T [mm]",
-                       "settle <1 mm [s]", "robot final error [mm]", "thesis prediction",
-                       "thesis X error at T [mm]"])
+                       "settle <1 mm [s]", "DMP final error [mm]", "robot final error [mm]"])
+    # the thesis's steps (and ours) as Table 5.5 reports them: the DMP's prediction at T
+    thesis = {round((r[1] - 436.06) / 1e3, 3): r for r in THESIS["5.5"]}
+    ours_steps = sorted({a["offset"] for a in static} - set(THESIS_STEPS), reverse=True)
+    ol = open_loop(prim, [*THESIS_STEPS, *ours_steps])
+    ol_rows = []
+    for a in ol:
+        th = thesis.get(round(a["offset"], 3))
+        ol_rows.append([f"{a['offset'] * 1e3:+.0f}", a["goal_x"] * 1e3, a["x_at_T"] * 1e3,
+                        a["err_x_T_mm"], th[0] if th else "", th[1] if th else "",
+                        th[2] if th else "", th[3] if th else ""])
+    tab_ol = table(ol_rows, ["goal offset X [mm]", "set goal X [mm]", "DMP X at T [mm]",
+                             "X error at T [mm]", "thesis prediction", "thesis set goal [mm]",
+                             "thesis reached [mm]", "thesis X error at T [mm]"])
     tab_on = table([["unchanged goal", peak_nom, jump_nom, static[offsets.index(0)]
                      ["final_err_mm"]],
                     [f"goal +{STEP * 1e3:.0f} mm at {0.35 * duration:.2f} s", peak_on, jump_on,
                      on["final_err_mm"]]],
                    ["run", "peak |a| DMP [m/s^2]", "max |a| change in 10 ms [m/s^2]",
                     "final DMP error [mm]"])
-    moved = [a for a in static if a["offset"] != 0]
-    worst = max(moved, key=lambda a: abs(a["offset"])) if moved else static[0]
-    scale = abs(worst["offset"]) * 1e3
-    th_worst = max(THESIS["5.5"], key=lambda r: r[3])
-    per_mm_ours = worst["err_x_T_mm"] / scale if scale else 0.0
-    per_mm_thesis = th_worst[3] / 400.0
-    verdict, s1 = versus("X error at the expected finishing time per mm of goal change",
-                         per_mm_ours, per_mm_thesis, "mm/mm",
-                         why_better="the modified (goal-scaled) transformation system with "
-                         "K 400 converges faster than the thesis's K 50 / D 80",
-                         why_worse="goal dynamics (alpha_g 10 /s) make the attractor itself "
-                         "lag the new goal, which costs time at the end")
+    by_off = {round(a["offset"], 3): a for a in ol}
+    worst = by_off[max(THESIS_STEPS)]
+    th_worst = thesis[max(THESIS_STEPS)]
+    verdict, s1 = versus(f"DMP X error at the expected finishing time for the thesis's "
+                         f"{max(THESIS_STEPS) * 1e3:+.0f} mm goal change (open loop)",
+                         worst["err_x_T_mm"], th_worst[3], "mm")
+    pairs = [(by_off[round(k, 3)]["err_x_T_mm"], thesis[round(k, 3)][3])
+             for k in THESIS_STEPS if k != 0.0]
+    n_lower = sum(o < th for o, th in pairs)
+    s0 = (f"Over the thesis's four moved goals the open-loop error at T was lower than the "
+          f"thesis's in {n_lower} of {len(pairs)}; with our goal {static[0]['offset'] * 1e3:+.0f}"
+          f" mm the closed-loop DMP (slowed by the coupling while the robot lagged) erred "
+          f"{static[0]['err_x_T_mm']:.2f} mm at T, the open-loop one "
+          f"{by_off[round(static[0]['offset'], 3)]['err_x_T_mm']:.2f} mm.")
     s2 = (f"Online change of {STEP * 1e3:.0f} mm at phase {s_change:.2f}: an instantaneous "
           f"goal jump would step the DMP acceleration by K (1 - s) dg = {step_equiv:.1f} m/s^2; "
           f"the largest change of acceleration within one 10 ms sample was {jump_on:.3f} "
-          f"m/s^2 ({jump_on / step_equiv:.1%} of that; {jump_nom:.3f} m/s^2 without the change)"
-          + (": no acceleration step, the goal dynamics spread the change"
-             if jump_on < 0.3 * step_equiv else ": the acceleration stepped")
-          + f". The peak acceleration rose to {peak_on:.3f} m/s^2 ({peak_nom:.3f} without the "
-          f"change), the price of reaching the new goal in the same time; the run ended "
-          f"{on['final_err_mm']:.2f} mm from the new goal (the thesis shows the same smooth "
-          "adaptation in Fig. 5.17, without numbers).")
+          f"m/s^2 ({jump_on / step_equiv:.1%} of that; {jump_nom:.3f} m/s^2 without the "
+          f"change). The peak acceleration was {peak_on:.3f} m/s^2 ({peak_nom:.3f} without "
+          f"the change); the run ended {on['final_err_mm']:.2f} mm from the new goal (the "
+          "thesis shows its online change in Fig. 5.17, without numbers).")
+    cks = checks(static, on, jump_on, step_equiv)
     figures = [_figure(lab, tracks, static, tr_on, on, goal_new)]
     settles = [a["settle_s"] for a in static]
     return Result("5.4", "Dynamic goal change: static and online",
-                  f"worst X error at T {worst['err_x_T_mm']:.2f} mm for "
-                  f"{worst['offset'] * 1e3:+.0f} mm; settles in <= {np.nanmax(settles):.2f} s;"
-                  f" online max 10 ms change of acceleration {jump_on / step_equiv:.1%} of a step",
-                  f"{th_worst[3]} mm for +400 mm (Table 5.5)", verdict, ok=True,
-                  tables=[tab, tab_on], text=[s1, s2], figures=figures,
+                  f"X error at T {worst['err_x_T_mm']:.2f} mm for +400 mm (open loop); "
+                  f"robot runs settle in <= {np.nanmax(settles):.2f} s; online max 10 ms "
+                  f"change of acceleration {jump_on / step_equiv:.1%} of a step",
+                  f"{th_worst[3]} mm for +400 mm (Table 5.5)", verdict,
+                  ok=all(c.held for c in cks), tables=[tab, tab_ol, tab_on], checks=cks,
+                  text=[s1, s0, s2], figures=figures,
                   data={"static": [{k: v for k, v in a.items() if k not in ("t", "run")}
                                    for a in static],
                         "online": {k: v for k, v in on.items() if k not in ("t", "run")},
                         "peak_acc_online": peak_on, "peak_acc_nominal": peak_nom,
                         "acc_jump_online": jump_on, "acc_jump_nominal": jump_nom,
-                        "acc_step_equivalent": step_equiv})
+                        "acc_step_equivalent": step_equiv, "open_loop": ol})
 
 
 def _figure(lab, tracks, static, tr_on, on, goal_new) -> str:

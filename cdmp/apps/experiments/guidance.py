@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdmp.apps.experiments.common import REACH, Lab, Result, track
+from cdmp.apps.experiments.common import REACH, Check, Lab, Result, track
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import Mode, Space
 
-__all__ = ["run"]
+__all__ = ["run", "checks"]
 
 
 def _path(prim, frac: tuple[float, float], duration: float, n: int = 6) -> np.ndarray:
@@ -23,6 +23,13 @@ def _path(prim, frac: tuple[float, float], duration: float, n: int = 6) -> np.nd
     ts = np.linspace(frac[0], frac[1], n) * prim.duration
     pos = np.array([np.interp(ts, roll.t, roll.y[:, j]) for j in range(3)]).T
     return np.column_stack([np.linspace(0.0, duration, n), pos])
+
+
+def checks(max_rise: float, min_alpha: float) -> list[Check]:
+    """"Behaviour held" of 5.5: the phase never went back (its largest step up, ``max_rise``)
+    and the decay rate saturated at 0 (``min_alpha``, never negative)."""
+    return [Check("largest phase increase", max_rise, 1e-6),
+            Check("smallest alpha_s", min_alpha, -1e-9, above=True)]
 
 
 def run(lab: Lab) -> Result:
@@ -90,7 +97,8 @@ def run(lab: Lab) -> Result:
     adv_along = advance[0][1]  # "pushed along the path"
     adv_away = advance[1][1] + advance[2][1]  # "pushed away and held" + "let go"
     adv_rest = advance[3][1]
-    ok = max_rise <= 1e-6 and min_alpha >= -1e-9
+    cks = checks(max_rise, min_alpha)
+    ok = all(c.held for c in cks)
     text = [
         f"Pushing along the path advanced the phase by {adv_along:.3f} "
         f"(mean TCP force {f_along:.1f} N, the 'normal guidance force' of Fig. 5.18); pushing "
@@ -109,7 +117,7 @@ def run(lab: Lab) -> Result:
                   f"{min_alpha:.3f}; advance along {adv_along:.2f} vs away {adv_away:.2f}",
                   "alpha_s saturates at 0, no reversal (Figs. 5.18-5.19)",
                   "matches" if ok and adv_along > adv_away else "misses", ok=ok,
-                  tables=[tab], text=text, figures=figures,
+                  tables=[tab], checks=cks, text=text, figures=figures,
                   data={"max_phase_rise": max_rise, "min_alpha": min_alpha,
                         "advance_along": adv_along, "advance_away": adv_away,
                         "advance_rest": adv_rest, "peak_force_away": f_away})

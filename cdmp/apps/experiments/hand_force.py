@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdmp.apps.experiments.common import THESIS, Lab, Result, versus
+from cdmp.apps.experiments.common import THESIS, Check, Lab, Result, versus
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import Mode
 
-__all__ = ["run", "PATHS"]
+__all__ = ["run", "checks", "PATHS", "END_MM"]
 
 PATHS: list[tuple[str, list, list]] = [
     # (label, cumulative offsets [m], durations [s]) from home; clear of the device at -y
@@ -25,50 +25,86 @@ PATHS: list[tuple[str, list, list]] = [
 ]
 
 
+END_MM = 20.0
+"""A demonstration followed the hand when its TCP ended within this of the hand's last
+waypoint [mm] (the hand holds there 0.4 s)."""
+
+
+def checks(demos: list[dict]) -> list[Check]:
+    """"Behaviour held" of 5.2 from measured demonstrations (each: ``label``,
+    ``mean_tcp_force`` [N], ``end_error_mm``): every demonstration's TCP followed the hand to
+    its last waypoint (within :data:`END_MM`), and none needed more mean force than the
+    thesis's hardest demonstration (Table 5.3's largest mean, 10.23 N)."""
+    out = [Check(f"demonstration {i + 1} ({d['label']}): TCP end from the hand's last waypoint",
+                 d["end_error_mm"], END_MM, "mm") for i, d in enumerate(demos)]
+    out.append(Check("largest mean TCP force of one demonstration",
+                     max(d["mean_tcp_force"] for d in demos),
+                     max(f for f, _ in THESIS["5.3"]), "N"))
+    return out
+
+
+def _measured(label: str, demo: dict, states, way: np.ndarray) -> dict:
+    """One demonstration's figures: its forces, duration, the hand path's length and speed
+    and how far from the hand's last waypoint the TCP ended."""
+    way = np.asarray(way, float)
+    length = float(np.linalg.norm(np.diff(way[:, 1:4], axis=0), axis=1).sum())
+    end = np.asarray(states[-1].tcp_pose[:3], float) if states else np.full(3, np.nan)
+    return {"label": label, "mean_tcp_force": float(demo["mean_tcp_force"]),
+            "max_tcp_force": float(demo["max_tcp_force"]), "duration": float(demo["duration"]),
+            "length_m": length, "hand_speed": length / max(float(way[-1, 0] - way[0, 0]), 1e-9),
+            "end_error_mm": float(np.linalg.norm(end - way[-1, 1:4]) * 1e3)}
+
+
 def run(lab: Lab) -> Result:
     cell = lab.cell
     reach = lab.ensure_reach()
-    rows = [("reach (demo's reach-object-vicinity)", reach["demo"], reach["states"])]
+    demos = [_measured("reach (demo's reach-object-vicinity)", reach["demo"], reach["states"],
+                       reach["waypoints"])]
     paths = PATHS[:1] if lab.quick else PATHS
     for i, (label, offsets, durations) in enumerate(paths):
         lab.reset()
         cell.mode(Mode.HAND_GUIDANCE)
         marks = cell.mark()
-        demo = cell.teach(f"exp-hand-{i + 2}", cell.path_from_here(offsets, durations),
-                        label=label, hold=0.4)
+        way = cell.path_from_here(offsets, durations)
+        demo = cell.teach(f"exp-hand-{i + 2}", way, label=label, hold=0.4)
         states, _ = cell.recorded(marks)
-        rows.append((label, demo, states))
-        lab.say(f"5.2 demonstration {len(rows)} ({label}): {demo['duration']:.2f} s, mean "
-                f"TCP force {demo['mean_tcp_force']:.2f} N")
+        demos.append(_measured(label, demo, states, way))
+        lab.say(f"5.2 demonstration {len(demos)} ({label}): {demo['duration']:.2f} s, mean "
+                f"TCP force {demo['mean_tcp_force']:.2f} N, TCP ended "
+                f"{demos[-1]['end_error_mm']:.1f} mm from the hand's last waypoint")
     cell.mode(Mode.IDLE)
-    ref = THESIS["5.3"]
-    cells = []
-    for i, (label, demo, _) in enumerate(rows):
-        th = ref[i] if i < len(ref) else ("", "")
-        cells.append([i + 1, label, demo["mean_tcp_force"], demo["max_tcp_force"],
-                      demo["duration"], th[0], th[1]])
-    forces = np.array([d["mean_tcp_force"] for _, d, _ in rows])
+    tab = table([[i + 1, d["label"], d["length_m"] * 1e3, d["hand_speed"] * 1e3,
+                  d["mean_tcp_force"], d["max_tcp_force"], d["duration"], d["end_error_mm"]]
+                 for i, d in enumerate(demos)],
+                ["#", "path (ours)", "hand path [mm]", "hand speed [mm/s]", "mean TCP force [N]",
+                 "max [N]", "duration [s]", "TCP end error [mm]"])
+    # the thesis's ten demonstrations are other motions by a person: compared as a set
+    forces = np.array([d["mean_tcp_force"] for d in demos])
+    dur = np.array([d["duration"] for d in demos])
+    th_f = np.array([f for f, _ in THESIS["5.3"]])
+    th_d = np.array([d for _, d in THESIS["5.3"]])
+    summary = table([["ours (scripted hand)", len(forces), float(forces.mean()),
+                      f"{forces.min():.2f}-{forces.max():.2f}", float(dur.mean())],
+                     ["thesis (Table 5.3, an operator)", len(th_f), THESIS["5.3_mean"],
+                      f"{th_f.min():.2f}-{th_f.max():.2f}", float(th_d.mean())]],
+                    ["demonstrations", "n", "mean of the mean TCP forces [N]", "range [N]",
+                     "mean duration [s]"])
     mean = float(forces.mean())
-    cells.append(["mean", "", mean, "", float(np.mean([d["duration"] for _, d, _ in rows])),
-                  THESIS["5.3_mean"], float(np.mean([r[1] for r in ref]))])
-    tab = table(cells, ["#", "path (ours)", "mean TCP force [N]", "max [N]", "duration [s]",
-                        "thesis mean force [N]", "thesis duration [s]"])
-    verdict, sentence = versus(
-        "Mean TCP force over the demonstrations", mean, THESIS["5.3_mean"], "N",
-        why_better="the scripted hand pushes only at the TCP, along smooth paths, and the "
-        "simulated joints have no friction beyond MuJoCo's damping; an operator hesitates, "
-        "corrects and met a singularity (the thesis's demonstration 7: 10.2 N)",
-        why_worse="the scripted hand's spring pulls the TCP along a timed path regardless of "
-        "the arm's inertia, so fast segments need more force than a person would use")
-    shortest = min((d for _, d, _ in rows), key=lambda d: d["duration"])
-    spread = (f"Per demonstration the force ranged {forces.min():.2f}-{forces.max():.2f} N "
-              f"(thesis 2.13-10.23 N); the shortest path ({shortest['duration']:.2f} s) needed "
-              f"{shortest['mean_tcp_force']:.2f} N.")
-    fig = _figure(lab, rows[0][2])
+    verdict, sentence = versus("Mean TCP force over the demonstrations", mean,
+                               THESIS["5.3_mean"], "N")
+    text = [sentence, "The thesis's demonstrations are other motions than ours, so they are "
+            "compared as a set (the second table), not row by row."]
+    if len(demos) > 2:
+        r = float(np.corrcoef([d["hand_speed"] for d in demos], forces)[0, 1])
+        text.append(f"Across our demonstrations the mean force's correlation with the hand's "
+                    f"mean speed was r = {r:.2f}.")
+    cks = checks(demos)
+    fig = _figure(lab, reach["states"])
     return Result("5.2", "Hand-guidance mode: low-force interaction", f"{mean:.2f} N mean",
-                  f"{THESIS['5.3_mean']:.2f} N mean (Table 5.3)", verdict, ok=len(rows) > 1,
-                  tables=[tab], text=[sentence, spread], figures=fig,
-                  data={"mean_force": mean, "forces": forces.tolist()})
+                  f"{THESIS['5.3_mean']:.2f} N mean (Table 5.3)", verdict,
+                  ok=all(c.held for c in cks), tables=[tab, summary], checks=cks, text=text,
+                  figures=fig, data={"mean_force": mean, "forces": forces.tolist(),
+                                     "end_error_mm": [d["end_error_mm"] for d in demos]})
 
 
 def _figure(lab: Lab, states) -> list[str]:

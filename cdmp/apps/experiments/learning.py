@@ -1,8 +1,10 @@
 """5.3 Learning DMPs from a demonstration (Table 5.4, Figures 5.8-5.14).
 
 The hand-guided reach demonstration (13 DOFs: 7 joints, TCP position and quaternion) is
-learned by the supervisor twice: with the thesis's Table 5.4 parameters (K 50, D 80, 50
-kernels, bandwidth h 1.0) and with our defaults. Each primitive is read back from the library
+learned by the supervisor twice: with the thesis's method (locally weighted regression, the
+quaternion's four components as DOFs, Table 5.4's K 50, D 80, 50 kernels, bandwidth h 1.0)
+and with our defaults (ridge regression, the quaternion's log map, K 400, D 40, automatic
+bandwidth). Each primitive is read back from the library
 and rolled out open loop; the figure is the RMSE between the demonstration and the
 reproduction, joints [rad] and TCP position [mm].
 """
@@ -11,15 +13,32 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdmp.apps.experiments.common import REACH, THESIS, Lab, Result, rmse, versus
+from cdmp.apps.experiments.common import REACH, THESIS, Check, Lab, Result, rmse, versus
 from cdmp.apps.report import pyplot, table
 
-__all__ = ["run", "PARAMETER_SETS"]
+__all__ = ["run", "checks", "PARAMETER_SETS", "END_MM"]
 
 PARAMETER_SETS = {
-    "thesis (Table 5.4)": {"name": f"{REACH}-t54", **THESIS["5.4"]},
+    "thesis (LWR, quaternion components, Table 5.4)": {
+        "name": f"{REACH}-t54", "regressor": "lwr", "orientation": "components",
+        **THESIS["5.4"]},
     "ours (defaults)": {"name": REACH},
 }
+"""Fit label -> the supervisor's fit parameters (``name``: the primitive learned)."""
+
+END_MM = 1.0
+"""Our defaults' reproduction must end within this of the demonstration's end [mm]."""
+
+
+def checks(ours: dict) -> list[Check]:
+    """"Behaviour held" of 5.3 from our defaults' measured reproduction (``joint`` [rad],
+    ``cart_mm`` and ``end_mm`` [mm]): within the thesis's accuracy (its 0.0351 rad joint and
+    3.369 mm Cartesian RMSE) and ending at the demonstration's end (:data:`END_MM`)."""
+    return [Check("joint RMSE, our defaults", ours["joint"], THESIS["5.4_joint_rmse"], "rad"),
+            Check("TCP position RMSE, our defaults", ours["cart_mm"],
+                  THESIS["5.4_cart_rmse_mm"], "mm"),
+            Check("TCP position at the end, from the demonstration's end", ours["end_mm"],
+                  END_MM, "mm")]
 
 
 def _reproduction(prim, demo: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -32,11 +51,23 @@ def _reproduction(prim, demo: dict) -> tuple[np.ndarray, np.ndarray]:
     return y[:n], rep
 
 
+def _lag(t: np.ndarray, y: np.ndarray, rep: np.ndarray) -> tuple[float, float]:
+    """The time shift [s] of the reproduction's TCP position behind the demonstration's that
+    minimises their RMSE (searched up to a quarter of the motion), and that RMSE [mm]."""
+    best = (0.0, float(np.linalg.norm(rmse(y, rep))) * 1e3)
+    for k in range(1, len(t) // 4):
+        e = float(np.linalg.norm(rmse(y[:-k], rep[k:]))) * 1e3
+        if e < best[1]:
+            best = (float(t[k] - t[0]), e)
+    return best
+
+
 def run(lab: Lab) -> Result:
     cell = lab.cell
     lab.ensure_reach()
     demo = cell.library.get("demo", REACH)
-    rows, curves, figures = [], {}, []
+    t = np.asarray(demo["t"], float)
+    fits, curves, figures = {}, {}, []
     for label, params in PARAMETER_SETS.items():
         params = dict(params)
         name = params.pop("name")
@@ -47,47 +78,60 @@ def run(lab: Lab) -> Result:
         prim = lab.primitive(name)
         y, rep = _reproduction(prim, demo)
         err = rmse(y, rep)
-        joint = float(err[:7].mean())
-        cart_mm = float(err[7:10].mean() * 1e3)
-        quat = float(err[10:14].mean())
+        lag, lag_mm = _lag(t[:len(y)], y[:, 7:10], rep[:, 7:10])
+        f = {"k": float(prim.stiffness), "d": float(prim.damping),
+             "zeta": float(prim.damping) / (2.0 * np.sqrt(float(prim.stiffness))),
+             "n_kernels": int(learned["n_kernels"]),
+             "bandwidth": params.get("bandwidth", "auto"),
+             "regressor": params.get("regressor", "ridge"),
+             "orientation": params.get("orientation", "log"), "learn_ms": learned["learn_ms"],
+             "joint": float(err[:7].mean()), "cart_mm": float(err[7:10].mean() * 1e3),
+             "quat": float(err[10:14].mean()),
+             "end_mm": float(np.linalg.norm(y[-1, 7:10] - rep[-1, 7:10]) * 1e3),
+             "lag_s": lag, "lag_rmse_mm": lag_mm}
+        fits[label] = f
         curves[label] = rep
-        rows.append([label, f"K {prim.stiffness:g}, D {prim.damping:g}",
-                     int(learned["n_kernels"]), params.get("bandwidth", "auto"),
-                     learned["learn_ms"], joint, float(np.degrees(joint)), cart_mm, quat])
-        lab.say(f"5.3 {label}: joint RMSE {joint:.4f} rad, Cartesian RMSE {cart_mm:.3f} mm, "
-                f"learned in {learned['learn_ms']:.1f} ms")
-    rows.append(["thesis (real robot)", "K 50, D 80", 50, 1.0, "", THESIS["5.4_joint_rmse"],
-                 float(np.degrees(THESIS["5.4_joint_rmse"])), THESIS["5.4_cart_rmse_mm"], ""])
-    tab = table(rows, ["fit", "transformation system", "kernels", "bandwidth h",
-                       "learn [ms]", "joint RMSE [rad]", "[deg]", "TCP position RMSE [mm]",
-                       "quaternion RMSE"])
-    t54 = rows[0]
-    ours = rows[1]
-    v1, s1 = versus("Joint RMSE with Table 5.4's parameters", t54[5], THESIS["5.4_joint_rmse"],
-                    "rad", why_better="our demonstration is shorter and smoother (a scripted "
-                    "hand, no tremor) and the fit is a ridge regression on noise-free states",
-                    why_worse="K 50 with D 80 is strongly overdamped (critical is D = 14.1): the "
-                    "reproduction lags the demonstration and on a short motion the lag is a "
-                    "large share of it")
-    v2, s2 = versus("Cartesian RMSE with Table 5.4's parameters", t54[7],
-                    THESIS["5.4_cart_rmse_mm"], "mm",
-                    why_better="the scripted demonstration has no tremor to smooth away",
-                    why_worse="the overdamped K 50 / D 80 system lags the demonstration; our "
-                    "reach covers ~0.4 m in ~5 s (the thesis's 6.75 s), so the lag in "
-                    "millimetres is larger")
-    _, s3 = versus("Joint RMSE with our defaults", ours[5], THESIS["5.4_joint_rmse"], "rad",
-                   why_better="K 400, D 40 (critically damped, 2 sqrt(K)) follows the "
-                   "demonstration closely and the automatic bandwidth overlaps the kernels",
-                   why_worse="the automatic kernel bandwidth is too narrow for this motion")
+        lab.say(f"5.3 {label}: joint RMSE {f['joint']:.4f} rad, Cartesian RMSE "
+                f"{f['cart_mm']:.3f} mm, learned in {f['learn_ms']:.1f} ms")
+    rows = [[label, f["regressor"], f["orientation"], f"K {f['k']:g}, D {f['d']:g}",
+             f["zeta"], f["n_kernels"], f["bandwidth"], f["learn_ms"], f["joint"],
+             float(np.degrees(f["joint"])), f["cart_mm"], f["quat"], f["end_mm"]]
+            for label, f in fits.items()]
+    rows.append(["thesis (real robot, 5.3)", "LWR", "components", "K 50, D 80",
+                 80.0 / (2.0 * np.sqrt(50.0)), 50, 1.0, "", THESIS["5.4_joint_rmse"],
+                 float(np.degrees(THESIS["5.4_joint_rmse"])), THESIS["5.4_cart_rmse_mm"], "",
+                 ""])
+    tab = table(rows, ["fit", "regressor", "orientation", "transformation system",
+                       "damping ratio", "kernels", "bandwidth h", "learn [ms]",
+                       "joint RMSE [rad]", "[deg]", "TCP position RMSE [mm]",
+                       "quaternion RMSE", "TCP end error [mm]"])
+    t54, ours = fits[next(iter(PARAMETER_SETS))], fits["ours (defaults)"]
+    v1, s1 = versus("Joint RMSE with the thesis's method", t54["joint"],
+                    THESIS["5.4_joint_rmse"], "rad")
+    v2, s2 = versus("Cartesian RMSE with the thesis's method", t54["cart_mm"],
+                    THESIS["5.4_cart_rmse_mm"], "mm")
+    _, s3 = versus("Joint RMSE with our defaults", ours["joint"], THESIS["5.4_joint_rmse"],
+                   "rad")
+    dur = float(t[-1] - t[0])
+    text = [s1, s2, s3,
+            f"Our demonstration lasted {dur:.2f} s (the thesis's {THESIS['5.4_duration']} s). "
+            + " ".join(f"{label}: damping ratio {f['zeta']:.2f}; the reproduction's TCP "
+                       f"position is closest to the demonstration shifted {f['lag_s']:.2f} s "
+                       f"later ({f['lag_rmse_mm']:.2f} mm RMSE at that shift, "
+                       f"{f['cart_mm']:.2f} mm without), and ends {f['end_mm']:.2f} mm from it."
+                       for label, f in fits.items())]
+    cks = checks(ours)
     figures.append(_figure(lab, demo, curves))
     verdict = v1 if v1 == v2 else f"{v1} (joints), {v2} (Cartesian)"
     return Result("5.3", "Learning DMPs from a demonstration",
-                  f"joint {t54[5]:.4f} rad, TCP {t54[7]:.2f} mm (Table 5.4 params); "
-                  f"{ours[5]:.2e} rad, {ours[7]:.3f} mm (ours)",
+                  f"joint {t54['joint']:.4f} rad, TCP {t54['cart_mm']:.2f} mm (thesis's "
+                  f"method); {ours['joint']:.2e} rad, {ours['cart_mm']:.3f} mm (ours)",
                   f"joint {THESIS['5.4_joint_rmse']} rad, TCP {THESIS['5.4_cart_rmse_mm']} mm",
-                  verdict, ok=True, tables=[tab], text=[s1, s2, s3], figures=figures,
-                  data={"joint_rmse_t54": t54[5], "cart_rmse_mm_t54": t54[7],
-                        "joint_rmse": ours[5], "cart_rmse_mm": ours[7]})
+                  verdict, ok=all(c.held for c in cks), tables=[tab], checks=cks, text=text,
+                  figures=figures,
+                  data={"joint_rmse_t54": t54["joint"], "cart_rmse_mm_t54": t54["cart_mm"],
+                        "joint_rmse": ours["joint"], "cart_rmse_mm": ours["cart_mm"],
+                        "fits": fits})
 
 
 def _figure(lab: Lab, demo: dict, curves: dict) -> str:
