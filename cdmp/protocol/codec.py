@@ -22,21 +22,24 @@ from cdmp.protocol.fields import (
     SCHEMA_VERSION,
 )
 from cdmp.protocol.messages import MESSAGE_TYPES
-from cdmp.protocol.plan import Plan
+from cdmp.protocol.plan import WIRE_MISS, Plan
 
 T = TypeVar("T")
 
 
-def _unpack(payload: Any) -> dict:
+def _as_bytes(payload: Any) -> bytes:
     if type(payload) is bytes:
-        pass
-    elif isinstance(payload, memoryview | bytearray):
-        payload = bytes(payload)
-    elif not isinstance(payload, bytes):
-        to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
-        if to_bytes is None:
-            raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}")
-        payload = to_bytes()
+        return payload
+    if isinstance(payload, memoryview | bytearray | bytes):
+        return bytes(payload)
+    to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
+    if to_bytes is None:
+        raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}")
+    return to_bytes()
+
+
+def _unpack(payload: Any) -> dict:
+    payload = _as_bytes(payload)
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise ProtocolError(
             f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}", value=len(payload)
@@ -83,6 +86,8 @@ def _header(obj: dict) -> type:
 
 
 _PLANS: dict[type, Plan] = {cls: Plan(cls) for cls in MESSAGE_TYPES.values()}
+_WIRE: dict[type, Any] = {cls: p.decode_wire for cls, p in _PLANS.items()
+                          if p.decode_wire is not None}
 
 
 def encode(msg: Any) -> bytes:
@@ -101,10 +106,28 @@ def encode(msg: Any) -> bytes:
 def decode(payload: Any, expected: type[T]) -> T:
     """Decode bytes (or a ``zenoh.ZBytes``) into a message of type ``expected``.
 
+    A fixed-layout type is read by its typed msgspec decoder (:mod:`cdmp.protocol.plan`);
+    anything that one does not take is judged by :func:`decode_full`, which names the error.
+
     Raises:
         ProtocolError: garbage or truncated bytes, a message of another type, an unknown,
             older or newer schema version, or any invalid field.
     """
+    wire = _WIRE.get(expected)
+    if wire is not None:
+        if type(payload) is not bytes:
+            payload = _as_bytes(payload)
+        if len(payload) <= MAX_PAYLOAD_BYTES:
+            try:
+                return wire(payload)
+            except WIRE_MISS:
+                pass
+    return decode_full(payload, expected)
+
+
+def decode_full(payload: Any, expected: type[T]) -> T:
+    """:func:`decode` through the generic path only: msgpack unpack, the header, then every
+    field (the reference the typed decoders are tested against)."""
     obj = _unpack(payload)
     cls = _header(obj)
     if cls is not expected:

@@ -5,6 +5,13 @@ its bounds as two compares, an enum member by lookup...), and calls the full con
 :mod:`cdmp.protocol.values` only when the fast check fails: that one says which field is wrong
 and why. A fixed-layout type's float64 block (:mod:`cdmp.protocol.block`) is checked in one
 vector pass, and its decoded arrays are read-only views of the received bytes.
+
+A fixed-layout type also gets a typed msgspec decoder of its wire map (:meth:`Plan.decode_wire`,
+bytes in): msgspec parses the map in C straight into the fields' types, and the same generated
+checks then run on them. Whatever msgspec will not take (a wrong type, a missing or unknown
+key, malformed bytes) goes to the full path (``msgpack`` unpack, :meth:`Plan.decode`), so every
+refusal keeps its message and nothing is accepted that the full path would refuse. Encoding
+packs with msgspec's encoder, which writes the same bytes as ``msgpack.packb``.
 """
 
 from __future__ import annotations
@@ -13,17 +20,31 @@ import dataclasses
 import struct
 import sys
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import msgpack
+import msgspec
 import numpy as np
 
 from cdmp.errors import ProtocolError
 from cdmp.protocol.block import BLOCK_KEY, Block
-from cdmp.protocol.fields import _MAX_ARRAY_ELEMENTS, _MAX_MAP_ITEMS, SCHEMA_VERSION, _Spec
+from cdmp.protocol.fields import (
+    _MAX_ARRAY_ELEMENTS,
+    _MAX_MAP_ITEMS,
+    MIN_SCHEMA_VERSION,
+    SCHEMA_VERSION,
+    _Spec,
+)
 from cdmp.protocol.values import ABSENT, decode_value, encode_value
 
-__all__ = ["Plan"]
+__all__ = ["Plan", "WIRE_MISS"]
+
+WIRE_MISS = msgspec.MsgspecError
+"""What :meth:`Plan.decode_wire` raises for anything the full path must judge."""
+_PACK = msgspec.msgpack.Encoder().encode  # same bytes as msgpack.packb(..., use_bin_type=True)
+# the wire type msgspec checks for each field kind (the generated checks then do the rest)
+_WIRE_TYPES: dict[str, Any] = {"int": int, "float": float, "str": str, "bool": bool,
+                               "enum": str, "counters": dict[str, int]}
 
 _BIG = sys.float_info.max
 _HEADER = frozenset({"_t", "_v"})
@@ -88,6 +109,30 @@ class Plan:
         exec(compile(self.source, f"<cdmp.protocol.plan {self.tag}>", "exec"), ns)  # noqa: S102
         self.encode: Callable[[Any], bytes] = ns["encode"]
         self.decode: Callable[[dict], Any] = ns["decode"]
+        self.decode_wire: Callable[[bytes], Any] | None = ns.get("decode_wire")
+
+    def _wire_struct(self) -> type | None:
+        """The msgspec type of this message's wire map, or ``None`` when a field is of a kind
+        it does not model exactly (then only the full path decodes)."""
+        fields: list[tuple] = [("t_", Literal[self.tag]), (
+            "v_", Literal[tuple(range(MIN_SCHEMA_VERSION, SCHEMA_VERSION + 1))])]
+        if self.block is not None:
+            fields.append(("f64_", bytes))
+        for name, spec in self.plain:
+            if spec.kind == "array" and spec.shape is not None and len(spec.shape) == 1:
+                wire: Any = list  # [[n], bytes]: the vector codec judges it as from msgpack
+            elif spec.kind in _WIRE_TYPES:
+                wire = _WIRE_TYPES[spec.kind]
+            else:
+                return None
+            if spec.optional:
+                wire = wire | None
+            f = next(f for f in dataclasses.fields(self.cls) if f.name == name)
+            required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            fields.append((name, wire) if required else (name, wire, ABSENT))
+        rename = {"t_": "_t", "v_": "_v", "f64_": BLOCK_KEY}
+        return msgspec.defstruct(f"{self.tag}Wire", fields, rename=rename, kw_only=True,
+                                 forbid_unknown_fields=True)
 
     # ----------------------------------------------------------------------------------------
     # the slow paths the generated code falls back to
@@ -124,6 +169,7 @@ class Plan:
     def _namespace(self) -> dict[str, Any]:
         ns: dict[str, Any] = {
             "ABSENT": ABSENT, "cls": self.cls, "KEYS": self.keys, "packb": msgpack.packb,
+            "pack": _PACK,
             "F64": _LE_F64, "ndarray": np.ndarray, "frombuffer": np.frombuffer,
             "fmin": np.fmin, "fmax": np.fmax, "counters_ok": _counters_ok,
             "refuse_keys": self._refuse_keys, "refuse_packing": self._refuse_packing,
@@ -144,6 +190,9 @@ class Plan:
                 ns[f"M_{name}"] = {m.value: m for m in spec.enum_type}.get
         b = self.block
         if b is not None:
+            wire = self._wire_struct()
+            if wire is not None:
+                ns["wire_decode"] = msgspec.msgpack.Decoder(wire).decode
             ns.update(LO=b.lo, HI=b.hi, NBYTES=b.nbytes, block=b,
                       pack_scalars=b.scalar_struct.pack, unpack_scalars=b.scalar_struct.unpack_from)
             for name, _, _, shape in b.arrays:
@@ -154,7 +203,10 @@ class Plan:
     # code generation
 
     def _generate(self) -> str:
-        return "\n".join([*self._gen_encode(), "", *self._gen_decode(), ""])
+        lines = [*self._gen_encode(), "", *self._gen_decode(), ""]
+        if self.block is not None and self._wire_struct() is not None:
+            lines += [*self._gen_decode(wire=True), ""]
+        return "\n".join(lines)
 
     def _fast_check(self, name: str, spec: _Spec, encoding: bool) -> list[str]:
         """Lines that leave field ``name`` converted in ``f_<name>``."""
@@ -205,19 +257,26 @@ class Plan:
             lines.append(f"    f_{name} = msg.{name}")
             lines += self._fast_check(name, spec, encoding=True)
             entries.append(f"{name!r}: f_{name}")
+        packing = ("pack({" + ", ".join(entries) + "})" if b is not None else
+                   "packb({" + ", ".join(entries) + "}, use_bin_type=True)")
         lines += ["    try:",
-                  "        return packb({" + ", ".join(entries) + "}, use_bin_type=True)",
+                  "        return " + packing,
                   "    except (OverflowError, ValueError, TypeError) as e:",
                   "        refuse_packing(e)"]
         return lines
 
-    def _gen_decode(self) -> list[str]:
-        lines = ["def decode(obj):", "    if not obj.keys() <= KEYS:", "        refuse_keys(obj)",
-                 "    get = obj.get"]
+    def _gen_decode(self, wire: bool = False) -> list[str]:
+        """``decode(obj)`` from the unpacked map, or (``wire``) ``decode_wire(payload)`` from
+        the bytes through the msgspec wire type; the same checks follow either."""
+        if wire:
+            lines = ["def decode_wire(payload):", "    w = wire_decode(payload)"]
+        else:
+            lines = ["def decode(obj):", "    if not obj.keys() <= KEYS:",
+                     "        refuse_keys(obj)", "    get = obj.get"]
         values: dict[str, str] = {}
         b = self.block
         if b is not None:
-            lines += [f"    raw = get({BLOCK_KEY!r}, ABSENT)",
+            lines += ["    raw = w.f64_" if wire else f"    raw = get({BLOCK_KEY!r}, ABSENT)",
                       "    if type(raw) is not bytes or len(raw) != NBYTES:",
                       "        block.refuse_raw(raw)",
                       "    a = frombuffer(raw, F64)",
@@ -229,7 +288,8 @@ class Plan:
                 values.update({n: f"s_{n}" for n in b.scalars})
             values.update({n: f"a[{lo}:{hi}]" for n, lo, hi, _ in b.arrays})
         for name, spec in self.plain:
-            lines.append(f"    f_{name} = get({name!r}, ABSENT)")
+            source = f"w.{name}" if wire else f"get({name!r}, ABSENT)"
+            lines.append(f"    f_{name} = {source}")
             lines += self._fast_check(name, spec, encoding=False)
             values[name] = f"f_{name}"
         if hasattr(self.cls, "__post_init__") or not hasattr(self.cls, "__slots__"):
