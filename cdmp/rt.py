@@ -1,5 +1,5 @@
 """Real-time helpers for the fixed-rate processes: the GIL switch interval, scheduling
-priority, a frozen heap, and stop signals.
+priority, a frozen heap, stop signals, and the CPU time per cycle a loop reports.
 
 See ``shared/reference/zenoh.md`` for the measurements behind the GIL figure.
 """
@@ -12,11 +12,14 @@ import os
 import signal
 import sys
 import threading
+import time
+
+import numpy as np
 
 from cdmp.errors import CdmpError
 
 __all__ = ["tune_gil", "realtime_priority", "freeze_heap", "install_stop_signals",
-           "raise_priority"]
+           "raise_priority", "CycleCpu"]
 
 log = logging.getLogger(__name__)
 
@@ -85,3 +88,50 @@ def raise_priority(nice: int) -> None:
             log.info("cannot raise thread %d to nice %d: %s", tid, nice, e)
     if changed:
         log.info("nice %d for %d threads", nice, changed)
+
+
+class CycleCpu:
+    """The CPU time this process spends per loop cycle: every thread of it (the loop's, the
+    bus's callback and I/O threads), so a cycle's cost includes the Zenoh work it causes.
+
+    The loop calls :meth:`mark` once at the start of every cycle (one ``process_time``
+    read, about 0.4 us here, and one store into a preallocated ring: nothing allocated);
+    the sample is the process's CPU time [s] since the previous mark. :meth:`report`, once
+    a second with the loop's statistics, summarises the samples since the last report as
+    whole microseconds (``cpu_us_p50``, ``cpu_us_p99``, ``cpu_us_mean``, and
+    ``cpu_cycles``, how many) and starts a new window.
+
+    Args:
+        window: samples kept between two reports; more cycles than this in one report's
+            window keep the newest only.
+    """
+
+    __slots__ = ("_d", "_n", "_last", "_w")
+
+    def __init__(self, window: int = 8192) -> None:
+        if window < 1:
+            raise CdmpError(f"CycleCpu window {window!r} must be >= 1", value=window)
+        self._w = window
+        self._d = np.zeros(window)
+        self._n = 0
+        self._last = -1.0
+
+    def mark(self) -> None:
+        """A cycle starts now: the previous one took the CPU time since the last mark."""
+        c = time.process_time()
+        if self._last >= 0.0:
+            self._d[self._n % self._w] = c - self._last
+            self._n += 1
+        self._last = c
+
+    def report(self) -> dict[str, int]:
+        """The window's figures [us] (all zero with no sample), and a new window."""
+        n = min(self._n, self._w)
+        self._n = 0
+        if n == 0:
+            return {"cpu_us_p50": 0, "cpu_us_p99": 0, "cpu_us_mean": 0, "cpu_cycles": 0}
+        d = self._d[:n]
+        k50, k99 = (n - 1) // 2, int(0.99 * (n - 1))
+        part = np.partition(d, (k50, k99))
+        return {"cpu_us_p50": int(part[k50] * 1e6), "cpu_us_p99": int(part[k99] * 1e6),
+                "cpu_us_mean": int(d.mean() * 1e6), "cpu_cycles": n}

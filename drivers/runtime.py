@@ -27,6 +27,10 @@ For watchers (``cdmp view``) every Nth DriverState, the very bytes just put, is 
 ``<ns>/driver/state/slow`` (:data:`~cdmp.protocol.SLOW_HZ` of robot time), so they need not
 receive 1 kHz; control (the generator, the supervisor) stays on ``<ns>/driver/state``.
 
+The statistics put once a second on ``<ns>/telemetry/driver`` (a ProcessStats) carry the
+process's CPU time per cycle over that second (:class:`~cdmp.rt.CycleCpu`: ``cpu_us_p50``,
+``cpu_us_p99``, ``cpu_us_mean`` [us], ``cpu_cycles``), every thread of it counted.
+
 Loop latency (``loop_stats``, for ``cdmp bench loop``) is measured on this process's clock in
 two parts: from publishing a state to the arrival of the command answering it (stamped by the
 subscription callback: bus both ways plus the generator's tick, comparable to a raw Zenoh
@@ -58,7 +62,7 @@ from cdmp.protocol import (
     encode,
 )
 from cdmp.rate import Rate
-from cdmp.rt import freeze_heap
+from cdmp.rt import CycleCpu, freeze_heap
 from drivers.capabilities import Capabilities
 from drivers.contract import EXTRAPOLATE_CYCLES, DriverCore, Measured, Setpoint
 
@@ -258,6 +262,7 @@ class DriverRuntime:
         last_payload: bytes | None = None
         counters = self.core.counters.values
         counters["superseded"] = 0
+        cpu = CycleCpu()
         try:
             while not stop.is_set():
                 if self.lockstep and not commands.wait(self._heartbeat):
@@ -271,6 +276,7 @@ class DriverRuntime:
                         last_info = time.monotonic()
                         info_pub.put(info)
                     continue
+                cpu.mark()  # a cycle starts: the process's CPU time since the last one
                 payload, arrived = commands.take_stamped()
                 taken = time.monotonic()
                 now = self._measured.robot_time if self.lockstep else taken
@@ -314,6 +320,7 @@ class DriverRuntime:
                     report = dict(counters)
                     report.update(self._svc_counters)
                     report.update(getattr(self.backend, "counters", {}))
+                    report.update(cpu.report())  # this process's CPU per cycle [us]
                     if rate is not None:
                         st = rate.stats()
                         counters["overruns"] = report["overruns"] = st.overruns

@@ -10,12 +10,17 @@ For watchers it also puts every Nth telemetry sample, the same bytes, on
 ``<ns>/telemetry/generator/slow`` (:data:`~cdmp.protocol.SLOW_HZ`), and hands the core's plan
 requests (a RUN, a GOAL) to a :class:`~generator.plan.Planner` thread, which publishes the
 running primitive's planned path on ``<ns>/generator/plan`` off the loop.
+
+The statistics (``<ns>/telemetry/generator_stats``, once a second) carry the process's CPU
+time per pass over that second (:class:`~cdmp.rt.CycleCpu`: ``cpu_us_p50``, ``cpu_us_p99``,
+``cpu_us_mean`` [us], ``cpu_cycles``), every thread of it counted.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import logging
 import resource
 import threading
@@ -26,7 +31,7 @@ from cdmp.errors import CdmpError
 from cdmp.protocol import SLOW_HZ, GeneratorControl, encode
 from cdmp.rate import Rate
 from cdmp.robot.kinematics import Kinematics
-from cdmp.rt import freeze_heap, install_stop_signals, realtime_priority, tune_gil
+from cdmp.rt import CycleCpu, freeze_heap, install_stop_signals, realtime_priority, tune_gil
 
 from .core import GeneratorCore
 from .plan import Planner
@@ -83,6 +88,7 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0,
 
     rate = Rate(rate_hz)
     rate_stats = rate.stats
+    cpu = CycleCpu()
     examined = 0
     if planner is not None:
         planner.open()
@@ -91,6 +97,7 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0,
         while not stop.is_set():
             if core.lockstep:  # (stale too: never spin while a lockstep driver is gone)
                 states.wait(LOCKSTEP_WAIT)
+            cpu.mark()  # a pass starts: the process's CPU time since the last one
             payload = states.take()
             if payload is not None:
                 examined += 1  # states overwritten before a pass could look at them count too
@@ -113,8 +120,9 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0,
                 events_pub.put(encode(event))
             if out.status is not None:
                 status_pub.put(encode(out.status))
-            if out.stats is not None:
-                stats_pub.put(encode(out.stats))
+            if out.stats is not None:  # with this process's CPU per pass [us]
+                stats_pub.put(encode(dataclasses.replace(out.stats, counters={
+                    **out.stats.counters, **cpu.report()})))
             if not out.lockstep:
                 rate.sleep(wake=states)
     except CdmpError:

@@ -13,12 +13,20 @@ and forth for ``--duration`` seconds, and reads:
 - generator tick jitter (wake-up lateness p99), deadline misses (ticks that ran over) and the
   share of ticks started by a state's arrival (the generator is phase-locked to the driver);
 - driver overruns (physics cycles that ran over their 1 ms);
-- peak resident memory of each process.
+- peak resident memory of each process;
+- CPU time per cycle of each process, every thread of it counted (its loop's, Zenoh's), idle
+  (holding, over a window before the first motion) and while the primitive runs: the mean
+  over the window from ``/proc/<pid>/stat`` (``us_per_cycle``) and the share of one core it
+  is (``core_pct``), and the p50/p99 of the per-cycle samples the process takes itself
+  (:class:`~cdmp.rt.CycleCpu`, reported once a second: the median over the window's
+  seconds of each second's p50 and p99). A driver cycle is one published state; a
+  generator cycle one tick.
 
 Then lockstep pairs run for ``--lockstep-duration`` seconds each: simulated seconds per wall
 second with one command per 1 ms physics step, and with one command per ``--lockstep-cycle-ms``
 of physics (sample-and-hold over the cycle's 1 ms steps, as an FRI sample time of 1-5 ms
-does). A raw Zenoh round trip (200 B, two processes) is measured in the same run as the
+does), with the CPU time per driver cycle of each process (the generator answers each
+cycle once). A raw Zenoh round trip (200 B, two processes) is measured in the same run as the
 reference. Prints figures; asserts nothing.
 """
 
@@ -73,6 +81,68 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             p.kill()
 
 
+def _proc_cpu(pid: int) -> float:
+    """CPU time [s] (user + system, every thread) of process ``pid`` so far."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _TICKS
+
+
+_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+class _CpuWindow:
+    """The CPU time of the loop's processes over one window of the run."""
+
+    def __init__(self, procs: dict[str, subprocess.Popen]) -> None:
+        self.procs = procs
+        self.t0 = time.monotonic()
+        self.c0 = {name: _proc_cpu(p.pid) for name, p in procs.items()}
+
+    def close(self, cycles: dict[str, int], stats: dict[str, list]) -> dict:
+        """Per process: ``us_per_cycle`` (mean, /proc), ``core_pct`` (share of one core) over
+        the window, and ``p50``/``p99`` [us] from the ProcessStats that arrived in it (each
+        covers the second before it: the first second of the window is left out)."""
+        t1 = time.monotonic()
+        wall = t1 - self.t0
+        out = {}
+        for name, p in self.procs.items():
+            used = _proc_cpu(p.pid) - self.c0[name]
+            n = cycles.get(name, 0)
+            inside = [m.counters for t, m in stats.get(name, [])
+                      if self.t0 + 1.0 < t <= t1 and m.counters.get("cpu_cycles", 0) > 0]
+            out[name] = {
+                "us_per_cycle": round(used / n * 1e6, 1) if n > 0 else None,
+                "core_pct": round(100.0 * used / wall, 1),
+                "p50": float(np.median([c["cpu_us_p50"] for c in inside])) if inside else None,
+                "p99": float(np.median([c["cpu_us_p99"] for c in inside])) if inside else None,
+                "cycles": n,
+            }
+        out["wall_s"] = round(wall, 2)
+        out["loadavg"] = _loadavg()
+        return out
+
+
+def _loadavg() -> list[float]:
+    with open("/proc/loadavg") as f:
+        return [float(x) for x in f.read().split()[:3]]
+
+
+def _cpu_line(w: dict) -> str:
+    def one(name: str) -> str:
+        c = w.get(name, {})
+        mean, p50, p99 = c.get("us_per_cycle"), c.get("p50"), c.get("p99")
+        return (f"{name} {mean if mean is not None else float('nan'):.0f} (p50 "
+                f"{p50 if p50 is not None else float('nan'):.0f} p99 "
+                f"{p99 if p99 is not None else float('nan'):.0f}) {c.get('core_pct', 0):.1f} %")
+
+    return f"{one('driver')}; {one('generator')}"
+
+
+def _fmt_load(w: dict) -> str:
+    return " ".join(f"{x:.2f}" for x in w.get("loadavg", []))
+
+
 def _swing_primitive(q0: np.ndarray) -> dict:
     """A 2 s joint-space primitive from q0 to q0 + a swing of the first four joints."""
     t = np.linspace(0.0, 2.0, 2001)
@@ -107,8 +177,12 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port)}
     os.environ["CDMP_BUS_PORT"] = str(port)
-    procs = [_spawn(["driver", "sim"], env), _spawn(["generator", "--rate", str(rate)], env)]
+    named = {"driver": _spawn(["driver", "sim"], env),
+             "generator": _spawn(["generator", "--rate", str(rate)], env)}
+    procs = list(named.values())
     stats: dict[str, ProcessStats] = {}
+    history: dict[str, list[tuple[float, ProcessStats]]] = {}
+    cpu: dict[str, dict] = {}
     try:
         with Bus(None) as bus:
             states = bus.latest(bus.keys.driver_state)
@@ -120,15 +194,21 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
                 except Exception:
                     return
                 stats[msg.process] = msg
+                history.setdefault(msg.process, []).append((time.monotonic(), msg))
 
             bus.subscribe(bus.keys.telemetry_all, on_stats)
             st = _wait_state(states, lambda s: s.status is DriverStatus.COMMANDING, 60.0)
             q0 = np.array(st.q)
+            if motion:  # the cell holding still first, for the idle figures
+                cpu["idle"] = _measure_cpu(named, states, gen, history,
+                                           min(5.0, max(2.0, duration / 3.0)))
             if motion:
                 bus.request(bus.keys.generator_control, GeneratorControl(
                     op=GeneratorOp.LOAD, name="swing", primitive=_swing_primitive(q0)),
                     timeout=10.0)
             g0 = _wait_status(gen, 10.0)
+            s0 = decode(states.peek(), DriverState)
+            window = _CpuWindow(named)
             end = time.monotonic() + duration
             forward = True
             runs = 0
@@ -144,6 +224,9 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
                             forward = not forward
                 time.sleep(0.3)
             g1 = decode(gen.peek(), GeneratorStatus)
+            s1 = decode(states.peek(), DriverState)
+            cpu["running" if motion else "idle"] = window.close(
+                {"driver": s1.seq - s0.seq, "generator": g1.ticks - g0.ticks}, history)
             loop = bus.request(bus.keys.driver("loop_stats"), SimRequest(op="loop_stats"),
                                timeout=10.0)
             time.sleep(1.2)  # one more ProcessStats from each
@@ -171,27 +254,55 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
         "driver_cycles": int(drv.counters.get("accepted", 0)) if drv else None,
         "rss_mb": {name: round(s.rss_mb, 1) for name, s in stats.items()},
         "motions": runs,
+        "cpu": cpu,
     }
+
+
+def _measure_cpu(named: dict, states, gen, history: dict, seconds: float) -> dict:
+    """The CPU figures of ``named`` over the next ``seconds`` (see :class:`_CpuWindow`)."""
+    g0 = _wait_status(gen, 10.0)
+    s0 = decode(states.peek(), DriverState)
+    window = _CpuWindow(named)
+    time.sleep(seconds)
+    g1 = decode(gen.peek(), GeneratorStatus)
+    s1 = decode(states.peek(), DriverState)
+    return window.close({"driver": s1.seq - s0.seq, "generator": g1.ticks - g0.ticks},
+                        history)
 
 
 def _run_lockstep(duration: float, cycle_ms: float = 1.0) -> tuple[float, dict]:
     """Simulated seconds per wall second of a lockstep pair, and where a cycle's wall time
     goes (p50 over the run, us): the bus both ways plus the generator's tick (``answer``),
     the driver's wake-up on the command (``wake``), and its cycle (``work``: guard, physics,
-    state encoding)."""
+    state encoding); ``cpu``: each process's CPU time per driver cycle (:class:`_CpuWindow`)."""
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port)}
     os.environ["CDMP_BUS_PORT"] = str(port)
-    procs = [_spawn(["driver", "sim", "--lockstep", "--cycle-ms", f"{cycle_ms:g}"], env),
-             _spawn(["generator"], env)]
+    named = {"driver": _spawn(["driver", "sim", "--lockstep", "--cycle-ms", f"{cycle_ms:g}"],
+                              env),
+             "generator": _spawn(["generator"], env)}
+    procs = list(named.values())
+    history: dict[str, list[tuple[float, ProcessStats]]] = {}
+
+    def on_stats(sample) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes(), ProcessStats)
+        except Exception:
+            return
+        history.setdefault(msg.process, []).append((time.monotonic(), msg))
+
     try:
         with Bus(None) as bus:
             states = bus.latest(bus.keys.driver_state)
+            bus.subscribe(bus.keys.telemetry_all, on_stats)
             s0 = _wait_state(states, lambda s: s.status is DriverStatus.COMMANDING, 60.0)
             t0 = time.monotonic()
+            window = _CpuWindow(named)
             time.sleep(duration)
             s1 = decode(states.peek(), DriverState)
             wall = time.monotonic() - t0
+            cycles = s1.seq - s0.seq
+            cpu = window.close({"driver": cycles, "generator": cycles}, history)
             loop = bus.request(bus.keys.driver("loop_stats"), SimRequest(op="loop_stats"),
                                timeout=10.0)
             gen = bus.latest(bus.keys.generator_status)
@@ -206,6 +317,7 @@ def _run_lockstep(duration: float, cycle_ms: float = 1.0) -> tuple[float, dict]:
         v = np.asarray(loop.data.get(key, []))
         parts[name] = round(float(np.median(v)), 1) if v.size else None
     parts["cycle"] = round(wall / max(s1.seq - s0.seq, 1) * 1e6, 1)
+    parts["cpu"] = cpu
     return (s1.robot_time - s0.robot_time) / wall, parts
 
 
@@ -272,6 +384,13 @@ def main(argv: list[str] | None = None) -> int:
         if both:
             print(f"  {key} Hz, the two together (published -> taken by a cycle): p50 "
                   f"{both['p50']:.0f}  p99 {both['p99']:.0f}  p99.9 {both['p999']:.0f} us")
+    print("CPU per cycle, every thread of a process [us]: mean (/proc), p50/p99 (the "
+          "process's own samples); share of one core")
+    for key, r in per_rate.items():
+        for mode, w in r["cpu"].items():
+            print(f"  {key} Hz {mode:<8} {_cpu_line(w)}  (load {_fmt_load(w)})")
+    for label, p in (("1", parts), (cyc, parts_n)):
+        print(f"  lockstep {label} ms {_cpu_line(p['cpu'])}  (load {_fmt_load(p['cpu'])})")
     print(f"lockstep, one command per 1 ms physics step: {rtf:.2f} simulated s per wall s")
     print(f"lockstep, one command per {cyc} ms (sample-and-hold over {cyc} physics steps of "
           f"1 ms): {rtf_n:.2f} simulated s per wall s")

@@ -1,0 +1,62 @@
+"""cdmp.rt.CycleCpu: the CPU time per cycle a loop reports, on this process's real clock."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from cdmp.errors import CdmpError
+from cdmp.rt import CycleCpu
+
+
+def _burn(seconds: float) -> None:
+    """Spend ``seconds`` of this process's CPU time."""
+    end = time.process_time() + seconds
+    while time.process_time() < end:
+        pass
+
+
+def test_a_cycle_is_the_cpu_time_between_two_marks():
+    cpu = CycleCpu()
+    cpu.mark()
+    for i in range(101):  # 99 cycles of 1 ms and 2 of 10 ms
+        _burn(0.010 if i in (30, 70) else 0.001)
+        cpu.mark()
+    r = cpu.report()
+    assert r["cpu_cycles"] == 101
+    # CPU time, not wall time: a loaded machine stretches the wall clock, not these
+    assert 1000 <= r["cpu_us_p50"] < 1300
+    assert 10000 <= r["cpu_us_p99"] < 11000  # the 2nd largest of 101
+    assert 1150 <= r["cpu_us_mean"] < 1450  # (99 + 20) / 101 ms
+
+
+def test_sleeping_costs_no_cpu_and_each_report_starts_a_new_window():
+    cpu = CycleCpu()
+    cpu.mark()
+    _burn(0.005)
+    cpu.mark()
+    assert cpu.report()["cpu_cycles"] == 1
+    time.sleep(0.05)  # waiting for the next cycle is not CPU time
+    cpu.mark()
+    r = cpu.report()
+    assert r["cpu_cycles"] == 1 and r["cpu_us_p50"] < 2000
+    assert cpu.report() == {"cpu_us_p50": 0, "cpu_us_p99": 0, "cpu_us_mean": 0,
+                            "cpu_cycles": 0}
+
+
+def test_a_window_longer_than_the_ring_keeps_the_newest_samples():
+    cpu = CycleCpu(window=4)
+    cpu.mark()
+    for _ in range(3):
+        _burn(0.004)
+        cpu.mark()
+    for _ in range(4):
+        cpu.mark()  # near-empty cycles overwrite the three long ones
+    r = cpu.report()
+    assert r["cpu_cycles"] == 4 and r["cpu_us_p99"] < 1000
+
+
+def test_refuses_an_empty_window():
+    with pytest.raises(CdmpError, match="window"):
+        CycleCpu(window=0)
