@@ -15,6 +15,12 @@ and the generator put for watchers (``<ns>/driver/state/slow``,
 keeps only the newest, and the view's own fixed-rate loop (``--rate``, default 30 Hz) decodes
 it, computes the forward kinematics and sends one set of channels per tick. Each transform is
 stamped with the DriverState's ``stamp``, so a client pairs it with the state it came from.
+The 3D channels of a state (``/tf``, the TCP poses, the wrench arrow) are the SDK's protobuf
+messages (:mod:`cdmp.apps.view_native`, encoded in Rust); the plots, the plan, the
+obstacles and the log are JSON, as in recordings. A held arm is not drawn again every tick:
+the 3D channels go out when ``q`` or ``q_cmd`` moved by more than :data:`HELD_Q_RAD`, the
+gripper or the TCP force changed, a client subscribed, or :data:`HELD_RESEND_S` passed; the
+plots go out every tick.
 The newest plan (``<ns>/generator/plan``) is drawn when it comes, sent again to a client that
 subscribes later, and deleted when the generator's telemetry says the motion ended.
 The obstacles are asked of the sim (``<ns>/sim/obstacle`` ``list``) once a second from a side
@@ -53,10 +59,12 @@ from pathlib import Path
 from typing import Any
 
 import foxglove  # optional: the ``view`` extra (``cdmp`` says so when it is missing)
+import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from cdmp.apps.view_layout import layout
+from cdmp.apps.view_native import NATIVE_TOPICS, NativeSpelling, native_channel
 from cdmp.bus import Bus
 from cdmp.errors import BusError, CdmpError, ConfigError, ProtocolError
 from cdmp.protocol import (
@@ -73,7 +81,7 @@ from cdmp.rate import Rate
 from cdmp.record.scene import SCHEMAS, TOPICS, Scene, stamp_ns
 from cdmp.rt import install_stop_signals
 
-__all__ = ["URDF_URI", "Viewer", "replay", "main"]
+__all__ = ["URDF_URI", "HELD_Q_RAD", "HELD_RESEND_S", "Viewer", "replay", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +92,14 @@ _OBSTACLE_BACKOFF_S = 10.0  # ... and this often while nobody answers (no sim) [
 _MAX_EVENTS = 256  # events kept between two ticks (more are counted as dropped)
 _STATE_TOPICS = (TOPICS.tf, TOPICS.tcp_measured, TOPICS.tcp_commanded, TOPICS.wrench,
                  TOPICS.joints, TOPICS.contact)  # what Scene.state() makes
+HELD_Q_RAD = 1e-5
+"""A state whose ``q`` and ``q_cmd`` are within this of the last drawn one's [rad] (8 um
+at the TCP of the stretched arm), with the same gripper opening (1e-4) and TCP force
+(0.01 N), leaves the 3D scene as it is."""
+HELD_RESEND_S = 1.0
+"""... but a held arm's 3D channels are sent again this often [s of the view's ticks]."""
+_HELD_GRIPPER = 1e-4  # [0..1]
+_HELD_FORCE_N = 0.01  # [N]
 
 
 def _dumps(body: dict) -> bytes:
@@ -111,6 +127,36 @@ class _Listener:
         with self._lock:
             new, self._new = self._new, set()
         return new
+
+
+class _Held:
+    """Tells whether a state would redraw the 3D scene: its arm, commanded arm, gripper or
+    TCP force moved past the ``HELD_*`` bounds since the last drawn state, or
+    ``resend_ticks`` ticks passed since (counted by the caller's ``tick``)."""
+
+    def __init__(self, resend_ticks: int) -> None:
+        self.resend_ticks = resend_ticks
+        self._q = np.full(7, np.nan)  # NaN: nothing drawn yet (every comparison is False)
+        self._q_cmd = np.full(7, np.nan)
+        self._rest = np.full(4, np.nan)  # gripper, force x y z
+        self._tick = 0
+
+    def moved(self, s: DriverState, tick: int) -> bool:
+        rest = (s.gripper, *s.wrench_tcp[:3])
+        held = (tick - self._tick < self.resend_ticks
+                and np.abs(s.q - self._q).max() <= HELD_Q_RAD
+                and np.abs(s.q_cmd - self._q_cmd).max() <= HELD_Q_RAD
+                and abs(rest[0] - self._rest[0]) <= _HELD_GRIPPER
+                and np.abs(np.subtract(rest[1:], self._rest[1:])).max() <= _HELD_FORCE_N)
+        if held:
+            return False
+        self._q[:], self._q_cmd[:], self._rest[:] = s.q, s.q_cmd, rest
+        self._tick = tick
+        return True
+
+    def forget(self) -> None:
+        """Draw the next state whatever it is (a client just subscribed)."""
+        self._q[:] = np.nan
 
 
 class Viewer:
@@ -147,7 +193,8 @@ class Viewer:
         self._listener = _Listener()
         self._server: Any = None
         self._context: Any = None
-        self._channels: dict[str, foxglove.Channel] = {}
+        self._channels: dict[str, Any] = {}  # topic -> foxglove.Channel or a typed channel
+        self._held = _Held(max(1, round(HELD_RESEND_S * self.rate_hz)))
         self._scene: Scene | None = None
         self._urdf = b""
         self._events: collections.deque[bytes] = collections.deque()
@@ -178,14 +225,14 @@ class Viewer:
             BusError: the Zenoh session did not open.
             ConfigError: the port is taken.
         """
-        self._scene = Scene()
+        self._scene = Scene(spelling=NativeSpelling())
         self._urdf = self._scene.frames.urdf.encode()
         self._context = context = foxglove.Context()  # kept: dropped, it closes the channels
         for topic, (name, schema) in SCHEMAS.items():
-            self._channels[topic] = foxglove.Channel(
-                topic, schema=foxglove.Schema(name=name, encoding="jsonschema",
-                                              data=json.dumps(schema).encode()),
-                message_encoding="json", context=context)
+            self._channels[topic] = native_channel(topic, context) if topic in NATIVE_TOPICS \
+                else foxglove.Channel(topic, schema=foxglove.Schema(
+                    name=name, encoding="jsonschema", data=json.dumps(schema).encode()),
+                    message_encoding="json", context=context)
         try:
             self._server = foxglove.start_server(
                 name=f"cdmp view {self.keys.ns}", host=self.host, port=self._port,
@@ -257,16 +304,19 @@ class Viewer:
                     self._obstacles = (version + 1, obstacles, time.time())
 
     # ------------------------------------------------------------------ the loop
-    def _send(self, topic: str, body: dict, log_ns: int) -> None:
+    def _send(self, topic: str, body: Any, log_ns: int) -> None:
+        """Log one message: a dict as JSON, a ``foxglove.messages`` object on its typed
+        channel (the SDK encodes it)."""
         channel = self._channels[topic]
         if not channel.has_sinks():  # nobody subscribed: no JSON
             return
-        try:
-            data = _dumps(body)
-        except ValueError:  # a NaN: never shown, counted
-            self.counters["unsendable"] += 1
-            return
-        channel.log(data, log_time=log_ns)
+        if isinstance(body, dict):
+            try:
+                body = _dumps(body)
+            except ValueError:  # a NaN: never shown, counted
+                self.counters["unsendable"] += 1
+                return
+        channel.log(body, log_time=log_ns)
         self.counters["sent"] += 1
 
     def tick(self) -> None:
@@ -277,16 +327,20 @@ class Viewer:
         now_ns = time.time_ns()
         if TOPICS.description in new_subs or not self.counters["ticks"]:
             self._send(TOPICS.description, scene.description(), now_ns)
+        if not new_subs.isdisjoint(NATIVE_TOPICS):
+            self._held.forget()
         payload = self._state.take()
         if payload is not None and any(self._channels[t].has_sinks() for t in _STATE_TOPICS):
             try:
                 state = decode(payload, DriverState)
-                out = scene.state(state)
+                spatial = self._held.moved(state, self.counters["ticks"])
+                out = scene.state(state, spatial=spatial)
             except CdmpError as e:
                 self.counters["bad_states"] += 1
                 log.debug("view: bad driver state: %s", e)
             else:
                 self.counters["states"] += 1
+                self.counters["held"] += not spatial
                 for topic, body in out:
                     self._send(topic, body, stamp_ns(state.stamp))
         payload = self._plan.take()
@@ -491,7 +545,8 @@ def main(argv: list[str] | None = None) -> int:
             rate = viewer.run(stop)
             c = viewer.counters
             print(f"cdmp view: {c['ticks']} ticks ({rate.overruns} overran), "
-                  f"{c['states']} states shown, {c['plans']} plans, {c['events']} events, "
+                  f"{c['states']} states shown ({c['held']} of a held arm: plots only), "
+                  f"{c['plans']} plans, {c['events']} events, "
                   f"bad {c['bad_states'] + c['bad_telemetry'] + c['bad_status']}"
                   f" + {c['bad_plans']} plans"
                   f" + {c['bad_events']} events", flush=True)

@@ -33,12 +33,19 @@ The channels (:data:`TOPICS`; every frame id is a URDF link of :mod:`cdmp.robot.
 
 Times are ``{sec, nsec}`` since the epoch, as in Foxglove's schemas. Quaternions in these
 messages are Foxglove's ``x y z w``; everywhere else in the project ``w x y z``.
+
+The channels a state makes on every tick (``/tf``, the TCP poses, the wrench arrow) are
+spelled by a :class:`Spelling`: :class:`JsonSpelling` (the default: the JSON above, what
+recordings hold) or the SDK's own message classes (``cdmp view``'s
+:class:`~cdmp.apps.view_native.NativeSpelling`: protobuf, encoded in Rust), so what is drawn
+and when is decided here once, for both.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -51,15 +58,17 @@ from cdmp.protocol import (
     Severity,
     SupervisorStatus,
 )
-from cdmp.robot.frames import LinkFrames
+from cdmp.robot.frames import JointLink, LinkFrames
 
-__all__ = ["TOPICS", "SCHEMAS", "WRENCH_M_PER_N", "PLAN_GOAL_DIAMETER", "Scene",
-           "SceneDecimator", "stamp_ns", "timestamp"]
+__all__ = ["TOPICS", "SCHEMAS", "SPATIAL_TOPICS", "WRENCH_M_PER_N", "PLAN_GOAL_DIAMETER",
+           "Spelling", "JsonSpelling", "Scene", "SceneDecimator", "stamp_ns", "timestamp"]
 
 WRENCH_M_PER_N = 0.01
 """Length of the wrench arrow per newton of TCP force [m/N] (capped at 0.5 m)."""
 _WRENCH_MAX_M = 0.5
 _WRENCH_MIN_N = 0.05  # below this force [N] the arrow is deleted (no direction to show)
+_WRENCH_SHAFT_D, _WRENCH_HEAD_D = 0.008, 0.02  # the arrow's diameters [m]
+_WRENCH_RGBA = (1.0, 0.35, 0.1, 0.9)
 
 
 class _Topics(NamedTuple):
@@ -78,6 +87,8 @@ class _Topics(NamedTuple):
 
 TOPICS = _Topics()
 """The Foxglove topic of each channel (see the module doc)."""
+SPATIAL_TOPICS = (TOPICS.tf, TOPICS.tcp_measured, TOPICS.tcp_commanded, TOPICS.wrench)
+"""The channels of a state a :class:`Spelling` writes (the rest of a state's are plots)."""
 
 # --------------------------------------------------------------------------------------------
 # JSON schemas (the parts of Foxglove's published schemas these messages use)
@@ -216,6 +227,63 @@ def _x_to(direction: np.ndarray) -> tuple[float, float, float, float]:
     return w / n, 0.0, -z / n, y / n
 
 
+class Spelling(Protocol):
+    """How the per-state 3D messages are written (:class:`JsonSpelling`, or the SDK's message
+    classes for ``cdmp view``). ``t`` is what :meth:`time` made of the state's ``stamp``;
+    positions are [m] in ``frame``, quaternions ``w x y z``."""
+
+    def time(self, stamp: float) -> Any:
+        """A ``stamp`` [s since epoch] as the messages' time."""
+
+    def frame_transforms(self, t: Any, joints: Sequence[JointLink],
+                         rows: list[list[float]]) -> Any:
+        """``foxglove.FrameTransforms``: each joint's child in its parent, from rows
+        ``x y z qw qx qy qz`` (:meth:`~cdmp.robot.frames.LinkFrames.transforms`)."""
+
+    def pose_in_frame(self, t: Any, frame: str, pos: Sequence[float],
+                      wxyz: Sequence[float]) -> Any:
+        """``foxglove.PoseInFrame``."""
+
+    def arrow(self, t: Any, frame: str, entity: str, pos: Sequence[float],
+              wxyz: Sequence[float], shaft_length: float, shaft_diameter: float,
+              head_length: float, head_diameter: float, rgba: Sequence[float]) -> Any:
+        """``foxglove.SceneUpdate`` replacing ``entity`` by one arrow along the pose's x
+        axis [m]."""
+
+    def deletion(self, t: Any, entity: str) -> Any:
+        """``foxglove.SceneUpdate`` deleting ``entity``."""
+
+
+class JsonSpelling:
+    """:class:`Spelling` as the JSON of Foxglove's schemas (:data:`SCHEMAS`): plain dicts."""
+
+    def time(self, stamp: float) -> dict[str, int]:
+        return timestamp(stamp)
+
+    def frame_transforms(self, t, joints, rows) -> dict:
+        return {"transforms": [
+            {"timestamp": t, "parent_frame_id": j.parent, "child_frame_id": j.child,
+             "translation": {"x": x, "y": y, "z": z},
+             "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+            for j, (x, y, z, qw, qx, qy, qz) in zip(joints, rows, strict=True)]}
+
+    def pose_in_frame(self, t, frame, pos, wxyz) -> dict:
+        return {"timestamp": t, "frame_id": frame, "pose": _pose(pos, wxyz)}
+
+    def arrow(self, t, frame, entity, pos, wxyz, shaft_length, shaft_diameter, head_length,
+              head_diameter, rgba) -> dict:
+        r, g, b, a = rgba
+        arrow = {"pose": _pose(pos, wxyz), "shaft_length": shaft_length,
+                 "shaft_diameter": shaft_diameter, "head_length": head_length,
+                 "head_diameter": head_diameter, "color": {"r": r, "g": g, "b": b, "a": a}}
+        return {"deletions": [], "entities": [
+            {"timestamp": t, "frame_id": frame, "id": entity, "frame_locked": False,
+             "arrows": [arrow]}]}
+
+    def deletion(self, t, entity) -> dict:
+        return {"deletions": [{"timestamp": t, "type": 0, "id": entity}], "entities": []}
+
+
 class SceneDecimator:
     """Keeps one message per period of robot time on a fixed grid: ``due(t)`` is True for
     the first ``t`` [s] at or past each grid point, so the kept rate is ``rate_hz`` on
@@ -247,7 +315,7 @@ class SceneDecimator:
 
 
 class Scene:
-    """Builds the JSON of every channel of :data:`TOPICS` from bus messages.
+    """Builds every channel of :data:`TOPICS` from bus messages.
 
     Pure: no I/O, no bus. Remembers only the supervisor's last mode, task and step (to log
     changes), whether the wrench arrow is shown, and whether a plan is shown (and its motion
@@ -255,10 +323,14 @@ class Scene:
 
     Args:
         frames: the link frames (default the cell's arm with its gripper).
+        spelling: how the 3D channels of a state are written (default
+            :class:`JsonSpelling`); every other channel is JSON.
     """
 
-    def __init__(self, frames: LinkFrames | None = None) -> None:
+    def __init__(self, frames: LinkFrames | None = None, *,
+                 spelling: Spelling | None = None) -> None:
         self.frames = frames if frames is not None else LinkFrames.iiwa(gripper=True)
+        self.spelling = spelling if spelling is not None else JsonSpelling()
         self._tcp = "tcp" if "tcp" in self.frames.links else self.frames.links[-1]
         self._root = self.frames.root
         self._status: tuple | None = None
@@ -270,34 +342,37 @@ class Scene:
         """``/robot_description``: the URDF."""
         return {"data": self.frames.urdf}
 
-    def state(self, s: DriverState) -> list[tuple[str, dict]]:
+    def state(self, s: DriverState, *, spatial: bool = True) -> list[tuple[str, Any]]:
         """``[(topic, message)]`` of one DriverState: ``/tf``, ``/tcp/measured``,
-        ``/tcp/commanded``, ``/wrench``, ``/joints``, ``/contact``.
+        ``/tcp/commanded``, ``/wrench`` (these in the scene's :class:`Spelling`),
+        ``/joints``, ``/contact``.
+
+        Args:
+            spatial: False: only the plots (``/joints``, ``/contact``): no forward
+                kinematics (a viewer whose arm has not moved).
 
         Raises:
             KinematicsError: ``q`` or ``q_cmd`` not finite (a decoded message always is).
         """
-        t = timestamp(s.stamp)
-        gripper = min(max(float(s.gripper), 0.0), 1.0)
-        rows = self.frames.transforms(s.q, gripper).tolist()  # Python floats at once
-        tf = {"transforms": [
-            {"timestamp": t, "parent_frame_id": j.parent, "child_frame_id": j.child,
-             "translation": {"x": x, "y": y, "z": z},
-             "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}}
-            for j, (x, y, z, qw, qx, qy, qz) in zip(self.frames.joints, rows, strict=True)]}
-        pos_cmd, quat_cmd = self.frames.world(s.q_cmd, self._tcp, gripper)
+        out: list[tuple[str, Any]] = []
         force = s.wrench_tcp[:3]
         f = float(np.linalg.norm(force))
-        out = [
-            (TOPICS.tf, tf),
-            (TOPICS.tcp_measured, {"timestamp": t, "frame_id": self._root,
-                                   "pose": _pose(s.tcp_pose[:3], s.tcp_pose[3:])}),
-            (TOPICS.tcp_commanded, {"timestamp": t, "frame_id": self._root,
-                                    "pose": _pose(pos_cmd, quat_cmd)}),
-        ]
-        wrench = self._wrench(t, s.tcp_pose[:3], force, f)
-        if wrench is not None:
-            out.append((TOPICS.wrench, wrench))
+        if spatial:
+            spell = self.spelling
+            t = spell.time(s.stamp)
+            gripper = min(max(float(s.gripper), 0.0), 1.0)
+            rows = self.frames.transforms(s.q, gripper).tolist()  # Python floats at once
+            pos_cmd, quat_cmd = self.frames.world(s.q_cmd, self._tcp, gripper)
+            pose = s.tcp_pose.tolist()
+            out.append((TOPICS.tf, spell.frame_transforms(t, self.frames.joints, rows)))
+            out.append((TOPICS.tcp_measured, spell.pose_in_frame(t, self._root, pose[:3],
+                                                                 pose[3:])))
+            out.append((TOPICS.tcp_commanded, spell.pose_in_frame(
+                t, self._root, pos_cmd.tolist(), quat_cmd.tolist())))
+            wrench = self._wrench(t, pose[:3], force, f)
+            if wrench is not None:
+                out.append((TOPICS.wrench, wrench))
+        t = timestamp(s.stamp)
         q, q_cmd = s.q.tolist(), s.q_cmd.tolist()
         out.append((TOPICS.joints, {"timestamp": t, "seq": s.seq, "robot_time": s.robot_time,
                                     "q": q, "q_cmd": q_cmd,
@@ -307,21 +382,18 @@ class Scene:
                                      "wrench": s.wrench_tcp.tolist()}))
         return out
 
-    def _wrench(self, t: dict, origin, force: np.ndarray, f: float) -> dict | None:
+    def _wrench(self, t: Any, origin, force: np.ndarray, f: float) -> Any:
         if f < _WRENCH_MIN_N or not math.isfinite(f):
             if not self._arrow:
                 return None  # already deleted
             self._arrow = False
-            return {"deletions": [{"timestamp": t, "type": 0, "id": "wrench"}], "entities": []}
+            return self.spelling.deletion(t, "wrench")
         self._arrow = True
         length = min(f * WRENCH_M_PER_N, _WRENCH_MAX_M)
         head = min(0.03, 0.4 * length)
-        arrow = {"pose": _pose(origin, _x_to(force / f)), "shaft_length": length - head,
-                 "shaft_diameter": 0.008, "head_length": head, "head_diameter": 0.02,
-                 "color": {"r": 1.0, "g": 0.35, "b": 0.1, "a": 0.9}}
-        return {"deletions": [], "entities": [
-            {"timestamp": t, "frame_id": self._root, "id": "wrench", "frame_locked": False,
-             "arrows": [arrow]}]}
+        return self.spelling.arrow(t, self._root, "wrench", origin, _x_to(force / f),
+                                   length - head, _WRENCH_SHAFT_D, head, _WRENCH_HEAD_D,
+                                   _WRENCH_RGBA)
 
     def plan(self, p: GeneratorPlan) -> tuple[str, dict]:
         """``/plan`` of one GeneratorPlan: the path as a line strip and the goal as a sphere

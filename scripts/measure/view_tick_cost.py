@@ -1,12 +1,17 @@
 """CPU cost of one ``cdmp view`` tick's work on one DriverState: decode, the scene's forward
-kinematics and JSON of every state channel (``/tf``, TCP poses, wrench, joints, contact).
+kinematics and the encoding of every state channel (``/tf``, TCP poses, wrench, joints,
+contact), three ways: ``json`` (every channel JSON, as recordings spell them and as the view
+did before), ``native`` (what the view does: the 3D channels as the SDK's message objects,
+encoded to protobuf by the SDK, the plots JSON) and ``held`` (a held arm: decode and the
+plots only).
 
 Usage::
 
     nice -n 10 .venv/bin/python scripts/measure/view_tick_cost.py --n 2000
 
 Prints the mean CPU time per state [us] (``time.process_time``) and what it makes of one core
-at 30 Hz. The states are random configurations with a random wrench (not the tests' data).
+at 30 Hz, per way. The states are random configurations with a random wrench (not the tests'
+data). A tight loop keeps caches warm: inside the view, a tick every 33 ms costs more.
 """
 
 from __future__ import annotations
@@ -18,7 +23,20 @@ import time
 import numpy as np
 
 from cdmp import protocol as P
+from cdmp.apps.view_native import NativeSpelling
 from cdmp.record.scene import Scene
+
+
+def _cost(scene: Scene, payloads: list[bytes], spatial: bool) -> float:
+    """Mean CPU time per state [s]."""
+    t0 = time.process_time()
+    for payload in payloads:
+        for _, body in scene.state(P.decode(payload, P.DriverState), spatial=spatial):
+            if isinstance(body, dict):
+                json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
+            else:
+                body.encode()  # what the SDK's typed channel does in log()
+    return (time.process_time() - t0) / len(payloads)
 
 
 def main() -> int:
@@ -26,7 +44,6 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=2000, help="states (2000)")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
-    scene = Scene()
     z = np.zeros(7)
     payloads = [P.encode(P.DriverState(
         seq=i, stamp=time.time(), robot_time=i * 1e-3, q=rng.uniform(-2, 2, 7), qd=z,
@@ -34,13 +51,15 @@ def main() -> int:
         tcp_pose=np.array([0.5, 0, 0.5, 1, 0, 0, 0.0]), q_cmd=rng.uniform(-2, 2, 7),
         last_command_seq=i, status=P.DriverStatus.COMMANDING, clock=P.ClockMode.REALTIME,
         driver="sim", gripper=0.5)) for i in range(args.n)]
-    t0 = time.process_time()
-    for payload in payloads:
-        for _, body in scene.state(P.decode(payload, P.DriverState)):
-            json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
-    per = (time.process_time() - t0) / args.n
-    print(json.dumps({"states": args.n, "cpu_us_per_state": round(per * 1e6, 1),
-                      "pct_of_one_core_at_30_hz": round(100 * per * 30, 2)}))
+    out: dict = {"states": args.n}
+    for way, scene, spatial in (("json", Scene(), True),
+                                ("native", Scene(spelling=NativeSpelling()), True),
+                                ("held", Scene(spelling=NativeSpelling()), False)):
+        _cost(scene, payloads[:50], spatial)  # warm up
+        per = _cost(scene, payloads, spatial)
+        out[way] = {"cpu_us_per_state": round(per * 1e6, 1),
+                    "pct_of_one_core_at_30_hz": round(100 * per * 30, 2)}
+    print(json.dumps(out))
     return 0
 
 

@@ -9,16 +9,20 @@ they refuse the handshake (HTTP 400, "Missing expected sec-websocket-protocol he
 It does what the Foxglove app does with a server: reads ``serverInfo`` and the ``advertise``
 messages, sends ``subscribe`` for the topics it wants, decodes binary Message Data frames
 (opcode 0x01: uint32 subscription id, uint64 log time [ns], payload; little-endian) and asks for
-assets (``fetchAsset``, answered by opcode 0x04). JSON channels are decoded as JSON.
+assets (``fetchAsset``, answered by opcode 0x04). :meth:`FoxgloveClient.decode` reads a message
+by its channel's advertised encoding: JSON as JSON, protobuf with the ``FileDescriptorSet`` the
+channel advertised (tests/_lib/protobuf_wire.py, a decoder of the wire format written here).
 """
 
 from __future__ import annotations
 
+import base64
 import json
 import struct
 import time
 from typing import Any, NamedTuple
 
+from protobuf_wire import ProtoSchema
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -51,6 +55,8 @@ class FoxgloveClient:
         self._assets: dict[int, tuple[int, str, bytes]] = {}
         self.statuses: list[dict] = []
         self.received: list[Received] = []
+        self._schemas: dict[str, ProtoSchema] = {}  # protobuf topic -> its advertised schema
+        self._decoded: dict[int, tuple[Received, Any]] = {}  # id -> (message, decoded)
 
     def __enter__(self) -> FoxgloveClient:
         return self
@@ -94,6 +100,30 @@ class FoxgloveClient:
             error = bytes(frame[10:10 + n]).decode()
             self._assets[request_id] = (status, error, bytes(frame[10 + n:]))
         return None
+
+    def decode(self, message: Received) -> Any:
+        """A received message as a dict, by its channel's advertised ``encoding``: ``json``,
+        or ``protobuf`` (field names as in the schema: a Foxglove time is
+        ``{seconds, nanos}``).
+
+        Raises:
+            ValueError: another encoding, or bytes that are not the advertised message.
+        """
+        known = self._decoded.get(id(message))
+        if known is not None and known[0] is message:
+            return known[1]
+        channel = self.topics()[message.topic]
+        if channel["encoding"] == "json":
+            return json.loads(message.payload)
+        if channel["encoding"] != "protobuf" or channel.get("schemaEncoding") != "protobuf":
+            raise ValueError(f"{message.topic}: cannot decode {channel['encoding']!r}")
+        schema = self._schemas.get(message.topic)
+        if schema is None:
+            schema = self._schemas[message.topic] = ProtoSchema(
+                base64.b64decode(channel["schema"]))
+        body = schema.decode(message.payload, channel["schemaName"])
+        self._decoded[id(message)] = (message, body)
+        return body
 
     def pump(self, timeout: float) -> Received | None:
         """Handle the next frame (waiting at most ``timeout`` [s]); the message, if data."""

@@ -106,6 +106,9 @@ def start_view(procs, *args: str) -> int:
 
 
 def ns_of(time_dict: dict) -> int:
+    """A Foxglove time [ns]: ``{sec, nsec}`` (JSON) or ``{seconds, nanos}`` (protobuf)."""
+    if "seconds" in time_dict:
+        return time_dict["seconds"] * 1_000_000_000 + time_dict["nanos"]
     return time_dict["sec"] * 1_000_000_000 + time_dict["nsec"]
 
 
@@ -160,7 +163,7 @@ def test_view_serves_link_transforms_that_match_fk_of_the_driver_state_they_are_
         assert "assets" in fox.server_info["capabilities"]
         advertised = fox.topics()
         assert advertised[TOPICS.tf]["schemaName"] == "foxglove.FrameTransforms"
-        assert advertised[TOPICS.tf]["encoding"] == "json"
+        assert advertised[TOPICS.tf]["encoding"] == "protobuf"  # the SDK's own schema
         assert advertised[TOPICS.log]["schemaName"] == "foxglove.Log"
 
         # the URDF: on its topic to the subscriber, and as the asset the layout names
@@ -178,7 +181,7 @@ def test_view_serves_link_transforms_that_match_fk_of_the_driver_state_they_are_
 
             def enough(received, start=start):
                 return sum(m.topic == TOPICS.tf and states.lookup(
-                    ns_of(m.json()["transforms"][0]["timestamp"])) is not None
+                    ns_of(fox.decode(m)["transforms"][0]["timestamp"])) is not None
                     for m in received[start:]) >= PER_POSE
 
             fox.collect(enough, 120)
@@ -187,7 +190,7 @@ def test_view_serves_link_transforms_that_match_fk_of_the_driver_state_they_are_
         paired = 0
         distinct: list[np.ndarray] = []
         for m in tf:
-            transforms = m.json()["transforms"]
+            transforms = fox.decode(m)["transforms"]
             stamps = {ns_of(t["timestamp"]) for t in transforms}
             assert len(stamps) == 1 and m.log_time_ns in stamps  # one state per message
             state = states.lookup(stamps.pop())
@@ -201,9 +204,10 @@ def test_view_serves_link_transforms_that_match_fk_of_the_driver_state_they_are_
         assert paired >= N_POSES * PER_POSE and len(distinct) >= N_POSES
         for m in fox.received:
             if m.topic == TOPICS.tcp_commanded:
-                state = states.lookup(ns_of(m.json()["timestamp"]))
+                pose = fox.decode(m)
+                state = states.lookup(ns_of(pose["timestamp"]))
                 if state is not None:
-                    check_pose(kin, m.json()["pose"], state.q_cmd)
+                    check_pose(kin, pose["pose"], state.q_cmd)
             elif m.topic == TOPICS.joints:
                 j = m.json()
                 state = states.lookup(ns_of(j["timestamp"]))
