@@ -1,0 +1,104 @@
+"""``cdmp view`` does not redraw a held arm every tick, yet draws a moved one at the next
+tick: a real Zenoh bus on loopback (this test's session plays the driver and puts
+DriverStates on ``<ns>/driver/state/slow``), a real :class:`~cdmp.apps.view.Viewer` ticked
+by the test (lockstep: one state, one tick) and a client of Foxglove's protocol subscribed to
+``/tf`` and ``/joints``. Every tick sends ``/joints`` (the plots) after the 3D channels, so
+the ``/joints`` of a state marks the end of what that tick sent; ``/tf`` is counted up to it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from foxglove_client import FoxgloveClient
+from support import wait_for
+
+from cdmp import protocol as P
+from cdmp.apps.view import HELD_Q_RAD, HELD_RESEND_S, Viewer
+from cdmp.bus import Bus
+from cdmp.record.scene import TOPICS, stamp_ns
+from cdmp.robot import iiwa14
+
+pytestmark = pytest.mark.scenario
+
+RATE_HZ = 30.0
+RESEND_TICKS = round(HELD_RESEND_S * RATE_HZ)
+STAMP0 = 1_797_000_000.0
+
+
+class Driver:
+    """This test's session as the driver: puts one DriverState per step on the slow key."""
+
+    def __init__(self, bus: Bus, viewer: Viewer) -> None:
+        self.pub = bus.telemetry_publisher(bus.keys.driver_state_slow)
+        self.viewer = viewer
+        self.seq = 0
+
+    def put(self, q, *, q_cmd=None, force=0.0) -> P.DriverState:
+        self.seq += 1
+        z = np.zeros(7)
+        state = P.DriverState(
+            seq=self.seq, stamp=STAMP0 + 0.02 * self.seq, robot_time=0.02 * self.seq,
+            q=np.asarray(q, dtype=float), qd=z, tau_measured=z, tau_ext=z,
+            wrench_tcp=np.array([force, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            tcp_pose=np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]),
+            q_cmd=np.asarray(q if q_cmd is None else q_cmd, dtype=float),
+            last_command_seq=self.seq, status=P.DriverStatus.COMMANDING,
+            clock=P.ClockMode.LOCKSTEP, driver="sim", gripper=0.5)
+        latest = self.viewer._state  # the view's latest-value subscription
+        before = latest.received
+        self.pub.put(P.encode(state))
+        wait_for(lambda: latest.received > before, 30, f"the view to receive state {self.seq}")
+        return state
+
+
+def step(driver: Driver, viewer: Viewer, fox: FoxgloveClient, q, **kw) -> bool:
+    """One state, one tick; whether that tick sent /tf of that state."""
+    state = driver.put(q, **kw)
+    start = len(fox.received)
+    viewer.tick()
+    ns = stamp_ns(state.stamp)
+    got = fox.collect(lambda r: any(m.topic == TOPICS.joints and m.log_time_ns == ns
+                                    for m in r[start:]), 30)[start:]
+    tf = [m for m in got if m.topic == TOPICS.tf]
+    assert all(m.log_time_ns == ns for m in tf) and len(tf) <= 1
+    return bool(tf)
+
+
+def test_a_held_arm_is_not_redrawn_every_tick_but_a_moved_one_is_drawn_at_the_next_tick(
+        bus_port):
+    rng = np.random.default_rng(8)
+    q0 = np.array(iiwa14.Q_HOME)
+    with Bus("driver") as bus, Viewer(host="127.0.0.1", port=0, rate_hz=RATE_HZ) as viewer, \
+            FoxgloveClient(f"ws://127.0.0.1:{viewer.port}") as fox:
+        driver = Driver(bus, viewer)
+        fox.subscribe(TOPICS.tf, TOPICS.joints)
+        wait_for(lambda: viewer._listener.subscriptions >= 2, 30, "the client's subscriptions")
+
+        def noise():  # what a held arm's encoders do: well under the bound
+            return rng.uniform(-0.3, 0.3, 7) * HELD_Q_RAD
+
+        assert step(driver, viewer, fox, q0)  # the first state is drawn
+        held = [step(driver, viewer, fox, q0 + noise()) for _ in range(RESEND_TICKS - 2)]
+        assert not any(held)  # held: plots only (each tick's /joints did come)
+
+        q1 = q0.copy()
+        q1[3] += 3 * HELD_Q_RAD  # 30 um at the TCP: a real move
+        assert step(driver, viewer, fox, q1)
+        assert step(driver, viewer, fox, q1, q_cmd=q1 + 0.01)  # the setpoint moved
+        assert step(driver, viewer, fox, q1 + noise(), q_cmd=q1 + 0.01, force=2.0)  # a force
+        assert not step(driver, viewer, fox, q1, q_cmd=q1 + 0.01, force=2.0)
+
+        # held for a second of ticks: drawn again once, at the resend tick, and only then
+        sent = [step(driver, viewer, fox, q1 + noise(), q_cmd=q1 + 0.01, force=2.0)
+                for _ in range(RESEND_TICKS)]
+        assert sent == [False] * (RESEND_TICKS - 2) + [True, False], sent
+
+        # a client that subscribes now gets the held arm at the next tick
+        with FoxgloveClient(f"ws://127.0.0.1:{viewer.port}") as late:
+            late.subscribe(TOPICS.tf)
+            wait_for(lambda: viewer._listener.subscriptions >= 3, 30, "the late subscription")
+            assert step(driver, viewer, fox, q1, q_cmd=q1 + 0.01, force=2.0)
+            late.collect(lambda r: any(m.topic == TOPICS.tf for m in r), 30)
+        c = viewer.counters
+        assert c["states"] == driver.seq and c["held"] == c["states"] - 6  # 6 drawn
