@@ -64,6 +64,7 @@ def test_5_2_hand_guidance_needs_less_force_than_the_thesis(shared):
     # the hand really moved the arm (it needs some force), yet less than a person needed
     assert all(f > 0.3 for f in forces), forces
     assert res.data["mean_force"] < THESIS["5.3_mean"], forces
+    assert res.ok and all(e < 20.0 for e in res.data["end_error_mm"]), res.checks
 
 
 def test_5_3_learning_reproduces_the_demonstration(shared):
@@ -74,6 +75,10 @@ def test_5_3_learning_reproduces_the_demonstration(shared):
     assert d["joint_rmse"] < THESIS["5.4_joint_rmse"] / 10, d
     assert d["cart_rmse_mm"] < THESIS["5.4_cart_rmse_mm"] / 10, d
     assert d["joint_rmse"] < d["joint_rmse_t54"] < 0.1, d
+    assert res.ok, res.checks
+    thesis_fit = d["fits"][next(iter(_module("5.3").PARAMETER_SETS))]
+    assert (thesis_fit["regressor"], thesis_fit["orientation"]) == ("lwr", "components")
+    assert (thesis_fit["k"], thesis_fit["d"], thesis_fit["n_kernels"]) == (50.0, 80.0, 50)
 
 
 def test_5_4_goal_change_settles_and_online_change_has_no_acceleration_step(shared):
@@ -93,6 +98,12 @@ def test_5_4_goal_change_settles_and_online_change_has_no_acceleration_step(shar
     # (alpha_g 10 /s) spread it over ~0.1 s, so one 10 ms sample sees a fraction of it
     d = res.data
     assert d["acc_jump_online"] < 0.3 * d["acc_step_equivalent"], d
+    assert res.ok, res.checks
+    # the thesis's own steps, as Table 5.5 (the DMP's prediction at T): a goal moved further
+    # lags more at T
+    ol = {round(r["offset"], 3): r["err_x_T_mm"] for r in d["open_loop"]}
+    assert set(ol) == {0.4, 0.2, 0.0, -0.2, -0.4, 0.05}, ol
+    assert ol[0.4] > ol[0.2] > ol[0.0] and ol[-0.4] > ol[-0.2] > ol[0.0], ol
 
 
 def test_5_5_robot_guidance_phase_saturates_and_never_reverses(shared):
@@ -117,6 +128,9 @@ def test_5_6_half_stiffness_tracks_worse_than_normal(shared):
     # slowed to the thesis's mean speed, the velocity lag shrinks with the speed
     assert d["slow_tau"] > 1.0 and d["slow_speed"] < 0.8 * d["speed"], d
     assert d["slow_norm"] < 0.8 * d["normal_norm"], d
+    # with the model feed-forward, at the same stiffness: issue 13's < 1 mm per axis
+    assert max(d["ff_mm"]["normal"]) < 1.0, d
+    assert res.ok, res.checks
 
 
 def test_5_7_collision_stops_and_retreats_with_both_policies(shared):
@@ -170,6 +184,11 @@ def test_5_8_burndy_task_succeeds_at_a_random_connector_pose(shared):
     steps = res.data["steps"][0]
     assert set(steps) == {"reach-object-vicinity", "go-down-extended-pose", "turn-and-pull"}
     assert all(0.5 < d < 60.0 for d in steps.values()), steps
+    # one success in one launch is above the thesis's rate (several tries for its success)
+    # (a launch that faulted on the loaded machine and was relaunched counts as a failed try)
+    first = res.data["first_launch"]
+    assert res.data["verdict_success"] == ("beats" if first == 1 else "misses"), res.data
+    assert res.data["feedforward"] is False
 
 
 def test_cli_refuses_an_unknown_experiment(tmp_path, capsys):

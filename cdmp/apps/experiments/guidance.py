@@ -94,6 +94,7 @@ def run(lab: Lab) -> Result:
     along_mask = (ts > phases[0][1]) & (ts <= phases[1][1])
     f_away = float(f[away_mask].max()) if away_mask.any() else 0.0
     f_along = float(np.mean(f[along_mask])) if along_mask.any() else 0.0
+    f_other = float(f[~away_mask].max()) if (~away_mask).any() else 0.0
     adv_along = advance[0][1]  # "pushed along the path"
     adv_away = advance[1][1] + advance[2][1]  # "pushed away and held" + "let go"
     adv_rest = advance[3][1]
@@ -103,7 +104,8 @@ def run(lab: Lab) -> Result:
         f"Pushing along the path advanced the phase by {adv_along:.3f} "
         f"(mean TCP force {f_along:.1f} N, the 'normal guidance force' of Fig. 5.18); pushing "
         f"away and holding advanced it by {adv_away:.3f}, with a peak force of {f_away:.1f} N "
-        "(the impedance pulling back towards the primitive: the highest peaks of Fig. 5.18); "
+        f"({'the highest' if f_away >= f_other else 'not the highest'} of the run's force; the "
+        "thesis: this moment 'can be seen as the highest peaks of force', Fig. 5.18); "
         f"after letting go, pushing along again advanced it by {adv_rest:.3f}.",
         f"The phase {'never' if max_rise <= 1e-6 else 'DID'} increase (largest step "
         f"{max_rise:.2e}) and alpha_s stayed {'>= 0' if min_alpha >= -1e-9 else 'NEGATIVE'} "
