@@ -6,12 +6,18 @@ Measures, in one run (issue 3):
   thesis-size primitive (7 joints, TCP position, TCP quaternion: 14 DOF, 6.75 s at 1 kHz),
   both with 50 kernels per DOF; ``movement_primitives.dmp.DMP`` gets the same samples and the
   same kernel count (quaternion components as 4 plain DOFs, its only option in that class);
+- the same for recorded-style demonstrations (issue 15), regenerated from seeds at bench start
+  (:mod:`cdmp.apps.bench_demos`): short 2-D hand trajectories of 1000 samples with pauses,
+  sensor noise and uneven sample times, and hand-guided 14-DOF demonstrations recorded from
+  the MuJoCo sim the way ``cdmp teach`` records them (``cases`` in the JSON);
 - the online runner's per-step cost for 7 and 14 DOF (autonomous coupling on, a measured
   state and a force each tick: the generator's real 1 kHz path), next to
-  ``movement_primitives``' own ``DMP.step`` for reference.
+  ``movement_primitives``' own ``DMP.step`` (its default RK4 and its Euler step) for
+  reference, both timed over the same number of steps with the garbage collector off.
 
 RMSE is the mean over DOFs of the per-DOF RMSE between each library's own open-loop rollout at
-the demonstration's sample period and the demonstration. Learning times are medians, measured
+the demonstration's mean sample period and the demonstration (linearly resampled onto that
+uniform grid when its sample times are uneven). Learning times are medians, measured
 two ways in the same run, both alternating between the libraries so that both see the same
 machine load:
 
@@ -44,7 +50,9 @@ from generator import fit
 from generator.canonical import Coupling
 from generator.orientation import euler_to_quat
 
-__all__ = ["main", "demo_2d", "demo_thesis"]
+from .bench_demos import Demo, hand_2d, sim_guided
+
+__all__ = ["main", "demo_2d", "demo_thesis", "recorded_demos"]
 
 _GROUPS = {"joints": 7, "position": 3, "quaternion": "quaternion"}
 
@@ -86,6 +94,20 @@ def _rmse(y: np.ndarray, ref: np.ndarray) -> float:
     return float(np.mean(np.sqrt(np.mean((y[:n] - ref[:n]) ** 2, axis=0))))
 
 
+def _uniform(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``y`` linearly resampled onto ``len(t)`` uniform times from ``t[0]`` to ``t[-1]``."""
+    grid = np.linspace(t[0], t[-1], t.size)
+    if np.allclose(np.diff(t), grid[1] - grid[0], rtol=1e-3, atol=0.0):
+        return y
+    return np.column_stack([np.interp(grid, t, y[:, j]) for j in range(y.shape[1])])
+
+
+def recorded_demos(*, n_2d: int = 3, n_sim: int = 2) -> list[Demo]:
+    """The recorded-style cases (:mod:`cdmp.apps.bench_demos`), seeds 1.."""
+    return ([hand_2d(seed) for seed in range(1, n_2d + 1)]
+            + [sim_guided(seed) for seed in range(1, n_sim + 1)])
+
+
 def _ours_learn(t, y, groups):
     return lambda: fit(t, y, n_kernels=50, groups=groups)
 
@@ -103,7 +125,7 @@ def _mp_learn(t, y):
 
     def run():
         dmp = DMP(n_dims=y.shape[1], execution_time=float(t[-1] - t[0]),
-                  dt=float(t[1] - t[0]), n_weights_per_dim=50)
+                  dt=float(t[-1] - t[0]) / (t.size - 1), n_weights_per_dim=50)
         dmp.imitate(t, y)
         return dmp
 
@@ -139,18 +161,19 @@ def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
         if gc_was:
             gc.enable()
     prim = ours()
+    ref = _uniform(t, y)
     med = [1e3 * float(np.median(v)) for v in warm]
     med_cold = [1e3 * float(np.median(v)) for v in cold]
     out = {
         "learn_ours": med[0], "learn_mp": med[1] if mp else None,
         "learn_ours_cold": med_cold[0], "learn_mp_cold": med_cold[1] if mp else None,
-        "rmse_ours": _rmse(prim.rollout().y, y),
+        "rmse_ours": _rmse(prim.rollout().y, ref),
         "rmse_mp": None,
     }
     if mp:
         dmp = mp()
         _, y_mp = dmp.open_loop()
-        out["rmse_mp"] = _rmse(y_mp, y)
+        out["rmse_mp"] = _rmse(y_mp, ref)
     return out
 
 
@@ -176,7 +199,9 @@ def _step_us(n_steps: int, groups: tuple[str, ...]) -> float:
     return 1e6 * float(np.median(times))
 
 
-def _mp_step_us(n_steps: int, n_dims: int) -> float:
+def _mp_step_us(n_steps: int, n_dims: int, step_function: str = "rk4") -> float:
+    """``movement_primitives``' ``DMP.step``, timed as :func:`_step_us` times ours: the same
+    number of steps of the same 1 ms, the garbage collector off."""
     from movement_primitives.dmp import DMP
 
     t, y = demo_thesis()
@@ -184,11 +209,21 @@ def _mp_step_us(n_steps: int, n_dims: int) -> float:
     dmp.imitate(t, y[:, :n_dims])
     dmp.configure(start_y=y[0, :n_dims], goal_y=y[-1, :n_dims])
     last_y, last_yd = y[0, :n_dims].copy(), np.zeros(n_dims)
+    t_end = float(t[-1]) - 1e-9
     times = np.empty(n_steps)
-    for i in range(n_steps):
-        t0 = time.perf_counter()
-        last_y, last_yd = dmp.step(last_y, last_yd)
-        times[i] = time.perf_counter() - t0
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for i in range(n_steps):
+            if dmp.t >= t_end:  # start over: every step a moving one
+                dmp.reset()
+                last_y, last_yd = y[0, :n_dims].copy(), np.zeros(n_dims)
+            t0 = time.perf_counter()
+            last_y, last_yd = dmp.step(last_y, last_yd, step_function=step_function)
+            times[i] = time.perf_counter() - t0
+    finally:
+        if gc_was:
+            gc.enable()
     return 1e6 * float(np.median(times))
 
 
@@ -213,11 +248,13 @@ def blas_threads(n: int | None) -> int | None:
     return None
 
 
-def run(*, repeat: int = 20, steps: int = 5000, threads: int | None = 1) -> dict:
-    """All measurements as a plain dict (the ``--json`` object)."""
+def run(*, repeat: int = 20, steps: int = 5000, threads: int | None = 1,
+        demos: list[Demo] | None = None) -> dict:
+    """All measurements as a plain dict (the ``--json`` object); ``demos``: the recorded-style
+    cases (default :func:`recorded_demos`)."""
     old_threads = blas_threads(threads)
     try:
-        result = _run(repeat, steps)
+        result = _run(repeat, steps, demos)
     finally:
         if old_threads is not None:
             blas_threads(old_threads)
@@ -225,12 +262,24 @@ def run(*, repeat: int = 20, steps: int = 5000, threads: int | None = 1) -> dict
     return result
 
 
-def _run(repeat: int, steps: int) -> dict:
+def _run(repeat: int, steps: int, demos: list[Demo] | None = None) -> dict:
     with_mp = _mp_available()
+    demos = recorded_demos() if demos is None else demos
     t2, y2 = demo_2d()
     tt, yt = demo_thesis()
     small = _compare_learning(t2, y2, None, repeat, with_mp)
     big = _compare_learning(tt, yt, _GROUPS, max(3, repeat // 2), with_mp)
+    cases = {}
+    for d in demos:
+        r = _compare_learning(d.t, d.y, d.groups, repeat if d.y.shape[1] <= 2
+                              else max(3, repeat // 2), with_mp)
+        cases[d.name] = {
+            "what": d.what, "samples": int(d.t.size), "dofs": int(d.y.shape[1]),
+            "learn_ms": {"ours": r["learn_ours"], "movement_primitives": r["learn_mp"]},
+            "learn_ms_cold": {"ours": r["learn_ours_cold"],
+                              "movement_primitives": r["learn_mp_cold"]},
+            "rmse": {"ours": r["rmse_ours"], "movement_primitives": r["rmse_mp"]},
+        }
     result = {
         "learn_ms_2d": {"ours": small["learn_ours"], "movement_primitives": small["learn_mp"]},
         "rmse_2d": {"ours": small["rmse_ours"], "movement_primitives": small["rmse_mp"]},
@@ -243,8 +292,12 @@ def _run(repeat: int, steps: int) -> dict:
         "step_us_7": _step_us(steps, ("joints",)),
         "step_us_14": _step_us(steps, ("joints", "position", "quaternion")),
         "step_us_movement_primitives": (
-            {"7": _mp_step_us(max(200, steps // 10), 7),
-             "14": _mp_step_us(max(200, steps // 10), 14)} if with_mp else None),
+            {"7": _mp_step_us(steps, 7), "14": _mp_step_us(steps, 14)} if with_mp else None),
+        "step_us_movement_primitives_euler": (
+            {"7": _mp_step_us(steps, 7, "euler"), "14": _mp_step_us(steps, 14, "euler")}
+            if with_mp else None),
+        "step_steps": steps,
+        "cases": cases,
         "movement_primitives_available": with_mp,
     }
     return result
@@ -279,8 +332,18 @@ def format_table(r: dict) -> str:
          r["learn_ms_thesis_cold"]["movement_primitives"], ""),
         ("RMSE thesis", r["rmse_thesis"]["ours"], r["rmse_thesis"]["movement_primitives"],
          "rmse"),
+    ]
+    for name, c in (r.get("cases") or {}).items():
+        rows += [(f"{name}: learn [ms]", c["learn_ms"]["ours"],
+                  c["learn_ms"]["movement_primitives"], ""),
+                 ("  single calls, alternating [ms]", c["learn_ms_cold"]["ours"],
+                  c["learn_ms_cold"]["movement_primitives"], ""),
+                 ("  RMSE", c["rmse"]["ours"], c["rmse"]["movement_primitives"], "rmse")]
+    mp_euler = r.get("step_us_movement_primitives_euler") or {}
+    rows += [
         ("runner step 7 DOF [us]", r["step_us_7"], mp_steps.get("7"), ""),
         ("runner step 14 DOF [us]", r["step_us_14"], mp_steps.get("14"), ""),
+        ("  vs movement_primitives' Euler step [us]", r["step_us_14"], mp_euler.get("14"), ""),
     ]
     width = max(len(name) for name, *_ in rows)
     lines = [f"{'':{width}}  {'ours':>10}  {'movement_primitives':>20}  {'speed-up':>8}"]
@@ -296,8 +359,11 @@ def format_table(r: dict) -> str:
     lines.append("learn: median of steady-state calls (blocks of 5, alternating between the "
                  "libraries); single calls: each timed right after the other library's call "
                  "(caches cold).")
+    for name, c in (r.get("cases") or {}).items():
+        lines.append(f"{name}: {c['what']}")
     lines.append("RMSE: mean over DOFs of each library's own open-loop rollout vs the demo; "
-                 "steps: ours with autonomous coupling, measured state and force each tick; "
+                 "steps: ours with autonomous coupling, measured state and force each tick, "
+                 f"both libraries {r.get('step_steps', '?')} steps, GC off; "
                  f"BLAS threads: {r.get('blas_threads') or 'default'}.")
     return "\n".join(lines)
 
