@@ -43,9 +43,10 @@ class JointImpedanceLaw:
             raise DriverError(f"torque limits {self._tau_max.tolist()} must be {_N} values > 0",
                               value=self._tau_max.tolist())
         self._tau_min = -self._tau_max
-        self.stiffness = np.zeros(_N)
+        self._gains = np.zeros(2 * _N)  # K then zeta: one check for both
+        self.stiffness = self._gains[:_N]
         """K of the last call [N m / rad] (broadcast to 7)."""
-        self.damping_ratio = np.zeros(_N)
+        self.damping_ratio = self._gains[_N:]
         """zeta of the last call [-] (broadcast to 7)."""
         self.damping = np.zeros(_N)
         """D of the last call [N m s / rad]."""
@@ -92,7 +93,7 @@ class JointImpedanceLaw:
                                       self.tau, self._tmp)
         k[:] = stiffness
         zeta[:] = damping_ratio
-        if not (k.min() >= 0.0 and zeta.min() >= 0.0):  # also refuses NaN
+        if not self._gains.min() >= 0.0:  # also refuses NaN (the min of one is NaN)
             raise DriverError(
                 f"stiffness and damping ratio must be >= 0, got {k.tolist()}, "
                 f"{zeta.tolist()}",
@@ -118,5 +119,7 @@ class JointImpedanceLaw:
                 value=tau.tolist(),
                 allowed="finite q_des, stiffness, tau_ff",
             )
-        np.clip(tau, self._tau_min, self._tau_max, out=tau)
+        # the clip as two ufuncs (np.clip's Python wrapper costs more than both; no NaN here)
+        np.minimum(tau, self._tau_max, out=tau)
+        np.maximum(tau, self._tau_min, out=tau)
         return tau

@@ -20,7 +20,9 @@ and forth for ``--duration`` seconds, and reads:
   is (``core_pct``), and the p50/p99 of the per-cycle samples the process takes itself
   (:class:`~cdmp.rt.CycleCpu`, reported once a second: the median over the window's
   seconds of each second's p50 and p99). A driver cycle is one published state; a
-  generator cycle one tick.
+  generator cycle one tick. The bench itself reads the driver's 50 Hz copy of the state
+  (``<ns>/driver/state/slow``), so the driver sends its 1 kHz states to the generator
+  alone.
 
 Then lockstep pairs run for ``--lockstep-duration`` seconds each: simulated seconds per wall
 second with one command per 1 ms physics step, and with one command per ``--lockstep-cycle-ms``
@@ -185,7 +187,9 @@ def _run_rate(rate: float, duration: float, motion: bool) -> dict:
     cpu: dict[str, dict] = {}
     try:
         with Bus(None) as bus:
-            states = bus.latest(bus.keys.driver_state)
+            # the driver's 50 Hz copy: a bench subscribed to the 1 kHz stream would double
+            # what the driver sends (its own subscriber besides the generator)
+            states = bus.latest(bus.keys.driver_state_slow)
             gen = bus.latest(bus.keys.generator_status)
 
             def on_stats(sample) -> None:
@@ -293,7 +297,7 @@ def _run_lockstep(duration: float, cycle_ms: float = 1.0) -> tuple[float, dict]:
 
     try:
         with Bus(None) as bus:
-            states = bus.latest(bus.keys.driver_state)
+            states = bus.latest(bus.keys.driver_state_slow)  # (as in _run_rate)
             bus.subscribe(bus.keys.telemetry_all, on_stats)
             s0 = _wait_state(states, lambda s: s.status is DriverStatus.COMMANDING, 60.0)
             t0 = time.monotonic()

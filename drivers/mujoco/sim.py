@@ -56,6 +56,7 @@ __all__ = ["IiwaSim", "SimState", "Obstacle", "OBSTACLE_SHAPES", "Push"]
 
 _N = iiwa14.N_JOINTS
 _WRENCH_DAMPING = 1e-6  # Tikhonov term of the Jacobian pseudo-inverse [m^2]
+_CHOL_MINDIAG = 1e-15  # MuJoCo's mjMINVAL: no pivot of J J^T + 1e-6 I comes near it
 
 
 class SimState(NamedTuple):
@@ -135,7 +136,9 @@ class IiwaSim:
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._jac = np.zeros((6, _N))
-        self._jjt = np.zeros((6, 6))
+        self._jjt = np.zeros((6, 6))  # J J^T + damping, then its Cholesky factor in place
+        self._damping6 = _WRENCH_DAMPING * np.eye(6)
+        self._jtau = np.zeros(6)
         self._wrench = np.zeros(6)
         self._pose = np.zeros(7)
         self._tcp_fresh = False
@@ -241,7 +244,8 @@ class IiwaSim:
         self._update_tcp()
         if self._sensing is None:
             return self._wrench.copy()
-        self._wrench_true[:] = np.linalg.solve(self._jjt, self._jac @ self._tau_ext_true)
+        np.matmul(self._jac, self._tau_ext_true, out=self._jtau)
+        mujoco.mju_cholSolve(self._wrench_true, self._jjt, self._jtau)  # _jjt: the factor
         return self._wrench_true.copy()
 
     @property
@@ -581,9 +585,14 @@ class IiwaSim:
         jac = self._jac
         jac[:3] = self._jacp[:, :_N]
         jac[3:] = self._jacr[:, :_N]
-        np.matmul(jac, jac.T, out=self._jjt)
-        self._jjt.flat[::7] += _WRENCH_DAMPING
-        self._wrench[:] = np.linalg.solve(self._jjt, jac @ self._tau_ext)
+        jjt = self._jjt
+        np.matmul(jac, jac.T, out=jjt)
+        jjt += self._damping6
+        # J J^T + 1e-6 I is symmetric positive definite: MuJoCo's Cholesky in place, then
+        # two triangular solves (numpy's general solve cost ~7 us of wrapper per cycle)
+        mujoco.mju_cholFactor(jjt, _CHOL_MINDIAG)
+        np.matmul(jac, self._tau_ext, out=self._jtau)
+        mujoco.mju_cholSolve(self._wrench, jjt, self._jtau)
         self._pose[:3] = d.site_xpos[self._tcp_id]
         mujoco.mju_mat2Quat(self._pose[3:], d.site_xmat[self._tcp_id])
         if self._pose[3] < 0.0:
