@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 
 import numpy as np
 
@@ -56,6 +57,9 @@ from .tracking import TrackingError
 from .transformation import SAFE_FRACTION, euler_step_limit
 
 __all__ = ["Runner", "RunnerState"]
+
+_PACK4 = struct.Struct("=4d").pack_into  # four native doubles into a buffer at a byte offset
+_sum = np.add.reduce
 
 
 class RunnerState(enum.Enum):
@@ -135,13 +139,20 @@ class Runner:
 
         x0, g, start_layout, goal_layout = primitive._linear_targets(start, goal)
 
-        # one matrix for the acceleration: rows = weights, G, X0, X, V
-        self._mx = np.zeros((m + 4, nf))
+        # one buffer: rows = weights, G, X0, X, V, ACC; the acceleration is one product of
+        # its first m + 4 rows, the Euler step (X, V) += c (V, ACC) two calls, and the
+        # outputs (y, yd, ydd) = (X, V, ACC) * (1, kappa/tau, (kappa/tau)^2) one per run
+        self._buf = np.zeros((m + 5, nf))
+        self._mx = self._buf[:m + 4]
         self._wx = self._mx[:m]
         self._g = self._mx[m]
         self._x0 = self._mx[m + 1]
         self._x = self._mx[m + 2]
         self._v = self._mx[m + 3]
+        self._acc = self._buf[m + 4]
+        self._xv = self._buf[m + 2:m + 4]
+        self._va = self._buf[m + 3:m + 5]
+        self._tmp2 = np.zeros((2, nf))
         self._g[:] = g
         self._x0[:] = x0
         self._x[:] = x0
@@ -155,13 +166,14 @@ class Runner:
         self._cf[m + 3] = -self._d
         self._q = basis.quadratic()
         self._p3 = np.ones(3)
-        self._acc = np.zeros(nf)
+        self._ones = np.ones(m)
         self._tmp = np.zeros(nf)
         self._g_target = g.copy()
 
-        self._y = start_layout.copy()
-        self._yd = np.zeros(nd)
-        self._ydd = np.zeros(nd)
+        self._out = np.zeros((3, nd))  # rows y, yd, ydd
+        self._y, self._yd, self._ydd = self._out
+        self._y[:] = start_layout
+        self._scale3 = np.ones((3, 1))  # (1, kappa / tau, (kappa / tau)^2) of the outputs
         self._y_out = self._y.view()
         self._yd_out = self._yd.view()
         self._ydd_out = self._ydd.view()
@@ -178,8 +190,13 @@ class Runner:
             else:
                 runs.append((s.dof, s.lin))
         self._runs = _merge_runs(runs)
-        self._run_views = [(self._y[d], self._yd[d], self._ydd[d], self._x[lin], self._v[lin],
-                            self._acc[lin]) for d, lin in self._runs]
+        self._run_views = [(self._out[:, d], self._buf[m + 2:m + 5, lin], self._ydd[d],
+                            self._v[lin]) for d, lin in self._runs]
+        # the quaternion groups' outputs are written as packed doubles into _out's bytes (12
+        # Python floats into numpy through one nested-tuple assignment cost twice as much)
+        self._out_bytes = memoryview(self._out).cast("B")
+        for q in self._quats:
+            q.offsets = tuple(8 * (row * nd + q.dof) for row in range(3))
 
         self._goal_layout = goal_layout.copy()
         self._error2 = TrackingError(layout, self._coupling.dofs, self._y)
@@ -393,8 +410,7 @@ class Runner:
         if self._gate is not None and rho >= 0.0:  # guidance: rho scales all of the DMP's time
             kdot, kappa, rho = kdot * rho + kappa * self._rate_dot, kappa * rho, 1.0
         if kappa == 0.0:
-            self._yd.fill(0.0)
-            self._ydd.fill(0.0)
+            self._out[1:].fill(0.0)
             for q in self._quats:
                 q.qd = (0.0, 0.0, 0.0, 0.0)
             return self._y_out, self._yd_out, self._ydd_out
@@ -405,12 +421,10 @@ class Runner:
         h = kappa * dt / n
         c = h / self._tau
         decay = math.exp(-self._alpha0 * rho * c)
-        x, v, acc, tmp = self._x, self._v, self._acc, self._tmp
+        xv, va, tmp2 = self._xv, self._va, self._tmp2
         for _ in range(n):
-            np.multiply(v, c, out=tmp)
-            np.add(x, tmp, out=x)
-            np.multiply(acc, c, out=tmp)
-            np.add(v, tmp, out=v)
+            np.multiply(va, c, out=tmp2)  # x += c v and v += c acc, from the old v
+            np.add(xv, tmp2, out=xv)
             s = self._s * decay
             self._s = self._s0 if s > self._s0 else s
             if self._goal_moving:
@@ -433,7 +447,7 @@ class Runner:
             psi -= psi.max()
         np.maximum(psi, EXP_FLOOR, out=psi)  # no subnormals (see forcing._flushed_exp)
         np.exp(psi, out=psi)
-        sig = float(psi.sum())
+        sig = float(_sum(psi))  # np.add.reduce: psi.sum() without its Python wrapper
         if not sig > 1e-90:  # far outside every kernel (custom narrow bandwidth)
             np.dot(p3, self._q, out=psi)
             psi -= psi.max()
@@ -454,20 +468,20 @@ class Runner:
 
     def _write_outputs(self, kappa: float, kdot: float, dt: float | None) -> None:
         ktau = kappa / self._tau
-        ktau2 = ktau * ktau
-        for y, yd, ydd, x, v, acc in self._run_views:
-            np.copyto(y, x)
-            np.multiply(v, ktau, out=yd)
-            np.multiply(acc, ktau2, out=ydd)
+        scale = self._scale3
+        scale[1, 0] = ktau
+        scale[2, 0] = ktau * ktau
+        for out, xva, ydd, v in self._run_views:
+            np.multiply(xva, scale, out=out)  # y = x (times 1.0: exact), yd, ydd
             if kdot != 0.0:
                 ydd += v * (kdot / self._tau)
         if not self._quats:
             return
         xs = self._x.tolist()
         vs = self._v.tolist()
-        y, yd, ydd = self._y, self._yd, self._ydd
+        out_bytes = self._out_bytes
         for q in self._quats:
-            d, i = q.dof, q.lin
+            i = q.lin
             if self._log:
                 qw, qx, qy, qz, dw, dx, dy, dz = _exp_times(
                     0.5 * xs[i], 0.5 * xs[i + 1], 0.5 * xs[i + 2],
@@ -478,13 +492,15 @@ class Runner:
                 qw, qx, qy, qz = qw / nrm, qx / nrm, qy / nrm, qz / nrm
                 dw, dx, dy, dz = (ktau * vs[i], ktau * vs[i + 1], ktau * vs[i + 2],
                                   ktau * vs[i + 3])
-            y[d:d + 4] = (qw, qx, qy, qz)
-            yd[d:d + 4] = (dw, dx, dy, dz)
+            o_y, o_yd, o_ydd = q.offsets
+            _PACK4(out_bytes, o_y, qw, qx, qy, qz)
+            _PACK4(out_bytes, o_yd, dw, dx, dy, dz)
             if dt is None:
-                ydd[d:d + 4] = 0.0
+                _PACK4(out_bytes, o_ydd, 0.0, 0.0, 0.0, 0.0)
             else:  # finite difference of the analytic dq/dt
                 pw, px, py, pz = q.qd
-                ydd[d:d + 4] = ((dw - pw) / dt, (dx - px) / dt, (dy - py) / dt, (dz - pz) / dt)
+                _PACK4(out_bytes, o_ydd, (dw - pw) / dt, (dx - px) / dt, (dy - py) / dt,
+                       (dz - pz) / dt)
             q.qd = (dw, dx, dy, dz)
 
     def _move_goal(self, fac: float) -> None:
@@ -587,7 +603,7 @@ class _QuatGroup:
     """Per-step state of one quaternion group, kept as Python floats (cheaper than numpy for
     four numbers)."""
 
-    __slots__ = ("dof", "lin", "goal", "target", "start", "qd")
+    __slots__ = ("dof", "lin", "goal", "target", "start", "qd", "offsets")
 
     def __init__(self, dof: int, lin: int, goal, start) -> None:
         self.dof = dof  # first column in the layout
@@ -596,6 +612,7 @@ class _QuatGroup:
         self.target = list(self.goal)  # goal the dynamics move towards
         self.start = [float(v) for v in start]
         self.qd = (0.0, 0.0, 0.0, 0.0)  # last dq/dt output
+        self.offsets = (0, 0, 0)  # byte offsets of its y, yd, ydd in the runner's outputs
 
 
 def _merge_runs(runs):
