@@ -512,6 +512,12 @@ class Bus:
         self._closers.append(sub.undeclare)
         return sub
 
+    def unsubscribe(self, sub) -> None:
+        """Undeclare a :meth:`subscribe` subscription before the bus closes."""
+        with contextlib.suppress(ValueError):
+            self._closers.remove(sub.undeclare)
+        sub.undeclare()
+
     # queryables and queries
     def serve(self, key: str, request_type: type, handler, counters: dict[str, int]) -> Service:
         svc = Service(self._s(), key, request_type, handler, counters)

@@ -247,7 +247,7 @@ class SupervisorNode:
         self._alive: collections.deque = collections.deque()
         self._states: collections.deque = collections.deque(maxlen=200_000)
         self._gen_statuses: collections.deque = collections.deque(maxlen=10_000)
-        self._recording = False
+        self._state_sub = None  # the full-rate driver state, while recording
         self._examined = 0
         self._seq = 0
         self._inbox = _OperatorInbox(self.wake)
@@ -260,8 +260,12 @@ class SupervisorNode:
 
     def open(self) -> None:
         bus, keys = self.bus, self.keys
-        self._state_latest = bus.latest(keys.driver_state)
-        bus.subscribe(keys.driver_state, self._on_state)
+        # the decimated copy (every 20th state, 50 Hz of robot time): the supervisor judges the
+        # driver's status and silence (stale after 0.3 s), which needs no 1 kHz stream; the
+        # generator and the driver's watchdog keep the per-cycle safety. Receiving the 1 kHz
+        # stream took ~10 % of one core here (scripts/measure/cell_cpu.py); every state is
+        # taken only while a demonstration records (_follow_recording)
+        self._state_latest = bus.latest(keys.driver_state_slow)
         bus.subscribe(keys.generator_status, self._on_gen_status)
         self._info_latest = bus.latest(keys.driver_info)  # the driver's announcements
         bus.watch_alive(self._on_alive)
@@ -314,9 +318,17 @@ class SupervisorNode:
     def _on_gen_status(self, sample) -> None:  # every status: no transition may be missed
         self._gen_statuses.append(sample.payload.to_bytes())
 
-    def _on_state(self, sample) -> None:  # only to record
-        if self._recording:
-            self._states.append(sample.payload.to_bytes())
+    def _on_state(self, sample) -> None:  # subscribed only while recording
+        self._states.append(sample.payload.to_bytes())
+
+    def _follow_recording(self, recording: bool) -> None:
+        """Take every driver state while a demonstration records, none otherwise."""
+        if recording and self._state_sub is None:
+            self._state_sub = self.bus.subscribe(self.keys.driver_state, self._on_state)
+        elif not recording and self._state_sub is not None:
+            self.bus.unsubscribe(self._state_sub)
+            self._state_sub = None
+            self._states.clear()
 
     def _decoded(self, payloads: collections.deque, cls, counter: str) -> list:
         out = []
@@ -365,9 +377,7 @@ class SupervisorNode:
             self._inbox.answer(reply)
         for ev in out.events:
             self._events_pub.put(encode(ev))
-        self._recording = core.recording
-        if not self._recording:
-            self._states.clear()
+        self._follow_recording(core.recording)
 
     def publish_status(self) -> None:
         self._seq += 1
