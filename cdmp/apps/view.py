@@ -59,6 +59,7 @@ from pathlib import Path
 from typing import Any
 
 import foxglove  # optional: the ``view`` extra (``cdmp`` says so when it is missing)
+import msgspec
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -102,7 +103,19 @@ _HELD_GRIPPER = 1e-4  # [0..1]
 _HELD_FORCE_N = 0.01  # [N]
 
 
-def _dumps(body: dict) -> bytes:
+_PLOTS = frozenset({TOPICS.joints, TOPICS.contact, TOPICS.generator})  # numbers, every tick
+_PLOT_JSON = msgspec.json.Encoder()  # 1 us for /joints, against 19 us for json.dumps
+
+
+def _dumps(topic: str, body: dict) -> bytes:
+    """The JSON of a message. Raises ValueError for a NaN or an infinity: ``json``'s check,
+    and for the plots (encoded by msgspec, which writes them as ``null``; a plot holds
+    numbers and no text, so a ``null`` is one of them)."""
+    if topic in _PLOTS:
+        data = _PLOT_JSON.encode(body)
+        if b"null" in data:
+            raise ValueError(f"{topic}: a non-finite number")
+        return data
     return json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
 
 
@@ -136,27 +149,27 @@ class _Held:
 
     def __init__(self, resend_ticks: int) -> None:
         self.resend_ticks = resend_ticks
-        self._q = np.full(7, np.nan)  # NaN: nothing drawn yet (every comparison is False)
-        self._q_cmd = np.full(7, np.nan)
-        self._rest = np.full(4, np.nan)  # gripper, force x y z
+        # q [rad] (7), q_cmd [rad] (7), gripper opening, TCP force [N] (3): now, last drawn
+        self._bound = np.array([HELD_Q_RAD] * 14 + [_HELD_GRIPPER] + [_HELD_FORCE_N] * 3)
+        self._now = np.zeros(18)
+        self._last = np.full(18, np.nan)  # NaN: nothing drawn yet (never within a bound)
+        self._diff = np.zeros(18)
         self._tick = 0
 
     def moved(self, s: DriverState, tick: int) -> bool:
-        rest = (s.gripper, *s.wrench_tcp[:3])
-        held = (tick - self._tick < self.resend_ticks
-                and np.abs(s.q - self._q).max() <= HELD_Q_RAD
-                and np.abs(s.q_cmd - self._q_cmd).max() <= HELD_Q_RAD
-                and abs(rest[0] - self._rest[0]) <= _HELD_GRIPPER
-                and np.abs(np.subtract(rest[1:], self._rest[1:])).max() <= _HELD_FORCE_N)
-        if held:
+        now, diff = self._now, self._diff
+        now[:7], now[7:14], now[14], now[15:] = s.q, s.q_cmd, s.gripper, s.wrench_tcp[:3]
+        np.subtract(now, self._last, out=diff)
+        np.abs(diff, out=diff)
+        if tick - self._tick < self.resend_ticks and (diff <= self._bound).all():
             return False
-        self._q[:], self._q_cmd[:], self._rest[:] = s.q, s.q_cmd, rest
+        self._last[:] = now
         self._tick = tick
         return True
 
     def forget(self) -> None:
         """Draw the next state whatever it is (a client just subscribed)."""
-        self._q[:] = np.nan
+        self._last[:] = np.nan
 
 
 class Viewer:
@@ -312,7 +325,7 @@ class Viewer:
             return
         if isinstance(body, dict):
             try:
-                body = _dumps(body)
+                body = _dumps(topic, body)
             except ValueError:  # a NaN: never shown, counted
                 self.counters["unsendable"] += 1
                 return

@@ -8,15 +8,24 @@ private bus port: :func:`cdmp.apps.bench_loop._run_rate`), on a port this script
 and a client of Foxglove's protocol (tests/_lib/foxglove_client.py) subscribes to every channel
 it serves and reads everything. The view's CPU share is its CPU time (user + system, from
 ``/proc/<pid>/stat``) over ``--window`` seconds of wall time once the client receives
-transforms, divided by that wall time: the share of one core. Runs alternate without / with.
+transforms, divided by that wall time: the share of one core; per thread from
+``/proc/<pid>/task`` (``python``: the interpreter's threads, ``rx-N``/``net-N``/``tx-N``:
+Zenoh's, ``tokio-rt-worker``: the Foxglove server's); and per tick, that CPU time over the
+window's ticks at ``--view-rate`` [us], which the machine's load moves less than the share.
+Runs alternate without / with (/ with the baseline view: ``--baseline DIR``, a checkout of
+another version whose ``cdmp view`` runs on the same cell, e.g. ``git archive REV | tar -x
+-C DIR``).
 
 Usage::
 
-    nice -n 10 .venv/bin/python scripts/measure/view_load.py --duration 20 --reps 2
+    nice -n 10 .venv/bin/python scripts/measure/view_load.py --duration 20 --reps 3
+    nice -n 10 .venv/bin/python scripts/measure/view_load.py --reps 3 --baseline /tmp/base
 
-Prints one JSON object (per run: the bench's figures; for the "with" runs the view's CPU
-share, the transforms per second the client got, the view's own tick count) and the load
-average before and after. The machine may be shared: read the load average with the figures.
+Prints one JSON object (per run: the bench's figures, the generator's deadline misses and
+the driver's overruns [% of cycles], the load average before and after the run; for the
+"with" runs the view's CPU share, by thread and per tick, the transforms per second the
+client got, the view's own tick count) and the load average before and after. The machine
+may be shared: read the load average with the figures.
 """
 
 from __future__ import annotations
@@ -54,12 +63,26 @@ def _loadavg() -> str:
     return Path("/proc/loadavg").read_text().strip()
 
 
+def _threads(pid: int) -> dict[str, float]:
+    """CPU time [s] of a process's threads, summed by name (digits folded to N)."""
+    out: dict[str, float] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except OSError:
+            continue
+        name = re.sub(r"\d+$", "N", stat[stat.index("(") + 1:stat.rindex(")")])
+        fields = stat.rsplit(")", 1)[1].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / _TICKS
+    return out
+
+
 class _Watcher(threading.Thread):
     """The Foxglove client: subscribes to every channel, counts, measures the view's CPU."""
 
-    def __init__(self, url: str, pid: int, window: float) -> None:
+    def __init__(self, url: str, pid: int, window: float, view_rate: float) -> None:
         super().__init__(daemon=True)
-        self.url, self.pid, self.window = url, pid, window
+        self.url, self.pid, self.window, self.view_rate = url, pid, window, view_rate
         self.result: dict = {}
         self.stop = threading.Event()
 
@@ -69,15 +92,24 @@ class _Watcher(threading.Thread):
                 fox.subscribe(*SCHEMAS)
                 fox.collect(lambda r: any(m.topic == TOPICS.tf for m in r), 120)
                 n0 = sum(m.topic == TOPICS.tf for m in fox.received)
-                cpu0, t0 = _cpu_s(self.pid), time.monotonic()
+                j0 = sum(m.topic == TOPICS.joints for m in fox.received)
+                cpu0, t0, th0 = _cpu_s(self.pid), time.monotonic(), _threads(self.pid)
                 while time.monotonic() - t0 < self.window and not self.stop.is_set():
                     fox.pump(0.1)
-                cpu1, t1 = _cpu_s(self.pid), time.monotonic()
+                cpu1, t1, th1 = _cpu_s(self.pid), time.monotonic(), _threads(self.pid)
                 n1 = sum(m.topic == TOPICS.tf for m in fox.received)
-                self.result = {"view_cpu_pct_of_one_core": round(100 * (cpu1 - cpu0) /
-                                                                 (t1 - t0), 2),
-                               "window_s": round(t1 - t0, 2),
-                               "tf_per_s_at_client": round((n1 - n0) / (t1 - t0), 1)}
+                j1 = sum(m.topic == TOPICS.joints for m in fox.received)
+                wall = t1 - t0
+                self.result = {
+                    "view_cpu_pct_of_one_core": round(100 * (cpu1 - cpu0) / wall, 2),
+                    "view_cpu_us_per_tick": round(1e6 * (cpu1 - cpu0) / (wall * self.view_rate),
+                                                  1),
+                    "view_pct_by_thread": {k: round(100 * (v - th0.get(k, 0.0)) / wall, 2)
+                                           for k, v in sorted(th1.items())
+                                           if v > th0.get(k, 0.0)},
+                    "window_s": round(wall, 2),
+                    "tf_per_s_at_client": round((n1 - n0) / wall, 1),
+                    "joints_per_s_at_client": round((j1 - j0) / wall, 1)}
                 while not self.stop.is_set():  # stay connected, reading, to the end
                     fox.pump(0.1)
                 self.result["messages_received"] = len(fox.received)
@@ -85,23 +117,30 @@ class _Watcher(threading.Thread):
             self.result["error"] = f"{type(e).__name__}: {e}"
 
 
-def _run(with_view: bool, rate: float, duration: float, window: float) -> dict:
+def _run(view_root: Path | None, rate: float, duration: float, window: float,
+         view_rate: float) -> dict:
+    """One bench run; with ``cdmp view`` (and a client) from ``view_root`` unless None."""
     port = free_base_port()
     bench_loop.free_base_port = lambda: port  # the bench's cell on the port the view watches
     view = watcher = None
     log = ROOT / f".view_load_{port}.log"
-    if with_view:
+    load_before = _loadavg().split()[:3]
+    if view_root is not None:
         env = {**os.environ, "CDMP_BUS_PORT": str(port)}
+        if view_root != ROOT:  # another checkout's cdmp first on the path
+            env["PYTHONPATH"] = os.pathsep.join(filter(None, (str(view_root),
+                                                              env.get("PYTHONPATH"))))
         with open(log, "w") as out:
             view = subprocess.Popen([sys.executable, "-m", "cdmp.apps.cli", "view", "--host",
-                                     "127.0.0.1", "--port", "0", "--rate", "30"], env=env,
-                                    stdout=out, stderr=subprocess.STDOUT)
+                                     "127.0.0.1", "--port", "0", "--rate", str(view_rate)],
+                                    env=env, cwd=view_root, stdout=out,
+                                    stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 60
         while not (m := re.search(r"ws://127\.0\.0\.1:(\d+)", log.read_text())):
             if time.monotonic() > deadline or view.poll() is not None:
                 raise RuntimeError(f"cdmp view did not start: {log.read_text()}")
             time.sleep(0.1)
-        watcher = _Watcher(f"ws://127.0.0.1:{m.group(1)}", view.pid, window)
+        watcher = _Watcher(f"ws://127.0.0.1:{m.group(1)}", view.pid, window, view_rate)
         watcher.start()
     try:
         out = bench_loop._run_rate(rate, duration, True)
@@ -116,7 +155,11 @@ def _run(with_view: bool, rate: float, duration: float, window: float) -> dict:
             view.wait(20)
     keep = ("error", "rate_hz", "deadline_miss_pct", "jitter_us_p99", "driver_overruns",
             "driver_cycles", "latency_us", "motions")
-    row = {"client": with_view, **{k: out[k] for k in keep if k in out}}
+    row = {"view": None if view_root is None else str(view_root),
+           **{k: out[k] for k in keep if k in out},
+           "loadavg": [load_before, _loadavg().split()[:3]]}
+    if out.get("driver_cycles"):
+        row["driver_overrun_pct"] = round(100 * out["driver_overruns"] / out["driver_cycles"], 3)
     if watcher is not None:
         row.update(watcher.result)
         row["view_log"] = log.read_text().strip().splitlines()[-1:]
@@ -131,13 +174,20 @@ def main() -> int:
                     help="seconds over which the view's CPU is measured (10)")
     ap.add_argument("--reps", type=int, default=2, help="pairs of runs (2)")
     ap.add_argument("--rate", type=float, default=1000.0, help="generator rate [Hz] (1000)")
+    ap.add_argument("--view-rate", type=float, default=30.0, help="the view's rate [Hz] (30)")
+    ap.add_argument("--baseline", metavar="DIR", type=Path, default=None,
+                    help="also run the cdmp view of this checkout (a third case per pair)")
     args = ap.parse_args()
     if args.window > args.duration - 5:
         ap.error("--window must be at least 5 s shorter than --duration")
+    if args.baseline is not None and not (args.baseline / "cdmp" / "apps" / "view.py").is_file():
+        ap.error(f"--baseline {str(args.baseline)!r} holds no cdmp/apps/view.py")
+    cases = [None, ROOT] + ([args.baseline.resolve()] if args.baseline is not None else [])
     report = {"loadavg_before": _loadavg(), "runs": []}
     for _ in range(args.reps):
-        for with_view in (False, True):
-            report["runs"].append(_run(with_view, args.rate, args.duration, args.window))
+        for view_root in cases:
+            report["runs"].append(_run(view_root, args.rate, args.duration, args.window,
+                                       args.view_rate))
             print(json.dumps(report["runs"][-1]), file=sys.stderr, flush=True)
     report["loadavg_after"] = _loadavg()
     print(json.dumps(report, indent=1))

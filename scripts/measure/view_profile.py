@@ -10,8 +10,9 @@ the arm back and forth with a 2 s joint-space primitive (``cdmp bench loop``'s),
 wrench arrow and the plans are drawn as in a working cell. This process ticks the viewer for
 ``--window`` seconds, reading the loop thread's CPU time (``time.thread_time``) around each
 tick, and prints the mean and percentiles [us per tick], the share of one core at the view's
-rate, the whole process's CPU share by thread (``/proc/self/task``: ``python`` is the loop,
-``rx-N``/``net-N``/``tx-N`` Zenoh's, ``tokio-rt-worker`` the Foxglove server's), the
+rate, the whole process's CPU share by thread (``/proc/self/task``: ``py:MainThread`` is the
+loop, ``py:cdmp-view-obstacles`` the obstacle poller, ``rx-N``/``net-N``/``tx-N`` Zenoh's
+(its callbacks into Python included), ``tokio-rt-worker`` the Foxglove server's), the
 counters, and the top of the profile (cumulative and own time).
 
 Usage::
@@ -47,14 +48,17 @@ _TICKS = os.sysconf("SC_CLK_TCK")
 
 
 def _threads() -> dict[str, float]:
-    """CPU time [s] of this process's threads, summed by name (digits folded to N)."""
+    """CPU time [s] of this process's threads, summed by name (digits folded to N; a
+    Python thread by its Python name, ``py:MainThread``...)."""
+    python = {t.native_id: f"py:{t.name}" for t in threading.enumerate()}
     out: dict[str, float] = {}
     for tid in os.listdir("/proc/self/task"):
         try:
             stat = Path(f"/proc/self/task/{tid}/stat").read_text()
         except OSError:
             continue
-        name = re.sub(r"\d+$", "N", stat[stat.index("(") + 1:stat.rindex(")")])
+        name = python.get(int(tid)) or re.sub(
+            r"\d+$", "N", stat[stat.index("(") + 1:stat.rindex(")")])
         fields = stat.rsplit(")", 1)[1].split()
         out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / _TICKS
     return out
@@ -110,6 +114,8 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=30.0, help="the view's rate [Hz] (30)")
     ap.add_argument("--top", type=int, default=25, help="profile rows shown (25)")
     ap.add_argument("--no-profile", action="store_true", help="time the ticks only")
+    ap.add_argument("--no-client", action="store_true",
+                    help="no Foxglove client (and the arm holds): the view's floor")
     ap.add_argument("--client", metavar="URL", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.client:
@@ -126,8 +132,9 @@ def main() -> int:
     child = None
     try:
         with Viewer(host="127.0.0.1", port=0, rate_hz=args.rate) as viewer:
-            child = subprocess.Popen([sys.executable, __file__, "--client",
-                                      f"ws://127.0.0.1:{viewer.port}"], env=env)
+            if not args.no_client:
+                child = subprocess.Popen([sys.executable, __file__, "--client",
+                                          f"ws://127.0.0.1:{viewer.port}"], env=env)
             stop = threading.Event()
             viewer.run(stop, duration=8.0)  # the cell starts, the client subscribes
             profile = None if args.no_profile else cProfile.Profile(time.thread_time_ns, 1e-9)

@@ -2,8 +2,8 @@
 kinematics and the encoding of every state channel (``/tf``, TCP poses, wrench, joints,
 contact), three ways: ``json`` (every channel JSON, as recordings spell them and as the view
 did before), ``native`` (what the view does: the 3D channels as the SDK's message objects,
-encoded to protobuf by the SDK, the plots JSON) and ``held`` (a held arm: decode and the
-plots only).
+encoded to protobuf by the SDK, the plots JSON by msgspec) and ``held`` (a held arm: decode
+and the plots only).
 
 Usage::
 
@@ -23,17 +23,22 @@ import time
 import numpy as np
 
 from cdmp import protocol as P
+from cdmp.apps.view import _dumps as view_dumps  # the view's JSON (msgspec for the plots)
 from cdmp.apps.view_native import NativeSpelling
 from cdmp.record.scene import Scene
 
 
-def _cost(scene: Scene, payloads: list[bytes], spatial: bool) -> float:
+def _json(topic: str, body: dict) -> bytes:
+    return json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
+
+
+def _cost(scene: Scene, payloads: list[bytes], spatial: bool, dumps) -> float:
     """Mean CPU time per state [s]."""
     t0 = time.process_time()
     for payload in payloads:
-        for _, body in scene.state(P.decode(payload, P.DriverState), spatial=spatial):
+        for topic, body in scene.state(P.decode(payload, P.DriverState), spatial=spatial):
             if isinstance(body, dict):
-                json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
+                dumps(topic, body)
             else:
                 body.encode()  # what the SDK's typed channel does in log()
     return (time.process_time() - t0) / len(payloads)
@@ -52,11 +57,12 @@ def main() -> int:
         last_command_seq=i, status=P.DriverStatus.COMMANDING, clock=P.ClockMode.REALTIME,
         driver="sim", gripper=0.5)) for i in range(args.n)]
     out: dict = {"states": args.n}
-    for way, scene, spatial in (("json", Scene(), True),
-                                ("native", Scene(spelling=NativeSpelling()), True),
-                                ("held", Scene(spelling=NativeSpelling()), False)):
-        _cost(scene, payloads[:50], spatial)  # warm up
-        per = _cost(scene, payloads, spatial)
+    for way, scene, spatial, dumps in (
+            ("json", Scene(), True, _json),
+            ("native", Scene(spelling=NativeSpelling()), True, view_dumps),
+            ("held", Scene(spelling=NativeSpelling()), False, view_dumps)):
+        _cost(scene, payloads[:50], spatial, dumps)  # warm up
+        per = _cost(scene, payloads, spatial, dumps)
         out[way] = {"cpu_us_per_state": round(per * 1e6, 1),
                     "pct_of_one_core_at_30_hz": round(100 * per * 30, 2)}
     print(json.dumps(out))

@@ -91,3 +91,14 @@ def test_a_malformed_obstacle_from_a_peer_is_refused_not_drawn(bad):
             "quat": [1, 0, 0, 0]}
     assert view._obstacle_ok(good) and view._obstacle_ok({"shape": "box", "size": [0.1] * 3,
                                                           "pos": [0, 0, 0]})
+
+
+def test_a_non_finite_number_is_refused_by_every_json_channel_and_text_is_not_mistaken():
+    """The plots are encoded by msgspec (NaN would become null): a null in them is refused,
+    as json refuses a NaN in the others; the word in a log line is just text."""
+    for topic in (TOPICS.joints, TOPICS.contact, TOPICS.generator, TOPICS.log):
+        with pytest.raises(ValueError):
+            view._dumps(topic, {"q": [0.1, float("nan")], "force": float("inf")})
+    assert json.loads(view._dumps(TOPICS.joints, {"q": [0.1, -2e-300], "seq": 3})) == {
+        "q": [0.1, -2e-300], "seq": 3}
+    assert b"null" in view._dumps(TOPICS.log, {"message": "a null pointer", "level": 2})
