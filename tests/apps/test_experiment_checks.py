@@ -77,13 +77,14 @@ def test_5_6_says_no_when_feed_forward_does_not_help_or_half_stiffness_tracks_be
 
 
 def test_5_7_says_no_when_the_collision_is_missed_or_the_arm_keeps_pressing():
-    good = {"collided": True, "to_start_farthest": 0.30, "to_start_at_end": 0.27,
+    good = {"collided": True, "retreated": 0.021, "path_deviation": 0.03, "forward_lag": 0.02,
             "force_end": 0.5, "box_clearance": 0.008}
     assert _held(collision.checks({"phase": good, "retrace": good}))
     assert not _held(collision.checks({"phase": good, "retrace": {**good, "collided": False}}))
     assert not _held(collision.checks({"phase": {**good, "force_end": 7.0}, "retrace": good}))
-    assert not _held(collision.checks({"phase": {**good, "to_start_at_end": 0.31},
-                                       "retrace": good}))
+    assert not _held(collision.checks({"phase": {**good, "retreated": 0.004}, "retrace": good}))
+    off_path = {**good, "path_deviation": 0.05}  # beyond twice the 20 mm forward lag
+    assert not _held(collision.checks({"phase": good, "retrace": off_path}))
     no_contact = {"collided": True, "box_clearance": 0.01}  # the contact figures missing
     assert not _held(collision.checks({"phase": no_contact}))
 

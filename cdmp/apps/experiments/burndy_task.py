@@ -109,6 +109,11 @@ def run(lab: Lab) -> Result:
     if retried:
         text.append(f"Runs {retried} were launched again: the first launch ended in a "
                     "supervisor FAULT (named in the progress log).")
+    for i, r in enumerate(runs):
+        if not r["ok"]:
+            last = [f"{e.kind}: {e.message[:120]}" for e in r["events"][-3:]]
+            text.append(f"Run {i + 1} failed after {len(r['steps'])} of {len(PRIMITIVES)} "
+                        f"primitives; its last supervisor events: " + "; ".join(last) + ".")
     teach = lab.cache["burndy_teach"]
     v_dur = "-"
     if ok_runs:

@@ -21,7 +21,7 @@ from cdmp.apps.experiments.common import REACH, THESIS, Check, Lab, Result, trac
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import Space
 
-__all__ = ["run", "checks", "POLICIES", "CONTACT_N", "retreat_along_path"]
+__all__ = ["run", "checks", "POLICIES", "CONTACT_N", "RETREAT_MM", "retreat_along_path"]
 
 POLICIES = ("phase", "retrace")
 CONTACT_N = 5.0  # |F| TCP above this counts as contact [N]
@@ -133,16 +133,24 @@ def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
     return out
 
 
+RETREAT_MM = 10.0
+"""A retreat must give back at least this much of the path it came [mm]."""
+
+
 def checks(results: dict[str, dict]) -> list[Check]:
-    """"Behaviour held" of 5.7 from each policy's measured run: the collision was detected,
-    the TCP came back from its farthest point towards the start, it holds with under
-    :data:`CONTACT_N` on the TCP, clear of the box."""
+    """"Behaviour held" of 5.7 from each policy's measured run: the collision was detected;
+    the TCP backed out along the path it came (:func:`retreat_along_path`: at least
+    :data:`RETREAT_MM` of it given back, no farther off it than twice the arm's lag behind
+    its DMP on the way in; the distance from the start is no measure, the reach curls back
+    near its end); it holds with under :data:`CONTACT_N` on the TCP, clear of the box."""
     out = []
     for p, r in results.items():
         out += [Check(f"{p}: collision events", float(r["collided"]), 0.5, above=True),
-                Check(f"{p}: TCP came back from its farthest point towards the start",
-                      (r.get("to_start_farthest", np.nan) - r.get("to_start_at_end", np.nan))
-                      * 1e3, 0.0, "mm", above=True),
+                Check(f"{p}: path given back by the retreat", r.get("retreated", np.nan) * 1e3,
+                      RETREAT_MM, "mm", above=True),
+                Check(f"{p}: retreat's largest distance from the forward path, share of twice "
+                      "the forward lag", r.get("path_deviation", np.nan)
+                      / max(2.0 * r.get("forward_lag", np.nan), 1e-9), 1.0),
                 Check(f"{p}: |F| TCP when holding", r.get("force_end", np.nan), CONTACT_N, "N"),
                 Check(f"{p}: clearance from the box when holding", r["box_clearance"] * 1e3,
                       0.0, "mm", above=True)]

@@ -96,6 +96,7 @@ def _analyse(tr: Track, goal: np.ndarray, duration: float) -> dict:
             "err_T_mm": float(err[at_t] * 1e3),
             "robot_err_T_mm": float(np.linalg.norm(tr.pos[at_t] - goal) * 1e3),
             "settle_s": settle, "final_err_mm": float(err[last] * 1e3),
+            "phase_T": float(tr.phase[at_t]),
             "robot_final_err_mm": float(np.linalg.norm(tr.pos[last] - goal) * 1e3)}
 
 
@@ -194,9 +195,10 @@ def run(lab: Lab) -> Result:
     n_lower = sum(o < th for o, th in pairs)
     s0 = (f"Over the thesis's four moved goals the open-loop error at T was lower than the "
           f"thesis's in {n_lower} of {len(pairs)}; with our goal {static[0]['offset'] * 1e3:+.0f}"
-          f" mm the closed-loop DMP (slowed by the coupling while the robot lagged) erred "
-          f"{static[0]['err_x_T_mm']:.2f} mm at T, the open-loop one "
-          f"{by_off[round(static[0]['offset'], 3)]['err_x_T_mm']:.2f} mm.")
+          f" mm the closed-loop DMP erred {static[0]['err_x_T_mm']:.2f} mm at T (its phase "
+          f"there {static[0]['phase_T']:.3f}), the open-loop one "
+          f"{by_off[round(static[0]['offset'], 3)]['err_x_T_mm']:.2f} mm (phase "
+          f"{float(prim.phase_end):.3f}).")
     s2 = (f"Online change of {STEP * 1e3:.0f} mm at phase {s_change:.2f}: an instantaneous "
           f"goal jump would step the DMP acceleration by K (1 - s) dg = {step_equiv:.1f} m/s^2; "
           f"the largest change of acceleration within one 10 ms sample was {jump_on:.3f} "
