@@ -20,6 +20,11 @@ __all__ = ["Prepared", "n_columns", "pairs", "prepare", "pooled_normalisation",
            "align_quaternion_signs", "mean_pose"]
 
 _ENDS = np.array([0, -1])
+# the reductions without ndarray.sum/min/max's Python wrappers (same results; a fit is
+# mostly fixed per-call cost, see generator.learning)
+_sum = np.add.reduce
+_min = np.minimum.reduce
+_max = np.maximum.reduce
 
 
 class Prepared:
@@ -54,7 +59,7 @@ def prepare(index: int, t, y, layout: Layout, p) -> Prepared:
     if y.ndim != 2 or y.shape[1] != layout.n_dofs:
         raise DmpError(f"demo {index}: Y must be (N, {layout.n_dofs}), got shape {y.shape!r}",
                        value=y.shape, allowed=("N", layout.n_dofs))
-    if np.shape(t) != (y.shape[0],):
+    if (t.shape if isinstance(t, np.ndarray) else np.shape(t)) != (y.shape[0],):
         raise DmpError(f"demo {index}: t has shape {np.shape(t)!r} but Y has {y.shape[0]} rows",
                        value=np.shape(t), allowed=(y.shape[0],))
     dt, y = uniform_time(t, y)
@@ -63,7 +68,8 @@ def prepare(index: int, t, y, layout: Layout, p) -> Prepared:
     pr.n = y.shape[0]
     pr.duration = dt * (pr.n - 1)
     pr.yT = np.ascontiguousarray(y.T)  # coordinate-major from here on
-    if not math.isfinite(float(pr.yT.sum())) and not np.all(np.isfinite(pr.yT)):
+    # the sum of finite values is finite (one reduction, without ndarray.sum's wrapper)
+    if not math.isfinite(float(_sum(pr.yT, axis=None))) and not np.all(np.isfinite(pr.yT)):
         bad = np.argwhere(~np.isfinite(y))[0]
         raise DmpError(f"demo {index}: Y[{bad[0]}, {bad[1]}] is not finite", value=y[tuple(bad)])
     pr.quats = {}
@@ -123,11 +129,11 @@ def pooled_normalisation(prepared, nf: int) -> tuple[np.ndarray, np.ndarray]:
     """Offset (mean) and scale (max - min) of eq. 4.1 per linear coordinate, over all demos."""
     if len(prepared) == 1 and len(prepared[0].blocks) == 1:  # one demo, one block
         x = prepared[0].blocks[0][1]  # all nf coordinates
-        hi = x.max(axis=1)
-        scale = np.subtract(hi, x.min(axis=1), out=hi)
-        if not scale.min() > 0.0:
+        hi = _max(x, axis=1)
+        scale = np.subtract(hi, _min(x, axis=1), out=hi)
+        if not _min(scale) > 0.0:
             scale[scale <= 0.0] = 1.0  # a coordinate that does not move
-        mean = x.sum(axis=1)
+        mean = _sum(x, axis=1)
         mean /= x.shape[1]
         return mean, scale
     total = np.empty(nf)

@@ -244,7 +244,7 @@ class Basis:
             when banding does not pay (few or very wide kernels).
         """
         w = self.band_width(tol)
-        n = np.size(s)
+        n = s.size if isinstance(s, np.ndarray) else np.size(s)
         if w is None or n == 0 or rows < 2 or n % rows:
             return None
         m = self.size
@@ -252,7 +252,7 @@ class Basis:
         start = self.segments(ends.ravel())
         start += 1 - w // 2
         start = np.minimum(np.maximum(start, 0, out=start), m - w, out=start).reshape(-1, 2)
-        width = int((start[:, 1] - start[:, 0]).max()) + w
+        width = int(np.maximum.reduce(start[:, 1] - start[:, 0])) + w
         if 2 * width > m:
             return None
         return np.minimum(start[:, 0], m - width), width

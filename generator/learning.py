@@ -256,6 +256,15 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
 _LAYOUTS: dict[tuple, Layout] = {}
 
 
+def _einsum_rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", a, b)
+
+
+# the dot products of matching rows, ``(a * b).sum(axis=1)``: the vecdot ufunc (numpy >= 2)
+# costs a quarter of einsum's 3 us on a (2, 1000) pair
+_rowdot = getattr(np, "vecdot", _einsum_rowdot)
+
+
 def _layout(groups, n_dofs: int, orientation) -> Layout:
     """:class:`Layout` of the fit, shared between fits with equal (hashable) arguments: a
     layout is immutable, and parsing one is a noticeable share of a small fit."""
@@ -310,7 +319,7 @@ def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, band, duration) ->
                 e[sl.dof] = np.where((e[sl.dof] ** 2).sum(0) <= ((y[sl.dof] + pr.quats[
                     sl.dof.start]) ** 2).sum(0), y[sl.dof] - pr.quats[sl.dof.start],
                     y[sl.dof] + pr.quats[sl.dof.start])
-            sq += np.einsum("ij,ij->i", e, e)
+            sq += _rowdot(e, e)
             count += n
             continue
         # the input u = -K (g - x0) s + K f(s) (modified) or (g - x0) f(s) (classic) in one
@@ -340,16 +349,16 @@ def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, band, duration) ->
                     q = q / np.sqrt((q * q).sum(axis=0))
                 # q and -q are the same orientation: compare with the nearer of ref, -ref
                 # (|q + ref| < |q - ref| iff q . ref < 0 for unit quaternions)
-                flip = np.einsum("ij,ij->j", q, ref) < 0.0
+                flip = _rowdot(q.T, ref.T) < 0.0
                 e = np.subtract(q, ref, out=q)
                 if flip.any():
                     e[:, flip] += 2.0 * ref[:, flip]
-                sq[sl.dof] += np.einsum("ij,ij->i", e, e)
+                sq[sl.dof] += _rowdot(e, e)
             else:
                 e = _WS.array("error", (sl.lin.stop - sl.lin.start, n))
                 np.subtract(xi[sl.lin], pr.yT[sl.dof], out=e)
                 e += g[sl.lin, None]
-                sq[sl.dof] += np.einsum("ij,ij->i", e, e)
+                sq[sl.dof] += _rowdot(e, e)
         count += n
     return np.sqrt(sq / count)
 

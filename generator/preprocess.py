@@ -32,8 +32,8 @@ def uniform_time(t, y) -> tuple[float, np.ndarray]:
         raise DmpError(f"t must be 1-D with at least {MIN_SAMPLES} samples, got shape "
                        f"{t.shape!r}", value=t.shape)
     steps = t[1:] - t[:-1]
-    lo = float(steps.min())
-    hi = float(steps.max())
+    lo = float(np.minimum.reduce(steps))  # steps.min() without its Python wrapper
+    hi = float(np.maximum.reduce(steps))
     # finite steps from a finite start: every t is finite (one check instead of N)
     if not (math.isfinite(float(t[0])) and math.isfinite(hi) and lo == lo):
         raise DmpError("t contains NaN or inf", value="t")

@@ -124,7 +124,7 @@ class Primitive:
         self._dt = dt
         self._alpha_goal = _pos("alpha_goal", alpha_goal)
         self._basis = basis
-        if not math.isfinite(float(weights.sum())):
+        if not math.isfinite(float(np.add.reduce(weights, axis=None))):
             raise DmpError("weights contain NaN or inf", value="weights")
         for name, a in (("_weights", weights), ("_offset", offset), ("_scale", scale),
                         ("_start", start), ("_goal", goal)):
@@ -135,9 +135,13 @@ class Primitive:
         self._n_demos = n_demos
         return self
 
-    def _store_rmse(self, rmse) -> None:
-        """Attach the fit's reproduction error (used once, by :mod:`generator.learning`)."""
-        self._rmse = _frozen("rmse", rmse, (self.n_dofs,))
+    def _store_rmse(self, rmse: np.ndarray) -> None:
+        """Attach the fit's reproduction error (used once, by :mod:`generator.learning`):
+        a fresh ``(n_dofs,)`` float array owned by nobody else, made read-only, not copied."""
+        if rmse.shape != (self.n_dofs,) or not math.isfinite(float(np.add.reduce(rmse))):
+            rmse = _frozen("rmse", rmse, (self.n_dofs,))  # says what is wrong
+        rmse.setflags(write=False)
+        self._rmse = rmse
 
     # ------------------------------------------------------------------ read-only data
     @property

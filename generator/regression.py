@@ -104,12 +104,12 @@ def _scatter_patterns(width: int, m: int, nf: int) -> tuple[np.ndarray, np.ndarr
 def solve_normal(gram: np.ndarray, rhs: np.ndarray, regularization: float) -> np.ndarray:
     """Solve the regularised normal equations (``gram`` is modified)."""
     m = gram.shape[0]
-    lam = regularization * np.trace(gram) / m
+    lam = regularization * gram.trace() / m
     gram.flat[:: m + 1] += lam
     if _GUFUNC_SOLVE is not None:  # np.linalg.solve without its checks and type resolution
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             x = _GUFUNC_SOLVE(gram, rhs, signature="dd->d")  # singular: NaN, then the wrapper
-        if math.isfinite(float(x.sum())):
+        if math.isfinite(float(np.add.reduce(x, axis=None))):
             return x
     try:
         return np.linalg.solve(gram, rhs)
