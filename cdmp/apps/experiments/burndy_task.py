@@ -35,6 +35,10 @@ THESIS_RATE_BOUND = 0.5
 for its one success."""
 
 
+_WHY = ("collision", "contact", "fault", "timeout", "refused", "abort")
+"""Event kinds (substrings) that say why a run failed."""
+
+
 def success_verdict(successes: int, runs: int) -> str:
     """Our first-attempt success rate against the thesis's (at most
     :data:`THESIS_RATE_BOUND` per try): ``beats`` above it, ``misses`` at 0, else
@@ -111,9 +115,11 @@ def run(lab: Lab) -> Result:
                     "supervisor FAULT (named in the progress log).")
     for i, r in enumerate(runs):
         if not r["ok"]:
-            last = [f"{e.kind}: {e.message[:120]}" for e in r["events"][-3:]]
+            why = [e for e in r["events"] if any(w in e.kind for w in _WHY)][:3]
+            why += r["events"][-1:]
             text.append(f"Run {i + 1} failed after {len(r['steps'])} of {len(PRIMITIVES)} "
-                        f"primitives; its last supervisor events: " + "; ".join(last) + ".")
+                        "primitives; its events: "
+                        + "; ".join(f"{e.kind}: {e.message[:160]}" for e in why) + ".")
     teach = lab.cache["burndy_teach"]
     v_dur = "-"
     if ok_runs:

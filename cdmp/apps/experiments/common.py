@@ -339,9 +339,8 @@ def write_report(out: Path, results: list[Result], *, quick: bool, wall: float, 
              "was measured in this run.", "", "## Summary", "", summary, ""]
     for r in results:
         lines += [f"## {r.key} {r.title}", ""]
-        if r.wall:
-            lines += [f"Wall time {r.wall:.0f} s" + (f", robot time {r.robot:.1f} s."
-                                                     if r.robot else "."), ""]
+        if r.wall:  # (robot time is not summed: the resets between runs restart it)
+            lines += [f"Wall time {r.wall:.0f} s.", ""]
         for t in r.tables:
             lines += [t, ""]
         lines += [*r.text, ""]

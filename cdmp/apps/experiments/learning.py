@@ -53,10 +53,11 @@ def _reproduction(prim, demo: dict) -> tuple[np.ndarray, np.ndarray]:
 
 def _lag(t: np.ndarray, y: np.ndarray, rep: np.ndarray) -> tuple[float, float]:
     """The time shift [s] of the reproduction's TCP position behind the demonstration's that
-    minimises their RMSE (searched up to a quarter of the motion), and that RMSE [mm]."""
-    best = (0.0, float(np.linalg.norm(rmse(y, rep))) * 1e3)
+    minimises their RMSE (the mean over the axes, searched up to a quarter of the motion),
+    and that RMSE [mm]."""
+    best = (0.0, float(rmse(y, rep).mean()) * 1e3)
     for k in range(1, len(t) // 4):
-        e = float(np.linalg.norm(rmse(y[:-k], rep[k:]))) * 1e3
+        e = float(rmse(y[:-k], rep[k:]).mean()) * 1e3
         if e < best[1]:
             best = (float(t[k] - t[0]), e)
     return best
@@ -115,10 +116,13 @@ def run(lab: Lab) -> Result:
     dur = float(t[-1] - t[0])
     text = [s1, s2, s3,
             f"Our demonstration lasted {dur:.2f} s (the thesis's {THESIS['5.4_duration']} s). "
-            + " ".join(f"{label}: damping ratio {f['zeta']:.2f}; the reproduction's TCP "
-                       f"position is closest to the demonstration shifted {f['lag_s']:.2f} s "
-                       f"later ({f['lag_rmse_mm']:.2f} mm RMSE at that shift, "
-                       f"{f['cart_mm']:.2f} mm without), and ends {f['end_mm']:.2f} mm from it."
+            + " ".join(f"{label}: damping ratio {f['zeta']:.2f}; "
+                       + (f"the reproduction's TCP position is closest to the demonstration "
+                          f"{f['lag_s']:.2f} s behind it ({f['lag_rmse_mm']:.2f} mm RMSE at "
+                          f"that shift, {f['cart_mm']:.2f} mm without)" if f["lag_s"] > 0 else
+                          "no time shift of the reproduction (up to a quarter of the motion) "
+                          "lowers its TCP RMSE: the error is not a delay")
+                       + f"; it ends {f['end_mm']:.2f} mm from the demonstration's end."
                        for label, f in fits.items())]
     cks = checks(ours)
     figures.append(_figure(lab, demo, curves))
