@@ -47,9 +47,20 @@ def uniform_time(t, y) -> tuple[float, np.ndarray]:
         return dt, y
     grid = t[0] + dt * np.arange(n)
     grid[-1] = t[-1]
-    out = np.empty_like(y)
-    for j in range(y.shape[1]):
-        out[:, j] = np.interp(grid, t, y[:, j])
+    y = np.asarray(y, dtype=float)
+    if y.ndim != 2 or y.strides[1] != y.itemsize:
+        y = np.ascontiguousarray(y).reshape(n, -1)
+    out = np.empty(y.shape)
+    # two columns per call: np.interp takes a complex signal and interpolates its real and
+    # imaginary parts alike (to rounding), so adjacent columns are viewed as one complex one
+    pairs = y.shape[1] // 2
+    if pairs:
+        yc = y[:, :2 * pairs].view(np.complex128)
+        oc = out[:, :2 * pairs].view(np.complex128)
+        for j in range(pairs):
+            oc[:, j] = np.interp(grid, t, yc[:, j])
+    if y.shape[1] % 2:
+        out[:, -1] = np.interp(grid, t, y[:, -1])
     return float(dt), out
 
 
