@@ -278,12 +278,13 @@ def main(argv: list[str] | None = None) -> int:
     state_s = percentiles(np.array(state_rtt))
     bare_s = percentiles(np.array(result["bare"]))
     result = {"raw_rtt_us": raw_s, "state_rtt_us": state_s, "bare_rtt_us": bare_s,
-              "n": args.n, "lost": lost, "state_bytes": len(encode(_sample_state(1)))}
+              "n": args.n, "lost": lost, "state_bytes": len(encode(_sample_state(1))),
+              "load_average": round(os.getloadavg()[0], 2)}
     if args.json:
         print(json.dumps(result))
         return 0
     print(f"round trip between two processes, {args.n} of each kind at {args.rate:g} Hz "
-          f"(lost {lost})")
+          f"(lost {lost}; load average {result['load_average']})")
     print(f"{'payload':<28}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}   [us]")
     print(f"{'bare Zenoh API, 200 B':<28}" + "".join(f"{bare_s[k]:>9.0f}" for k in bare_s))
     print(f"{'raw through our Bus, 200 B':<28}" + "".join(f"{raw_s[k]:>9.0f}" for k in raw_s))

@@ -164,7 +164,9 @@ def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
     ref = _uniform(t, y)
     med = [1e3 * float(np.median(v)) for v in warm]
     med_cold = [1e3 * float(np.median(v)) for v in cold]
+    min_cold = [1e3 * float(np.min(v)) for v in cold]
     out = {
+        "learn_ours_cold_min": min_cold[0], "learn_mp_cold_min": min_cold[1] if mp else None,
         "learn_ours": med[0], "learn_mp": med[1] if mp else None,
         "learn_ours_cold": med_cold[0], "learn_mp_cold": med_cold[1] if mp else None,
         "rmse_ours": _rmse(prim.rollout().y, ref),
@@ -253,12 +255,14 @@ def run(*, repeat: int = 20, steps: int = 5000, threads: int | None = 1,
     """All measurements as a plain dict (the ``--json`` object); ``demos``: the recorded-style
     cases (default :func:`recorded_demos`)."""
     old_threads = blas_threads(threads)
+    load_before = os.getloadavg()[0]
     try:
         result = _run(repeat, steps, demos)
     finally:
         if old_threads is not None:
             blas_threads(old_threads)
     result["blas_threads"] = threads if old_threads is not None else None
+    result["load_average"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
     return result
 
 
@@ -278,6 +282,8 @@ def _run(repeat: int, steps: int, demos: list[Demo] | None = None) -> dict:
             "learn_ms": {"ours": r["learn_ours"], "movement_primitives": r["learn_mp"]},
             "learn_ms_cold": {"ours": r["learn_ours_cold"],
                               "movement_primitives": r["learn_mp_cold"]},
+            "learn_ms_cold_min": {"ours": r["learn_ours_cold_min"],
+                                  "movement_primitives": r["learn_mp_cold_min"]},
             "rmse": {"ours": r["rmse_ours"], "movement_primitives": r["rmse_mp"]},
         }
     result = {
@@ -338,6 +344,8 @@ def format_table(r: dict) -> str:
                   c["learn_ms"]["movement_primitives"], ""),
                  ("  single calls, alternating [ms]", c["learn_ms_cold"]["ours"],
                   c["learn_ms_cold"]["movement_primitives"], ""),
+                 ("  single calls, fastest [ms]", c.get("learn_ms_cold_min", {}).get("ours"),
+                  c.get("learn_ms_cold_min", {}).get("movement_primitives"), ""),
                  ("  RMSE", c["rmse"]["ours"], c["rmse"]["movement_primitives"], "rmse")]
     mp_euler = r.get("step_us_movement_primitives_euler") or {}
     rows += [
@@ -364,7 +372,8 @@ def format_table(r: dict) -> str:
     lines.append("RMSE: mean over DOFs of each library's own open-loop rollout vs the demo; "
                  "steps: ours with autonomous coupling, measured state and force each tick, "
                  f"both libraries {r.get('step_steps', '?')} steps, GC off; "
-                 f"BLAS threads: {r.get('blas_threads') or 'default'}.")
+                 f"BLAS threads: {r.get('blas_threads') or 'default'}; load average "
+                 f"(1 min) at start, end: {r.get('load_average')}.")
     return "\n".join(lines)
 
 
