@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -129,7 +130,7 @@ def main() -> int:
     moving = _rounds(pair, args.rounds, args.cycles, motion=True)
     print(json.dumps({"unit": "us of CPU per 1 ms cycle", "idle": idle, "running": moving,
                       "rejected": pair.driver.counters.values.get("rejected", 0),
-                      "loadavg": open("/proc/loadavg").read().split()[:3]}))
+                      "loadavg": Path("/proc/loadavg").read_text().split()[:3]}))
     return 0
 
 
