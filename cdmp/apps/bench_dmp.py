@@ -24,8 +24,13 @@ machine load:
 - steady state (``learn_ms_*``): blocks of 5 calls of one library, then of the other (the first
   call of a block is not timed), as ``timeit`` would time either library alone;
 - single calls (``learn_ms_*_cold``): one call of each in turn, so every call starts with the
-  caches and branch predictors full of the other library's work. On the 2-core VM this adds
-  about 0.2 ms to our 2-D fit (~60 %), while movement_primitives' 5 ms calls hardly change.
+  caches and branch predictors full of the other library's work; for the recorded cases
+  also their fastest (``learn_ms_cold_min``) and the median thread CPU time of the same
+  calls (``learn_ms_cold_cpu``: time the process was preempted left out, for a loaded
+  machine). On a quiet 2-core VM this adds about 0.2 ms to our 2-D fit (~60 %), while
+  movement_primitives' 5 ms calls hardly change; on a loaded one (load average 8-14, other
+  processes running between the calls) our single calls took 2-3x their steady-state CPU
+  time.
 
 It prints figures and asserts nothing::
 
@@ -141,15 +146,18 @@ def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
         mp()
     fns = [ours, mp] if mp else [ours]
     cold: list[list[float]] = [[] for _ in fns]
+    cold_cpu: list[list[float]] = [[] for _ in fns]  # the same calls' thread CPU time
     warm: list[list[float]] = [[] for _ in fns]
     gc_was = gc.isenabled()
     gc.disable()
     try:
         for _ in range(repeat):  # single calls, alternating: each right after the other's
-            for fn, times in zip(fns, cold, strict=True):
+            for fn, times, cpu in zip(fns, cold, cold_cpu, strict=True):
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 fn()
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.thread_time() - c0)
         for _ in range(max(1, repeat // _BLOCK)):  # blocks of calls, alternating
             for fn, times in zip(fns, warm, strict=True):
                 fn()  # the block's first call pays for the other library's traces
@@ -165,7 +173,9 @@ def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
     med = [1e3 * float(np.median(v)) for v in warm]
     med_cold = [1e3 * float(np.median(v)) for v in cold]
     min_cold = [1e3 * float(np.min(v)) for v in cold]
+    cpu_cold = [1e3 * float(np.median(v)) for v in cold_cpu]
     out = {
+        "learn_ours_cold_cpu": cpu_cold[0], "learn_mp_cold_cpu": cpu_cold[1] if mp else None,
         "learn_ours_cold_min": min_cold[0], "learn_mp_cold_min": min_cold[1] if mp else None,
         "learn_ours": med[0], "learn_mp": med[1] if mp else None,
         "learn_ours_cold": med_cold[0], "learn_mp_cold": med_cold[1] if mp else None,
@@ -284,6 +294,8 @@ def _run(repeat: int, steps: int, demos: list[Demo] | None = None) -> dict:
                               "movement_primitives": r["learn_mp_cold"]},
             "learn_ms_cold_min": {"ours": r["learn_ours_cold_min"],
                                   "movement_primitives": r["learn_mp_cold_min"]},
+            "learn_ms_cold_cpu": {"ours": r["learn_ours_cold_cpu"],
+                                  "movement_primitives": r["learn_mp_cold_cpu"]},
             "rmse": {"ours": r["rmse_ours"], "movement_primitives": r["rmse_mp"]},
         }
     result = {
@@ -346,6 +358,8 @@ def format_table(r: dict) -> str:
                   c["learn_ms_cold"]["movement_primitives"], ""),
                  ("  single calls, fastest [ms]", c.get("learn_ms_cold_min", {}).get("ours"),
                   c.get("learn_ms_cold_min", {}).get("movement_primitives"), ""),
+                 ("  single calls, CPU time [ms]", c.get("learn_ms_cold_cpu", {}).get("ours"),
+                  c.get("learn_ms_cold_cpu", {}).get("movement_primitives"), ""),
                  ("  RMSE", c["rmse"]["ours"], c["rmse"]["movement_primitives"], "rmse")]
     mp_euler = r.get("step_us_movement_primitives_euler") or {}
     rows += [
