@@ -47,7 +47,13 @@ in steady state; timed as single calls alternating with movement_primitives' (ev
 starting with caches full of the other library's work) 0.55 ms (9.4x) and 3.1 ms (11.1x).
 The 2-D fit is nearly all fixed per-call cost, about 150 numpy calls of a few microseconds
 (200 samples cost 94 % of 1000), so every call saved counts; the thesis-size fit is
-memory-bound (the RMSE rollout is ~40 % of it).
+memory-bound (the RMSE rollout is ~40 % of it). The bench's recorded-style cases (2-D hand
+trajectories with pauses, noise and uneven times; hand-guided 14-DOF ones from the sim) cost
+the same per sample, the uneven times add one ``np.interp`` per pair of columns. On a loaded
+machine a single call costs 2-3x its steady-state CPU time after movement_primitives' fit,
+and as much after a busy wait or a sleep of the same length
+(``scripts/measure/dmp_cold_controls.py``): the machine's other processes, not the other
+library, make that difference.
 How: the samples of each demonstration are padded to whole blocks of 64..512 rows, each block
 with one window of kernels, so the design matrix is one ``(blocks, window, rows)`` array
 (:meth:`generator.forcing.Basis.design_banded`: windows of 12-14 of 50 kernels); the normal
