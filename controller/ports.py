@@ -153,7 +153,8 @@ class Inputs:
         wall: wall time [s since epoch] (stamps; the generator stamps its statuses with it).
         driver_info: the driver's DriverInfo (what it can do), if one arrived (announced
             when a driver starts, read again when its liveliness token appears).
-        driver_state: the newest DriverState, if a new one arrived.
+        driver_state: the newest DriverState of the decimated copy (``<ns>/driver/state/slow``:
+            every 20 ms, and every state of a slower driver), if a new one arrived.
         driver_state_age: seconds since the newest DriverState arrived (inf: none yet); None:
             ``driver_state`` (if any) arrived now, else the last one keeps ageing.
         recorded: every DriverState since the last step, in order (only while recording).

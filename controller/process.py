@@ -32,6 +32,7 @@ from cdmp.protocol import (
     DriverInfo,
     DriverState,
     GeneratorStatus,
+    Mode,
     SupervisorRequest,
     decode,
     encode,
@@ -247,7 +248,8 @@ class SupervisorNode:
         self._alive: collections.deque = collections.deque()
         self._states: collections.deque = collections.deque(maxlen=200_000)
         self._gen_statuses: collections.deque = collections.deque(maxlen=10_000)
-        self._state_sub = None  # the full-rate driver state, while recording
+        self._state_sub = None  # the full-rate driver state, in hand guidance
+        self._recording = False
         self._examined = 0
         self._seq = 0
         self._inbox = _OperatorInbox(self.wake)
@@ -260,11 +262,12 @@ class SupervisorNode:
 
     def open(self) -> None:
         bus, keys = self.bus, self.keys
-        # the decimated copy (every 20th state, 50 Hz of robot time): the supervisor judges the
-        # driver's status and silence (stale after 0.3 s), which needs no 1 kHz stream; the
-        # generator and the driver's watchdog keep the per-cycle safety. Receiving the 1 kHz
-        # stream took ~10 % of one core here (scripts/measure/cell_cpu.py); every state is
-        # taken only while a demonstration records (_follow_recording)
+        # the decimated copy (a state every 20 ms, every state of a slower driver, the lockstep
+        # heartbeats and the driver's last state): the supervisor judges the driver's status
+        # and silence (stale after 0.3 s), which needs no 1 kHz stream; the generator and the
+        # driver's watchdog keep the per-cycle safety. Receiving the 1 kHz stream took ~10 %
+        # of one core (scripts/measure/cell_cpu.py); every state is taken only in hand
+        # guidance, where demonstrations record (_follow_recording)
         self._state_latest = bus.latest(keys.driver_state_slow)
         bus.subscribe(keys.generator_status, self._on_gen_status)
         self._info_latest = bus.latest(keys.driver_info)  # the driver's announcements
@@ -318,16 +321,23 @@ class SupervisorNode:
     def _on_gen_status(self, sample) -> None:  # every status: no transition may be missed
         self._gen_statuses.append(sample.payload.to_bytes())
 
-    def _on_state(self, sample) -> None:  # subscribed only while recording
-        self._states.append(sample.payload.to_bytes())
+    def _on_state(self, sample) -> None:  # subscribed in hand guidance: kept while recording
+        if self._recording:
+            self._states.append(sample.payload.to_bytes())
 
-    def _follow_recording(self, recording: bool) -> None:
-        """Take every driver state while a demonstration records, none otherwise."""
-        if recording and self._state_sub is None:
+    def _follow_recording(self) -> None:
+        """Take every driver state while a demonstration can record (hand guidance, where
+        teaching starts, so the subscription is up before a recording begins) and keep those
+        of a recording; none otherwise."""
+        core = self.core
+        self._recording = core.recording
+        wanted = self._recording or core.mode is Mode.HAND_GUIDANCE
+        if wanted and self._state_sub is None:
             self._state_sub = self.bus.subscribe(self.keys.driver_state, self._on_state)
-        elif not recording and self._state_sub is not None:
+        elif not wanted and self._state_sub is not None:
             self.bus.unsubscribe(self._state_sub)
             self._state_sub = None
+        if not self._recording:
             self._states.clear()
 
     def _decoded(self, payloads: collections.deque, cls, counter: str) -> list:
@@ -377,7 +387,7 @@ class SupervisorNode:
             self._inbox.answer(reply)
         for ev in out.events:
             self._events_pub.put(encode(ev))
-        self._follow_recording(core.recording)
+        self._follow_recording()
 
     def publish_status(self) -> None:
         self._seq += 1

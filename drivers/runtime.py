@@ -23,9 +23,12 @@ life, so it rides neither on the per-cycle DriverState (whose fixed float block 
 is) nor on the liveliness token (whose key carries no payload and which every process parses
 as ``<ns>/alive/<process>``).
 
-For watchers (``cdmp view``) every Nth DriverState, the very bytes just put, is put again on
-``<ns>/driver/state/slow`` (:data:`~cdmp.protocol.SLOW_HZ` of robot time), so they need not
-receive 1 kHz; control (the generator, the supervisor) stays on ``<ns>/driver/state``.
+A DriverState every 1 / :data:`~cdmp.protocol.SLOW_HZ` (20 ms; of robot time in lockstep, of
+this process's clock in real time, so a driver cycling slowly, e.g. an FRI link that went
+quiet, puts every state), the very bytes just put, is put again on ``<ns>/driver/state/slow``,
+as are the lockstep heartbeats and the last "holding" state: the supervisor judges the
+driver's status and silence from it, and watchers (``cdmp view``) need not receive 1 kHz. It
+goes at the control path's priority. The generator's control stays on ``<ns>/driver/state``.
 
 The statistics put once a second on ``<ns>/telemetry/driver`` (a ProcessStats) carry the
 process's CPU time per cycle over that second (:class:`~cdmp.rt.CycleCpu`: ``cpu_us_p50``,
@@ -42,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import resource
 import threading
 import time
@@ -231,7 +235,7 @@ class DriverRuntime:
     def run(self, stop: threading.Event) -> None:
         keys, bus = self.bus.keys, self.bus
         state_pub = bus.control_publisher(keys.driver_state)
-        slow_pub = bus.telemetry_publisher(keys.driver_state_slow)
+        slow_pub = bus.control_publisher(keys.driver_state_slow)  # the supervisor's feed
         self._events_pub = bus.event_publisher(keys.events_of("driver"), hot_loop=True)
         stats_pub = bus.telemetry_publisher(keys.telemetry("driver"))
         commands = bus.latest(keys.driver_command)
@@ -250,8 +254,8 @@ class DriverRuntime:
         freeze_heap()
         bus.declare_alive("driver")
         paced = self.lockstep or self.backend.paced_by_robot
-        slow_every = max(1, round(1.0 / (self.backend.dt * SLOW_HZ)))  # cycles per slow state
-        slow_n = 0
+        slow_period = 1.0 / SLOW_HZ - 0.5 * self.backend.dt  # [s]; the half cycle: rounding
+        last_slow = -math.inf
         rate = None if paced else Rate(1.0 / self.backend.dt)
         last_stats = 0.0
         last_info = time.monotonic()  # the announcement was just put
@@ -271,6 +275,7 @@ class DriverRuntime:
                     if last_payload is None:
                         last_payload = encode(self.core.state(self._measured))
                     state_pub.put(last_payload)
+                    slow_pub.put(last_payload)  # the supervisor sees the driver is alive
                     self._requests.drain(self._apply_request)
                     if time.monotonic() - last_info >= 1.0:  # idle: announce all the same
                         last_info = time.monotonic()
@@ -299,9 +304,8 @@ class DriverRuntime:
                 handed = self._sent_at[state.seq & _RING_MASK] = time.monotonic()
                 state_pub.put(last_payload)
                 last_publish = time.monotonic()
-                slow_n += 1
-                if slow_n >= slow_every:
-                    slow_n = 0
+                if now - last_slow >= slow_period:
+                    last_slow = now
                     slow_pub.put(last_payload)
                 if sample >= 0:
                     self._work[sample] = (handed - taken) * 1e6
@@ -335,7 +339,9 @@ class DriverRuntime:
             # leave the robot holding where it is, and say so
             self.core.hold(self._measured.q, "driver stopped: holding")
             with contextlib.suppress(CdmpError):
-                state_pub.put(encode(self.core.state(self._measured)))
+                last_payload = encode(self.core.state(self._measured))
+                state_pub.put(last_payload)
+                slow_pub.put(last_payload)
             self.backend.close()
 
 

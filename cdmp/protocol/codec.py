@@ -32,10 +32,10 @@ def _as_bytes(payload: Any) -> bytes:
         return payload
     if isinstance(payload, memoryview | bytearray | bytes):
         return bytes(payload)
-    to_bytes = getattr(payload, "to_bytes", None)  # zenoh.ZBytes
-    if to_bytes is None:
+    to_bytes = None if isinstance(payload, int) else getattr(payload, "to_bytes", None)
+    if to_bytes is None:  # (an int has a to_bytes of another meaning)
         raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}")
-    return to_bytes()
+    return to_bytes()  # zenoh.ZBytes
 
 
 def _unpack(payload: Any) -> dict:

@@ -49,9 +49,11 @@ class Keys:
 
     @property
     def driver_state_slow(self) -> str:
-        """Every Nth DriverState (:data:`SLOW_HZ` of robot time, the same bytes), for
-        watchers (``cdmp view``) that would otherwise pay for receiving 1 kHz; never for
-        control or lockstep (the supervisor and the generator read :attr:`driver_state`)."""
+        """A DriverState every 1 / :data:`SLOW_HZ` (the same bytes; every state of a driver
+        cycling slower), the lockstep heartbeats and the driver's last state: what the
+        supervisor judges the driver's status and silence from (at 50 Hz it needs no 1 kHz
+        stream), and what watchers (``cdmp view``) read. The generator's control and the
+        recording of a demonstration read :attr:`driver_state`."""
         return f"{self.ns}/driver/state/slow"
 
     @property

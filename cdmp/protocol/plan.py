@@ -20,7 +20,7 @@ import dataclasses
 import struct
 import sys
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgpack
 import msgspec
@@ -39,12 +39,19 @@ from cdmp.protocol.values import ABSENT, decode_value, encode_value
 
 __all__ = ["Plan", "WIRE_MISS"]
 
-WIRE_MISS = msgspec.MsgspecError
+WIRE_MISS = (msgspec.MsgspecError, RecursionError)
 """What :meth:`Plan.decode_wire` raises for anything the full path must judge."""
 _PACK = msgspec.msgpack.Encoder().encode  # same bytes as msgpack.packb(..., use_bin_type=True)
-# the wire type msgspec checks for each field kind (the generated checks then do the rest)
-_WIRE_TYPES: dict[str, Any] = {"int": int, "float": float, "str": str, "bool": bool,
-                               "enum": str, "counters": dict[str, int]}
+# the wire type msgspec checks for each field kind (the generated checks then do the rest):
+# exact and bounded, so that nothing but a well-formed value is read here (no nesting to
+# recurse into, no size that the full path's limits would refuse with another message)
+_WIRE_TYPES: dict[str, Any] = {
+    "int": int, "float": float, "str": str, "bool": bool, "enum": str,
+    "counters": Annotated[dict[str, int], msgspec.Meta(max_length=_MAX_MAP_ITEMS)],
+    # [[n], bytes] of a 1-D array field
+    "array": Annotated[list[Annotated[list[int], msgspec.Meta(max_length=1)] | bytes],
+                       msgspec.Meta(max_length=2)],
+}
 
 _BIG = sys.float_info.max
 _HEADER = frozenset({"_t", "_v"})
@@ -119,12 +126,10 @@ class Plan:
         if self.block is not None:
             fields.append(("f64_", bytes))
         for name, spec in self.plain:
-            if spec.kind == "array" and spec.shape is not None and len(spec.shape) == 1:
-                wire: Any = list  # [[n], bytes]: the vector codec judges it as from msgpack
-            elif spec.kind in _WIRE_TYPES:
-                wire = _WIRE_TYPES[spec.kind]
-            else:
+            one_d = spec.kind == "array" and spec.shape is not None and len(spec.shape) == 1
+            if spec.kind not in _WIRE_TYPES or (spec.kind == "array" and not one_d):
                 return None
+            wire: Any = _WIRE_TYPES[spec.kind]
             if spec.optional:
                 wire = wire | None
             f = next(f for f in dataclasses.fields(self.cls) if f.name == name)

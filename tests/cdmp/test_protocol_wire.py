@@ -146,3 +146,63 @@ def test_the_encoder_writes_what_msgpack_writes():
         for _ in range(20):
             raw = P.encode(_sample(cls, rng))
             assert msgpack.packb(msgpack.unpackb(raw), use_bin_type=True) == raw
+
+
+_MARK = "\x00nested-here\x00"
+
+
+def _nested(depth: int) -> bytes:
+    """The msgpack bytes of ``[[[...[]...]]]``, ``depth`` deep (msgpack-python will not pack
+    past 512)."""
+    return b"\x91" * depth + b"\x90"
+
+
+def _packed(good: dict, name: str, value) -> bytes:
+    """``good`` with ``name`` set to ``value``; ``bytes`` values are spliced in as packed."""
+    if not isinstance(value, tuple):
+        return msgpack.packb({**good, name: value})
+    head, raw = value  # (prefix bytes of an array, packed element bytes)
+    out = msgpack.packb({**good, name: _MARK})
+    return out.replace(msgpack.packb(_MARK), head + raw)
+
+
+@pytest.mark.parametrize("cls", HOT, ids=lambda c: c.TAG)
+def test_hostile_shapes_decode_as_the_generic_path_does(cls):
+    """Deep nesting (a msgspec ``Any`` would recurse), ext types and non-str keys inside an
+    array field, counters past the schema's and msgpack's limits, an oversized payload."""
+    good = msgpack.unpackb(P.encode(_sample(cls, np.random.default_rng(9))))
+    arrays = [n for n, s in cls._SPECS if s.kind == "array" and n in good]
+    for name in [*arrays, "counters", "reason"]:
+        if name not in good:
+            continue
+        for value in ((b"", _nested(3000)), (b"\x92", _nested(3000) + b"\xc4\x00"),
+                      [[7], msgpack.ExtType(3, b"x")], [{1: 2}, b""], [[7, 1], b"\x00" * 56],
+                      [[2**64 - 1], b""]):
+            assert _same(_packed(good, name, value), cls) == "error"
+    if "counters" in good:
+        for n in (257, 100_001):
+            assert _same(msgpack.packb({**good, "counters": {f"c{i}": i for i in range(n)}}),
+                         cls) == "error"
+    huge = msgpack.packb({**good, "reason": "x" * (P.MAX_PAYLOAD_BYTES + 1)})
+    assert _same(huge, cls) == "error"
+    for payload in (300, 2**80, "DriverState", None):
+        with pytest.raises(ProtocolError, match="payload must be bytes"):
+            P.decode(payload, cls)
+
+
+def test_a_driver_only_rejects_a_hostile_command():
+    """The driver's guard catches ProtocolError only: a command nested 3000 deep is rejected
+    and counted, never an exception out of the driver's cycle."""
+    from cdmp.robot import iiwa14
+    from drivers.contract import DriverCore, Measured
+    z = np.zeros(7)
+    m = Measured(robot_time=0.0, q=np.array(iiwa14.Q_HOME, dtype=float), qd=z.copy(),
+                 tau_measured=z.copy(), tau_ext=z.copy(), wrench_tcp=np.zeros(6),
+                 tcp_pose=np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]))
+    core = DriverCore(dt=0.001, command_timeout=0.02)
+    core.start(m)
+    good = msgpack.unpackb(P.encode(_sample(P.JointCommand, np.random.default_rng(2))))
+    for value in ((b"", _nested(3000)), (b"\x92", _nested(3000) + b"\xc4\x00")):
+        assert not core.offer(_packed(good, "tau_ff", value), 0.001, m)
+    assert core.counters.values.get("rejected_bad_payload", 0) + core.counters.values.get(
+        "rejected", 0) >= 2

@@ -102,7 +102,10 @@ SWING = np.array([0.15, -0.1, 0.1, 0.15, 0.0, 0.1, 0.0])  # the final run [rad]
 SUBSCRIPTIONS = {
     "drivers/runtime.py": {"driver_command"},
     "generator/process.py": {"driver_state", "alive"},
-    "controller/process.py": {"driver_state", "generator_status", "driver_info", "alive"},
+    # the supervisor: the decimated state always, every state in hand guidance (the recording
+    # path, decoded and counted by the same code as the decimated one)
+    "controller/process.py": {"driver_state", "driver_state_slow", "generator_status",
+                              "driver_info", "alive"},
     "library/service.py": set(),
 }
 
@@ -128,6 +131,17 @@ def _counters(latest, cls) -> dict | None:
 
 def _delta(now: dict, before: dict, *keys: str) -> int:
     return sum(now.get(k, 0) - before.get(k, 0) for k in keys)
+
+
+class _Both:
+    """Two publishers as one: each payload goes to both keys."""
+
+    def __init__(self, *pubs) -> None:
+        self.pubs = pubs
+
+    def put(self, payload: bytes) -> None:
+        for pub in self.pubs:
+            pub.put(payload)
 
 
 def _put_all(pub, cases: list[Case], pace: float = 0.001) -> None:
@@ -349,7 +363,10 @@ def test_bad_input_everywhere_is_refused_counted_and_never_reaches_the_robot(
                  60, "the fuzzer to see every process")
         g0 = wait_for(lambda: _decoded(gen_status, GeneratorStatus), 60, "generator").counters
         s0 = wait_for(lambda: _decoded(sup_status, SupervisorStatus), 60, "supervisor").counters
-        state_pub = fuzzer.event_publisher(keys.driver_state)
+        # the generator reads driver/state, the supervisor driver/state/slow: the same fuzz
+        # goes to both, interleaved
+        state_pub = _Both(fuzzer.event_publisher(keys.driver_state),
+                          fuzzer.event_publisher(keys.driver_state_slow))
         _prime(state_pub, lambda: (g := _counters(gen_status, GeneratorStatus)) is not None and (
             s := _counters(sup_status, SupervisorStatus)) is not None and _delta(
             g, g0, "bad_state", "superseded_state") > 0 and _delta(
