@@ -12,8 +12,9 @@ same for the sim and the FRI driver and from another host.
 The view never receives the 1 kHz streams: it subscribes to the decimated copies the driver
 and the generator put for watchers (``<ns>/driver/state/slow``,
 ``<ns>/telemetry/generator/slow``, :data:`~cdmp.protocol.SLOW_HZ` = 50 Hz), each subscription
-keeps only the newest, and the view's own fixed-rate loop (``--rate``, default 30 Hz) decodes
-it, computes the forward kinematics and sends one set of channels per tick. Each transform is
+keeps only the newest (a Zenoh ring of one: no Python runs per sample), and the view's own
+fixed-rate loop (``--rate``, default 30 Hz) decodes it, computes the forward kinematics and
+sends one set of channels per tick. Each transform is
 stamped with the DriverState's ``stamp``, so a client pairs it with the state it came from.
 The 3D channels of a state (``/tf``, the TCP poses, the wrench arrow) are the SDK's protobuf
 messages (:mod:`cdmp.apps.view_native`, encoded in Rust); the plots, the plan, the
@@ -61,6 +62,7 @@ from typing import Any
 import foxglove  # optional: the ``view`` extra (``cdmp`` says so when it is missing)
 import msgspec
 import numpy as np
+import zenoh
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
@@ -142,6 +144,32 @@ class _Listener:
         return new
 
 
+class _Ring:
+    """The newest sample of a key, kept by Zenoh in a ring of one: no Python runs when a
+    sample arrives (a callback subscription runs one per sample, 100 a second here, on
+    Zenoh's threads and under the GIL); the loop takes it on its own clock."""
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self._sub = session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+        self._payload: bytes | None = None
+
+    def poll(self) -> bool:
+        """Move a newer sample out of the ring, if one came; whether one is waiting."""
+        sample = self._sub.try_recv()
+        if sample is not None:
+            self._payload = sample.payload.to_bytes()
+        return self._payload is not None
+
+    def take(self) -> bytes | None:
+        """The newest payload not taken yet (None if none came since)."""
+        self.poll()
+        payload, self._payload = self._payload, None
+        return payload
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
 class _Held:
     """Tells whether a state would redraw the 3D scene: its arm, commanded arm, gripper or
     TCP force moved past the ``HELD_*`` bounds since the last drawn state, or
@@ -217,6 +245,7 @@ class Viewer:
         self._obstacle_lock = threading.Lock()
         self._stop = threading.Event()
         self._poller: threading.Thread | None = None
+        self._rings: list[_Ring] = []
         self.counters: dict[str, int] = collections.Counter()
 
     # ------------------------------------------------------------------ lifecycle
@@ -255,11 +284,12 @@ class Viewer:
                               value=f"{self.host}:{self._port}") from None
         try:
             self._bus.open()
-            self._state = self._bus.latest(self.keys.driver_state_slow)
-            self._generator = self._bus.latest(self.keys.telemetry_slow("generator"))
-            self._plan = self._bus.latest(self.keys.generator_plan)
-            self._supervisor = self._bus.latest(self.keys.supervisor_status)
-            self._bus.subscribe(self.keys.events, self._on_event)
+            session = self._bus.session
+            self._state, self._generator, self._plan, self._supervisor = self._rings = [
+                _Ring(session, key) for key in (
+                    self.keys.driver_state_slow, self.keys.telemetry_slow("generator"),
+                    self.keys.generator_plan, self.keys.supervisor_status)]
+            self._bus.subscribe(self.keys.events, self._on_event)  # every one, and rare
         except BaseException:
             self.close()
             raise
@@ -274,6 +304,9 @@ class Viewer:
         if self._poller is not None:
             self._poller.join(2.0)
             self._poller = None
+        for ring in self._rings:
+            ring.close()
+        self._rings = []
         self._bus.close()
         if self._server is not None:
             self._server.stop()
@@ -354,8 +387,9 @@ class Viewer:
             else:
                 self.counters["states"] += 1
                 self.counters["held"] += not spatial
+                log_ns = stamp_ns(state.stamp)
                 for topic, body in out:
-                    self._send(topic, body, stamp_ns(state.stamp))
+                    self._send(topic, body, log_ns)
         payload = self._plan.take()
         if payload is not None:
             try:

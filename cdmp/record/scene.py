@@ -4,7 +4,8 @@
 (JSON encoding, ``jsonschema`` schemas named ``foxglove.FrameTransforms``,
 ``foxglove.PoseInFrame``, ``foxglove.SceneUpdate``, ``foxglove.Log``), which Foxglove's 3D
 panel and log panel read from a live connection and from an MCAP file alike, plus small JSON
-channels for the plots. ``cdmp view`` serves them live; ``cdmp telemetry --record`` writes them
+channels for the plots. ``cdmp view`` serves them live (a state's 3D channels in the SDK's
+protobuf spelling of the same schemas, below); ``cdmp telemetry --record`` writes them
 beside the raw bus channels (:class:`~cdmp.record.Recorder` with ``scene=True``), so one
 layout (``deploy/foxglove/cdmp.layout.json``) opens both.
 
@@ -355,8 +356,9 @@ class Scene:
             KinematicsError: ``q`` or ``q_cmd`` not finite (a decoded message always is).
         """
         out: list[tuple[str, Any]] = []
+        wrench = s.wrench_tcp.tolist()
         force = s.wrench_tcp[:3]
-        f = float(np.linalg.norm(force))
+        f = math.hypot(*wrench[:3])
         if spatial:
             spell = self.spelling
             t = spell.time(s.stamp)
@@ -369,17 +371,17 @@ class Scene:
                                                                  pose[3:])))
             out.append((TOPICS.tcp_commanded, spell.pose_in_frame(
                 t, self._root, pos_cmd.tolist(), quat_cmd.tolist())))
-            wrench = self._wrench(t, pose[:3], force, f)
-            if wrench is not None:
-                out.append((TOPICS.wrench, wrench))
+            arrow = self._wrench(t, pose[:3], force, f)
+            if arrow is not None:
+                out.append((TOPICS.wrench, arrow))
         t = timestamp(s.stamp)
         q, q_cmd = s.q.tolist(), s.q_cmd.tolist()
         out.append((TOPICS.joints, {"timestamp": t, "seq": s.seq, "robot_time": s.robot_time,
                                     "q": q, "q_cmd": q_cmd,
                                     "error": [c - m for c, m in zip(q_cmd, q, strict=True)]}))
         out.append((TOPICS.contact, {"timestamp": t, "robot_time": s.robot_time, "force": f,
-                                     "torque": float(np.linalg.norm(s.wrench_tcp[3:])),
-                                     "wrench": s.wrench_tcp.tolist()}))
+                                     "torque": math.hypot(*wrench[3:]),
+                                     "wrench": wrench}))
         return out
 
     def _wrench(self, t: Any, origin, force: np.ndarray, f: float) -> Any:

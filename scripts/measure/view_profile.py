@@ -15,9 +15,15 @@ loop, ``py:cdmp-view-obstacles`` the obstacle poller, ``rx-N``/``net-N``/``tx-N`
 (its callbacks into Python included), ``tokio-rt-worker`` the Foxglove server's), the
 counters, and the top of the profile (cumulative and own time).
 
+``--feed`` replaces the cell by a child putting a swinging arm's states and telemetry on the
+slow keys at 50 Hz, so every tick has a new state even when the machine is too loaded for a
+real-time cell; with ``PYTHONPATH=DIR`` the viewer of another checkout is measured the same
+way (the script's own code is this one's).
+
 Usage::
 
     nice -n 10 .venv/bin/python scripts/measure/view_profile.py --window 20 --top 25
+    nice -n 10 .venv/bin/python scripts/measure/view_profile.py --feed --no-profile
 
 The profiler itself slows the ticks (about 1.5-2x); ``--no-profile`` measures the ticks only.
 """
@@ -64,8 +70,9 @@ def _threads() -> dict[str, float]:
     return out
 
 
-def _client(url: str) -> int:
-    """The child: a Foxglove client reading every channel, and the swinging arm."""
+def _client(url: str, *, swing: bool) -> int:
+    """The child: a Foxglove client reading every channel, and (``swing``) the swinging
+    arm."""
     from foxglove_client import FoxgloveClient
 
     from cdmp.apps.bench_loop import _swing_primitive, _wait_state
@@ -74,7 +81,7 @@ def _client(url: str) -> int:
 
     stop = threading.Event()
 
-    def swing() -> None:
+    def move() -> None:
         with Bus(None) as bus:
             states = bus.latest(bus.keys.driver_state_slow)
             gen = bus.latest(bus.keys.generator_status)
@@ -93,8 +100,9 @@ def _client(url: str) -> int:
                     if reply.ok:
                         runs, forward = runs + 1, not forward
 
-    mover = threading.Thread(target=swing, daemon=True)
-    mover.start()
+    mover = threading.Thread(target=move, daemon=True)
+    if swing:
+        mover.start()
     with FoxgloveClient(url, open_timeout=60) as fox:
         fox.subscribe(*SCHEMAS)
         try:
@@ -104,8 +112,41 @@ def _client(url: str) -> int:
         except Exception:  # the server went away: done
             pass
     stop.set()
-    mover.join(15)
+    if swing:
+        mover.join(15)
     return 0
+
+
+def _feed() -> int:
+    """The child of ``--feed``: a driver's and a generator's slow copies at 50 Hz, an arm
+    swinging its joints (0.3 rad, 0.25 Hz) with a TCP force of 1-3 N, until killed."""
+    from cdmp import protocol as P
+    from cdmp.robot import iiwa14
+
+    z = np.zeros(7)
+    amplitude = 0.3 * np.array([1, 1, 1, 1, 0.5, 0.5, 0.5])
+    with Bus("driver") as bus:
+        states = bus.telemetry_publisher(bus.keys.driver_state_slow)
+        telemetry = bus.telemetry_publisher(bus.keys.telemetry_slow("generator"))
+        t0 = next_t = time.monotonic()
+        seq = 0
+        while True:
+            seq += 1
+            t = time.monotonic() - t0
+            q = iiwa14.Q_HOME + amplitude * np.sin(2 * np.pi * 0.25 * t)
+            force = 2.0 + np.sin(2 * np.pi * 0.5 * t)
+            stamp = time.time()
+            states.put(P.encode(P.DriverState(
+                seq=seq * 20, stamp=stamp, robot_time=t, q=q, qd=z, tau_measured=z,
+                tau_ext=z, wrench_tcp=np.array([force, 0.5, -force, 0.1, 0.0, 0.0]),
+                tcp_pose=np.array([0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]), q_cmd=q + 0.002,
+                last_command_seq=seq, status=P.DriverStatus.COMMANDING,
+                clock=P.ClockMode.REALTIME, driver="sim", gripper=0.5)))
+            telemetry.put(P.encode(P.GeneratorTelemetry(
+                seq=seq, stamp=stamp, robot_time=t, state=P.GeneratorState.RUNNING,
+                phase=float(np.exp(-t % 4.0)), alpha=1.0, q_des=q, q=q, y=q)))
+            next_t += 0.02
+            time.sleep(max(0.0, next_t - time.monotonic()))
 
 
 def main() -> int:
@@ -116,25 +157,34 @@ def main() -> int:
     ap.add_argument("--no-profile", action="store_true", help="time the ticks only")
     ap.add_argument("--no-client", action="store_true",
                     help="no Foxglove client (and the arm holds): the view's floor")
+    ap.add_argument("--feed", action="store_true",
+                    help="no cell: a child puts a swinging arm's states and telemetry on the "
+                         "slow keys at 50 Hz (every tick has a new state, whatever the load)")
     ap.add_argument("--client", metavar="URL", help=argparse.SUPPRESS)
+    ap.add_argument("--no-swing", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--feed-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.client:
-        return _client(args.client)
+        return _client(args.client, swing=not args.no_swing)
+    if args.feed_child:
+        return _feed()
 
     from cdmp.apps.view import Viewer
 
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port)}
     os.environ["CDMP_BUS_PORT"] = str(port)
-    cell = [subprocess.Popen([sys.executable, "-m", "cdmp.apps.cli", *cmd], env=env,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-            for cmd in (["driver", "sim"], ["generator"])]
+    commands = [[__file__, "--feed-child"]] if args.feed else [
+        ["-m", "cdmp.apps.cli", "driver", "sim"], ["-m", "cdmp.apps.cli", "generator"]]
+    cell = [subprocess.Popen([sys.executable, *cmd], env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.STDOUT) for cmd in commands]
     child = None
     try:
         with Viewer(host="127.0.0.1", port=0, rate_hz=args.rate) as viewer:
             if not args.no_client:
                 child = subprocess.Popen([sys.executable, __file__, "--client",
-                                          f"ws://127.0.0.1:{viewer.port}"], env=env)
+                                          f"ws://127.0.0.1:{viewer.port}",
+                                          *(["--no-swing"] if args.feed else [])], env=env)
             stop = threading.Event()
             viewer.run(stop, duration=8.0)  # the cell starts, the client subscribes
             profile = None if args.no_profile else cProfile.Profile(time.thread_time_ns, 1e-9)

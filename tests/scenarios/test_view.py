@@ -298,7 +298,7 @@ def test_view_draws_the_planned_path_from_the_run_start_to_the_goal_and_follows_
     from) and ends at its goal; after a GOAL, a new plan ends at the new goal; the plan is
     deleted when the motion ends. The bus's GeneratorPlan says the same, and a recording
     (``cdmp telemetry --record``'s recorder) holds the same /plan messages; the driver's slow
-    state copy carries every 20th state, the same bytes."""
+    state copy carries a state every 20 ms of robot time, the same bytes."""
     keys = Keys()
     recorder = Recorder(tmp_path / "plan.mcap", scene=True)
     recorder.start(client)
@@ -367,5 +367,6 @@ def test_view_draws_the_planned_path_from_the_run_start_to_the_goal_and_follows_
         if full is not None:
             assert encode(full) == payload
         seqs.append(state.seq)
-    steps = np.diff(seqs)
-    assert len(seqs) > 20 and np.median(steps) == 20 and np.all(steps % 20 == 0), steps
+    steps = np.diff(seqs)  # every 20 ms of the driver's clock (a state per 1 ms cycle), and
+    # the driver's extra copies (lockstep heartbeats, the last holding state): 93cffd8
+    assert len(seqs) > 20 and np.median(steps) == 20 and np.all(steps >= 0), steps

@@ -45,10 +45,9 @@ class Driver:
             q_cmd=np.asarray(q if q_cmd is None else q_cmd, dtype=float),
             last_command_seq=self.seq, status=P.DriverStatus.COMMANDING,
             clock=P.ClockMode.LOCKSTEP, driver="sim", gripper=0.5)
-        latest = self.viewer._state  # the view's latest-value subscription
-        before = latest.received
+        ring = self.viewer._state  # the view's ring of one: wait until the state is in it
         self.pub.put(P.encode(state))
-        wait_for(lambda: latest.received > before, 30, f"the view to receive state {self.seq}")
+        wait_for(ring.poll, 30, f"the view to receive state {self.seq}")
         return state
 
 
