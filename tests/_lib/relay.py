@@ -15,6 +15,11 @@ advances) without the command. ``cut`` does the same to the next N commands, hol
 back, and releases them in their order just before the command after them: a link stalled
 for N driver cycles of robot time, and the backlog it delivers when it recovers.
 
+The driver's decimated state (``DRV/driver/state/slow``, what a supervisor judges the driver
+from) goes to ``GEN/driver/state/slow`` with the "state" direction's impairments (its own
+random stream, so the state's draws are as without it) and its stalls; ``stats`` counts it as
+"slow".
+
 The driver's liveliness token is mirrored into GEN (so a supervisor on GEN sees the driver
 as a process), and so is what it can do (its DriverInfo puts, and a ``get`` answered with the
 newest); sim operations go to the driver's namespace directly, not through the relay.
@@ -111,6 +116,7 @@ class _Direction:
     last: bytes | None = None  # the last message scheduled for forwarding
     cut_left: int = 0  # messages still to cut (``cut``)
     backlog: list[bytes] = field(default_factory=list)  # the cut messages, in order
+    rng: random.Random | None = None  # its own random stream (None: the relay's)
 
 
 class Relay:
@@ -123,6 +129,9 @@ class Relay:
         self.dirs = {
             "cmd": _Direction("cmd", self.drv.driver_command, imps["cmd"]),
             "state": _Direction("state", self.gen.driver_state, imps["state"]),
+            # the decimated copy rides the state's link: the same impairments and stalls
+            "slow": _Direction("slow", self.gen.driver_state_slow, imps["state"],
+                               rng=random.Random(seed + 1)),
         }
         self._rng = random.Random(seed)
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -143,6 +152,8 @@ class Relay:
             ("cmd", time.monotonic(), s.payload.to_bytes())))
         bus.subscribe(self.drv.driver_state, lambda s: self._inbox.put(
             ("state", time.monotonic(), s.payload.to_bytes())))
+        bus.subscribe(self.drv.driver_state_slow, lambda s: self._inbox.put(
+            ("slow", time.monotonic(), s.payload.to_bytes())))
         session = bus.session
         session.liveliness().declare_subscriber(
             self.drv.alive("driver"), lambda s: self._inbox.put(
@@ -214,7 +225,7 @@ class Relay:
 
     # ------------------------------------------------------------------ the worker
     def _schedule(self, d: _Direction, arrival: float, payload: bytes) -> None:
-        imp, c, rng = d.imp, d.counters, self._rng
+        imp, c, rng = d.imp, d.counters, d.rng or self._rng
         c["received"] += 1
         if d.cut_left > 0:
             d.cut_left -= 1
