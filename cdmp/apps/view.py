@@ -19,9 +19,10 @@ stamped with the DriverState's ``stamp``, so a client pairs it with the state it
 The 3D channels of a state (``/tf``, the TCP poses, the wrench arrow) are the SDK's protobuf
 messages (:mod:`cdmp.apps.view_native`, encoded in Rust); the plots, the plan, the
 obstacles and the log are JSON, as in recordings. A held arm is not drawn again every tick:
-the 3D channels go out when ``q`` or ``q_cmd`` moved by more than :data:`HELD_Q_RAD`, the
-gripper or the TCP force changed, a client subscribed, or :data:`HELD_RESEND_S` passed; the
-plots go out every tick.
+the arm's channels (``/tf``, the TCP poses) go out when ``q`` or ``q_cmd`` moved by more than
+:data:`HELD_Q_RAD` or the gripper moved, a client subscribed, or :data:`HELD_RESEND_S`
+passed; the wrench arrow (a noisy measurement: 0.2-0.5 N from one state to the next in the
+sim) and the plots go out every tick.
 The newest plan (``<ns>/generator/plan``) is drawn when it comes, sent again to a client that
 subscribes later, and deleted when the generator's telemetry says the motion ended.
 The obstacles are asked of the sim (``<ns>/sim/obstacle`` ``list``) once a second from a side
@@ -81,7 +82,7 @@ from cdmp.protocol import (
     decode,
 )
 from cdmp.rate import Rate
-from cdmp.record.scene import SCHEMAS, TOPICS, Scene, stamp_ns
+from cdmp.record.scene import ARM_TOPICS, SCHEMAS, TOPICS, Scene, stamp_ns
 from cdmp.rt import install_stop_signals
 
 __all__ = ["URDF_URI", "HELD_Q_RAD", "HELD_RESEND_S", "Viewer", "replay", "main"]
@@ -97,12 +98,11 @@ _STATE_TOPICS = (TOPICS.tf, TOPICS.tcp_measured, TOPICS.tcp_commanded, TOPICS.wr
                  TOPICS.joints, TOPICS.contact)  # what Scene.state() makes
 HELD_Q_RAD = 1e-5
 """A state whose ``q`` and ``q_cmd`` are within this of the last drawn one's [rad] (8 um
-at the TCP of the stretched arm), with the same gripper opening (1e-4) and TCP force
-(0.01 N), leaves the 3D scene as it is."""
+at the TCP of the stretched arm), with the same gripper opening (1e-4), leaves the arm on
+screen as it is."""
 HELD_RESEND_S = 1.0
-"""... but a held arm's 3D channels are sent again this often [s of the view's ticks]."""
+"""... but a held arm's channels are sent again this often [s of the view's ticks]."""
 _HELD_GRIPPER = 1e-4  # [0..1]
-_HELD_FORCE_N = 0.01  # [N]
 
 
 _PLOTS = frozenset({TOPICS.joints, TOPICS.contact, TOPICS.generator})  # numbers, every tick
@@ -171,22 +171,22 @@ class _Ring:
 
 
 class _Held:
-    """Tells whether a state would redraw the 3D scene: its arm, commanded arm, gripper or
-    TCP force moved past the ``HELD_*`` bounds since the last drawn state, or
-    ``resend_ticks`` ticks passed since (counted by the caller's ``tick``)."""
+    """Tells whether a state would move the arm on screen: its arm, commanded arm or gripper
+    moved past the ``HELD_*`` bounds since the last drawn state, or ``resend_ticks`` ticks
+    passed since (counted by the caller's ``tick``)."""
 
     def __init__(self, resend_ticks: int) -> None:
         self.resend_ticks = resend_ticks
-        # q [rad] (7), q_cmd [rad] (7), gripper opening, TCP force [N] (3): now, last drawn
-        self._bound = np.array([HELD_Q_RAD] * 14 + [_HELD_GRIPPER] + [_HELD_FORCE_N] * 3)
-        self._now = np.zeros(18)
-        self._last = np.full(18, np.nan)  # NaN: nothing drawn yet (never within a bound)
-        self._diff = np.zeros(18)
+        # q [rad] (7), q_cmd [rad] (7), gripper opening: now, last drawn
+        self._bound = np.array([HELD_Q_RAD] * 14 + [_HELD_GRIPPER])
+        self._now = np.zeros(15)
+        self._last = np.full(15, np.nan)  # NaN: nothing drawn yet (never within a bound)
+        self._diff = np.zeros(15)
         self._tick = 0
 
     def moved(self, s: DriverState, tick: int) -> bool:
         now, diff = self._now, self._diff
-        now[:7], now[7:14], now[14], now[15:] = s.q, s.q_cmd, s.gripper, s.wrench_tcp[:3]
+        now[:7], now[7:14], now[14] = s.q, s.q_cmd, s.gripper
         np.subtract(now, self._last, out=diff)
         np.abs(diff, out=diff)
         if tick - self._tick < self.resend_ticks and (diff <= self._bound).all():
@@ -373,20 +373,20 @@ class Viewer:
         now_ns = time.time_ns()
         if TOPICS.description in new_subs or not self.counters["ticks"]:
             self._send(TOPICS.description, scene.description(), now_ns)
-        if not new_subs.isdisjoint(NATIVE_TOPICS):
+        if not new_subs.isdisjoint(ARM_TOPICS):
             self._held.forget()
         payload = self._state.take()
         if payload is not None and any(self._channels[t].has_sinks() for t in _STATE_TOPICS):
             try:
                 state = decode(payload, DriverState)
-                spatial = self._held.moved(state, self.counters["ticks"])
-                out = scene.state(state, spatial=spatial)
+                arm = self._held.moved(state, self.counters["ticks"])
+                out = scene.state(state, arm=arm)
             except CdmpError as e:
                 self.counters["bad_states"] += 1
                 log.debug("view: bad driver state: %s", e)
             else:
                 self.counters["states"] += 1
-                self.counters["held"] += not spatial
+                self.counters["held"] += not arm
                 log_ns = stamp_ns(state.stamp)
                 for topic, body in out:
                     self._send(topic, body, log_ns)
@@ -592,7 +592,7 @@ def main(argv: list[str] | None = None) -> int:
             rate = viewer.run(stop)
             c = viewer.counters
             print(f"cdmp view: {c['ticks']} ticks ({rate.overruns} overran), "
-                  f"{c['states']} states shown ({c['held']} of a held arm: plots only), "
+                  f"{c['states']} states shown ({c['held']} of a held arm: no /tf), "
                   f"{c['plans']} plans, {c['events']} events, "
                   f"bad {c['bad_states'] + c['bad_telemetry'] + c['bad_status']}"
                   f" + {c['bad_plans']} plans"

@@ -61,8 +61,9 @@ from cdmp.protocol import (
 )
 from cdmp.robot.frames import JointLink, LinkFrames
 
-__all__ = ["TOPICS", "SCHEMAS", "SPATIAL_TOPICS", "WRENCH_M_PER_N", "PLAN_GOAL_DIAMETER",
-           "Spelling", "JsonSpelling", "Scene", "SceneDecimator", "stamp_ns", "timestamp"]
+__all__ = ["TOPICS", "SCHEMAS", "SPATIAL_TOPICS", "ARM_TOPICS", "WRENCH_M_PER_N",
+           "PLAN_GOAL_DIAMETER", "Spelling", "JsonSpelling", "Scene", "SceneDecimator",
+           "stamp_ns", "timestamp"]
 
 WRENCH_M_PER_N = 0.01
 """Length of the wrench arrow per newton of TCP force [m/N] (capped at 0.5 m)."""
@@ -90,6 +91,8 @@ TOPICS = _Topics()
 """The Foxglove topic of each channel (see the module doc)."""
 SPATIAL_TOPICS = (TOPICS.tf, TOPICS.tcp_measured, TOPICS.tcp_commanded, TOPICS.wrench)
 """The channels of a state a :class:`Spelling` writes (the rest of a state's are plots)."""
+ARM_TOPICS = SPATIAL_TOPICS[:3]
+"""The channels of the arm's pose (``Scene.state(..., arm=False)`` leaves them out)."""
 
 # --------------------------------------------------------------------------------------------
 # JSON schemas (the parts of Foxglove's published schemas these messages use)
@@ -343,37 +346,36 @@ class Scene:
         """``/robot_description``: the URDF."""
         return {"data": self.frames.urdf}
 
-    def state(self, s: DriverState, *, spatial: bool = True) -> list[tuple[str, Any]]:
+    def state(self, s: DriverState, *, arm: bool = True) -> list[tuple[str, Any]]:
         """``[(topic, message)]`` of one DriverState: ``/tf``, ``/tcp/measured``,
         ``/tcp/commanded``, ``/wrench`` (these in the scene's :class:`Spelling`),
         ``/joints``, ``/contact``.
 
         Args:
-            spatial: False: only the plots (``/joints``, ``/contact``): no forward
-                kinematics (a viewer whose arm has not moved).
+            arm: False: no ``/tf`` and TCP poses, so no forward kinematics (a viewer whose
+                arm has not moved); the wrench arrow and the plots still.
 
         Raises:
             KinematicsError: ``q`` or ``q_cmd`` not finite (a decoded message always is).
         """
         out: list[tuple[str, Any]] = []
         wrench = s.wrench_tcp.tolist()
-        force = s.wrench_tcp[:3]
         f = math.hypot(*wrench[:3])
-        if spatial:
-            spell = self.spelling
-            t = spell.time(s.stamp)
+        spell = self.spelling
+        t = spell.time(s.stamp)
+        pose = s.tcp_pose.tolist()
+        if arm:
             gripper = min(max(float(s.gripper), 0.0), 1.0)
             rows = self.frames.transforms(s.q, gripper).tolist()  # Python floats at once
             pos_cmd, quat_cmd = self.frames.world(s.q_cmd, self._tcp, gripper)
-            pose = s.tcp_pose.tolist()
             out.append((TOPICS.tf, spell.frame_transforms(t, self.frames.joints, rows)))
             out.append((TOPICS.tcp_measured, spell.pose_in_frame(t, self._root, pose[:3],
                                                                  pose[3:])))
             out.append((TOPICS.tcp_commanded, spell.pose_in_frame(
                 t, self._root, pos_cmd.tolist(), quat_cmd.tolist())))
-            arrow = self._wrench(t, pose[:3], force, f)
-            if arrow is not None:
-                out.append((TOPICS.wrench, arrow))
+        arrow = self._wrench(t, pose[:3], s.wrench_tcp[:3], f)
+        if arrow is not None:
+            out.append((TOPICS.wrench, arrow))
         t = timestamp(s.stamp)
         q, q_cmd = s.q.tolist(), s.q_cmd.tolist()
         out.append((TOPICS.joints, {"timestamp": t, "seq": s.seq, "robot_time": s.robot_time,

@@ -160,6 +160,8 @@ def main() -> int:
     ap.add_argument("--feed", action="store_true",
                     help="no cell: a child puts a swinging arm's states and telemetry on the "
                          "slow keys at 50 Hz (every tick has a new state, whatever the load)")
+    ap.add_argument("--hold", action="store_true",
+                    help="the client does not swing the arm: the generator holds it")
     ap.add_argument("--client", metavar="URL", help=argparse.SUPPRESS)
     ap.add_argument("--no-swing", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--feed-child", action="store_true", help=argparse.SUPPRESS)
@@ -184,7 +186,8 @@ def main() -> int:
             if not args.no_client:
                 child = subprocess.Popen([sys.executable, __file__, "--client",
                                           f"ws://127.0.0.1:{viewer.port}",
-                                          *(["--no-swing"] if args.feed else [])], env=env)
+                                          *(["--no-swing"] if args.feed or args.hold else [])],
+                                         env=env)
             stop = threading.Event()
             viewer.run(stop, duration=8.0)  # the cell starts, the client subscribes
             profile = None if args.no_profile else cProfile.Profile(time.thread_time_ns, 1e-9)

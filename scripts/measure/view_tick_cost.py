@@ -2,8 +2,8 @@
 kinematics and the encoding of every state channel (``/tf``, TCP poses, wrench, joints,
 contact), three ways: ``json`` (every channel JSON, as recordings spell them and as the view
 did before), ``native`` (what the view does: the 3D channels as the SDK's message objects,
-encoded to protobuf by the SDK, the plots JSON by msgspec) and ``held`` (a held arm: decode
-and the plots only).
+encoded to protobuf by the SDK, the plots JSON by msgspec) and ``held`` (a held arm: decode,
+the wrench arrow and the plots).
 
 Usage::
 
@@ -36,7 +36,7 @@ def _cost(scene: Scene, payloads: list[bytes], spatial: bool, dumps) -> float:
     """Mean CPU time per state [s]."""
     t0 = time.process_time()
     for payload in payloads:
-        for topic, body in scene.state(P.decode(payload, P.DriverState), spatial=spatial):
+        for topic, body in scene.state(P.decode(payload, P.DriverState), arm=spatial):
             if isinstance(body, dict):
                 dumps(topic, body)
             else:

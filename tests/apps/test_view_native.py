@@ -94,7 +94,8 @@ def test_the_native_3d_channels_decode_to_the_numbers_of_the_json_ones(schemas):
     assert topics_seen == set(NATIVE_TOPICS)  # the arrow's deletion was among them
 
 
-def test_a_held_state_makes_only_the_plots():
+def test_a_held_arm_makes_the_wrench_arrow_and_the_plots_only():
     scene = Scene(spelling=NativeSpelling())
     s = state(np.random.default_rng(3), force=5.0)
-    assert [t for t, _ in scene.state(s, spatial=False)] == [TOPICS.joints, TOPICS.contact]
+    assert [t for t, _ in scene.state(s, arm=False)] == [TOPICS.wrench, TOPICS.joints,
+                                                          TOPICS.contact]

@@ -2,8 +2,9 @@
 tick: a real Zenoh bus on loopback (this test's session plays the driver and puts
 DriverStates on ``<ns>/driver/state/slow``), a real :class:`~cdmp.apps.view.Viewer` ticked
 by the test (lockstep: one state, one tick) and a client of Foxglove's protocol subscribed to
-``/tf`` and ``/joints``. Every tick sends ``/joints`` (the plots) after the 3D channels, so
-the ``/joints`` of a state marks the end of what that tick sent; ``/tf`` is counted up to it.
+``/tf``, ``/wrench`` and ``/joints``. Every tick sends ``/joints`` (the plots) after the 3D
+channels, so the ``/joints`` of a state marks the end of what that tick sent; ``/tf`` is
+counted up to it. The wrench arrow (a noisy measurement) is drawn every tick, held or not.
 """
 
 from __future__ import annotations
@@ -51,9 +52,11 @@ class Driver:
         return state
 
 
-def step(driver: Driver, viewer: Viewer, fox: FoxgloveClient, q, **kw) -> bool:
-    """One state, one tick; whether that tick sent /tf of that state."""
-    state = driver.put(q, **kw)
+def step(driver: Driver, viewer: Viewer, fox: FoxgloveClient, q, *, force=0.0,
+         **kw) -> bool:
+    """One state, one tick; whether that tick sent /tf of that state (and it sent the
+    wrench arrow of that state, if there is a force)."""
+    state = driver.put(q, force=force, **kw)
     start = len(fox.received)
     viewer.tick()
     ns = stamp_ns(state.stamp)
@@ -61,6 +64,8 @@ def step(driver: Driver, viewer: Viewer, fox: FoxgloveClient, q, **kw) -> bool:
                                     for m in r[start:]), 30)[start:]
     tf = [m for m in got if m.topic == TOPICS.tf]
     assert all(m.log_time_ns == ns for m in tf) and len(tf) <= 1
+    if force:
+        assert [m.log_time_ns for m in got if m.topic == TOPICS.wrench] == [ns]
     return bool(tf)
 
 
@@ -71,8 +76,8 @@ def test_a_held_arm_is_not_redrawn_every_tick_but_a_moved_one_is_drawn_at_the_ne
     with Bus("driver") as bus, Viewer(host="127.0.0.1", port=0, rate_hz=RATE_HZ) as viewer, \
             FoxgloveClient(f"ws://127.0.0.1:{viewer.port}") as fox:
         driver = Driver(bus, viewer)
-        fox.subscribe(TOPICS.tf, TOPICS.joints)
-        wait_for(lambda: viewer._listener.subscriptions >= 2, 30, "the client's subscriptions")
+        fox.subscribe(TOPICS.tf, TOPICS.wrench, TOPICS.joints)
+        wait_for(lambda: viewer._listener.subscriptions >= 3, 30, "the client's subscriptions")
 
         def noise():  # what a held arm's encoders do: well under the bound
             return rng.uniform(-0.3, 0.3, 7) * HELD_Q_RAD
@@ -85,13 +90,13 @@ def test_a_held_arm_is_not_redrawn_every_tick_but_a_moved_one_is_drawn_at_the_ne
         q1[3] += 3 * HELD_Q_RAD  # 30 um at the TCP: a real move
         assert step(driver, viewer, fox, q1)
         assert step(driver, viewer, fox, q1, q_cmd=q1 + 0.01)  # the setpoint moved
-        assert step(driver, viewer, fox, q1 + noise(), q_cmd=q1 + 0.01, force=2.0)  # a force
-        assert not step(driver, viewer, fox, q1, q_cmd=q1 + 0.01, force=2.0)
+        assert not step(driver, viewer, fox, q1 + noise(), q_cmd=q1 + 0.01, force=2.0)
+        assert not step(driver, viewer, fox, q1, q_cmd=q1 + 0.01, force=2.5)  # arrow only
 
         # held for a second of ticks: drawn again once, at the resend tick, and only then
-        sent = [step(driver, viewer, fox, q1 + noise(), q_cmd=q1 + 0.01, force=2.0)
-                for _ in range(RESEND_TICKS)]
-        assert sent == [False] * (RESEND_TICKS - 2) + [True, False], sent
+        sent = [step(driver, viewer, fox, q1 + noise(), q_cmd=q1 + 0.01,
+                     force=float(rng.uniform(1, 3))) for _ in range(RESEND_TICKS)]
+        assert sent == [False] * (RESEND_TICKS - 3) + [True, False, False], sent
 
         # a client that subscribes now gets the held arm at the next tick
         with FoxgloveClient(f"ws://127.0.0.1:{viewer.port}") as late:
@@ -100,4 +105,4 @@ def test_a_held_arm_is_not_redrawn_every_tick_but_a_moved_one_is_drawn_at_the_ne
             assert step(driver, viewer, fox, q1, q_cmd=q1 + 0.01, force=2.0)
             late.collect(lambda r: any(m.topic == TOPICS.tf for m in r), 30)
         c = viewer.counters
-        assert c["states"] == driver.seq and c["held"] == c["states"] - 6  # 6 drawn
+        assert c["states"] == driver.seq and c["held"] == c["states"] - 5  # 5 drawn
