@@ -95,7 +95,7 @@ class CycleCpu:
     bus's callback and I/O threads), so a cycle's cost includes the Zenoh work it causes.
 
     The loop calls :meth:`mark` once at the start of every cycle (one ``process_time``
-    read, about 0.4 us here, and one store into a preallocated ring: nothing allocated);
+    read, about 0.4 us here, and one store into a preallocated ring: no numpy allocation);
     the sample is the process's CPU time [s] since the previous mark. :meth:`report`, once
     a second with the loop's statistics, summarises the samples since the last report as
     whole microseconds (``cpu_us_p50``, ``cpu_us_p99``, ``cpu_us_mean``, and
@@ -123,6 +123,11 @@ class CycleCpu:
             self._d[self._n % self._w] = c - self._last
             self._n += 1
         self._last = c
+
+    def skip(self) -> None:
+        """The time since the last mark was no cycle (an idle wait): its CPU is not a
+        sample; the next :meth:`mark` starts afresh."""
+        self._last = -1.0
 
     def report(self) -> dict[str, int]:
         """The window's figures [us] (all zero with no sample), and a new window."""

@@ -44,15 +44,23 @@ class JointImpedanceLaw:
                               value=self._tau_max.tolist())
         self._tau_min = -self._tau_max
         self._gains = np.zeros(2 * _N)  # K then zeta: one check for both
-        self.stiffness = self._gains[:_N]
-        """K of the last call [N m / rad] (broadcast to 7)."""
-        self.damping_ratio = self._gains[_N:]
-        """zeta of the last call [-] (broadcast to 7)."""
+        self._k = self._gains[:_N]
+        self._zeta = self._gains[_N:]
         self.damping = np.zeros(_N)
         """D of the last call [N m s / rad]."""
         self.tau = np.zeros(_N)
         """The torque of the last call [N m] (the array :meth:`compute` returns)."""
         self._tmp = np.zeros(_N)
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        """K of the last call [N m / rad] (broadcast to 7; a view: read, do not write)."""
+        return self._k
+
+    @property
+    def damping_ratio(self) -> np.ndarray:
+        """zeta of the last call [-] (broadcast to 7; a view: read, do not write)."""
+        return self._zeta
 
     def compute(
         self,
@@ -89,7 +97,7 @@ class JointImpedanceLaw:
                 (NaN/inf in ``q_des``, ``stiffness``, ``tau_ff`` or the state); nothing of the
                 last call's result is then valid.
         """
-        k, zeta, damping, tau, tmp = (self.stiffness, self.damping_ratio, self.damping,
+        k, zeta, damping, tau, tmp = (self._k, self._zeta, self.damping,
                                       self.tau, self._tmp)
         k[:] = stiffness
         zeta[:] = damping_ratio

@@ -280,6 +280,7 @@ class DriverRuntime:
                     if time.monotonic() - last_info >= 1.0:  # idle: announce all the same
                         last_info = time.monotonic()
                         info_pub.put(info)
+                    cpu.skip()  # an idle heartbeat is no cycle: not in the CPU per cycle
                     continue
                 cpu.mark()  # a cycle starts: the process's CPU time since the last one
                 payload, arrived = commands.take_stamped()

@@ -25,7 +25,8 @@ def uniform_time(t, y) -> tuple[float, np.ndarray]:
     differences of 4.2/4.3 apply exactly. Quaternion columns must be renormalised by the caller.
 
     Raises:
-        DmpError: ``t`` not 1-D, too short, not finite or not strictly increasing.
+        DmpError: ``t`` not 1-D, too short, not finite or not strictly increasing; ``y`` not
+            ``(N,)`` or ``(N, F)`` with ``t``'s ``N``.
     """
     t = np.asarray(t, dtype=float)
     if t.ndim != 1 or t.size < MIN_SAMPLES:
@@ -42,14 +43,21 @@ def uniform_time(t, y) -> tuple[float, np.ndarray]:
         raise DmpError(f"t must be strictly increasing; t[{i + 1}] - t[{i}] = {steps[i]!r}",
                        value=float(steps[i]))
     n = t.size
+    shape = np.shape(y)
+    if len(shape) not in (1, 2) or shape[0] != n:
+        raise DmpError(f"y must be (N,) or (N, F) with N = {n} samples as t, got shape "
+                       f"{shape!r}", value=shape)
     dt = float(t[-1] - t[0]) / (n - 1)
     if max(hi - dt, dt - lo) <= _UNIFORM_TOL * dt:
         return dt, y
     grid = t[0] + dt * np.arange(n)
     grid[-1] = t[-1]
     y = np.asarray(y, dtype=float)
-    if y.ndim != 2 or y.strides[1] != y.itemsize:
-        y = np.ascontiguousarray(y).reshape(n, -1)
+    flat = y.ndim == 1
+    if flat:
+        y = y[:, None]
+    if y.strides[1] != y.itemsize:  # the complex view below needs adjacent columns
+        y = np.ascontiguousarray(y)
     out = np.empty(y.shape)
     # two columns per call: np.interp takes a complex signal and interpolates its real and
     # imaginary parts alike (to rounding), so adjacent columns are viewed as one complex one
@@ -61,7 +69,7 @@ def uniform_time(t, y) -> tuple[float, np.ndarray]:
             oc[:, j] = np.interp(grid, t, yc[:, j])
     if y.shape[1] % 2:
         out[:, -1] = np.interp(grid, t, y[:, -1])
-    return float(dt), out
+    return float(dt), out[:, 0] if flat else out
 
 
 def normalize(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -9,7 +9,8 @@ session) exchange, interleaved in one run:
   and decoded by the prober: what the control loop pays;
 - bare: the same 200 bytes through a second pair of sessions opened with the bare Zenoh API
   only (:func:`_bare_open`, :func:`_bare_echo`: ``zenoh.open``, ``declare_publisher``,
-  ``declare_subscriber``, ``put``; default QoS; no project code on the path), the floor that
+  ``declare_subscriber``, ``put``; the control path's QoS: express, real-time priority, drop
+  under congestion, as ``Bus.control_publisher``; no project code on the path), the floor that
   shows what the Bus itself adds to the raw path.
 
 Prints p50/p99/p99.9/max round trip in microseconds; asserts nothing.
@@ -57,12 +58,19 @@ def _bare_open(listen_port: int | None, connect_port: int | None):
     return zenoh.open(cfg)
 
 
+def _bare_publisher(session, key: str):
+    """A publisher with the QoS the Bus's control path uses (express, real-time priority,
+    drop under congestion), so bare against Bus compares code, not batching."""
+    return session.declare_publisher(key, express=True, priority=zenoh.Priority.REAL_TIME,
+                                     congestion_control=zenoh.CongestionControl.DROP)
+
+
 def _bare_echo(port: int, stop: threading.Event) -> None:
     """The bare echo: every ping's payload put back as it came, Zenoh calls only (its own
     session, a FIFO subscriber read by this thread)."""
     session = _bare_open(port, None)
     try:
-        pong = session.declare_publisher(_BARE_PONG)
+        pong = _bare_publisher(session, _BARE_PONG)
         sub = session.declare_subscriber(_BARE_PING)
         while not stop.is_set():
             pong.put(sub.recv().payload)
@@ -144,7 +152,8 @@ def percentiles(us: np.ndarray) -> dict[str, float]:
 def probe(n: int, rate: float, *, state: bool = True, bare: bool = False,
           rt_priority: int = 0) -> dict:
     """Round trips to a fresh echo process:
-    ``{"raw": [us...], "state": [us...], "bare": [us...], "lost": k}``.
+    ``{"raw": [us...], "state": [us...], "bare": [us...], "lost": k, "lost_by_kind": {kind:
+    k}}``.
 
     Raw pings (the reference), if ``state`` DriverState pings and if ``bare`` bare-API pings
     take turns in one run. ``rt_priority`` runs both ends under SCHED_FIFO (the prober for
@@ -177,13 +186,13 @@ def probe(n: int, rate: float, *, state: bool = True, bare: bool = False,
         bare_got.set()
 
     raw_rtt, state_rtt, bare_rtt = [], [], []
-    lost = 0
+    lost = dict.fromkeys(kinds, 0)
     bare_session = None
     try:
         if bare_port is not None:
             bare_session = _bare_open(None, bare_port)
             bare_session.declare_subscriber(_BARE_PONG, on_bare_pong)
-            bare_ping = bare_session.declare_publisher(_BARE_PING)
+            bare_ping = _bare_publisher(bare_session, _BARE_PING)
         with Bus("generator") as bus:
             bus.subscribe(_PONG, on_pong)
             ping_raw = bus.control_publisher(_PING_RAW)
@@ -239,7 +248,7 @@ def probe(n: int, rate: float, *, state: bool = True, bare: bool = False,
                     t1 = time.perf_counter()
                     if ok:
                         state_rtt.append((t1 - t0) * 1e6)
-                lost += not ok
+                lost[kind] += not ok
                 slack = next_t - time.monotonic()
                 if slack > 0:
                     time.sleep(slack)
@@ -254,7 +263,8 @@ def probe(n: int, rate: float, *, state: bool = True, bare: bool = False,
             echo.wait(10)
         except subprocess.TimeoutExpired:
             echo.kill()
-    return {"raw": raw_rtt, "state": state_rtt, "bare": bare_rtt, "lost": lost}
+    return {"raw": raw_rtt, "state": state_rtt, "bare": bare_rtt,
+            "lost": sum(lost.values()), "lost_by_kind": lost}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -273,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("-n must be at least 10")
 
     result = probe(args.n, args.rate, bare=True, rt_priority=args.rt_priority)
-    raw_rtt, state_rtt, lost = result["raw"], result["state"], result["lost"]
+    raw_rtt, state_rtt, lost = result["raw"], result["state"], result["lost_by_kind"]
     raw_s = percentiles(np.array(raw_rtt))
     state_s = percentiles(np.array(state_rtt))
     bare_s = percentiles(np.array(result["bare"]))

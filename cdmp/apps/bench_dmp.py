@@ -26,8 +26,10 @@ machine load:
 - single calls (``learn_ms_*_cold``): one call of each in turn, so every call starts with the
   caches and branch predictors full of the other library's work; for the recorded cases
   also their fastest (``learn_ms_cold_min``) and the median thread CPU time of the same
-  calls (``learn_ms_cold_cpu``: time the process was preempted left out, for a loaded
-  machine). On a quiet 2-core VM this adds about 0.2 ms to our 2-D fit (~60 %), while
+  calls (``learn_ms_cold_cpu``: the calling thread's CPU time, so time the process was
+  preempted is left out, for a loaded machine, and so is BLAS worker threads' time: fair at the
+  default one BLAS thread, not with ``--threads N``).
+  On a quiet 2-core VM this adds about 0.2 ms to our 2-D fit (~60 %), while
   movement_primitives' 5 ms calls hardly change; on a loaded one (load average 8-14, other
   processes running between the calls) our single calls took 2-3x their steady-state CPU
   time.

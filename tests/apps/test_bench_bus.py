@@ -42,4 +42,7 @@ def test_bare_echo_returns_the_payload_untouched():
         assert got and got[0] == payload
     finally:
         stop.set()
+        ping.put(payload)  # the echo blocks in recv: one more ping lets it see the stop
+        echo.join(5.0)
         session.close()
+    assert not echo.is_alive(), "the bare echo did not end (its session stays open)"

@@ -60,3 +60,18 @@ def test_a_window_longer_than_the_ring_keeps_the_newest_samples():
 def test_refuses_an_empty_window():
     with pytest.raises(CdmpError, match="window"):
         CycleCpu(window=0)
+
+
+def test_a_skipped_stretch_is_no_sample():
+    """An idle wait (a lockstep heartbeat) between two cycles is not counted as a cycle."""
+    cpu = CycleCpu()
+    cpu.mark()
+    _burn(0.001)
+    cpu.mark()
+    _burn(0.02)  # the heartbeat's work
+    cpu.skip()
+    cpu.mark()
+    _burn(0.001)
+    cpu.mark()
+    r = cpu.report()
+    assert r["cpu_cycles"] == 2 and r["cpu_us_p99"] < 5000

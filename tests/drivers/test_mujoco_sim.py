@@ -503,3 +503,22 @@ def test_step_cost_is_well_under_a_millisecond(sim: IiwaSim) -> None:
     per_step = (time.perf_counter() - start) / n
     print(f"IiwaSim.step + state(): {per_step * 1e6:.1f} us")
     assert per_step < 500e-6
+
+
+def test_the_tcp_wrench_solve_agrees_with_a_general_solve_at_random_and_singular_poses(
+        sim: IiwaSim) -> None:
+    """The wrench estimate solves (J J^T + 1e-6 I) w = J tau_ext by MuJoCo's Cholesky; a
+    general solve of the same system (numpy) agrees to 1e-9 relative, at random poses and
+    at the stretched-out singularities (q = 0, the elbow straight)."""
+    rng = np.random.default_rng(5)
+    lo, hi = sim.model.jnt_range[:7, 0] * 0.9, sim.model.jnt_range[:7, 1] * 0.9
+    poses = [np.zeros(7), np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.5, 0.0])]
+    poses += [rng.uniform(lo, hi) for _ in range(40)]
+    for q in poses:
+        sim.reset(q)
+        sim.apply_wrench("tcp", rng.uniform(-20, 20, 6), duration=None)
+        run(sim, q, 5)
+        got = sim.wrench_tcp.copy()
+        jac = sim._jac  # the Jacobian the estimate used, this step
+        ref = np.linalg.solve(jac @ jac.T + 1e-6 * np.eye(6), jac @ sim.tau_ext)
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())

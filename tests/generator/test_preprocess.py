@@ -77,3 +77,30 @@ def test_uniform_time_and_resampling():
 def test_bad_time(t, match):
     with pytest.raises(DmpError, match=match):
         uniform_time(t, np.zeros((t.size, 1)))
+
+
+def test_resampling_pairs_columns_as_one_column_at_a_time_does():
+    """Two columns per np.interp call (a complex view) against one call per column, on odd
+    column counts, Fortran order, an int Y and a 1-D Y."""
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.5, 1.5, 200)) * 1e-3
+    grid_dt, _ = uniform_time(t, np.zeros(200))
+    grid = t[0] + grid_dt * np.arange(200)
+    grid[-1] = t[-1]
+    for y in (rng.normal(size=(200, 3)), np.asfortranarray(rng.normal(size=(200, 5))),
+              rng.integers(-9, 9, (200, 2)), rng.normal(size=(200, 8))[:, ::2]):
+        _, out = uniform_time(t, y)
+        ref = np.column_stack([np.interp(grid, t, y[:, j].astype(float))
+                               for j in range(y.shape[1])])
+        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-14 * np.abs(ref).max())
+    y1 = rng.normal(size=200)
+    _, out1 = uniform_time(t, y1)
+    assert out1.shape == (200,)
+    np.testing.assert_allclose(out1, np.interp(grid, t, y1), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("shape", [(400,), (200, 2, 3), (199, 2)])
+def test_y_of_another_length_or_rank_is_refused(shape):
+    t = np.cumsum(np.random.default_rng(1).uniform(0.5, 1.5, 200)) * 1e-3
+    with pytest.raises(DmpError, match="must be"):
+        uniform_time(t, np.zeros(shape))
