@@ -30,7 +30,9 @@ __all__ = ["THESIS", "Check", "Lab", "Result", "Track", "track", "fk_many", "rms
 
 REACH = "exp-reach"
 """The primitive of experiments 5.3-5.7: a reach like the demo's reach-object-vicinity, taught
-by the scripted hand from home (thesis 5.3: one hand-guided demonstration, 13 DOFs)."""
+by the scripted hand from home (thesis 5.3: one hand-guided demonstration). It learns 14 DOFs:
+7 joints, TCP position (3) and quaternion (4); the thesis's "13 degrees of freedom" are 7 + 3 +
+3, its orientation DOFs plotted as Alpha/Beta/Gamma (Figs. 5.12-5.14)."""
 REACH_OFFSET = (-0.10, 0.14, 0.06)
 """Where :data:`REACH`'s demonstration ends, relative to the burndy approach pose [m]. 5.3-5.7
 measure on this path; the task's reach uses :data:`cdmp.apps.demo.TASK_REACH_OFFSET`, which bends
@@ -44,7 +46,9 @@ THESIS: dict[str, Any] = {
     "5.3": [(2.8512, 12.10), (4.6584, 5.45), (3.6004, 4.84), (7.6220, 3.12), (5.1200, 10.56),
             (2.1340, 15.77), (10.2253, 16.64), (4.2546, 8.21), (3.4568, 9.01), (8.2983, 4.98)],
     "5.3_mean": 5.2219,
-    # Table 5.4: learning parameters; 5.3 text: joint RMSE mean 0.0351 rad, Cartesian 3.369 mm
+    # Table 5.4: learning parameters; 5.3 text: "the RMSE mean is 0.0351 between all the joint
+    # parameters", "the mean RMSE altogether is 3.3690" (Cartesian): no unit given, rad and mm
+    # assumed
     "5.4": {"stiffness": 50.0, "damping": 80.0, "n_kernels": 50, "bandwidth": 1.0},
     "5.4_joint_rmse": 0.0351,
     "5.4_cart_rmse_mm": 3.3690,
@@ -53,7 +57,6 @@ THESIS: dict[str, Any] = {
     "5.5": [("A", 836.06, 826.4, 9.66), ("B", 636.06, 631.0, 5.06),
             ("Original", 436.06, 435.6, 0.46), ("C", 236.06, 240.2, 4.14),
             ("D", 36.06, 44.82, 8.76)],
-    "5.5_step_mm": 200.0,
     # Table 5.6: autonomous joint stiffness [N m/rad], damping ratio 0.9
     "5.6": [300.0, 150.0, 150.0, 150.0, 150.0, 150.0, 150.0],
     # Tables 5.7 / 5.8: RMSE DMP vs robot, X Y Z [mm], qw qx qy qz [-]
@@ -63,6 +66,9 @@ THESIS: dict[str, Any] = {
     "5.9": [15.3611, 2.3297, 16.7684, 0.0139, 0.0107, 0.0044, 0.0150],
     "5.10": [0.8568, 6.2442, 0.8112, 6.1200, 0.8205, 1.7434, 1.3739],
     "5.7_contact_s": 0.9,
+    # 5.8 text: "The completed task's duration took around 45 seconds including the time to
+    # grasp the object" [s]
+    "5.8_task_s": 45.0,
     # Table 5.12: durations [s] of the three primitives of the burndy task
     "5.12": {"reach-object-vicinity": 12.40, "go-down-extended-pose": 8.31,
              "turn-and-pull": 21.27},
@@ -173,13 +179,20 @@ class Lab:
         return (0, "") if st is None else (int(st.counters.get("faults", 0)), st.fault)
 
     def attempt(self, fn: Callable[[Lab], Result | None]) -> Result | None:
-        """Run an experiment; if it failed because the supervisor went to FAULT or a bus
-        request timed out (on an overloaded machine: a process starved for seconds),
-        acknowledge, reset and run it once more, saying so in its report. A second failure
-        is raised."""
+        """Run an experiment from a clean cell; if it failed because the supervisor went to
+        FAULT or a bus request timed out (on an overloaded machine: a process starved for
+        seconds), clean the cell again and run it once more, saying so in its report. A second
+        failure is raised.
+
+        A clean cell, as the operator makes it: every process alive, a standing fault
+        acknowledged (one raised before the experiment, e.g. at the end of the previous one,
+        too), the robot reset and the supervisor IDLE (:meth:`clean`)."""
+        standing = self.clean()
         before, _ = self.faults()
+        notes = [f"(A fault was standing before the experiment ({standing!r}): acknowledged "
+                 "and the cell reset before it started.)"] if standing else []
         try:
-            return fn(self)
+            res = fn(self)
         except Exception as e:  # noqa: BLE001 - a load-induced failure gets one retry
             after, why = self.faults()
             st = self.cell.status()
@@ -189,16 +202,32 @@ class Lab:
                 raise
             why = why if faulted else f"{type(e).__name__}: {e}"
             self.say(f"  {'supervisor FAULT' if faulted else 'a timeout'} during the "
-                     f"experiment ({why}); running it again")
-            self.cell.wait_ready(timeout=120)  # every process alive again
-            self.cell.wait(lambda: self._ack(), timeout=60, what="the fault to clear")
-            self.reset()
+                     f"experiment ({why}); cleaning the cell (ack, reset) and running it again")
+            self.clean()
             res = fn(self)
-            if res is None:
-                return None
-            res.text.append(f"(Run twice: the first attempt failed with {why!r} on the "
-                            "loaded machine; these are the second attempt's figures.)")
-            return res
+            notes.append(f"(Run twice: the first attempt failed with {why!r} on the loaded "
+                         "machine; the fault was acknowledged and the cell reset to IDLE at "
+                         "home before the second attempt; these are its figures.)")
+        if res is not None:
+            res.text += notes
+        return res
+
+    def clean(self) -> str:
+        """Bring the cell to where every experiment starts, as the operator would: wait for
+        every process, acknowledge a standing fault until the supervisor publishes a mode
+        other than FAULT, reset (IDLE at home, no obstacles, no hand) and wait for IDLE.
+        Returns the reason of the fault it cleared (``""``: none was standing). Raises
+        BusError if a process is missing after 120 s, SupervisorError if the fault cannot be
+        cleared within 60 s (wall)."""
+        self.cell.wait_ready(timeout=120)  # every process alive (again)
+        st = self.cell.status()
+        standing = (st.fault or "FAULT") if st.mode is Mode.FAULT else ""
+        if standing:
+            self.cell.wait(lambda: self._ack() and self.cell.status().mode is not Mode.FAULT,
+                           timeout=60, what="the fault to clear")
+        self.reset()
+        self.cell.wait_mode(Mode.IDLE, timeout=60)
+        return standing
 
     def _ack(self) -> bool:
         st = self.cell.status()
