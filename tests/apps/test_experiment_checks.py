@@ -41,31 +41,66 @@ def test_5_2_says_no_when_the_arm_did_not_follow_the_hand_or_needed_too_much_for
     assert not _held(hand_force.checks(hard))
 
 
+def test_5_2_says_no_when_a_demonstration_force_is_nan_wherever_it_is():
+    good = [{"label": "a", "mean_tcp_force": 2.0, "end_error_mm": 3.0},
+            {"label": "b", "mean_tcp_force": 4.0, "end_error_mm": 5.0}]
+    for i in range(len(good)):  # Python's max would keep 4.0 for a NaN that is not first
+        lost = [dict(d) for d in good]
+        lost[i]["mean_tcp_force"] = math.nan
+        cks = hand_force.checks(lost)
+        assert not _held(cks), i
+        assert math.isnan(cks[-1].value), cks[-1]
+
+
 def test_5_3_says_no_when_the_reproduction_is_off_the_demonstration():
-    good = {"joint": 1e-3, "cart_mm": 0.2, "end_mm": 0.1}
+    good = {"joint": 1e-4, "cart_mm": 0.02, "end_mm": 0.1}  # about the measured regime
     assert _held(learning.checks(good))
-    assert not _held(learning.checks({**good, "joint": THESIS["5.4_joint_rmse"] * 1.5}))
-    assert not _held(learning.checks({**good, "cart_mm": 4.0}))
+    # off the measured regime yet within the thesis's 0.0351 rad / 3.369 mm: no longer held
+    assert THESIS["5.4_joint_rmse"] > 5e-3 and THESIS["5.4_cart_rmse_mm"] > 0.5
+    assert not _held(learning.checks({**good, "joint": 5e-3}))
+    assert not _held(learning.checks({**good, "cart_mm": 0.5}))
     assert not _held(learning.checks({**good, "end_mm": 5.0}))  # stopped short of the goal
 
 
+def _static(offset: float, **over) -> dict:
+    return {"offset": offset, "step_done": True, "settle_s": 4.9, "final_err_mm": 0.5,
+            "robot_final_err_mm": 1.5, **over}
+
+
 def test_5_4_says_no_when_a_goal_is_not_reached_or_the_acceleration_steps():
-    static = [{"offset": 0.05, "final_err_mm": 0.5, "robot_final_err_mm": 4.0},
-              {"offset": 0.0, "final_err_mm": 0.3, "robot_final_err_mm": 3.0}]
-    online = {"final_err_mm": 0.8}
-    assert _held(goal_change.checks(static, online, 0.5, 10.0))
+    static = [_static(0.05), _static(0.0, final_err_mm=0.3)]
+    online = {"final_err_mm": 0.8, "step_done": True}
+    T = 5.06  # [s] the demonstration's duration
+    assert _held(goal_change.checks(static, online, 0.5, 10.0, T))
     far = [{**static[0], "final_err_mm": 30.0}, static[1]]
-    assert not _held(goal_change.checks(far, online, 0.5, 10.0))
-    lagging = [{**static[0], "robot_final_err_mm": 25.0}, static[1]]
-    assert not _held(goal_change.checks(lagging, online, 0.5, 10.0))
-    assert not _held(goal_change.checks(static, {"final_err_mm": 9.0}, 0.5, 10.0))
-    assert not _held(goal_change.checks(static, online, 6.0, 10.0))  # a step of 60 %
+    assert not _held(goal_change.checks(far, online, 0.5, 10.0, T))
+    assert not _held(goal_change.checks(static, {**online, "final_err_mm": 9.0}, 0.5, 10.0, T))
+    assert not _held(goal_change.checks(static, online, 6.0, 10.0, T))  # a step of 60 %
+
+
+def test_5_4_says_no_when_a_run_timed_out_short_of_its_goal():
+    """A run that timed out 3-9 mm from its goal: no step_done, the robot beyond the step's
+    2 mm threshold; each of these alone says NO."""
+    static = [_static(0.05), _static(0.0)]
+    online = {"final_err_mm": 0.8, "step_done": True}
+    T = 5.06
+    for over in ({"step_done": False}, {"robot_final_err_mm": 3.0},
+                 {"robot_final_err_mm": 9.0}, {"settle_s": T + 1.5},
+                 {"settle_s": math.nan}):  # never within 1 mm
+        cks = goal_change.checks([_static(0.05, **over), static[1]], online, 0.5, 10.0, T)
+        assert not _held(cks), over
+    assert not _held(goal_change.checks(static, {**online, "step_done": False}, 0.5, 10.0, T))
 
 
 def test_5_5_says_no_when_the_phase_goes_back_or_alpha_turns_negative():
-    assert _held(guidance.checks(0.0, 0.0))
-    assert not _held(guidance.checks(1e-3, 0.0))
-    assert not _held(guidance.checks(0.0, -0.2))
+    assert _held(guidance.checks(0.0, 0.0, 0.3, 0.02))
+    assert not _held(guidance.checks(1e-3, 0.0, 0.3, 0.02))
+    assert not _held(guidance.checks(0.0, -0.2, 0.3, 0.02))
+
+
+def test_5_5_says_no_when_pushing_away_does_not_stop_the_primitive():
+    assert not _held(guidance.checks(0.0, 0.0, 0.3, 0.2))  # away 0.2 of along 0.3: > half
+    assert not _held(guidance.checks(0.0, 0.0, 0.0, 0.0))  # pushing along did not advance it
 
 
 def test_5_6_says_no_when_feed_forward_does_not_help_or_half_stiffness_tracks_better():
@@ -85,6 +120,8 @@ def test_5_7_says_no_when_the_collision_is_missed_or_the_arm_keeps_pressing():
     assert not _held(collision.checks({"phase": {**good, "retreated": 0.004}, "retrace": good}))
     off_path = {**good, "path_deviation": 0.05}  # beyond twice the 20 mm forward lag
     assert not _held(collision.checks({"phase": good, "retrace": off_path}))
+    near = {**good, "box_clearance": 0.003}  # clear of the box, but under issue 13's 5 mm
+    assert not _held(collision.checks({"phase": good, "retrace": near}))
     no_contact = {"collided": True, "box_clearance": 0.01}  # the contact figures missing
     assert not _held(collision.checks({"phase": no_contact}))
 
@@ -97,8 +134,16 @@ def test_5_8_verdict_weighs_the_success_rate_against_the_thesis_several_tries():
     assert burndy_task.success_verdict(1, 3) == "not comparable"
 
 
+def test_5_8_durations_are_judged_neutrally():
+    tol = burndy_task.DURATION_TOL
+    assert burndy_task.duration_verdict(41.0, 42.0) == "matches"
+    assert burndy_task.duration_verdict(42.0 * (1 - 2 * tol), 42.0) == "shorter"
+    assert burndy_task.duration_verdict(42.0 * (1 + 2 * tol), 42.0) == "longer"
+    assert burndy_task.duration_verdict(1.0, 0.0) == "not comparable"
+
+
 def test_the_report_says_no_and_lists_the_failed_criterion(tmp_path):
-    cks = learning.checks({"joint": 1e-3, "cart_mm": 9.0, "end_mm": 0.1})
+    cks = learning.checks({"joint": 1e-4, "cart_mm": 9.0, "end_mm": 0.1})
     res = Result("5.3", "learning", "h", "t", "misses", ok=_held(cks), checks=cks)
     summary = write_report(tmp_path, [res], quick=True, wall=1.0, runs=1, seed=0)
     assert "NO" in summary

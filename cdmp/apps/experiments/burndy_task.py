@@ -7,8 +7,12 @@ then each run launches a fresh system with the connector moved to a seeded rando
 connector: success (the connector out of its socket) and per-primitive durations. The task
 runs as the demo's, without the generator's feed-forward torque (:data:`FEEDFORWARD`).
 
-The verdict compares the success rate and the durations with the thesis's: one success on
-the real robot after several tries (:data:`THESIS_TRIES`), Table 5.12's durations.
+The verdict compares the success rate with the thesis's (one success on the real robot, and
+"parts of the task took several tries", :data:`THESIS_TRIES`) and states the durations
+neutrally against Table 5.12's (:func:`duration_verdict`): both follow their own
+demonstrations (the thesis: turn-and-pull is the longest "due to the level of carefulness that
+the robot needs to have", taught slowly), so shorter is not better; the figure the system
+controls is a run's duration over its demonstration's.
 """
 
 from __future__ import annotations
@@ -18,21 +22,25 @@ import time
 import numpy as np
 
 from cdmp.apps.demo import PRIMITIVES, launch_cell, run_task, task_for, teach_all
-from cdmp.apps.experiments.common import THESIS, Check, Lab, Result, versus
+from cdmp.apps.experiments.common import THESIS, Check, Lab, Result
 from cdmp.apps.report import pyplot, table
 
-__all__ = ["prepare", "run", "checks", "success_verdict", "SPREAD", "FEEDFORWARD"]
+__all__ = ["prepare", "run", "checks", "success_verdict", "duration_verdict", "SPREAD",
+           "FEEDFORWARD", "DURATION_TOL"]
 
 SPREAD = 0.05  # [m], half-width of the randomisation cube
 FEEDFORWARD = False
 """Whether the task runs with the generator's model feed-forward torque (the demo's run:
 no)."""
-THESIS_TRIES = ("parts of the task took several tries as the robot configuration managed to "
-                "pass through singularities and did not perform well in these cases")
-"""The thesis on its attempts (5.8, quoted): one success reported, after several tries."""
+THESIS_TRIES = ("Nevertheless, parts of the task took several tries as the robot "
+                "configuration managed to pass through singularities and did not perform well "
+                "in these cases.")
+"""The thesis on its attempts (5.8, quoted exactly)."""
 THESIS_RATE_BOUND = 0.5
-"""The thesis's success rate per try, at most: a part that took several (at least two) tries
-for its one success."""
+"""Our reading of :data:`THESIS_TRIES`, not a figure of the thesis: a part that took several
+(at least two) tries succeeded at most once in two tries."""
+DURATION_TOL = 0.1
+"""A duration matches another within this relative difference (:func:`duration_verdict`)."""
 
 
 _WHY = ("collision", "contact", "fault", "timeout", "refused", "abort")
@@ -47,6 +55,17 @@ def success_verdict(successes: int, runs: int) -> str:
     if rate > THESIS_RATE_BOUND:
         return "beats"
     return "misses" if successes == 0 else "not comparable"
+
+
+def duration_verdict(ours: float, other: float, tol: float = DURATION_TOL) -> str:
+    """``matches`` when ``ours`` [s] is within ``tol`` (relative) of ``other`` [s], else
+    ``shorter`` or ``longer``: a duration follows its demonstration, so neither is better."""
+    ratio = ours / other if other else float("inf")
+    if not np.isfinite(ratio):
+        return "not comparable"
+    if abs(ratio - 1.0) <= tol:
+        return "matches"
+    return "shorter" if ratio < 1.0 else "longer"
 
 
 def checks(successes: int, runs: int) -> list[Check]:
@@ -94,9 +113,8 @@ def run(lab: Lab) -> Result:
              r["duration"]] for i, r in enumerate(runs)]
     th = THESIS["5.12"]
     th_total = sum(th.values())
-    rows.append(["thesis", "", "", "", "yes (after several tries)", "", *[th[p] for p in
-                                                                           PRIMITIVES],
-                 th_total])
+    rows.append(["thesis", "", "", "", "yes (\"parts of the task took several tries\")", "",
+                 *[th[p] for p in PRIMITIVES], th_total])
     tab = table(rows, ["run", "connector x [mm]", "y [mm]", "z [mm]", "success", "launches",
                        *[f"{p} [s]" for p in PRIMITIVES], "task [s]"])
     th11 = THESIS["5.11"]
@@ -105,9 +123,10 @@ def run(lab: Lab) -> Result:
     text = [f"{len(ok_runs)} of {n} runs succeeded ({len(first)} in their first launch) with "
             f"the connector within +-{SPREAD * 1e3:.0f} mm of its nominal pose. The thesis ran "
             f"the task on the real robot with reach-object-vicinity's goal moved by "
-            f"{goal_change:.0f} mm (Table 5.11) and reports one success, but \"{THESIS_TRIES}"
-            f"\" (5.8): its rate per try is not stated, at most {THESIS_RATE_BOUND:.0%} for "
-            f"those parts; our first-launch rate {len(first) / n:.0%} -> {v_success}.",
+            f"{goal_change:.0f} mm (Table 5.11) and reports one success: \"{THESIS_TRIES}\" "
+            f"(5.8). It does not state a rate per try; our reading (several tries: at least "
+            f"two) is at most {THESIS_RATE_BOUND:.0%} per try for those parts, not a figure "
+            f"of the thesis. Our first-launch rate {len(first) / n:.0%} -> {v_success}.",
             f"The task ran {'with' if FEEDFORWARD else 'without'} the generator's model "
             "feed-forward torque."]
     if retried:
@@ -122,34 +141,42 @@ def run(lab: Lab) -> Result:
                         + "; ".join(f"{e.kind}: {e.message[:160]}" for e in why) + ".")
     teach = lab.cache["burndy_teach"]
     v_dur = "-"
+    demo_ratio: dict[str, float] = {}
     if ok_runs:
         mean = {p: float(np.mean([r["steps"][p] for r in ok_runs if p in r["steps"]]))
                 for p in PRIMITIVES}
         total = float(np.mean([r["duration"] for r in ok_runs]))
         steps_total = sum(mean.values())
-        v_dur, s_dur = versus("Mean duration of the three primitives", steps_total, th_total,
-                              "s")
-        text.append(s_dur + f" (the whole task, grasp and waits included: {total:.1f} s; the "
-                    "thesis's about 45 s).")
+        v_dur = duration_verdict(steps_total, th_total)
+        text.append(f"Mean duration of the three primitives: {steps_total:.1f} s here vs "
+                    f"{th_total:.1f} s in the thesis ({steps_total / th_total:.2f}x: {v_dur}, "
+                    f"within +-{DURATION_TOL:.0%} is a match); the whole task, grasp and "
+                    f"waits included: {total:.1f} s (the thesis's \"around "
+                    f"{THESIS['5.8_task_s']:.0f} seconds including the time to grasp\"). "
+                    "Each duration follows its demonstration, so neither is better; what the "
+                    "system controls is a run's duration over its demonstration's:")
         for p in PRIMITIVES:
             taught = float(teach[p]["demo"]["duration"])
-            _, sp = versus(p, mean[p], th[p], "s")
-            text.append(sp[:-1] + f"; its demonstration here lasted {taught:.2f} s (the run "
-                        f"{mean[p] / taught:.2f}x that).")
+            demo_ratio[p] = mean[p] / taught
+            text.append(f"- {p}: run {mean[p]:.2f} s / demonstration {taught:.2f} s = "
+                        f"{demo_ratio[p]:.2f}x ({duration_verdict(mean[p], taught)}); thesis "
+                        f"{th[p]:.2f} s ({duration_verdict(mean[p], th[p])}).")
     cks = checks(len(ok_runs), n)
     figures = [_figure(lab, runs)]
     return Result("5.8", "Multi-DMP task: unscrewing the burndy connector",
                   f"{len(ok_runs)}/{n} successes ({len(first)} first launch); mean task "
                   + (f"{np.mean([r['duration'] for r in ok_runs]):.1f} s" if ok_runs else "-")
                   + f"; feed-forward {'on' if FEEDFORWARD else 'off'}",
-                  f"1 success after several tries; {th_total:.1f} s of primitives (Table 5.12)",
+                  f"1 success, \"parts of the task took several tries\"; {th_total:.1f} s of "
+                  "primitives (Table 5.12)",
                   f"{v_success} (success), {v_dur} (durations)",
                   ok=all(c.held for c in cks), tables=[tab], checks=cks, text=text,
                   figures=figures,
                   data={"successes": len(ok_runs), "first_launch": len(first), "runs": n,
                         "durations": [r["duration"] for r in runs],
                         "steps": [r["steps"] for r in runs], "feedforward": FEEDFORWARD,
-                        "verdict_success": v_success, "verdict_durations": v_dur})
+                        "verdict_success": v_success, "verdict_durations": v_dur,
+                        "demo_ratio": demo_ratio})
 
 
 def _task_run(lab: Lab, pos: np.ndarray) -> tuple[dict, str]:

@@ -21,7 +21,8 @@ from cdmp.apps.experiments.common import REACH, THESIS, Check, Lab, Result, trac
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import Space
 
-__all__ = ["run", "checks", "POLICIES", "CONTACT_N", "RETREAT_MM", "retreat_along_path"]
+__all__ = ["run", "checks", "POLICIES", "CONTACT_N", "RETREAT_MM", "CLEARANCE_MM",
+           "retreat_along_path"]
 
 POLICIES = ("phase", "retrace")
 CONTACT_N = 5.0  # |F| TCP above this counts as contact [N]
@@ -135,6 +136,9 @@ def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
 
 RETREAT_MM = 10.0
 """A retreat must give back at least this much of the path it came [mm]."""
+CLEARANCE_MM = 5.0
+"""Holding after the retreat, the arm must be at least this clear of the box [mm] (issue 13's
+target)."""
 
 
 def checks(results: dict[str, dict]) -> list[Check]:
@@ -142,7 +146,8 @@ def checks(results: dict[str, dict]) -> list[Check]:
     the TCP backed out along the path it came (:func:`retreat_along_path`: at least
     :data:`RETREAT_MM` of it given back, no farther off it than twice the arm's lag behind
     its DMP on the way in; the distance from the start is no measure, the reach curls back
-    near its end); it holds with under :data:`CONTACT_N` on the TCP, clear of the box."""
+    near its end); it holds with under :data:`CONTACT_N` on the TCP, at least
+    :data:`CLEARANCE_MM` clear of the box."""
     out = []
     for p, r in results.items():
         out += [Check(f"{p}: collision events", float(r["collided"]), 0.5, above=True),
@@ -153,7 +158,7 @@ def checks(results: dict[str, dict]) -> list[Check]:
                       / max(2.0 * r.get("forward_lag", np.nan), 1e-9), 1.0),
                 Check(f"{p}: |F| TCP when holding", r.get("force_end", np.nan), CONTACT_N, "N"),
                 Check(f"{p}: clearance from the box when holding", r["box_clearance"] * 1e3,
-                      0.0, "mm", above=True)]
+                      CLEARANCE_MM, "mm", above=True)]
     return out
 
 
@@ -220,7 +225,8 @@ def run(lab: Lab) -> Result:
                   f"contact {ph['contact_s']:.2f} s, peak {ph['peak_force_10ms']:.0f} N "
                   f"(10 ms) (phase); {results['retrace']['contact_s']:.2f} s, "
                   f"{results['retrace']['peak_force_10ms']:.0f} N (retrace)",
-                  f"contact ~{THESIS['5.7_contact_s']} s; max X/Z error 15.4/16.8 mm",
+                  f"contact ~{THESIS['5.7_contact_s']} s; max X/Z error "
+                  f"{THESIS['5.9'][0]:.1f}/{THESIS['5.9'][2]:.1f} mm",
                   verdict, ok=ok, tables=[tab_c, tab_j, tab_s], checks=cks, text=text,
                   figures=figures,
                   data={p: {k: v for k, v in r.items() if k not in ("states", "events", "track")}

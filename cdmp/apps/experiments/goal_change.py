@@ -34,24 +34,40 @@ smaller free space around the device, so a quarter of the thesis's step."""
 SETTLE = 0.001  # [m]
 THESIS_STEPS = (0.4, 0.2, 0.0, -0.2, -0.4)
 """The thesis's goal offsets along X [m] (Table 5.5: A, B, original, C, D)."""
+THRESHOLD = 0.002
+"""The step's goal threshold [m]: the supervisor's ``step_done`` needs the robot's TCP within
+it (a run that times out short of the goal never gets one)."""
 FINAL_MM = 2.0  # the DMP must end within this of its goal [mm]
-ROBOT_FINAL_MM = 10.0  # ... and the compliant robot within this [mm]
+ROBOT_FINAL_MM = THRESHOLD * 1e3
+"""The compliant robot must end within the step's threshold of its goal [mm] (a run that timed
+out 3-9 mm short fails it)."""
+SETTLE_MARGIN = 1.0
+"""The DMP must settle within 1 mm of its goal by this long after the expected finishing time
+(the demonstration's duration) [s]; measured before it (4.9-5.0 s of 5.06 s, full run)."""
 STEP_SHARE = 0.3  # the largest 10 ms change of acceleration, share of an instant goal jump
 
 
-def checks(static: list[dict], online: dict, acc_jump: float, acc_step: float) -> list[Check]:
-    """"Behaviour held" of 5.4 from the measured runs: each static run's DMP ended within
-    :data:`FINAL_MM` of its goal and the robot within :data:`ROBOT_FINAL_MM`; the online run's
-    DMP reached the new goal; the online change moved the DMP's acceleration by less than
-    :data:`STEP_SHARE` of what an instantaneous goal jump would (``acc_jump`` against
-    ``acc_step`` [m/s^2])."""
+def checks(static: list[dict], online: dict, acc_jump: float, acc_step: float,
+           duration: float) -> list[Check]:
+    """"Behaviour held" of 5.4 from the measured runs: each static run reached ``step_done``
+    (``step_done``: 1.0 / 0.0), its DMP settled within 1 mm of its goal by
+    :data:`SETTLE_MARGIN` after ``duration`` [s] (``settle_s``), its DMP ended within
+    :data:`FINAL_MM` of its goal and the robot within :data:`ROBOT_FINAL_MM`; the online run
+    reached ``step_done`` and its DMP the new goal; the online change moved the DMP's
+    acceleration by less than :data:`STEP_SHARE` of what an instantaneous goal jump would
+    (``acc_jump`` against ``acc_step`` [m/s^2])."""
     out = []
     for a in static:
         off = f"goal {a['offset'] * 1e3:+.0f} mm"
-        out += [Check(f"{off}: DMP final error", a["final_err_mm"], FINAL_MM, "mm"),
+        out += [Check(f"{off}: step_done reached", float(a["step_done"]), 0.5, above=True),
+                Check(f"{off}: DMP within 1 mm of its goal after", a["settle_s"],
+                      duration + SETTLE_MARGIN, "s"),
+                Check(f"{off}: DMP final error", a["final_err_mm"], FINAL_MM, "mm"),
                 Check(f"{off}: robot final error", a["robot_final_err_mm"], ROBOT_FINAL_MM,
                       "mm")]
-    out += [Check("online change: DMP final error from the new goal", online["final_err_mm"],
+    out += [Check("online change: step_done reached", float(online["step_done"]), 0.5,
+                  above=True),
+            Check("online change: DMP final error from the new goal", online["final_err_mm"],
                   FINAL_MM, "mm"),
             Check("online change: largest 10 ms change of the DMP acceleration, share of an "
                   "instant goal jump's", acc_jump / max(acc_step, 1e-12), STEP_SHARE)]
@@ -122,11 +138,12 @@ def run(lab: Lab) -> Result:
     for k in offsets:
         lab.reset()
         goal = g0 + np.array([k * STEP, 0.0, 0.0])
-        res = cell.run_primitive(REACH, space=Space.TASK, goal=goal.tolist(), threshold=0.002,
-                                 timeout=40.0)
+        res = cell.run_primitive(REACH, space=Space.TASK, goal=goal.tolist(),
+                                 threshold=THRESHOLD, timeout=40.0)
         tr = track(res.telemetry)
         a = _analyse(tr, goal, duration)
-        a.update(offset=k * STEP, goal=goal, mode=res.mode.value)
+        a.update(offset=k * STEP, goal=goal, mode=res.mode.value,
+                 step_done=any(e.kind == "step_done" for e in res.events))
         static.append(a)
         tracks[k] = tr
         lab.say(f"5.4 static goal {k * STEP:+.2f} m: error at T {a['err_T_mm']:.2f} mm, "
@@ -136,7 +153,7 @@ def run(lab: Lab) -> Result:
     goal_new = g0 + np.array([STEP, 0.0, 0.0])
     marks = cell.mark()
     cell.events()
-    cell.run(primitive=REACH, space=Space.TASK, threshold=0.002, timeout=40.0)
+    cell.run(primitive=REACH, space=Space.TASK, threshold=THRESHOLD, timeout=40.0)
     cell.wait_mode(Mode.AUTONOMOUS, timeout=30)
     cell.wait_robot(0.35 * duration)
     g = cell.generator()
@@ -144,9 +161,10 @@ def run(lab: Lab) -> Result:
     cell.goal(goal_new.tolist())
     cell.wait_mode(Mode.IDLE, Mode.HOLD, timeout=120)
     _, telem = cell.recorded(marks)
-    cell.events()
+    events_on = cell.events()
     tr_on = track(telem)
     on = _analyse(tr_on, goal_new, duration)
+    on["step_done"] = any(e.kind == "step_done" for e in events_on)
     _, acc_on = _acceleration(tr_on, _running(tr_on))
     _, acc_nom = _acceleration(tracks[0], _running(tracks[0]))
     peak_on, peak_nom = float(acc_on.max()), float(acc_nom.max())
@@ -206,7 +224,7 @@ def run(lab: Lab) -> Result:
           f"change). The peak acceleration was {peak_on:.3f} m/s^2 ({peak_nom:.3f} without "
           f"the change); the run ended {on['final_err_mm']:.2f} mm from the new goal (the "
           "thesis shows its online change in Fig. 5.17, without numbers).")
-    cks = checks(static, on, jump_on, step_equiv)
+    cks = checks(static, on, jump_on, step_equiv, duration)
     figures = [_figure(lab, tracks, static, tr_on, on, goal_new)]
     settles = [a["settle_s"] for a in static]
     return Result("5.4", "Dynamic goal change: static and online",

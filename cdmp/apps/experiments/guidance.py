@@ -14,7 +14,7 @@ from cdmp.apps.experiments.common import REACH, Check, Lab, Result, track
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import Mode, Space
 
-__all__ = ["run", "checks"]
+__all__ = ["run", "checks", "ADVANCE_SHARE"]
 
 
 def _path(prim, frac: tuple[float, float], duration: float, n: int = 6) -> np.ndarray:
@@ -25,11 +25,23 @@ def _path(prim, frac: tuple[float, float], duration: float, n: int = 6) -> np.nd
     return np.column_stack([np.linspace(0.0, duration, n), pos])
 
 
-def checks(max_rise: float, min_alpha: float) -> list[Check]:
-    """"Behaviour held" of 5.5: the phase never went back (its largest step up, ``max_rise``)
-    and the decay rate saturated at 0 (``min_alpha``, never negative)."""
+ADVANCE_SHARE = 0.5
+"""Pushed away and held (then let go), the phase may advance at most this share of what
+pushing along the path advanced it."""
+THESIS_SATURATION = "it is saturated at the value 0"
+"""The thesis on alpha_s in robot guidance (5.5, quoted)."""
+
+
+def checks(max_rise: float, min_alpha: float, adv_along: float,
+           adv_away: float) -> list[Check]:
+    """"Behaviour held" of 5.5: the phase never went back (its largest step up, ``max_rise``),
+    the decay rate saturated at 0 (``min_alpha``, never negative) and pushing away from the
+    path stopped the primitive: the phase advanced by ``adv_away`` while pushed away and held,
+    under :data:`ADVANCE_SHARE` of ``adv_along``, its advance while pushed along."""
     return [Check("largest phase increase", max_rise, 1e-6),
-            Check("smallest alpha_s", min_alpha, -1e-9, above=True)]
+            Check("smallest alpha_s", min_alpha, -1e-9, above=True),
+            Check("phase advance pushed away, share of the advance pushed along",
+                  adv_away / adv_along if adv_along > 0 else float("nan"), ADVANCE_SHARE)]
 
 
 def run(lab: Lab) -> Result:
@@ -98,8 +110,9 @@ def run(lab: Lab) -> Result:
     adv_along = advance[0][1]  # "pushed along the path"
     adv_away = advance[1][1] + advance[2][1]  # "pushed away and held" + "let go"
     adv_rest = advance[3][1]
-    cks = checks(max_rise, min_alpha)
+    cks = checks(max_rise, min_alpha, adv_along, adv_away)
     ok = all(c.held for c in cks)
+    saturated = max_rise <= 1e-6 and min_alpha >= -1e-9
     text = [
         f"Pushing along the path advanced the phase by {adv_along:.3f} "
         f"(mean TCP force {f_along:.1f} N, the 'normal guidance force' of Fig. 5.18); pushing "
@@ -109,8 +122,9 @@ def run(lab: Lab) -> Result:
         f"after letting go, pushing along again advanced it by {adv_rest:.3f}.",
         f"The phase {'never' if max_rise <= 1e-6 else 'DID'} increase (largest step "
         f"{max_rise:.2e}) and alpha_s stayed {'>= 0' if min_alpha >= -1e-9 else 'NEGATIVE'} "
-        f"(min {min_alpha:.3f}): as in the thesis, robot guidance saturates the decay rate at 0 "
-        "instead of reversing" + ("." if ok else " - this contradicts the thesis's design."),
+        f"(min {min_alpha:.3f}): "
+        + (f"as the thesis says of alpha_s in robot guidance, \"{THESIS_SATURATION}\"."
+           if saturated else f"unlike the thesis (\"{THESIS_SATURATION}\"), it reversed."),
         "The thesis reports this experiment only as figures (no table); the comparison is "
         "qualitative.",
     ]
@@ -118,7 +132,7 @@ def run(lab: Lab) -> Result:
     return Result("5.5", "Robot-guidance mode", f"phase max rise {max_rise:.1e}, min alpha_s "
                   f"{min_alpha:.3f}; advance along {adv_along:.2f} vs away {adv_away:.2f}",
                   "alpha_s saturates at 0, no reversal (Figs. 5.18-5.19)",
-                  "matches" if ok and adv_along > adv_away else "misses", ok=ok,
+                  "matches" if ok else "misses", ok=ok,
                   tables=[tab], checks=cks, text=text, figures=figures,
                   data={"max_phase_rise": max_rise, "min_alpha": min_alpha,
                         "advance_along": adv_along, "advance_away": adv_away,

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from cdmp.apps.experiments.common import THESIS, Check, Lab, Result, versus
+from cdmp.apps.experiments.common import THESIS, Check, Lab, Result
 from cdmp.apps.report import pyplot, table
 from cdmp.protocol import Mode
 
-__all__ = ["run", "checks", "PATHS", "END_MM"]
+__all__ = ["run", "checks", "PATHS", "END_MM", "VERDICT"]
 
 PATHS: list[tuple[str, list, list]] = [
     # (label, cumulative offsets [m], durations [s]) from home; clear of the device at -y
@@ -24,6 +24,10 @@ PATHS: list[tuple[str, list, list]] = [
     ("long and slow", [(-0.10, 0.10, 0.15), (-0.05, 0.10, 0.0)], [3.0, 3.0]),
 ]
 
+
+VERDICT = "not comparable"
+"""5.2's verdict against the thesis: the force follows the hand's speed, ours chosen by us and
+the thesis's operator's not stated."""
 
 END_MM = 20.0
 """A demonstration followed the hand when its TCP ended within this of the hand's last
@@ -37,8 +41,9 @@ def checks(demos: list[dict]) -> list[Check]:
     thesis's hardest demonstration (Table 5.3's largest mean, 10.23 N)."""
     out = [Check(f"demonstration {i + 1} ({d['label']}): TCP end from the hand's last waypoint",
                  d["end_error_mm"], END_MM, "mm") for i, d in enumerate(demos)]
+    # np.max keeps a NaN wherever it is (Python's max drops one that is not first)
     out.append(Check("largest mean TCP force of one demonstration",
-                     max(d["mean_tcp_force"] for d in demos),
+                     float(np.max([d["mean_tcp_force"] for d in demos])),
                      max(f for f, _ in THESIS["5.3"]), "N"))
     return out
 
@@ -90,9 +95,12 @@ def run(lab: Lab) -> Result:
                     ["demonstrations", "n", "mean of the mean TCP forces [N]", "range [N]",
                      "mean duration [s]"])
     mean = float(forces.mean())
-    verdict, sentence = versus("Mean TCP force over the demonstrations", mean,
-                               THESIS["5.3_mean"], "N")
-    text = [sentence, "The thesis's demonstrations are other motions than ours, so they are "
+    text = [f"Mean TCP force over the demonstrations: {mean:.4g} N here vs "
+            f"{THESIS['5.3_mean']:.4g} N in the thesis ({mean / THESIS['5.3_mean']:.2f}x).",
+            f"Verdict: {VERDICT}. The mean force needed follows the hand's speed, which we chose "
+            "(the correlation below), and the thesis's operator moved at speeds it does not "
+            "state (Table 5.3 gives durations, not path lengths), so the two cannot be put at "
+            "a matched speed. The thesis's demonstrations are other motions than ours, "
             "compared as a set (the second table), not row by row."]
     if len(demos) > 2:
         r = float(np.corrcoef([d["hand_speed"] for d in demos], forces)[0, 1])
@@ -101,7 +109,7 @@ def run(lab: Lab) -> Result:
     cks = checks(demos)
     fig = _figure(lab, reach["states"])
     return Result("5.2", "Hand-guidance mode: low-force interaction", f"{mean:.2f} N mean",
-                  f"{THESIS['5.3_mean']:.2f} N mean (Table 5.3)", verdict,
+                  f"{THESIS['5.3_mean']:.2f} N mean (Table 5.3)", VERDICT,
                   ok=all(c.held for c in cks), tables=[tab, summary], checks=cks, text=text,
                   figures=fig, data={"mean_force": mean, "forces": forces.tolist(),
                                      "end_error_mm": [d["end_error_mm"] for d in demos]})

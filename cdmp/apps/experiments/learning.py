@@ -1,12 +1,14 @@
 """5.3 Learning DMPs from a demonstration (Table 5.4, Figures 5.8-5.14).
 
-The hand-guided reach demonstration (13 DOFs: 7 joints, TCP position and quaternion) is
-learned by the supervisor twice: with the thesis's method (locally weighted regression, the
+The hand-guided reach demonstration (14 DOFs: 7 joints, TCP position (3) and quaternion (4);
+the thesis's 13 are 7 + 3 + 3, its orientation plotted as Alpha/Beta/Gamma in Figs. 5.12-5.14)
+is learned by the supervisor twice: with the thesis's method (locally weighted regression, the
 quaternion's four components as DOFs, Table 5.4's K 50, D 80, 50 kernels, bandwidth h 1.0)
 and with our defaults (ridge regression, the quaternion's log map, K 400, D 40, automatic
 bandwidth). Each primitive is read back from the library
 and rolled out open loop; the figure is the RMSE between the demonstration and the
-reproduction, joints [rad] and TCP position [mm].
+reproduction, joints [rad] and TCP position [mm] (the thesis gives no unit for its 0.0351 and
+3.3690: rad and mm assumed).
 """
 
 from __future__ import annotations
@@ -28,15 +30,22 @@ PARAMETER_SETS = {
 
 END_MM = 1.0
 """Our defaults' reproduction must end within this of the demonstration's end [mm]."""
+JOINT_RMSE = 1e-3
+"""Our defaults' joint RMSE bound [rad]: the measured regime's (3.4e-5 rad in the full run)
+times about 30 and 35x under the thesis's 0.0351, which a fit far off the demonstration would
+still meet: a bound that a regression of our fit can fail."""
+CART_RMSE_MM = 0.1
+"""Our defaults' TCP position RMSE bound [mm]: the measured regime's (0.014 mm in the full run)
+times about 7, for the same reason as :data:`JOINT_RMSE` (the thesis's 3.369 mm is 34x)."""
 
 
 def checks(ours: dict) -> list[Check]:
     """"Behaviour held" of 5.3 from our defaults' measured reproduction (``joint`` [rad],
-    ``cart_mm`` and ``end_mm`` [mm]): within the thesis's accuracy (its 0.0351 rad joint and
-    3.369 mm Cartesian RMSE) and ending at the demonstration's end (:data:`END_MM`)."""
-    return [Check("joint RMSE, our defaults", ours["joint"], THESIS["5.4_joint_rmse"], "rad"),
-            Check("TCP position RMSE, our defaults", ours["cart_mm"],
-                  THESIS["5.4_cart_rmse_mm"], "mm"),
+    ``cart_mm`` and ``end_mm`` [mm]): within bounds of the measured regime (:data:`JOINT_RMSE`,
+    :data:`CART_RMSE_MM`; the thesis's 0.0351 rad and 3.369 mm could not fail) and ending at
+    the demonstration's end (:data:`END_MM`)."""
+    return [Check("joint RMSE, our defaults", ours["joint"], JOINT_RMSE, "rad"),
+            Check("TCP position RMSE, our defaults", ours["cart_mm"], CART_RMSE_MM, "mm"),
             Check("TCP position at the end, from the demonstration's end", ours["end_mm"],
                   END_MM, "mm")]
 
@@ -52,14 +61,15 @@ def _reproduction(prim, demo: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _lag(t: np.ndarray, y: np.ndarray, rep: np.ndarray) -> tuple[float, float]:
-    """The time shift [s] of the reproduction's TCP position behind the demonstration's that
-    minimises their RMSE (the mean over the axes, searched up to a quarter of the motion),
-    and that RMSE [mm]."""
+    """The time shift [s] of the reproduction's TCP position against the demonstration's that
+    minimises their RMSE (the mean over the axes; searched both ways up to a quarter of the
+    motion: positive, the reproduction behind; negative, ahead), and that RMSE [mm]."""
     best = (0.0, float(rmse(y, rep).mean()) * 1e3)
     for k in range(1, len(t) // 4):
-        e = float(rmse(y[:-k], rep[k:]).mean()) * 1e3
-        if e < best[1]:
-            best = (float(t[k] - t[0]), e)
+        for sign, e in ((1, rmse(y[:-k], rep[k:])), (-1, rmse(y[k:], rep[:-k]))):
+            e = float(e.mean()) * 1e3
+            if e < best[1]:
+                best = (sign * float(t[k] - t[0]), e)
     return best
 
 
@@ -114,14 +124,17 @@ def run(lab: Lab) -> Result:
     _, s3 = versus("Joint RMSE with our defaults", ours["joint"], THESIS["5.4_joint_rmse"],
                    "rad")
     dur = float(t[-1] - t[0])
-    text = [s1, s2, s3,
+    text = [s1, s2, s3, "(The thesis gives no unit for its 0.0351 and 3.3690: rad and mm "
+            "assumed.)",
             f"Our demonstration lasted {dur:.2f} s (the thesis's {THESIS['5.4_duration']} s). "
             + " ".join(f"{label}: damping ratio {f['zeta']:.2f}; "
                        + (f"the reproduction's TCP position is closest to the demonstration "
-                          f"{f['lag_s']:.2f} s behind it ({f['lag_rmse_mm']:.2f} mm RMSE at "
-                          f"that shift, {f['cart_mm']:.2f} mm without)" if f["lag_s"] > 0 else
-                          "no time shift of the reproduction (up to a quarter of the motion) "
-                          "lowers its TCP RMSE: the error is not a delay")
+                          f"{abs(f['lag_s']):.2f} s "
+                          f"{'behind' if f['lag_s'] > 0 else 'ahead of'} it "
+                          f"({f['lag_rmse_mm']:.2f} mm RMSE at that shift, "
+                          f"{f['cart_mm']:.2f} mm without)" if f["lag_s"] else
+                          "no time shift of the reproduction, either way (up to a quarter of "
+                          "the motion), lowers its TCP RMSE")
                        + f"; it ends {f['end_mm']:.2f} mm from the demonstration's end."
                        for label, f in fits.items())]
     cks = checks(ours)

@@ -76,7 +76,10 @@ RUNS = ("normal", "slow", "half")
 def checks(off: dict, on: dict) -> list[Check]:
     """"Behaviour held" of 5.6 from the measured TCP RMSE norms [mm] of each run in
     :data:`RUNS`, without (``off``) and with (``on``) feed-forward: halving the stiffness
-    raised the error (precision traded for compliance, Tables 5.7-5.8) and the feed-forward
+    raised the error (precision traded for compliance: "If the impedance parameter is reduced
+    by 50% of the initial used value, to have a more compliant behaviour, the resulting
+    precision is reduced as shown in Table 5.8", 5.6; the tables' own norms, 5.61 then 5.05 mm,
+    are 0.90x, their X and Y worse, Z better) and the feed-forward
     lowered it in every run made both ways (the quick form runs feed-forward at the taught
     speed only)."""
     out = [Check("half / normal stiffness TCP RMSE, no feed-forward",
@@ -168,8 +171,9 @@ def run(lab: Lab) -> Result:
                         *np.round(runs[r, ff]["ik_mm"], 3).tolist(),
                         *np.round(runs[r, ff]["servo_mm"], 3).tolist(), norm[r, ff]]
                        for r in RUNS for ff in (False, True)]
-                      + [["thesis (Table 5.7)", "KUKA's own", f">= {THESIS_SPEED * 1e3:.1f}",
-                          "", "", "", "", "", "", float(np.linalg.norm(THESIS["5.7"][:3]))]],
+                      + [["thesis (Table 5.7)", "not stated (Sunrise joint impedance)",
+                          f">= {THESIS_SPEED * 1e3:.1f}", "", "", "", "", "", "",
+                          float(np.linalg.norm(THESIS["5.7"][:3]))]],
                       ["run", "feed-forward", "mean TCP speed [mm/s]", "IK X [mm]", "IK Y",
                        "IK Z", "servo X [mm]", "servo Y", "servo Z", "TCP RMSE (norm) [mm]"])
     jrows = [[f"A{j + 1}", k[j], *[runs[r, ff]["joints"][j] for r in RUNS
