@@ -98,10 +98,11 @@ def run(lab: Lab) -> Result:
     text = [f"Mean TCP force over the demonstrations: {mean:.4g} N here vs "
             f"{THESIS['5.3_mean']:.4g} N in the thesis ({mean / THESIS['5.3_mean']:.2f}x).",
             f"Verdict: {VERDICT}. The mean force needed follows the hand's speed, which we chose "
-            "(the correlation below), and the thesis's operator moved at speeds it does not "
-            "state (Table 5.3 gives durations, not path lengths), so the two cannot be put at "
-            "a matched speed. The thesis's demonstrations are other motions than ours, "
-            "compared as a set (the second table), not row by row."]
+            "(the full form measures the correlation over its demonstrations), and the "
+            "thesis's operator moved at speeds it does not state (Table 5.3 gives durations, "
+            "not path lengths), so the two cannot be put at a matched speed. The thesis's "
+            "demonstrations are other motions than ours, compared as a set (the second "
+            "table), not row by row."]
     if len(demos) > 2:
         r = float(np.corrcoef([d["hand_speed"] for d in demos], forces)[0, 1])
         text.append(f"Across our demonstrations the mean force's correlation with the hand's "
