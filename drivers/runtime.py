@@ -305,7 +305,8 @@ class DriverRuntime:
                 handed = self._sent_at[state.seq & _RING_MASK] = time.monotonic()
                 state_pub.put(last_payload)
                 last_publish = time.monotonic()
-                if now - last_slow >= slow_period:
+                # (now < last_slow: a simulation reset set the robot clock back to 0)
+                if now - last_slow >= slow_period or now < last_slow:
                     last_slow = now
                     slow_pub.put(last_payload)
                 if sample >= 0:
