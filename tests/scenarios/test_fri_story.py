@@ -146,9 +146,12 @@ def _teach(fc, name: str):
         return None
     states = cell.recorded(mark).states
     held = [s.reason for s in states if s.status is not DriverStatus.COMMANDING]
-    if held:  # the driver held the arm stiffly meanwhile (its watchdog): not guided
+    if held:  # the driver held the arm stiffly meanwhile (its watchdog, or a fault when the
+        # stall cost the FRI session): not guided; recovered as the operator would, then again
         warnings.warn(f"a stall made the driver hold while teaching: {held[0]}", stacklevel=1)
-        cell.mode(Mode.IDLE)
+        _recover(fc, "teaching")
+        with contextlib.suppress(SupervisorError, BusError):
+            cell.mode(Mode.IDLE)
         return None
     end = _tcp(cell)
     # no spring back: once let go it settles near where it was left (the follow law's
