@@ -2,7 +2,8 @@
 generator machine in lockstep (tests/_lib/contact_cell.py), the true force on the obstacle
 from the simulator's contact log.
 
-    .venv/bin/python scripts/measure/contact.py [--seed S] [--cases N] [--thesis]
+    .venv/bin/python scripts/measure/contact.py [--seed S] [--cases N] [--thesis] [--slow]
+        [--json FILE]
 
 Each case: a random minimum-jerk joint reach (30-45 cm of TCP travel, 1.8-3.5 s), learned as a
 primitive; a cube of random half size (1-4 cm), hard (the scene's contact) or soft (time
@@ -11,6 +12,13 @@ forearm) passes at a random fraction of the path (early 0.1-0.3 or late 0.7-0.95
 joint space; retreat policy phase or retrace. Prints one row per case and the worst figures;
 ``--feedforward`` runs every case with the RUN option ``feedforward`` on; ``--thesis`` runs the
 thesis's mechanism alone (RUN option ``contact = false``) on the same cases, for comparison.
+
+``--slow``: the late-near-goal family instead: slow reaches (8-14 s) whose TCP meets the box
+at 0.97-0.995 of the path, where the reach is slower still (and the force gating slows it
+further before the collision is declared), both retreat policies, task and joint space. The
+last lines give the clearance at hold against the TCP's speed at first contact, per retreat
+policy (the retreat's distance must not depend on how fast the arm came). ``--json FILE``
+writes every case's row.
 """
 
 from __future__ import annotations
@@ -31,20 +39,24 @@ from cdmp.robot.kinematics import Kinematics  # noqa: E402
 HIT = ("tcp", "link3", "link4", "link5")
 
 
-def case(rng: np.random.Generator, kin: Kinematics, q0: np.ndarray) -> dict:
+def case(rng: np.random.Generator, kin: Kinematics, q0: np.ndarray, *,
+         slow: bool = False) -> dict:
     while True:
         dq = rng.uniform(-1, 1, 7) * np.array([0.7, 0.4, 0.5, 0.5, 0.5, 0.5, 0.5])
-        duration = float(rng.uniform(1.8, 3.5))
+        duration = float(rng.uniform(8.0, 14.0) if slow else rng.uniform(1.8, 3.5))
         prim, pos = reach(kin, q0, dq, duration)
         travel = float(np.linalg.norm(pos[-1] - pos[0]))
         if 0.30 <= travel <= 0.45:
             break
     early = rng.random() < 0.5
+    fraction = float(rng.uniform(0.1, 0.3) if early else rng.uniform(0.7, 0.95))
+    if slow:
+        fraction = float(rng.uniform(0.97, 0.995))
     return {"dq": dq, "duration": duration, "prim": prim, "pos": pos, "travel": travel,
-            "fraction": float(rng.uniform(0.1, 0.3) if early else rng.uniform(0.7, 0.95)),
+            "fraction": fraction,
             "half": float(rng.uniform(0.01, 0.04)),
             "tc": None if rng.random() < 0.5 else float(rng.uniform(0.05, 0.3)),
-            "hit": HIT[int(rng.integers(len(HIT)))] if rng.random() < 0.5 else "tcp",
+            "hit": "tcp" if slow or rng.random() >= 0.5 else HIT[int(rng.integers(len(HIT)))],
             "space": "task" if rng.random() < 0.5 else "joint",
             "retreat": "phase" if rng.random() < 0.5 else "retrace"}
 
@@ -145,6 +157,10 @@ def main(argv=None) -> int:
                     help="the RUN option feedforward on (the model's torque of the motion)")
     ap.add_argument("--contact", type=json.loads, default=True,
                     help="the RUN option contact as JSON (default true: the defaults)")
+    ap.add_argument("--slow", action="store_true",
+                    help="the late-near-goal family (8-14 s reaches, the TCP meets the box at "
+                         "0.97-0.995 of the path)")
+    ap.add_argument("--json", default=None, metavar="FILE", help="write the rows here")
     a = ap.parse_args(argv)
     rng = np.random.default_rng(a.seed)
     kin = Kinematics.from_mjcf()
@@ -159,9 +175,9 @@ def main(argv=None) -> int:
           + ("   | thesis: contact  peak   left  clear" if a.thesis else "")
           + ("   | oracle: contact  peak" if a.oracle else ""))
     worst = {"contact_s": 0.0, "peak_10ms": 0.0, "left": 0.0, "clearance": np.inf}
-    done = 0
+    done, rows = 0, []
     while done < a.cases:
-        c = case(rng, kin, q0)
+        c = case(rng, kin, q0, slow=a.slow)
         r = run(kin, c, contact=a.contact, sensing=a.sensing_seed, feedforward=a.feedforward)
         if r is None or not r["touched"]:
             continue  # the path missed the box or started in it: draw another case
@@ -169,6 +185,8 @@ def main(argv=None) -> int:
         for k in ("contact_s", "peak_10ms", "left"):
             worst[k] = max(worst[k], r[k])
         worst["clearance"] = min(worst["clearance"], r["clearance"])
+        rows.append({**{k: c[k] for k in ("space", "retreat", "hit", "fraction", "half", "tc",
+                                          "duration", "travel")}, **r})
         tc = "hard" if c["tc"] is None else f"{c['tc']:.2f}"
         line = (f"{done:2d} {c['space']:5} {c['retreat']:7} {c['hit']:5} {c['fraction']:4.2f} "
                 f"{c['half'] * 100:4.1f} {tc:>5} {r['speed']:7.3f} {r['contact_s']:7.3f} "
@@ -188,6 +206,20 @@ def main(argv=None) -> int:
           f"left {worst['left']:.2f} N, clearance {worst['clearance'] * 1e3:.1f} mm"
           + (f"; oracle trigger's worst 10 ms peak {worst['oracle_peak']:.1f} N"
              if a.oracle else ""))
+    clear = np.array([r["clearance"] for r in rows])
+    print(f"clearance: worst {clear.min() * 1e3:.1f} mm, median {np.median(clear) * 1e3:.1f} mm"
+          f" over {len(rows)} cases")
+    for pol in ("phase", "retrace"):
+        sel = [r for r in rows if r["retreat"] == pol]
+        if len(sel) < 2:
+            continue
+        v = np.array([r["speed"] for r in sel])
+        d = np.array([r["clearance"] for r in sel])
+        corr = float(np.corrcoef(v, d)[0, 1]) if v.std() > 0 and d.std() > 0 else float("nan")
+        print(f"{pol:7}: {len(sel)} cases, TCP speed at contact {v.min():.3f}-{v.max():.3f} m/s,"
+              f" clearance {d.min() * 1e3:.1f}-{d.max() * 1e3:.1f} mm, correlation {corr:+.2f}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1))
     return 0
 
 
