@@ -25,6 +25,20 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    projection; each joint's step stays within its top speed). A second contact during the
    retreat (once the first has gone for 20 ms) releases again and stops there.
 
+4. **A retreat that ends clear** (``retreat_distance``, ``retreat_speed``): the thesis's
+   retreat lasts ``retreat_time``: the phase reversed at the slowed rate, or the executed path
+   backed out one setpoint per tick. After a slow approach (late near the goal, or the phase
+   gated down by the force before the collision is declared) that is little path, so the
+   clearance it left depended on how fast the arm came (``scripts/measure/contact.py --slow``:
+   2 to 40 mm). Either retreat now goes on until both ``retreat_time`` has passed and the
+   commanded TCP is ``retreat_distance`` from where the arm was at the collision, bounded by
+   the path's start (phase back at its start; the oldest executed setpoint), and a second
+   contact still stops it. The retrace also backs out no slower than ``retreat_speed`` at the
+   TCP (it skips setpoints recorded closer together, each joint within half its top speed),
+   and its speed follows its target through a critically damped filter
+   (:data:`RETREAT_SMOOTH`): the command's velocity and acceleration stay continuous, its end
+   included (:meth:`ExecutedPath.glide_back`).
+
 The same release lets a holding arm give way to a push (:class:`HoldYield`), and
 :class:`ExecutedPath` keeps the setpoints a ``retrace`` retreat backs out along.
 
@@ -43,7 +57,8 @@ from cdmp.protocol import Severity
 from cdmp.robot import iiwa14
 
 __all__ = ["ContactParams", "ContactMonitor", "Release", "HoldYield", "ExecutedPath",
-           "away_from_contact", "CONTACT_KEYS", "AWAY_TCP", "HOLD_YIELD_MAX"]
+           "away_from_contact", "CONTACT_KEYS", "AWAY_TCP", "HOLD_YIELD_MAX",
+           "RETREAT_SMOOTH"]
 
 AWAY_TCP = 0.01
 """A release moves the arm away from what it met by at most this much at the TCP [m]."""
@@ -52,7 +67,16 @@ HOLD_YIELD_MAX = 0.3
 """A holding arm gives way to one push by at most this much in all [rad, joint norm]: a
 force that goes on (a load, a wall it was parked against) must not walk the arm away."""
 
-CONTACT_KEYS = ("force_limit", "impulse_limit", "release_speed", "backoff", "backoff_max")
+RETREAT_SMOOTH = 0.05
+"""Time constant [s] of the critically damped filter the retrace's TCP speed follows its
+target through (a speed step of dv gives at most dv / (e * RETREAT_SMOOTH) of acceleration;
+stopping from v takes 2 v * RETREAT_SMOOTH of path)."""
+
+RETRACE_JOINT_SPEED = 0.5
+"""The retrace moves each joint at most this fraction of its top speed (``iiwa14.QD_MAX``)."""
+
+CONTACT_KEYS = ("force_limit", "impulse_limit", "release_speed", "backoff", "backoff_max",
+                "retreat_distance", "retreat_speed")
 
 
 @dataclass(frozen=True)
@@ -72,6 +96,11 @@ class ContactParams:
         backoff: how far beyond the measured joint position the released setpoint goes, as a
             fraction of the setpoint's lead at the collision [-].
         backoff_max: the backoff's limit per joint [rad].
+        retreat_distance: a retreat after a collision goes on until the commanded TCP is at
+            least this far from the measured TCP at the collision [m] (and ``retreat_time``
+            has passed), bounded by the path's start; 0: ``retreat_time`` alone.
+        retreat_speed: the ``retrace`` retreat's smallest TCP speed [m/s]: it skips executed
+            setpoints recorded closer together (a slow approach); 0: one per tick at least.
     """
 
     force_limit: float | None = None
@@ -79,6 +108,8 @@ class ContactParams:
     release_speed: float = 1.0
     backoff: float = 1.0
     backoff_max: float = 0.1
+    retreat_distance: float = 0.015
+    retreat_speed: float = 0.03
 
     def __post_init__(self) -> None:
         for name in CONTACT_KEYS:
@@ -93,6 +124,11 @@ class ContactParams:
             ):
                 raise GeneratorError(f"contact {name} must be a finite number >= 0, got {v!r}",
                                      value=v, allowed=">= 0")
+        for name, top in (("retreat_distance", 0.5), ("retreat_speed", 0.5)):
+            if getattr(self, name) > top:
+                raise GeneratorError(f"contact {name} must be <= {top}, got "
+                                     f"{getattr(self, name)!r}", value=getattr(self, name),
+                                     allowed=(0.0, top))
         if not 0.0 < self.release_speed <= 1.4:
             raise GeneratorError(f"contact release_speed must be in (0, 1.4], got "
                                  f"{self.release_speed!r}", value=self.release_speed,
@@ -317,16 +353,38 @@ class ExecutedPath:
         rate_hz: the tick rate [Hz].
     """
 
-    __slots__ = ("q", "n", "i", "t", "back", "rate_hz", "_cap")
+    __slots__ = ("q", "n", "i", "t", "back", "rate_hz", "_cap", "f", "v", "a", "_ar",
+                 "_idx", "_rows", "_d", "_tcp", "_len", "_m", "_cum", "_cumm", "_inv", "arc",
+                 "_dq")
+
+    WINDOW = 256
+    """:meth:`glide_back` looks at most this many recorded setpoints back per tick."""
 
     def __init__(self, capacity: int, n: int, rate_hz: float) -> None:
         self._cap = max(1, int(capacity))
         self.q = np.zeros((self._cap, n))  # [rad], the ring
+        self.arc = np.zeros(self._cap)  # the joint path's length up to each setpoint [rad]
+        self._dq = np.zeros(n)
         self.n = 0  # setpoints recorded
         self.i = -1  # the retrace's setpoint (index), -1 while not retracing
         self.t = 0.0  # [s] of path the retrace has backed out
         self.back = -1  # the setpoint a release went back to (index), or -1
         self.rate_hz = rate_hz
+        # glide_back: the point is at(i) + f (at(i + 1) - at(i)); its TCP speed and its rate
+        self.f = 0.0
+        self.v = -1.0  # [m/s], < 0 before the first glide
+        self.a = 0.0  # [m/s^2]
+        w = self.WINDOW
+        self._ar = np.arange(w)
+        self._idx = np.zeros(w, dtype=np.int64)
+        self._rows = np.zeros((w + 1, n))  # the glide's point, then at(i), at(i - 1)...
+        self._d = np.zeros((w, n))
+        self._tcp = np.zeros((w, 3))
+        self._len = np.zeros(w)
+        self._m = np.zeros(w)
+        self._cum = np.zeros(w)
+        self._cumm = np.zeros(w)
+        self._inv = 1.0 / (RETRACE_JOINT_SPEED * np.asarray(iiwa14.QD_MAX, dtype=float)[:n])
 
     def clear(self) -> None:
         """A new motion: nothing executed, not retracing."""
@@ -347,8 +405,15 @@ class ExecutedPath:
         return self.q[i % self._cap]
 
     def record(self, q: np.ndarray) -> None:
-        self.q[self.n % self._cap] = q
-        self.n += 1
+        n, cap = self.n, self._cap
+        if n:
+            np.subtract(q, self.q[(n - 1) % cap], out=self._dq)
+            self.arc[n % cap] = self.arc[(n - 1) % cap] + math.sqrt(float(
+                np.dot(self._dq, self._dq)))
+        else:
+            self.arc[0] = 0.0
+        self.q[n % cap] = q
+        self.n = n + 1
 
     def behind(self, q: np.ndarray, distance: float) -> int:
         """Index of the executed setpoint ``distance`` [rad] behind the arm at ``q``: from the
@@ -373,6 +438,9 @@ class ExecutedPath:
         stood where link 6 had been)."""
         self.i = at
         self.t = (self.n - at) / self.rate_hz
+        self.f = 0.0
+        self.v = -1.0
+        self.a = 0.0
 
     def end_retrace(self) -> None:
         """Back out no further (a second contact): the retrace ends at its next tick."""
@@ -387,6 +455,99 @@ class ExecutedPath:
             self.i -= 1
             return True
         return False
+
+
+    def glide_back(self, dt: float, jac_pos: np.ndarray, v_min: float, finish: bool,
+                   out: np.ndarray) -> bool:
+        """One tick of a retrace at a controlled speed (the contact reaction's, item 4 of the
+        module docstring), the point written into ``out`` [rad]: back along the recorded
+        setpoints (linearly between them) by the TCP speed ``v`` [m/s] times ``dt`` [s], with
+        ``jac_pos`` (the TCP's 3 x n positional Jacobian at the command) measuring the path's
+        TCP length, each joint within :data:`RETRACE_JOINT_SPEED` of its top speed.
+
+        ``v`` follows, through a critically damped filter (:data:`RETREAT_SMOOTH`), the
+        thesis's mirrored speed (one recorded setpoint per tick) or ``v_min`` [m/s] if faster,
+        and 0 once ``finish`` is set or the remaining path (the oldest setpoint kept) is
+        within its stopping distance. False once it has stopped (``out`` is left alone); a
+        second contact (:meth:`end_retrace`) stops it at once."""
+        self.t += dt
+        oldest = self.oldest
+        if self.i <= oldest and self.f <= 0.0:
+            return False
+        w = self.WINDOW
+        top = min(self.i, self.n - 1)
+        f = self.f if self.i < self.n - 1 else 0.0
+        rows = self._rows
+        if f > 0.0:  # the point between at(i) and at(i + 1)
+            np.subtract(self.at(top + 1), self.at(top), out=rows[0])
+            rows[0] *= f
+            rows[0] += self.at(top)
+        else:
+            np.copyto(rows[0], self.at(top))
+        m = min(w, top - oldest + (1 if f > 0.0 else 0))  # segments in the window
+        np.subtract(top if f > 0.0 else top - 1, self._ar[:m], out=self._idx[:m])
+        idx = self._idx[:m]  # of rows[1:m + 1]
+        np.take(self.q, idx, axis=0, out=rows[1:m + 1], mode="wrap")
+        d, tcp, seg, mm = self._d[:m], self._tcp[:m], self._len[:m], self._m[:m]
+        np.subtract(rows[1:m + 1], rows[:m], out=d)
+        np.matmul(d, jac_pos.T, out=tcp)
+        np.einsum("ij,ij->i", tcp, tcp, out=seg)
+        np.sqrt(seg, out=seg)
+        joint = float(np.sqrt(np.einsum("ij,ij->i", d, d)).sum()) if m else 0.0
+        np.abs(d, out=d)
+        d *= self._inv
+        np.max(d, axis=1, out=mm)
+        mm /= dt  # each segment's share of the joints' step per tick
+        cum, cumm = self._cum[:m], self._cumm[:m]
+        np.cumsum(seg, out=cum)
+        np.cumsum(mm, out=cumm)
+        mirror = float(seg[1] if f > 0.0 and m > 1 else seg[0]) * self.rate_hz if m else 0.0
+        if self.v < 0.0:  # the first glide: from the thesis's mirrored speed
+            self.v, self.a = mirror, 0.0
+        # the TCP path left to the oldest setpoint: the joint path's, at the window's ratio
+        cap = self._cap
+        here = self.arc[top % cap] + (f * (self.arc[(top + 1) % cap] - self.arc[top % cap])
+                                      if f > 0.0 else 0.0)
+        left = float(cum[-1]) if m else 0.0
+        if m == w and joint > 0.0:
+            left *= (here - self.arc[oldest % cap]) / joint
+        tau = RETREAT_SMOOTH  # stopping from (v, a) through the filter, and a margin
+        stopping = 1.2 * (2.0 * self.v * tau + max(self.a, 0.0) * tau * tau) + self.v * dt
+        target = 0.0 if finish or left <= stopping else max(mirror, v_min)
+        om = 1.0 / RETREAT_SMOOTH
+        self.a += dt * (om * om * (target - self.v) - 2.0 * om * self.a)
+        self.v = max(self.v + dt * self.a, 0.0)
+        if target == 0.0 and self.v < 1e-4:
+            self.v, self.a = 0.0, 0.0
+            return False
+        step = self.v * dt
+        k = int(np.searchsorted(cum, step)) if m else 0
+        kj = int(np.searchsorted(cumm, 1.0)) if m else 0
+        lam = 1.0
+        if k < m and k <= kj:  # the TCP's step ends in segment k
+            lam = (step - (float(cum[k - 1]) if k else 0.0)) / max(float(seg[k]), 1e-300)
+        if kj < m and kj <= k:  # the joints' limit binds in segment kj
+            lj = (1.0 - (float(cumm[kj - 1]) if kj else 0.0)) / max(float(mm[kj]), 1e-300)
+            if lj < lam or kj < k:  # slower than v: v is what it moves (no step later)
+                lam = lj
+                self.v = ((float(cum[kj - 1]) if kj else 0.0) + lj * float(seg[kj])) / dt
+            k = kj
+        if k >= m:  # the whole window (to the oldest setpoint)
+            np.copyto(out, rows[m])
+            self.i, self.f = (int(idx[-1]), 0.0) if m else (top, 0.0)
+            if self.i <= oldest:
+                self.v, self.a = 0.0, 0.0
+            return True
+        lam = min(max(lam, 0.0), 1.0)
+        np.subtract(rows[k + 1], rows[k], out=out)
+        out *= lam
+        out += rows[k]
+        lower = int(idx[k])  # the point is between at(lower) and at(lower + 1)
+        if k == 0 and f > 0.0:
+            self.i, self.f = top, f * (1.0 - lam)
+        else:
+            self.i, self.f = lower, 1.0 - lam
+        return True
 
 
 class HoldYield:

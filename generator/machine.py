@@ -44,7 +44,7 @@ from .contact import AWAY_TCP, HOLD_YIELD_MAX, ContactParams, HoldYield
 from .feedforward import FeedForward
 from .handguide import HandGuidance
 from .primitive import Primitive
-from .reaction import FIRST, SECOND, ContactReaction
+from .reaction import FIRST, SECOND, ContactReaction, runner_coupling
 from .runner import Runner, RunnerState
 from .validate import check_start, check_vector, run_options, select_space
 
@@ -356,7 +356,8 @@ class GeneratorMachine:
             raise DmpError(f"bad coupling parameters: {e}", value=req.coupling) from None
         policy, feedforward, contact = run_options(req.options)
         goal = None if req.goal is None else np.asarray(req.goal, dtype=float)
-        runner = prim.runner(start=start, goal=goal, tau=req.tau, coupling=coupling)
+        runner = prim.runner(start=start, goal=goal, tau=req.tau,
+                             coupling=runner_coupling(coupling, contact))
         self._runner = runner
         self._ff = FeedForward(self.kinematics, self._q_des) if feedforward else None
         self._react.begin(req.name, policy, coupling.retreat_time, contact,
@@ -573,6 +574,10 @@ class GeneratorMachine:
             self._error = float(np.max(np.abs(st.q - y)))
         if self.state is GeneratorState.STOPPED and react.stopped:
             return  # a second contact stopped the retreat: the release holds
+        if react.policy is RetreatPolicy.PHASE and runner.state is RunnerState.RETREATING and (
+            react.step_phase_retreat(dt, self._q_des)
+        ):  # retreat_time has passed and the TCP is clear (generator.contact, item 4)
+            runner.stop()
         state = _RUNNER_TO_STATE[runner.state]
         if react.policy is RetreatPolicy.RETRACE and state in (GeneratorState.COLLIDED,
                                                                GeneratorState.RETREATING):

@@ -7,26 +7,47 @@ The generator's machine (:class:`generator.machine.GeneratorMachine`) steps the 
 maps its output; it asks this object, tick by tick, whether a contact is a collision, where
 the released setpoint goes and what the retrace commands next. Events and counters go to the
 machine's own (``events``, ``bump``). No allocation per tick.
+
+After a collision the retreat (either policy) ends clear of what the arm met
+(``ContactParams.retreat_distance``, item 4 of :mod:`generator.contact`):
+:meth:`ContactReaction.retreat_done` says when, from the commanded TCP's distance to where
+the arm was at the collision.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
 from cdmp.protocol import DriverState, RetreatPolicy, Severity
 from cdmp.robot.kinematics import Kinematics
 
+from .canonical import Coupling
 from .contact import ContactMonitor, ContactParams, ExecutedPath, Release, away_from_contact
 from .runner import Runner, RunnerState
 
-__all__ = ["ContactReaction", "FIRST", "SECOND"]
+__all__ = ["ContactReaction", "FIRST", "SECOND", "runner_coupling"]
 
 FIRST = 1
 """:meth:`ContactReaction.check`: a first collision (latch it on the runner)."""
 SECOND = 2
 """:meth:`ContactReaction.check`: a second contact during the retreat (released; stopped)."""
+ONSET = 0.3
+"""A contact begins when the TCP force exceeds this fraction of the force threshold: the
+retreat's distance counts from the measured TCP then (a soft obstacle the arm pressed into
+before the collision was declared springs back to there)."""
+
+
+def runner_coupling(coupling: Coupling, params: ContactParams | None) -> Coupling:
+    """The coupling a runner runs with: without ``retreat_time`` when the contact reaction
+    ends the phase retreat (``params.retreat_distance`` > 0,
+    :meth:`ContactReaction.step_phase_retreat`), else ``coupling`` itself."""
+    if params is None or params.retreat_distance <= 0.0 or coupling.retreat_time is None:
+        return coupling
+    return replace(coupling, retreat_time=None)
 
 
 class ContactReaction:
@@ -51,7 +72,12 @@ class ContactReaction:
         self.retreat_time: float | None = None
         self.name = ""  # the motion's (for events)
         self.q_virt = np.zeros(n)  # the retreat's own IK solution (task space) [rad]
-        self._cand = np.zeros(n)  # scratch of away [rad]
+        self._cand = np.zeros(n)  # scratch of away and of the retrace's point [rad]
+        self.held = np.zeros(3)  # the measured TCP where the contact began (world) [m]
+        self.has_held = False
+        self.onset = np.zeros(3)  # the measured TCP when the force was last under ONSET [m]
+        self._onset_n = math.inf  # ONSET x the force threshold [N]
+        self.retreat_clock = 0.0  # [s] the phase retreat has run
         self._kin = kinematics
         self._bump = bump
         self._events = events
@@ -67,6 +93,44 @@ class ContactReaction:
         self.monitor = (ContactMonitor(threshold, params) if direct and params is not None
                         else None)
         self.release = Release(params, self.q_virt.shape[0]) if params is not None else None
+        self.has_held = False
+        self.retreat_clock = 0.0
+        self._onset_n = math.inf if threshold is None else ONSET * threshold
+        self.onset.fill(math.nan)
+
+    @property
+    def retreat_distance(self) -> float:
+        """How far [m] a retreat must bring the commanded TCP from where the arm was at the
+        collision (0: ``retreat_time`` alone, the thesis's retreat)."""
+        rel = self.release
+        return 0.0 if rel is None else rel.params.retreat_distance
+
+    def distance(self, q_cmd: np.ndarray) -> float:
+        """The commanded TCP's distance [m] from where the arm was when the contact began
+        (:data:`ONSET`; 0 before a collision)."""
+        if not self.has_held:
+            return 0.0
+        pos, _ = self._kin().fk(q_cmd)
+        return float(np.linalg.norm(pos - self.held))
+
+    def retreat_done(self, t: float, q_cmd: np.ndarray) -> bool:
+        """The retreat has run ``t`` [s] with the command at ``q_cmd`` [rad]: may it end?
+        Once ``retreat_time`` has passed (``None``: never by time) and the commanded TCP is
+        :attr:`retreat_distance` from where the arm was when the contact began."""
+        rt = self.retreat_time
+        if rt is None or t < rt:
+            return False
+        d = self.retreat_distance  # (a retreat asked for, no collision: retreat_time alone)
+        return d <= 0.0 or not self.has_held or self.distance(q_cmd) >= d
+
+    def step_phase_retreat(self, dt: float, q_cmd: np.ndarray) -> bool:
+        """One tick of the phase retreat (the runner built without ``retreat_time``,
+        :func:`runner_coupling`) with the command at ``q_cmd`` [rad]: True once it should
+        stop (the runner then ramps its speed down, as at the end of its own
+        ``retreat_time``; at the phase's start it stops by itself)."""
+        self.retreat_clock += dt
+        return self.retreat_done(self.retreat_clock, q_cmd)
+
 
     def end(self) -> None:
         """The motion ended (idle, or the driver lost)."""
@@ -93,6 +157,8 @@ class ContactReaction:
         task has moved on, e.g. to a grasp whose squeeze reads as a TCP force) the thesis's
         law alone watches."""
         mon, rel = self.monitor, self.release
+        if force < self._onset_n or math.isnan(self.onset[0]):  # (NaN: none yet)
+            np.copyto(self.onset, st.tcp_pose[:3])
         if mon is None or halting or rel.releasing or rel.stop:
             return 0
         if not rel.active and runner.settling:
@@ -134,6 +200,11 @@ class ContactReaction:
             to += path.at(path.back)
         lead = rel.start(q_cmd, st.q, to=to)
         np.copyto(self.q_virt, q_cmd)
+        if not self.has_held:  # the first collision of this motion: the retreat's origin
+            np.copyto(self.held, st.tcp_pose[:3] if math.isnan(self.onset[0]) else
+                      self.onset)
+            self.has_held = True
+        self.retreat_clock = 0.0
         if self.monitor is not None:
             self.monitor.disarm()
         self._bump("releases")
@@ -150,9 +221,12 @@ class ContactReaction:
 
     def step_retrace(self, dt: float, q_cmd: np.ndarray) -> bool:
         """One retrace tick into the command ``q_cmd`` [rad]: the recorded setpoints, newest
-        first, one per tick, for ``retreat_time`` or back to the start; after a release from
-        the recorded setpoint it went back to, offset by what the release moved and guarded.
-        False once the retrace has finished (the command stays)."""
+        first, for ``retreat_time`` or back to the start; after a release from the recorded
+        setpoint it went back to, offset by what the release moved and guarded. The thesis's
+        mechanism alone (no contact settings) backs out one setpoint per tick; with them
+        (:meth:`ExecutedPath.glide_back`) at least ``retreat_speed``, until also
+        ``retreat_distance`` is reached (:meth:`retreat_done`), stopping smoothly. False once
+        the retrace has finished (the command stays)."""
         path, rel = self.path, self.release
         if rel is not None and rel.stop:  # a second contact: release, then hold there
             rel.apply(dt, q_cmd, q_cmd)
@@ -161,10 +235,17 @@ class ContactReaction:
             path.t += dt
             rel.apply(dt, path.at(path.i), q_cmd)
             return True
-        if not path.step_back(dt, self.retreat_time):
-            return False
-        if rel is not None and rel.active:
-            rel.apply(dt, path.at(path.i), q_cmd)
-        else:
+        if rel is None:  # the thesis's mechanism alone: one setpoint per tick
+            if not path.step_back(dt, self.retreat_time):
+                return False
             q_cmd[:] = path.at(path.i)
+            return True
+        finish = self.retreat_done(path.t, q_cmd)
+        jac = self._kin().jacobian(q_cmd)[:3]
+        if not path.glide_back(dt, jac, rel.params.retreat_speed, finish, self._cand):
+            return False
+        if rel.active:
+            rel.apply(dt, self._cand, q_cmd)
+        else:
+            q_cmd[:] = self._cand
         return True

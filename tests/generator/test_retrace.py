@@ -253,3 +253,96 @@ def test_executed_path_ring_keeps_the_newest_and_counts_from_the_start():
     assert seen == [11, 10, 9, 8, 7]
     path.clear()
     assert (path.n, path.oldest, path.behind(qs[0], 0.0)) == (0, 0, -1)
+
+
+# ------------------------------------------- the retreat ends clear, however slow the approach
+SLOW = 8.0  # tau of the slow reach: the reach takes 8 s [-]
+CLEAR = 0.015  # the contact reaction's default retreat_distance [m]
+
+
+def _slow_collision(kin, reach, retreat: str, space: str, tau: float = SLOW, **contact):
+    """RUN the reach ``SLOW`` times slower (contact reaction on, retreat_time 0.3 s), block
+    the arm under 20 N at 90 % of it (near the goal: slow), let it go once released; returns
+    (arm, the TCP at the collision [m], index in ``sent`` of the first command after it)."""
+    arm = Arm(kin, reach)
+    arm.request(Op.RUN, name="reach", space=space, tau=tau,
+                coupling={**COLLIDE, "retreat_time": 0.3},
+                options={"retreat": retreat, "contact": contact or True})
+    arm.run(int(0.9 * tau / DT))
+    held = kin.fk(arm.q)[0]
+    arm.blocked, arm.force = True, 20.0  # an obstacle: the arm stops, 20 N at the TCP
+    arm.run(2)  # the direct trigger fires (20 N over the 7.5 N limit)
+    assert arm.core.machine.counters.get("releases") == 1
+    arm.blocked, arm.force = False, 0.0  # released: the arm follows the command off it
+    return arm, held, len(arm.sent)
+
+
+@pytest.mark.parametrize(("retreat", "space"), [("retrace", "joint"), ("retrace", "task"),
+                                                ("phase", "joint"), ("phase", "task")])
+def test_a_slow_approach_still_retreats_the_minimum_distance_smoothly(kin, reach, retreat,
+                                                                      space):
+    """0.3 s of the thesis's retreat after a slow approach backs out a few mm (the old code
+    ended 1-3 mm from where it was held); the retreat goes on until the commanded TCP is
+    ``retreat_distance`` away, then stops with no velocity or acceleration step."""
+    arm, held, after = _slow_collision(kin, reach, retreat, space)
+    end = arm.until(S.STOPPED, limit=20000)
+    arm.run(1000)  # (a phase retreat stops as the runner does: its speed ramps down)
+    q = np.array(arm.sent[after:])
+    assert np.linalg.norm(kin.fk(q[-1])[0] - held) >= CLEAR
+    assert np.linalg.norm(kin.fk(q[-1])[0] - held) < 0.1  # ...and not much further
+    # no jump: from the first 20 ms on (the release's own move onto the path comes first)
+    # the setpoint's velocity and acceleration change little tick to tick [rad/s, rad/s^2]
+    rel = int(0.02 / DT)
+    v = np.diff(q[rel:], axis=0) / DT
+    acc = np.diff(v, axis=0) / DT
+    assert np.abs(v).max() < 0.2, np.abs(v).max()
+    assert np.abs(acc).max() < 5.0, np.abs(acc).max()
+    assert np.abs(np.diff(acc, axis=0)).max() * 1e-3 / DT < 1.0  # and the jerk is bounded
+    assert np.abs(v[-100:]).max() < 1e-3  # still, once STOPPED (task space: the IK settles)
+    assert end >= after
+
+
+def test_the_retrace_skips_slowly_recorded_setpoints_at_the_minimum_speed(kin, reach):
+    """At the minimum TCP speed, the retrace backs out several slowly recorded setpoints per
+    tick; with a long retreat_time it goes no further than the path's start, where it ends at
+    rest."""
+    arm = Arm(kin, reach)
+    arm.request(Op.RUN, name="reach", tau=SLOW, coupling={**COLLIDE, "retreat_time": None},
+                options={"retreat": "retrace", "contact": {"retreat_speed": 0.05}})
+    first = len(arm.sent)
+    arm.run(int(0.3 * SLOW / DT))
+    arm.blocked, arm.force = True, 20.0
+    arm.run(2)
+    arm.blocked, arm.force = False, 0.0
+    switch = len(arm.sent)
+    end = arm.until(S.STOPPED, limit=20000)
+    forward, back = arm.sent[first:switch], arm.sent[switch:end + 1]
+    assert len(back) < 0.5 * len(forward)  # faster than one setpoint per tick
+    tcp = np.array([kin.fk(q)[0] for q in back[::10]])
+    speed = np.linalg.norm(np.diff(tcp, axis=0), axis=1) / (10 * DT)
+    assert speed.max() >= 0.045  # the minimum speed reached...
+    np.testing.assert_allclose(back[-1], Q0, atol=1e-3)  # ...and the start, not beyond
+    v = np.diff(np.array(back), axis=0) / DT
+    assert np.abs(v[-1]).max() < 1e-3  # at rest there: braked, no stop from speed
+    assert np.abs(np.diff(v, axis=0)).max() / DT < 5.0
+
+
+def test_retreat_distance_zero_is_the_thesis_retreat_time_alone(kin, reach):
+    arm, held, after = _slow_collision(kin, reach, "phase", "joint", retreat_distance=0.0)
+    arm.until(S.STOPPED, limit=20000)
+    assert np.linalg.norm(kin.fk(arm.sent[-1])[0] - held) < CLEAR  # a slow, short retreat
+
+
+@pytest.mark.parametrize("retreat", ["phase", "retrace"])
+def test_a_retreat_distance_out_of_reach_ends_at_the_path_start(kin, reach, retreat):
+    """Neither retreat goes further back than where the motion started (the phase back at its
+    start, the oldest executed setpoint), however far ``retreat_distance`` asks."""
+    arm, held, after = _slow_collision(kin, reach, retreat, "joint", tau=1.0,
+                                       retreat_distance=0.5)
+    arm.until(S.STOPPED, limit=20000)
+    arm.run(1000)
+    q = np.array(arm.sent[after:])
+    start = kin.fk(Q0)[0]
+    assert np.linalg.norm(kin.fk(q[-1])[0] - start) < 0.01
+    assert np.linalg.norm(kin.fk(q[-1])[0] - held) < 0.5  # it could not get that far
+    assert np.abs(np.diff(q[-100:], axis=0)).max() == 0.0  # and stays there
