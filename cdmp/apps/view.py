@@ -62,7 +62,6 @@ from typing import Any
 
 import foxglove  # optional: the ``view`` extra (``cdmp`` says so when it is missing)
 import msgspec
-import numpy as np
 import zenoh
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -177,27 +176,25 @@ class _Held:
 
     def __init__(self, resend_ticks: int) -> None:
         self.resend_ticks = resend_ticks
-        # q [rad] (7), q_cmd [rad] (7), gripper opening: now, last drawn
-        self._bound = np.array([HELD_Q_RAD] * 14 + [_HELD_GRIPPER])
-        self._now = np.zeros(15)
-        self._last = np.full(15, np.nan)  # NaN: nothing drawn yet (never within a bound)
-        self._diff = np.zeros(15)
+        self._last: tuple[list[float], list[float], float] | None = None  # q, q_cmd, gripper
         self._tick = 0
 
-    def moved(self, s: DriverState, tick: int) -> bool:
-        now, diff = self._now, self._diff
-        now[:7], now[7:14], now[14] = s.q, s.q_cmd, s.gripper
-        np.subtract(now, self._last, out=diff)
-        np.abs(diff, out=diff)
-        if tick - self._tick < self.resend_ticks and (diff <= self._bound).all():
+    def moved(self, q: list[float], q_cmd: list[float], gripper: float, tick: int) -> bool:
+        """Whether to draw this state (``q``, ``q_cmd`` [rad] as lists: plain Python floats,
+        no numpy call on a cold tick); if so it becomes the last drawn one."""
+        last = self._last
+        if (last is not None and tick - self._tick < self.resend_ticks
+                and abs(gripper - last[2]) <= _HELD_GRIPPER
+                and all(abs(a - b) <= HELD_Q_RAD for a, b in zip(q, last[0], strict=True))
+                and all(abs(a - b) <= HELD_Q_RAD for a, b in zip(q_cmd, last[1], strict=True))):
             return False
-        self._last[:] = now
+        self._last = (q, q_cmd, gripper)
         self._tick = tick
         return True
 
     def forget(self) -> None:
         """Draw the next state whatever it is (a client just subscribed)."""
-        self._last[:] = np.nan
+        self._last = None
 
 
 class Viewer:
@@ -379,7 +376,8 @@ class Viewer:
         if payload is not None and any(self._channels[t].has_sinks() for t in _STATE_TOPICS):
             try:
                 state = decode(payload, DriverState)
-                arm = self._held.moved(state, self.counters["ticks"])
+                arm = self._held.moved(state.q.tolist(), state.q_cmd.tolist(),
+                                       float(state.gripper), self.counters["ticks"])
                 out = scene.state(state, arm=arm)
             except CdmpError as e:
                 self.counters["bad_states"] += 1

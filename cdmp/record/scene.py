@@ -48,8 +48,6 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple, Protocol
 
-import numpy as np
-
 from cdmp.protocol import (
     DriverState,
     Event,
@@ -221,7 +219,7 @@ def _pose(pos, wxyz) -> dict:
     return {"position": _vec(pos), "orientation": _quat(wxyz)}
 
 
-def _x_to(direction: np.ndarray) -> tuple[float, float, float, float]:
+def _x_to(direction: Sequence[float]) -> tuple[float, float, float, float]:
     """The shortest rotation (w x y z) taking the x axis onto the unit ``direction``."""
     x, y, z = (float(c) for c in direction)
     w = 1.0 + x  # q = (1 + x.d, x cross d) normalised; x cross d = (0, -z, y)
@@ -364,20 +362,21 @@ class Scene:
         spell = self.spelling
         t = spell.time(s.stamp)
         pose = s.tcp_pose.tolist()
-        if arm:
+        q, q_cmd = s.q.tolist(), s.q_cmd.tolist()
+        if arm:  # plain Python floats: a tick's caches are cold (cdmp.robot.frames)
+            frames = self.frames
             gripper = min(max(float(s.gripper), 0.0), 1.0)
-            rows = self.frames.transforms(s.q, gripper).tolist()  # Python floats at once
-            pos_cmd, quat_cmd = self.frames.world(s.q_cmd, self._tcp, gripper)
-            out.append((TOPICS.tf, spell.frame_transforms(t, self.frames.joints, rows)))
+            rows = frames.rows(q, gripper)
+            pos_cmd, quat_cmd = frames.root_pose(frames.rows(q_cmd, gripper), self._tcp)
+            out.append((TOPICS.tf, spell.frame_transforms(t, frames.joints, rows)))
             out.append((TOPICS.tcp_measured, spell.pose_in_frame(t, self._root, pose[:3],
                                                                  pose[3:])))
-            out.append((TOPICS.tcp_commanded, spell.pose_in_frame(
-                t, self._root, pos_cmd.tolist(), quat_cmd.tolist())))
-        arrow = self._wrench(t, pose[:3], s.wrench_tcp[:3], f)
+            out.append((TOPICS.tcp_commanded, spell.pose_in_frame(t, self._root, pos_cmd,
+                                                                  quat_cmd)))
+        arrow = self._wrench(t, pose[:3], wrench[:3], f)
         if arrow is not None:
             out.append((TOPICS.wrench, arrow))
         t = timestamp(s.stamp)
-        q, q_cmd = s.q.tolist(), s.q_cmd.tolist()
         out.append((TOPICS.joints, {"timestamp": t, "seq": s.seq, "robot_time": s.robot_time,
                                     "q": q, "q_cmd": q_cmd,
                                     "error": [c - m for c, m in zip(q_cmd, q, strict=True)]}))
@@ -386,7 +385,7 @@ class Scene:
                                      "wrench": wrench}))
         return out
 
-    def _wrench(self, t: Any, origin, force: np.ndarray, f: float) -> Any:
+    def _wrench(self, t: Any, origin, force: Sequence[float], f: float) -> Any:
         if f < _WRENCH_MIN_N or not math.isfinite(f):
             if not self._arrow:
                 return None  # already deleted
@@ -395,7 +394,8 @@ class Scene:
         self._arrow = True
         length = min(f * WRENCH_M_PER_N, _WRENCH_MAX_M)
         head = min(0.03, 0.4 * length)
-        return self.spelling.arrow(t, self._root, "wrench", origin, _x_to(force / f),
+        return self.spelling.arrow(t, self._root, "wrench", origin,
+                                   _x_to([c / f for c in force]),
                                    length - head, _WRENCH_SHAFT_D, head, _WRENCH_HEAD_D,
                                    _WRENCH_RGBA)
 

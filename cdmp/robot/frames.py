@@ -21,11 +21,19 @@ the rows of all joints are a handful of numpy operations on ``(n_joints,)`` arra
 constructor checks them against Pinocchio's forward kinematics at random configurations
 (1e-9) and refuses a URDF whose joints they do not reproduce.
 
+:meth:`~LinkFrames.rows` is the same closed form in plain Python floats, and
+:meth:`~LinkFrames.root_pose` composes its rows from the root to one link: ``cdmp view``'s
+tick uses these. A view ticks every 33 ms on a machine that runs other processes, and each
+tick finds the CPU caches cold: there a numpy or Pinocchio call costs 5-10x its tight-loop
+time (``transforms`` 186 us, a Pinocchio TCP pose 150 us) while a short loop of Python float
+arithmetic does not (``rows`` 30 us: ``scripts/measure/view_cold.py``).
+
 A :class:`LinkFrames` holds Pinocchio work data and preallocated output: use one per thread.
 """
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from typing import Any, NamedTuple
 
@@ -137,6 +145,14 @@ class LinkFrames:
         self._root = roots[0] if roots else ""
         self._out = np.zeros((len(self._joints), 7))
         self._closed_form(model, kinds, axes)
+        child_row = {j.child: row for row, j in enumerate(self._joints)}
+        self._chains: dict[str, tuple[int, ...]] = {}  # link -> rows from the root to it
+        for link in self.links:
+            chain, at = [], link
+            while at in child_row and len(chain) <= len(self._joints):
+                chain.append(child_row[at])
+                at = self._joints[child_row[at]].parent
+            self._chains[link] = tuple(reversed(chain))
 
     def _closed_form(self, model: Any, kinds: np.ndarray, axes: np.ndarray) -> None:
         """The constants of :meth:`transforms` (origins from Pinocchio at the neutral
@@ -171,13 +187,22 @@ class LinkFrames:
         self._half = np.zeros(n)
         self._c = np.zeros(n)
         self._s = np.zeros(n)
+        # rows(): per joint (its coordinate's index in [q..., fingers..., 0], revolute,
+        # prismatic, t0 (3), w0, v0 (3), v0.axis, w0 axis + v0 x axis (3), R0 axis (3))
+        self._py_rows = tuple(
+            (int(source[i]), bool(kinds[i] == 1), bool(kinds[i] == 2), *self._t0[i].tolist(),
+             float(self._w0[i]), *v0[i].tolist(), float(self._dot[i]),
+             *self._cross[i].tolist(), *self._slide[i].tolist()) for i in range(n))
+        self._py_config = [0.0] * (model.nq + 1)
+        self._py_fingers = tuple(zip(self._finger_idx, self._finger_max.tolist(), strict=True))
         rng = np.random.default_rng(0)
         for _ in range(3):
             q = rng.uniform(-2.5, 2.5, _N)
             gripper = float(rng.uniform())
             fast = self.transforms(q, gripper).copy()
             slow = self._pinocchio_rows(self._q)
-            err = float(np.abs(fast - slow).max())
+            err = max(float(np.abs(fast - slow).max()),
+                      float(np.abs(np.array(self.rows(q.tolist(), gripper)) - slow).max()))
             if not err <= _SELF_CHECK_TOL:
                 worst = self._joints[int(np.abs(fast - slow).max(axis=1).argmax())].joint
                 raise KinematicsError(f"URDF joint {worst!r} does not move its child as "
@@ -271,6 +296,82 @@ class LinkFrames:
         out[:, :3] += self._t0
         out[out[:, 3] < 0.0, 3:] *= -1.0  # w >= 0
         return out
+
+    def rows(self, q: Any, gripper: float = 0.0) -> list[tuple[float, ...]]:
+        """:meth:`transforms` in plain Python floats (the same closed form, a new list).
+
+        Args:
+            q: the arm's joint positions [rad], 7 numbers (a list is fastest).
+            gripper: the gripper's opening, 0 closed .. 1 open (ignored without fingers).
+
+        Returns:
+            One tuple ``(x, y, z [m], qw, qx, qy, qz)`` per URDF joint, in :attr:`joints`
+            order: the child link in its parent's frame, ``qw >= 0``.
+
+        Raises:
+            KinematicsError: ``q`` is not 7 finite numbers, or ``gripper`` out of [0, 1].
+        """
+        if not (isinstance(gripper, int | float) and 0.0 <= gripper <= 1.0):
+            raise KinematicsError(f"gripper opening must be in [0, 1], got {gripper!r}",
+                                  value=gripper, allowed=(0.0, 1.0))
+        config = self._py_config
+        try:
+            if len(q) != _N:
+                raise TypeError
+            for i in range(_N):
+                v = float(q[i])
+                if not math.isfinite(v):
+                    raise ValueError
+                config[i] = v
+        except (TypeError, ValueError):
+            raise KinematicsError(f"q must be {_N} finite joint angles [rad], got {q!r}",
+                                  value=q, allowed=(_N,)) from None
+        for i, top in self._py_fingers:
+            config[i] = gripper * top
+        cos, sin = math.cos, math.sin
+        out = []
+        for (src, revolute, prismatic, tx, ty, tz, w, x, y, z, dot, cx, cy, cz, sx, sy,
+             sz) in self._py_rows:
+            a = config[src]
+            if revolute:
+                c, s = cos(0.5 * a), sin(0.5 * a)
+                w, x, y, z = w * c - s * dot, x * c + cx * s, y * c + cy * s, z * c + cz * s
+            elif prismatic:
+                tx, ty, tz = tx + sx * a, ty + sy * a, tz + sz * a
+            if w < 0.0:
+                w, x, y, z = -w, -x, -y, -z
+            out.append((tx, ty, tz, w, x, y, z))
+        return out
+
+    def root_pose(self, rows: list[tuple[float, ...]], link: str
+                  ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """A link's pose in the root frame from :meth:`rows` (the joints from the root to
+        it composed, in plain Python floats): ``((x, y, z) [m], (qw, qx, qy, qz))``,
+        ``qw >= 0``; :meth:`world` of the same configuration to 1e-12.
+
+        Raises:
+            KinematicsError: an unknown link (the error lists the links).
+        """
+        chain = self._chains.get(link)
+        if chain is None:
+            raise KinematicsError(f"unknown link {link!r}", value=link, allowed=self.links)
+        px = py = pz = 0.0
+        w, x, y, z = 1.0, 0.0, 0.0, 0.0
+        for row in chain:
+            tx, ty, tz, bw, bx, by, bz = rows[row]
+            # p += R(q) t: t + 2 u x (u x t + w t), u = (x, y, z)
+            ux = y * tz - z * ty + w * tx
+            uy = z * tx - x * tz + w * ty
+            uz = x * ty - y * tx + w * tz
+            px += tx + 2.0 * (y * uz - z * uy)
+            py += ty + 2.0 * (z * ux - x * uz)
+            pz += tz + 2.0 * (x * uy - y * ux)
+            w, x, y, z = (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
+                          w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if w < 0.0:
+            n = -n
+        return (px, py, pz), (w / n, x / n, y / n, z / n)
 
     def world(self, q: Any, link: str, gripper: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """A link's pose in the root frame: ``(position [m] (3,), quaternion w x y z (4,))``.

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import gc
 import io
 import json
 import os
@@ -193,6 +194,19 @@ def main() -> int:
             profile = None if args.no_profile else cProfile.Profile(time.thread_time_ns, 1e-9)
             period = 1.0 / args.rate
             costs = []
+            gc_us = [0.0, 0.0, 0.0]  # the loop thread's CPU time in collections [us], by generation
+            gc_start = [0]
+
+            def on_gc(phase: str, info: dict) -> None:
+                if threading.current_thread() is not threading.main_thread():
+                    return
+                if phase == "start":
+                    gc_start[0] = time.thread_time_ns()
+                else:
+                    gc_us[info["generation"]] += (time.thread_time_ns() - gc_start[0]) / 1e3
+
+            gc0 = [g["collections"] for g in gc.get_stats()]
+            gc.callbacks.append(on_gc)
             load0 = Path("/proc/loadavg").read_text().split()[:3]
             c0 = dict(viewer.counters)
             threads0, wall0 = _threads(), time.monotonic()
@@ -209,6 +223,8 @@ def main() -> int:
                 next_t += period
                 time.sleep(max(0.0, next_t - time.monotonic()))
             threads1, wall1 = _threads(), time.monotonic()
+            gc.callbacks.remove(on_gc)
+            gc_n = [g["collections"] - n for g, n in zip(gc.get_stats(), gc0, strict=True)]
             counters = {k: v - c0.get(k, 0) for k, v in viewer.counters.items()}
     finally:
         if child is not None:
@@ -227,6 +243,8 @@ def main() -> int:
         "process_pct_of_one_core_by_thread": {
             k: round(100 * (v - threads0.get(k, 0.0)) / (wall1 - wall0), 2)
             for k, v in sorted(threads1.items()) if v > threads0.get(k, 0.0)},
+        "gc": {"collections_by_generation": gc_n,
+               "us_per_tick_by_generation": [round(u / max(1, len(costs)), 1) for u in gc_us]},
         "counters": counters, "loadavg": [load0, Path("/proc/loadavg").read_text().split()[:3]],
     }))
     if profile is not None:

@@ -102,3 +102,38 @@ def test_a_urdf_that_is_not_the_arm_is_refused():
                  '</joint></robot>')
     with pytest.raises(KinematicsError, match="movable joints must be"):
         LinkFrames(two_links)
+
+
+def test_python_rows_and_root_pose_match_pinocchio_fk_of_the_mjcf(frames, kin):
+    """``rows`` / ``root_pose`` (the view's tick, in plain floats) against the MJCF's model:
+    a different code path, model file and loader than the closed form's self-check."""
+    rng = np.random.default_rng(117)
+    for _ in range(50):
+        q = rng.uniform(iiwa14.Q_MIN, iiwa14.Q_MAX)
+        gripper = float(rng.uniform())
+        rows = frames.rows(q.tolist(), gripper)
+        assert np.abs(np.array(rows) - frames.transforms(q, gripper)).max() < 1e-12
+        poses = compose(frames, np.array(rows))
+        for link in RIGID:
+            pos, quat = frames.root_pose(rows, link)
+            ref_pos, ref_quat = kin.fk(q, link)
+            assert np.abs(np.array(pos) - ref_pos).max() < 1e-9, link
+            angle = np.linalg.norm(pin.log3(pin.Quaternion(*quat).toRotationMatrix().T
+                                            @ pin.Quaternion(*ref_quat).toRotationMatrix()))
+            assert angle < 1e-9, link
+            assert quat[0] >= 0.0 and abs(np.linalg.norm(quat) - 1.0) < 1e-12
+        for link in ("finger_left", "finger_right"):
+            pos, _ = frames.root_pose(rows, link)
+            assert np.abs(np.array(pos) - poses[link].translation).max() < 1e-12
+
+
+@pytest.mark.parametrize("q", [[0.0] * 6, [0.0] * 6 + [float("nan")], "abcdefg", None,
+                               [0.0] * 6 + [float("inf")]])
+def test_bad_q_is_refused_by_the_python_rows(frames, q):
+    with pytest.raises(KinematicsError, match="q must be 7 finite"):
+        frames.rows(q)
+    with pytest.raises(KinematicsError, match=r"gripper opening must be in \[0, 1\]"):
+        frames.rows(list(iiwa14.Q_HOME), -0.1)
+    with pytest.raises(KinematicsError, match="unknown link 'hand'") as err:
+        frames.root_pose(frames.rows(list(iiwa14.Q_HOME)), "hand")
+    assert "tcp" in err.value.allowed
