@@ -354,7 +354,7 @@ class ExecutedPath:
     """
 
     __slots__ = ("q", "n", "i", "t", "back", "rate_hz", "_cap", "f", "v", "a", "_ar",
-                 "_idx", "_rows", "_d", "_tcp", "_len", "_m", "_cum", "_cumm", "_inv", "arc",
+                 "_idx", "_rows", "_d", "_tcp", "_len", "_m", "_cum", "_cumm", "_inv", "_w",
                  "_dq")
 
     WINDOW = 256
@@ -363,7 +363,6 @@ class ExecutedPath:
     def __init__(self, capacity: int, n: int, rate_hz: float) -> None:
         self._cap = max(1, int(capacity))
         self.q = np.zeros((self._cap, n))  # [rad], the ring
-        self.arc = np.zeros(self._cap)  # the joint path's length up to each setpoint [rad]
         self._dq = np.zeros(n)
         self.n = 0  # setpoints recorded
         self.i = -1  # the retrace's setpoint (index), -1 while not retracing
@@ -374,6 +373,7 @@ class ExecutedPath:
         self.f = 0.0
         self.v = -1.0  # [m/s], < 0 before the first glide
         self.a = 0.0  # [m/s^2]
+        self._w = 16  # segments the next glide looks at (adapts to the speed)
         w = self.WINDOW
         self._ar = np.arange(w)
         self._idx = np.zeros(w, dtype=np.int64)
@@ -405,15 +405,8 @@ class ExecutedPath:
         return self.q[i % self._cap]
 
     def record(self, q: np.ndarray) -> None:
-        n, cap = self.n, self._cap
-        if n:
-            np.subtract(q, self.q[(n - 1) % cap], out=self._dq)
-            self.arc[n % cap] = self.arc[(n - 1) % cap] + math.sqrt(float(
-                np.dot(self._dq, self._dq)))
-        else:
-            self.arc[0] = 0.0
-        self.q[n % cap] = q
-        self.n = n + 1
+        self.q[self.n % self._cap] = q
+        self.n += 1
 
     def behind(self, q: np.ndarray, distance: float) -> int:
         """Index of the executed setpoint ``distance`` [rad] behind the arm at ``q``: from the
@@ -441,6 +434,7 @@ class ExecutedPath:
         self.f = 0.0
         self.v = -1.0
         self.a = 0.0
+        self._w = 16
 
     def end_retrace(self) -> None:
         """Back out no further (a second contact): the retrace ends at its next tick."""
@@ -474,7 +468,6 @@ class ExecutedPath:
         oldest = self.oldest
         if self.i <= oldest and self.f <= 0.0:
             return False
-        w = self.WINDOW
         top = min(self.i, self.n - 1)
         f = self.f if self.i < self.n - 1 else 0.0
         rows = self._rows
@@ -484,33 +477,17 @@ class ExecutedPath:
             rows[0] += self.at(top)
         else:
             np.copyto(rows[0], self.at(top))
-        m = min(w, top - oldest + (1 if f > 0.0 else 0))  # segments in the window
-        np.subtract(top if f > 0.0 else top - 1, self._ar[:m], out=self._idx[:m])
-        idx = self._idx[:m]  # of rows[1:m + 1]
-        np.take(self.q, idx, axis=0, out=rows[1:m + 1], mode="wrap")
-        d, tcp, seg, mm = self._d[:m], self._tcp[:m], self._len[:m], self._m[:m]
-        np.subtract(rows[1:m + 1], rows[:m], out=d)
-        np.matmul(d, jac_pos.T, out=tcp)
-        np.einsum("ij,ij->i", tcp, tcp, out=seg)
-        np.sqrt(seg, out=seg)
-        joint = float(np.sqrt(np.einsum("ij,ij->i", d, d)).sum()) if m else 0.0
-        np.abs(d, out=d)
-        d *= self._inv
-        np.max(d, axis=1, out=mm)
-        mm /= dt  # each segment's share of the joints' step per tick
-        cum, cumm = self._cum[:m], self._cumm[:m]
-        np.cumsum(seg, out=cum)
-        np.cumsum(mm, out=cumm)
+        avail = top - oldest + (1 if f > 0.0 else 0)  # segments back to the oldest
+        m = self._window(min(self._w, avail), top, f, dt, jac_pos)
+        seg, cum = self._len[:m], self._cum[:m]
         mirror = float(seg[1] if f > 0.0 and m > 1 else seg[0]) * self.rate_hz if m else 0.0
         if self.v < 0.0:  # the first glide: from the thesis's mirrored speed
             self.v, self.a = mirror, 0.0
-        # the TCP path left to the oldest setpoint: the joint path's, at the window's ratio
-        cap = self._cap
-        here = self.arc[top % cap] + (f * (self.arc[(top + 1) % cap] - self.arc[top % cap])
-                                      if f > 0.0 else 0.0)
+        # the TCP path left to the oldest setpoint: all in the window, or at least the chord
         left = float(cum[-1]) if m else 0.0
-        if m == w and joint > 0.0:
-            left *= (here - self.arc[oldest % cap]) / joint
+        if m < avail:
+            np.subtract(self.at(oldest), rows[0], out=self._dq)
+            left = max(left, float(np.linalg.norm(jac_pos @ self._dq)))
         tau = RETREAT_SMOOTH  # stopping from (v, a) through the filter, and a margin
         stopping = 1.2 * (2.0 * self.v * tau + max(self.a, 0.0) * tau * tau) + self.v * dt
         target = 0.0 if finish or left <= stopping else max(mirror, v_min)
@@ -521,6 +498,12 @@ class ExecutedPath:
             self.v, self.a = 0.0, 0.0
             return False
         step = self.v * dt
+        if m < min(avail, self.WINDOW) and float(cum[-1]) < step and (
+            float(self._cumm[m - 1]) < 1.0
+        ):  # the step goes beyond the window: look further back (the whole window)
+            m = self._window(min(self.WINDOW, avail), top, f, dt, jac_pos)
+        seg, cum = self._len[:m], self._cum[:m]
+        mm, cumm, idx = self._m[:m], self._cumm[:m], self._idx[:m]
         k = int(np.searchsorted(cum, step)) if m else 0
         kj = int(np.searchsorted(cumm, 1.0)) if m else 0
         lam = 1.0
@@ -532,6 +515,7 @@ class ExecutedPath:
                 lam = lj
                 self.v = ((float(cum[kj - 1]) if kj else 0.0) + lj * float(seg[kj])) / dt
             k = kj
+        self._w = min(self.WINDOW, 2 * k + 8)  # the next tick's window: about twice this one
         if k >= m:  # the whole window (to the oldest setpoint)
             np.copyto(out, rows[m])
             self.i, self.f = (int(idx[-1]), 0.0) if m else (top, 0.0)
@@ -548,6 +532,27 @@ class ExecutedPath:
         else:
             self.i, self.f = lower, 1.0 - lam
         return True
+
+    def _window(self, m: int, top: int, f: float, dt: float, jac_pos: np.ndarray) -> int:
+        """Fill the glide's window of ``m`` segments back from its point (``_rows[0]``):
+        the setpoints (``_rows[1:]``, their indices ``_idx``), each segment's TCP length
+        (``_len``, cumulated ``_cum``) and share of the joints' step per tick (``_m``,
+        ``_cumm``). Returns ``m``."""
+        rows = self._rows
+        np.subtract(top if f > 0.0 else top - 1, self._ar[:m], out=self._idx[:m])
+        np.take(self.q, self._idx[:m], axis=0, out=rows[1:m + 1], mode="wrap")
+        d, tcp, seg, mm = self._d[:m], self._tcp[:m], self._len[:m], self._m[:m]
+        np.subtract(rows[1:m + 1], rows[:m], out=d)
+        np.matmul(d, jac_pos.T, out=tcp)
+        np.einsum("ij,ij->i", tcp, tcp, out=seg)
+        np.sqrt(seg, out=seg)
+        np.abs(d, out=d)
+        d *= self._inv
+        np.max(d, axis=1, out=mm)
+        mm /= dt
+        np.cumsum(seg, out=self._cum[:m])
+        np.cumsum(mm, out=self._cumm[:m])
+        return m
 
 
 class HoldYield:

@@ -3,7 +3,7 @@ generator machine in lockstep (tests/_lib/contact_cell.py), the true force on th
 from the simulator's contact log.
 
     .venv/bin/python scripts/measure/contact.py [--seed S] [--cases N] [--thesis] [--slow]
-        [--json FILE]
+        [--retreat-time S] [--json FILE]
 
 Each case: a random minimum-jerk joint reach (30-45 cm of TCP travel, 1.8-3.5 s), learned as a
 primitive; a cube of random half size (1-4 cm), hard (the scene's contact) or soft (time
@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests" / "_lib"))
 from contact_cell import THRESHOLD, ContactCell, box_on_path, reach  # noqa: E402
 
 from cdmp.robot.kinematics import Kinematics  # noqa: E402
+from controller.policy import SupervisorPolicy  # noqa: E402
 
 HIT = ("tcp", "link3", "link4", "link5")
 
@@ -62,7 +63,8 @@ def case(rng: np.random.Generator, kin: Kinematics, q0: np.ndarray, *,
 
 
 def run(kin: Kinematics, c: dict, *, contact: bool | dict, sensing: int | None = None,
-        oracle: bool = False, feedforward: bool = False) -> dict | None:
+        oracle: bool = False, feedforward: bool = False,
+        policy: SupervisorPolicy | None = None) -> dict | None:
     """One case; ``oracle``: the reaction fires at the first physics step that touches the
     box (read from the sim's contact log), the best any trigger could do."""
     options = {"retreat": c["retreat"], "contact": contact, "feedforward": feedforward}
@@ -74,7 +76,7 @@ def run(kin: Kinematics, c: dict, *, contact: bool | dict, sensing: int | None =
                            sensing_seed=sensing)
         path = free.run(c["duration"] * 1.1, bodies=(c["hit"],)).bodies[c["hit"]]
     cell = ContactCell(kin, c["prim"], space=c["space"], options=options,
-                       sensing_seed=sensing)
+                       sensing_seed=sensing, policy=policy)
     centre = box_on_path(path, c["fraction"], c["half"])
     cell.sim.add_obstacle("box", shape="box", size=[c["half"]] * 3, pos=centre,
                           time_constant=c["tc"])
@@ -160,9 +162,14 @@ def main(argv=None) -> int:
     ap.add_argument("--slow", action="store_true",
                     help="the late-near-goal family (8-14 s reaches, the TCP meets the box at "
                          "0.97-0.995 of the path)")
+    ap.add_argument("--retreat-time", type=float, default=None, metavar="S",
+                    help="the coupling's retreat_time [s] (default: the supervisor's, 2 s); "
+                         "a short one shows how far the thesis's retreat gets after a slow "
+                         "approach")
     ap.add_argument("--json", default=None, metavar="FILE", help="write the rows here")
     a = ap.parse_args(argv)
     rng = np.random.default_rng(a.seed)
+    policy = None if a.retreat_time is None else SupervisorPolicy(retreat_time=a.retreat_time)
     kin = Kinematics.from_mjcf()
     from drivers.mujoco.sim import IiwaSim
     q0 = IiwaSim.load().q.copy()
@@ -178,7 +185,8 @@ def main(argv=None) -> int:
     done, rows = 0, []
     while done < a.cases:
         c = case(rng, kin, q0, slow=a.slow)
-        r = run(kin, c, contact=a.contact, sensing=a.sensing_seed, feedforward=a.feedforward)
+        r = run(kin, c, contact=a.contact, sensing=a.sensing_seed, feedforward=a.feedforward,
+                policy=policy)
         if r is None or not r["touched"]:
             continue  # the path missed the box or started in it: draw another case
         done += 1
@@ -193,12 +201,12 @@ def main(argv=None) -> int:
                 f"{r['peak_10ms']:6.1f} "
                 f"{r['impulse']:7.3f} {r['left']:5.2f} {r['clearance'] * 1e3:6.1f} {r['end']}")
         if a.thesis:
-            t = run(kin, c, contact=False, sensing=a.sensing_seed)
+            t = run(kin, c, contact=False, sensing=a.sensing_seed, policy=policy)
             line += (f"   | {t['contact_s']:7.3f} {t['peak_10ms']:6.1f} {t['left']:5.2f} "
                      f"{t['clearance'] * 1e3:6.1f}")
         if a.oracle:
             o = run(kin, c, contact=a.contact, sensing=a.sensing_seed, oracle=True,
-                    feedforward=a.feedforward)
+                    feedforward=a.feedforward, policy=policy)
             line += f"   | {o['contact_s']:7.3f} {o['peak_10ms']:6.1f}"
             worst["oracle_peak"] = max(worst.get("oracle_peak", 0.0), o["peak_10ms"])
         print(line, flush=True)

@@ -10,6 +10,11 @@ model and the primitive is learned with the generator's own ``fit``. ``contact: 
 thesis's mechanism alone, so the retrace replays the recorded setpoints exactly (the release
 of generator.contact starts it from the recorded setpoint nearest the arm, offset by what the
 release moved: tests/generator/test_contact.py).
+
+The last tests run with the contact reaction on (its defaults): after a slow approach either
+retreat still ends ``retreat_distance`` from where the contact began (the thesis's
+``retreat_time`` alone backed out 1.4-2.1 mm there), smoothly, and no further back than the
+path's start.
 """
 
 from __future__ import annotations
