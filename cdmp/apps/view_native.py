@@ -1,37 +1,154 @@
-"""``cdmp view``'s per-tick 3D channels in the SDK's own message classes (protobuf).
+"""``cdmp view``'s per-tick 3D channels in protobuf, the schemas Foxglove's apps know by name.
 
-:class:`NativeSpelling` is a :class:`~cdmp.record.scene.Spelling` that builds
-``foxglove.messages`` objects (``FrameTransforms``, ``PoseInFrame``, ``SceneUpdate``) instead
-of JSON dicts; the typed channels of :func:`native_channel` encode them in the SDK's Rust code
-(protobuf, with the schema Foxglove's apps know by name) when they are logged. For the twelve
-link transforms of a state that is about 16 us of Python against 90 us for the JSON dict and
-its ``json.dumps`` (``scripts/measure/view_tick_cost.py``), and 0.75 kB on the wire instead
-of 2.5 kB. Recordings keep the JSON spelling (:class:`~cdmp.record.scene.JsonSpelling`):
-the same numbers, decided by the same :class:`~cdmp.record.scene.Scene`.
+:class:`NativeSpelling` is a :class:`~cdmp.record.scene.Spelling` that writes protobuf
+instead of JSON dicts. The arm's channels (``/tf``: ``foxglove.FrameTransforms``, the TCP
+poses: ``foxglove.PoseInFrame``), sent on every tick the arm moves, are written here
+(:class:`ProtoWriter`): each is a fixed layout of constant bytes (field tags, frame names,
+lengths) and doubles, so one ``struct.pack`` of the rows' floats writes it, on the schema the
+SDK publishes for the type (``foxglove.messages.X.get_schema()``, on a plain protobuf
+channel). Building the SDK's message objects instead (twelve ``FrameTransform`` with their
+``Vector3`` and ``Quaternion``, then its Rust encoder) cost 190 us per tick in the view's
+loop, where each tick finds the caches cold (``scripts/measure/view_cold.py``); the wrench
+arrow, a ``SceneUpdate`` of varying shape, is still the SDK's object on its typed channel.
+Recordings keep the JSON spelling (:class:`~cdmp.record.scene.JsonSpelling`): the same
+numbers, decided by the same :class:`~cdmp.record.scene.Scene`.
+
+Every double is written, zeros too (proto3 writers leave them out, readers take both), and
+fields in the order that matches the rows (a quaternion's ``w`` before ``x y z``: a reader
+takes any order); times are ``google.protobuf.Timestamp`` (``seconds``, ``nanos``).
 """
 
 from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
 
 import foxglove  # optional: the ``view`` extra (``cdmp`` says so when it is missing)
 from foxglove import channels as fc
 from foxglove import messages as fm
 
 from cdmp.record.scene import SPATIAL_TOPICS, TOPICS, stamp_ns
+from cdmp.robot.frames import JointLink
 
-__all__ = ["NATIVE_TOPICS", "NativeSpelling", "native_channel"]
+__all__ = ["NATIVE_TOPICS", "NativeSpelling", "ProtoWriter", "native_channel"]
 
 NATIVE_TOPICS = SPATIAL_TOPICS
 """The topics served in the SDK's protobuf schemas (every other one is JSON)."""
 
-_CHANNELS = {TOPICS.tf: fc.FrameTransformsChannel, TOPICS.tcp_measured: fc.PoseInFrameChannel,
-             TOPICS.tcp_commanded: fc.PoseInFrameChannel, TOPICS.wrench: fc.SceneUpdateChannel}
+_WRITTEN = {TOPICS.tf: fm.FrameTransforms, TOPICS.tcp_measured: fm.PoseInFrame,
+            TOPICS.tcp_commanded: fm.PoseInFrame}  # bytes of ProtoWriter, on a plain channel
 _MATCHING_ID = fm.SceneEntityDeletionType.MatchingId
 
 
 def native_channel(topic: str, context: foxglove.Context):
-    """The SDK's typed channel of one of :data:`NATIVE_TOPICS` (schema and protobuf encoding
-    advertised by the SDK)."""
-    return _CHANNELS[topic](topic, context=context)
+    """The protobuf channel of one of :data:`NATIVE_TOPICS`, with the schema the SDK
+    publishes for its type (``/wrench``: the SDK's typed channel)."""
+    if topic == TOPICS.wrench:
+        return fc.SceneUpdateChannel(topic, context=context)
+    return foxglove.Channel(topic, schema=_WRITTEN[topic].get_schema(),
+                            message_encoding="protobuf", context=context)
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _len(field: int, body: bytes) -> bytes:
+    """A length-delimited field (a string or a message)."""
+    return _varint(field << 3 | 2) + _varint(len(body)) + body
+
+
+# A pose's doubles, each after its tag (8-byte doubles: 9 bytes a field): a Vector3's x y z
+# (fields 1 2 3), then the Quaternion's header and w x y z (fields 4 1 2 3), in the order of
+# a row (x y z qw qx qy qz). _POSE_FORMAT follows the pose's header and x's tag.
+_VEC3_LEN, _QUAT_LEN = 3 * 9, 4 * 9
+_POSE_LEN = 2 + _VEC3_LEN + 2 + _QUAT_LEN
+_POSE_FORMAT = "d1sd1sd3sd1sd1sd1sd"
+_X, _Y, _Z, _W = b"\x09", b"\x11", b"\x19", b"\x21"
+
+
+def _pose_head(field: int) -> bytes:
+    """A pose message's field header and its Vector3's header, up to x's tag."""
+    return _varint(field << 3 | 2) + _varint(_POSE_LEN) + _varint(1 << 3 | 2) \
+        + _varint(_VEC3_LEN) + _X
+
+
+_QUAT_HEAD = _varint(2 << 3 | 2) + _varint(_QUAT_LEN) + _W  # field 2 of the pose (see below)
+
+
+class ProtoWriter:
+    """Writes ``foxglove.FrameTransforms`` (one transform per URDF joint) and
+    ``foxglove.PoseInFrame`` as protobuf bytes, from rows ``x y z [m], qw qx qy qz``.
+
+    Args:
+        joints: the URDF joints, one per row (:attr:`~cdmp.robot.frames.LinkFrames.joints`).
+
+    The layouts are fixed but for the time (a ``nanos`` varint takes 1 to 5 bytes): a writer
+    keeps one ``struct.Struct`` per time length, made once.
+    """
+
+    def __init__(self, joints: Sequence[JointLink]) -> None:
+        self._names = [_len(2, j.parent.encode()) + _len(3, j.child.encode()) for j in joints]
+        self._tf: dict[int, tuple[struct.Struct, list[tuple[bytes, bytes]]]] = {}
+        self._poses: dict[tuple[int, str], tuple[struct.Struct, bytes]] = {}
+
+    @staticmethod
+    def time(stamp: float) -> bytes:
+        """The ``timestamp`` field (1) of ``stamp`` [s since epoch, clamped at 0] as a
+        ``google.protobuf.Timestamp``: ``seconds`` and ``nanos``."""
+        sec, nsec = divmod(stamp_ns(max(stamp, 0.0)), 1_000_000_000)
+        return _len(1, b"\x08" + _varint(sec) + b"\x10" + _varint(nsec))
+
+    def frame_transforms(self, t: bytes, rows: Sequence[Sequence[float]]) -> bytes:
+        """``FrameTransforms``: each joint's child in its parent (its row), at time ``t``
+        (:meth:`time`).
+
+        Raises:
+            ValueError: not one row of 7 numbers per joint.
+        """
+        packer = self._tf.get(len(t))
+        if packer is None:
+            packer = self._tf[len(t)] = self._transforms_packer(len(t))
+        fmt, consts = packer
+        if len(rows) != len(consts):
+            raise ValueError(f"{len(rows)} rows for {len(consts)} joints")
+        args: list = []
+        extend = args.extend
+        for (head, names), (x, y, z, qw, qx, qy, qz) in zip(consts, rows, strict=True):
+            extend((head, t, names, x, _Y, y, _Z, z, _TF_QUAT_HEAD, qw, _X, qx, _Y, qy, _Z, qz))
+        return fmt.pack(*args)
+
+    def _transforms_packer(self, t_len: int) -> tuple[struct.Struct, list[tuple[bytes, bytes]]]:
+        fmt, consts = ["<"], []
+        pose = _varint(4 << 3 | 2) + _varint(_VEC3_LEN) + _X  # translation: field 4
+        for names in self._names:
+            body = t_len + len(names) + len(pose) + 3 * 9 - 1 + len(_TF_QUAT_HEAD) + 4 * 9 - 1
+            head = _varint(1 << 3 | 2) + _varint(body)  # FrameTransforms.transforms: field 1
+            consts.append((head, names + pose))
+            fmt.append(f"{len(head)}s{t_len}s{len(names) + len(pose)}s{_POSE_FORMAT}")
+        return struct.Struct("".join(fmt)), consts
+
+    def pose_in_frame(self, t: bytes, frame: str, pos: Sequence[float],
+                      wxyz: Sequence[float]) -> bytes:
+        """``PoseInFrame``: a pose (position [m], quaternion ``w x y z``) in ``frame`` at time
+        ``t`` (:meth:`time`)."""
+        packer = self._poses.get((len(t), frame))
+        if packer is None:
+            head = _len(2, frame.encode()) + _pose_head(3)  # frame_id: 2, pose: 3
+            packer = self._poses[len(t), frame] = (
+                struct.Struct(f"<{len(t)}s{len(head)}s{_POSE_FORMAT}"), head)
+        fmt, head = packer
+        x, y, z = pos
+        w, qx, qy, qz = wxyz
+        return fmt.pack(t, head, x, _Y, y, _Z, z, _QUAT_HEAD, w, _X, qx, _Y, qy, _Z, qz)
+
+
+_TF_QUAT_HEAD = _varint(5 << 3 | 2) + _varint(_QUAT_LEN) + _W  # FrameTransform.rotation: 5
 
 
 def _pose(pos, wxyz) -> fm.Pose:
@@ -40,21 +157,28 @@ def _pose(pos, wxyz) -> fm.Pose:
 
 
 class NativeSpelling:
-    """:class:`~cdmp.record.scene.Spelling` as ``foxglove.messages`` objects."""
+    """:class:`~cdmp.record.scene.Spelling` as protobuf: the arm's channels as bytes of a
+    :class:`ProtoWriter`, the wrench arrow as ``foxglove.messages`` objects. Its time is
+    ``(Timestamp field bytes, sec, nsec)``."""
 
-    def time(self, stamp: float) -> fm.Timestamp:
+    def __init__(self) -> None:
+        self._writer: ProtoWriter | None = None
+        self._joints: Sequence[JointLink] = ()
+
+    def _writer_of(self, joints: Sequence[JointLink]) -> ProtoWriter:
+        if self._writer is None or joints is not self._joints:
+            self._writer, self._joints = ProtoWriter(joints), joints
+        return self._writer
+
+    def time(self, stamp: float) -> tuple[bytes, int, int]:
         sec, nsec = divmod(stamp_ns(max(stamp, 0.0)), 1_000_000_000)
-        return fm.Timestamp(sec, nsec)
+        return ProtoWriter.time(stamp), sec, nsec
 
-    def frame_transforms(self, t, joints, rows) -> fm.FrameTransforms:
-        transform, vec, quat = fm.FrameTransform, fm.Vector3, fm.Quaternion
-        return fm.FrameTransforms(transforms=[
-            transform(timestamp=t, parent_frame_id=j.parent, child_frame_id=j.child,
-                      translation=vec(x=x, y=y, z=z), rotation=quat(x=qx, y=qy, z=qz, w=qw))
-            for j, (x, y, z, qw, qx, qy, qz) in zip(joints, rows, strict=True)])
+    def frame_transforms(self, t, joints, rows) -> bytes:
+        return self._writer_of(joints).frame_transforms(t[0], rows)
 
-    def pose_in_frame(self, t, frame, pos, wxyz) -> fm.PoseInFrame:
-        return fm.PoseInFrame(timestamp=t, frame_id=frame, pose=_pose(pos, wxyz))
+    def pose_in_frame(self, t, frame, pos, wxyz) -> bytes:
+        return self._writer_of(self._joints).pose_in_frame(t[0], frame, pos, wxyz)
 
     def arrow(self, t, frame, entity, pos, wxyz, shaft_length, shaft_diameter, head_length,
               head_diameter, rgba) -> fm.SceneUpdate:
@@ -63,9 +187,10 @@ class NativeSpelling:
                                   shaft_diameter=shaft_diameter, head_length=head_length,
                                   head_diameter=head_diameter,
                                   color=fm.Color(r=r, g=g, b=b, a=a))
-        return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=t, frame_id=frame, id=entity,
-                                                       frame_locked=False, arrows=[arrow])])
+        return fm.SceneUpdate(entities=[fm.SceneEntity(
+            timestamp=fm.Timestamp(t[1], t[2]), frame_id=frame, id=entity, frame_locked=False,
+            arrows=[arrow])])
 
     def deletion(self, t, entity) -> fm.SceneUpdate:
-        return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(timestamp=t, type=_MATCHING_ID,
-                                                                id=entity)])
+        return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(
+            timestamp=fm.Timestamp(t[1], t[2]), type=_MATCHING_ID, id=entity)])

@@ -1,17 +1,19 @@
-"""cdmp.apps.view_native: the view's 3D channels in the SDK's protobuf messages say what the
-recordings' JSON says. Each message is encoded by the SDK and decoded again with the schema
-the SDK's typed channel carries (tests/_lib/protobuf_wire.py, a decoder of its own), at
-random configurations, gripper openings and wrenches; the arrow's deletion too."""
+"""cdmp.apps.view_native: the view's 3D channels in protobuf say what the recordings' JSON
+says. Each message (the arm's written by ProtoWriter, the arrow encoded by the SDK) is decoded
+again with the schema its channel advertises (tests/_lib/protobuf_wire.py, a decoder of its
+own), at random configurations, gripper openings and wrenches; the arrow's deletion too; and
+ProtoWriter's bytes decode to what the SDK's own encoder of the same message decodes to."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from foxglove import Context
+from foxglove import messages as fm
 from protobuf_wire import ProtoSchema
 
 from cdmp import protocol as P
-from cdmp.apps.view_native import NATIVE_TOPICS, NativeSpelling, native_channel
+from cdmp.apps.view_native import NATIVE_TOPICS, NativeSpelling, ProtoWriter, native_channel
 from cdmp.record.scene import SCHEMAS, TOPICS, Scene, stamp_ns
 
 
@@ -27,6 +29,11 @@ def state(rng, *, force: float) -> P.DriverState:
         tcp_pose=np.concatenate([rng.uniform(-1, 1, 3), [1.0, 0.0, 0.0, 0.0]]),
         q_cmd=rng.uniform(-2.5, 2.5, 7), last_command_seq=1, status=P.DriverStatus.COMMANDING,
         clock=P.ClockMode.REALTIME, driver="sim", gripper=float(rng.uniform()))
+
+
+def wire(message) -> bytes:
+    """What the channel sends: ProtoWriter's bytes as they are, an SDK object encoded."""
+    return message if isinstance(message, bytes) else message.encode()
 
 
 def as_json(value):
@@ -84,12 +91,12 @@ def test_the_native_3d_channels_decode_to_the_numbers_of_the_json_ones(schemas):
                 assert message == expected[topic]  # the plots: the same JSON dicts
                 continue
             name, schema = schemas[topic]
-            decoded = as_json(schema.decode(message.encode(), name))
+            decoded = as_json(schema.decode(wire(message), name))
             close(decoded, expected[topic], topic)
             topics_seen.add(topic)
         name, schema = schemas[TOPICS.tf]
         stamps = {t["timestamp"]["seconds"] * 10**9 + t["timestamp"]["nanos"] for t in
-                  schema.decode(dict(got)[TOPICS.tf].encode(), name)["transforms"]}
+                  schema.decode(wire(dict(got)[TOPICS.tf]), name)["transforms"]}
         assert stamps == {stamp_ns(s.stamp)}
     assert topics_seen == set(NATIVE_TOPICS)  # the arrow's deletion was among them
 
@@ -99,3 +106,34 @@ def test_a_held_arm_makes_the_wrench_arrow_and_the_plots_only():
     s = state(np.random.default_rng(3), force=5.0)
     assert [t for t, _ in scene.state(s, arm=False)] == [TOPICS.wrench, TOPICS.joints,
                                                           TOPICS.contact]
+
+
+@pytest.mark.parametrize("stamp", [0.0, -3.0, 1.0, 1_797_000_000.0, 1_797_000_000.000_000_1,
+                                   1_797_000_000.999_999_9, 4_102_444_800.25])
+def test_the_writer_decodes_as_the_sdk_encoding_of_the_same_message(schemas, stamp):
+    """Every length of ``nanos`` varint (1..5 bytes), a zero and a clamped negative time;
+    rows with exact zeros (written by the writer, left out by the SDK)."""
+    rng = np.random.default_rng(int(stamp * 7) % 1000)
+    scene = Scene()
+    joints = scene.frames.joints
+    rows = scene.frames.rows(rng.uniform(-2.5, 2.5, 7).tolist(), float(rng.uniform()))
+    writer = ProtoWriter(joints)
+    sec, nsec = divmod(stamp_ns(max(stamp, 0.0)), 10**9)
+    t = fm.Timestamp(sec, nsec)
+    sdk = fm.FrameTransforms(transforms=[fm.FrameTransform(
+        timestamp=t, parent_frame_id=j.parent, child_frame_id=j.child,
+        translation=fm.Vector3(x=x, y=y, z=z), rotation=fm.Quaternion(x=qx, y=qy, z=qz, w=qw))
+        for j, (x, y, z, qw, qx, qy, qz) in zip(joints, rows, strict=True)])
+    name, schema = schemas[TOPICS.tf]
+    ours = schema.decode(writer.frame_transforms(ProtoWriter.time(stamp), rows), name)
+    assert ours == schema.decode(sdk.encode(), name)
+    assert len(ours["transforms"]) == len(joints)
+    pos, wxyz = (0.25, 0.0, -1.5), (0.0, 0.6, 0.0, 0.8)
+    name, schema = schemas[TOPICS.tcp_commanded]
+    sdk_pose = fm.PoseInFrame(timestamp=t, frame_id="base", pose=fm.Pose(
+        position=fm.Vector3(x=0.25, y=0.0, z=-1.5),
+        orientation=fm.Quaternion(x=0.6, y=0.0, z=0.8, w=0.0)))
+    ours = schema.decode(writer.pose_in_frame(ProtoWriter.time(stamp), "base", pos, wxyz), name)
+    assert ours == schema.decode(sdk_pose.encode(), name)
+    with pytest.raises(ValueError, match="rows for"):
+        writer.frame_transforms(ProtoWriter.time(stamp), rows[:-1])
