@@ -182,7 +182,8 @@ class Cell:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
                 f.write(cell.to_toml())
         argvs = cell.process_argv(_cdmp(), cell_file=cell_file)
-        specs = [Spec(n, _logged(argv, logdir, n)) for n, argv in argvs.items()]
+        nice = cell.niceness()
+        specs = [Spec(n, _logged(argv, logdir, n), nice[n]) for n, argv in argvs.items()]
         child_env = {**os.environ, "PYTHONUNBUFFERED": "1",
                      "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **cell.environment(),
                      **(env or {})}

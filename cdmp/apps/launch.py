@@ -67,7 +67,8 @@ def process_specs(args: argparse.Namespace) -> list[Spec]:
         "library.root": args.library or "",
         "library.enabled": supervised, "supervisor.enabled": supervised,
         **_fri_keys(args)})
-    return [Spec(name, argv) for name, argv in cell.process_argv(_cdmp()).items()]
+    nice = cell.niceness()
+    return [Spec(name, argv, nice[name]) for name, argv in cell.process_argv(_cdmp()).items()]
 
 
 _FRI_EPILOG = """\
@@ -180,7 +181,8 @@ def launcher_from_args(args: argparse.Namespace) -> Launcher:
                                   zip(restart.items(), (r.backoff, r.backoff_max, r.limit,
                                                          r.window), strict=True)})
         argvs = cell.process_argv(_cdmp(), cell_file=args.config)  # the supervisor reads it
-        specs = [Spec(name, argv) for name, argv in argvs.items()]
+        nice = cell.niceness()
+        specs = [Spec(name, argv, nice[name]) for name, argv in argvs.items()]
         return Launcher(specs, ns=cell.namespace, zenoh_config=cell.bus.zenoh_config or None,
                         env={**os.environ, **cell.environment()},
                         on_failure=args.on_failure or r.on_failure, policy=policy,

@@ -50,6 +50,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -70,13 +71,19 @@ __all__ = ["Spec", "ProcessGroup", "RestartPolicy", "RestartBudget", "OnFailure"
 
 log = logging.getLogger(__name__)
 
+_NICE = shutil.which("nice")
+
 
 @dataclass(frozen=True)
 class Spec:
-    """One process of a launch: its name (``driver``, ``generator``...) and its command."""
+    """One process of a launch: its name (``driver``, ``generator``...), its command and its
+    CPU niceness (0: the launcher's own; a process outside the control loop, such as the
+    library, runs at a higher one so that neither it nor its start after a restart takes the
+    cores from the driver and the generator)."""
 
     name: str
     argv: tuple[str, ...]
+    nice: int = 0
 
 
 class ProcessGroup:
@@ -93,8 +100,17 @@ class ProcessGroup:
             time.sleep(stagger)
 
     def spawn(self, spec: Spec) -> subprocess.Popen:
-        """Start (or start again) one child; it replaces the one of the same name."""
-        self.procs[spec.name] = p = subprocess.Popen(spec.argv, env=self.env)
+        """Start (or start again) one child; it replaces the one of the same name. A
+        ``spec.nice`` above 0 is applied from the first instruction (``nice -n``, which
+        ``exec``s the command: the child keeps its pid), its imports included."""
+        argv = spec.argv
+        if spec.nice > 0:
+            if _NICE is None:
+                log.warning("no 'nice' program: %s starts at the launcher's niceness",
+                            spec.name)
+            else:
+                argv = (_NICE, "-n", str(spec.nice), *argv)
+        self.procs[spec.name] = p = subprocess.Popen(argv, env=self.env)
         return p
 
     def exited(self) -> tuple[str, int] | None:

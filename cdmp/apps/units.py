@@ -92,6 +92,9 @@ def _unit(cell: CellConfig, role: str, argv: tuple[str, ...], *, exe: str, user:
               f"ExecStart={shlex.join((exe, *argv[1:]))}"]
     if role in ("driver", "generator"):
         lines += ["# the 1 kHz loops come before anything else on this PC", "Nice=-10"]
+    elif cell.niceness().get(role, 0):
+        lines += ["# never in the loop: the cores go to the driver and the generator first",
+                  f"Nice={cell.niceness()[role]}"]
     lines += [f"Restart={'on-failure' if r.on_failure == 'restart' else 'no'}",
               f"RestartSec={_g(r.backoff)}"]
     if r.backoff_max > r.backoff:  # systemd >= 254; older ones warn and keep RestartSec

@@ -163,6 +163,13 @@ class CellConfig(Section):
             out["supervisor"] = (*program, *sup)
         return out
 
+    def niceness(self) -> dict[str, int]:
+        """The CPU niceness of each process of :meth:`process_argv` above the launcher's own
+        (``library.nice``; the others 0: the driver and the generator are the loop, the
+        supervisor watches it with a 0.3 s bound, the router carries it)."""
+        return {name: self.library.nice if name == "library" else 0
+                for name in self.process_argv()}
+
     def _sensing_flags(self) -> list[str]:
         """The sim driver's sensor-model flags for the ``sensing`` keys off their defaults."""
         sn = self.sensing

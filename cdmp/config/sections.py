@@ -128,6 +128,9 @@ class LibraryConfig(Section):
     enabled: bool = key(True, "start the library service")
     root: str = key("", "library folder. \"\": $CDMP_LIBRARY, else ~/.local/share/cdmp "
                      "(the systemd units set CDMP_LIBRARY=/var/lib/cdmp/library)")
+    nice: int = key(10, "CPU niceness. The library is never in the control loop: it yields "
+                    "the cores to the driver and the generator, its start after a restart "
+                    "included", lo=0, hi=19)
     zenoh_config: str = key("", "this process's Zenoh profile. \"\": bus.zenoh_config")
 
 

@@ -5,6 +5,7 @@ processes (small Python programs that crash, sleep or exit), without a bus. The 
 from __future__ import annotations
 
 import io
+import os
 import subprocess
 import sys
 import threading
@@ -247,6 +248,36 @@ def test_a_command_that_cannot_start_counts_as_a_death():
         _poll_until(launcher, lambda: launcher.status()["processes"]["ghost"]["state"]
                     == ProcState.GAVE_UP.value)
         assert launcher.status()["processes"]["sleeper"]["state"] == "running"
+
+
+def test_a_niced_process_runs_niced_from_its_first_start_and_after_every_restart(tmp_path):
+    """The child itself reports its niceness (written before anything else it does); the
+    launcher's pid is the child's own (``nice`` execs it), so signals and restarts reach it."""
+    base = os.nice(0)
+    out = tmp_path / "nice.txt"
+    report = (sys.executable, "-c", "import os, sys; open(sys.argv[1], 'a').write("
+              "f'{os.getpid()} {os.nice(0)}\\n'); sys.exit(3)", str(out))
+    policy = RestartPolicy(backoff=0.05, backoff_max=0.05, max_restarts=2, window=60.0)
+    with Launcher([SLEEP, Spec("niced", report, nice=7)], policy=policy, bus=False,
+                  stagger=0.0) as launcher:
+        sleeper = launcher.pids()["sleeper"]
+        assert os.getpriority(os.PRIO_PROCESS, sleeper) == base  # nice 0: unchanged
+        _poll_until(launcher, lambda: launcher.status()["processes"]["niced"]["state"]
+                    == ProcState.GAVE_UP.value)
+        exits = [e.data for e in launcher.events if e.kind == "process_exit"]
+    lines = [tuple(map(int, line.split())) for line in out.read_text().splitlines()]
+    assert [n for _, n in lines] == [min(base + 7, 19)] * 3, lines
+    # the pids the launcher saw die are the ones that wrote (the last one: given up)
+    assert [pid for pid, _ in lines][:len(exits)] == [e["pid"] for e in exits], (lines, exits)
+
+
+def test_the_default_cell_runs_the_library_niced_and_the_loop_not():
+    from cdmp.apps.launch import launcher_from_args
+
+    specs = {s.name: s for s in launcher_from_args(_args()).group.specs}
+    assert specs["library"].nice == 10
+    assert {n: s.nice for n, s in specs.items() if n != "library"} == {
+        "driver": 0, "generator": 0, "supervisor": 0}
 
 
 def test_the_process_group_keeps_its_behaviour():
