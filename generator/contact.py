@@ -29,15 +29,20 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    retreat lasts ``retreat_time``: the phase reversed at the slowed rate, or the executed path
    backed out one setpoint per tick. After a slow approach (late near the goal, or the phase
    gated down by the force before the collision is declared) that is little path, so the
-   clearance it left depended on how fast the arm came (``scripts/measure/contact.py --slow``:
-   2 to 40 mm). Either retreat now goes on until both ``retreat_time`` has passed and the
-   commanded TCP is ``retreat_distance`` from where the arm was at the collision, bounded by
-   the path's start (phase back at its start; the oldest executed setpoint), and a second
-   contact still stops it. The retrace also backs out no slower than ``retreat_speed`` at the
-   TCP (it skips setpoints recorded closer together, each joint within half its top speed),
-   and its speed follows its target through a critically damped filter
-   (:data:`RETREAT_SMOOTH`): the command's velocity and acceleration stay continuous, its end
-   included (:meth:`ExecutedPath.glide_back`).
+   clearance it left depended on how fast the arm came: ``scripts/measure/contact.py --slow``
+   (seed 7, 12 cases, 9 collisions) worst 2.1 mm clear; ``--slow --retreat-time 0.3`` (seed
+   11, 7 collisions) 3.5 mm; 1.4-2.1 mm backed out in tests/generator/test_retrace.py. Either
+   retreat now goes on until both ``retreat_time`` has passed and the commanded TCP is
+   ``retreat_distance`` from where the contact began (the measured TCP when the force last
+   rose over 0.3 x the threshold, :data:`generator.reaction.ONSET`: a soft obstacle pressed
+   into springs back to there), bounded by the path's start (the phase back at its start; the
+   oldest executed setpoint), and a second contact still stops it. Measured on the same cases
+   after: worst 12.1 mm and 10.1 mm; contact time, peak and force left unchanged. The
+   retrace also backs out no slower than ``retreat_speed`` at the TCP (it skips setpoints
+   recorded closer together, each joint within half its top speed), and its speed follows
+   its target through a critically damped filter (:data:`RETREAT_SMOOTH`): the command's
+   velocity and acceleration stay continuous, its end included
+   (:meth:`ExecutedPath.glide_back`).
 
 The same release lets a holding arm give way to a push (:class:`HoldYield`), and
 :class:`ExecutedPath` keeps the setpoints a ``retrace`` retreat backs out along.
