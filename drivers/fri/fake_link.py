@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import socket
 import struct
 import sys
@@ -23,12 +24,25 @@ from drivers.fri.fake_robot import FakeRobot
 from drivers.fri.session import Command
 from drivers.fri.sunrise import FakeRobotConfig
 
-__all__ = ["FakeController"]
+__all__ = ["FakeController", "MIN_CYCLE_GAP", "MIN_ANSWER_WINDOW"]
 
 log = logging.getLogger(__name__)
 
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
 """Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; Python's socket module does not name it)."""
+MIN_CYCLE_GAP = 0.75
+"""The least time between the starts of two cycles of the fake, as a fraction of the send
+period. A cycle starts by taking the answers that came in: the deadline of the last message's
+answer, so the client's answer window is the time from the message to the next cycle's start
+(on the grid, a period less the cycle's work: about 4.3 of 5 ms). After the loop woke late,
+or was stalled between its start and its message, the next grid point could follow the
+message within microseconds, and the fake charged the client with a missed answer for its own
+lateness: at three session faults of the FRI story test's cell under load, 49-71 of the 101
+deadlines missed in the last 200 had given the client under 1 ms
+(``scripts/measure/fri_teach_stall.py``)."""
+MIN_ANSWER_WINDOW = 0.25
+"""The least answer window, from the message to the next cycle's start, as a fraction of the
+send period (with :data:`MIN_CYCLE_GAP`: a cycle stalled before its message went out)."""
 _TIMESPEC = struct.Struct("@qq")  # struct timespec on Linux (64-bit): sec, nsec
 _ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
 
@@ -51,6 +65,13 @@ class FakeController:
     bound to ``bind``, and takes the answers arriving on that socket from the client's
     address only (others are counted in ``foreign`` and dropped). A datagram from the client
     that does not decode is counted and aborts commanding (:meth:`FakeRobot.bad_datagram`).
+
+    Paced as a real controller's cycle in its own protocol time: a message every period on
+    the grid, and no cycle less than :data:`MIN_CYCLE_GAP` of a period after the last one's
+    start nor :data:`MIN_ANSWER_WINDOW` after its message (after the loop woke late, the slot
+    is left empty and counted in ``held_back``; its robot clock pauses a period, as for any
+    stall of the fake), so the answer deadline it judges never falls before the client could
+    answer.
 
     KUKA's client SDK answers to the address the monitoring message came from when it is
     opened without a controller address (``connect(port, None)``); opened with one, it only
@@ -82,6 +103,7 @@ class FakeController:
         self._error: BaseException | None = None
         self._client_addr: tuple[str, int] | None = None
         self.foreign = 0  # datagrams from elsewhere than the client
+        self.held_back = 0  # grid slots left empty after a late cycle (MIN_CYCLE_GAP)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -143,7 +165,8 @@ class FakeController:
             return {}
         return {"ticks": st.ticks, "overruns": st.overruns, "missed": st.missed,
                 "period_us_mean": st.period_us_mean, "jitter_us_p50": st.jitter_us_p50,
-                "jitter_us_p99": st.jitter_us_p99, "jitter_us_max": st.jitter_us_max}
+                "jitter_us_p99": st.jitter_us_p99, "jitter_us_max": st.jitter_us_max,
+                "held_back": self.held_back}
 
     def _apply(self, item: tuple[str, dict]) -> dict:
         op, args = item
@@ -190,19 +213,32 @@ class FakeController:
 
     def _run(self) -> None:
         robot, sock = self.robot, self._sock
-        self._rate = rate = Rate(1.0 / self.config.send_period, spin=self._spin)
+        period = self.config.send_period
+        self._rate = rate = Rate(1.0 / period, spin=self._spin)
         self._ready.set()
+        sent = -math.inf  # when the last message went out [s, monotonic]
         try:
             while not self._stop.is_set():
-                answers = self._drain()
+                started = time.monotonic()
+                answers = self._drain()  # the deadline of the last message's answer
                 self._requests.drain(self._apply)
                 msg = robot.cycle(answers)
                 if msg is not None:
                     data = protocol.encode_monitoring(msg, reflected_seq=robot.client_seq)
                     robot.note_sent(msg.seq, time.time())  # before: the answer may beat it
+                    sent = time.monotonic()
                     with contextlib.suppress(OSError):
                         sock.sendto(data, self._client)
                 rate.sleep()
+                # this cycle started or sent late (a stall of this machine): the next grid
+                # point may come moments after its message, before the client could answer
+                # it; a real controller's next cycle is a period away. Leave that slot empty
+                # (the robot clock pauses a period, as for any stall of the fake)
+                while not self._stop.is_set() and (
+                        time.monotonic() - started < MIN_CYCLE_GAP * period
+                        or time.monotonic() - sent < MIN_ANSWER_WINDOW * period):
+                    self.held_back += 1
+                    rate.sleep()
         except BaseException as e:  # keep the reason for the owner, then stop sending
             self._error = e
             log.exception("fake FRI controller loop failed")

@@ -8,7 +8,10 @@ the real :class:`FriClient` answering; timing runs on the real UDP shell.
 
 from __future__ import annotations
 
+import signal
 import socket
+import struct
+import threading
 import time
 
 import numpy as np
@@ -19,6 +22,7 @@ from cdmp.robot import iiwa14
 from drivers.contract import HOLD_DAMPING, HOLD_STIFFNESS, Setpoint
 from drivers.fri import protocol
 from drivers.fri.fake_controller import FakeController, FakeControllerProcess, FakeRobot
+from drivers.fri.fake_link import _SO_TIMESTAMPNS, MIN_ANSWER_WINDOW
 from drivers.fri.session import (
     ClientCommandMode,
     Command,
@@ -603,3 +607,80 @@ def test_a_silent_client_in_torque_mode_loses_the_overlay_after_torque_timeout()
     assert all(s is S.COMMANDING_ACTIVE for s in seen[:left])
     assert any("in TORQUE mode" in e for _, e in robot.events)
     assert loop.msg.quality is not Q.POOR  # the quality alone would not have ended it yet
+
+
+# ---------------------------------------------------------------------------- its own stalls
+def _kernel_stamp(ancillary) -> float | None:
+    """A datagram's kernel receive time (SO_TIMESTAMPNS) [s, epoch]."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
+            sec, nsec = struct.unpack_from("@qq", data)
+            return sec + 1e-9 * nsec
+    return None
+
+
+def test_a_stall_of_the_fake_never_charges_a_prompt_client_with_missed_answers():
+    """A stall of the fake controller alone (SIGSTOP / SIGCONT of its process, as a loaded
+    machine deschedules it) pauses its robot clock; it must not cut the next answer window
+    short: its next message follows the last by at least MIN_ANSWER_WINDOW of a period (in
+    its own protocol time: the kernel receive stamps of the messages at the client), and a
+    client that answers every message at once misses no deadline for it. Before the fix the
+    loop, woken late, ran its next grid point moments after the message it had just sent, and
+    counted the answer missed (the story test's session faults under load)."""
+    period, stalls = 0.005, 30
+    port = _free_port()
+    sock = _udp_client(port)
+    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    client = FriClient()
+    stamps: list[tuple[int, float]] = []  # (seq, kernel receive time)
+    slow = [0]  # answers sent more than a quarter period after their message arrived
+    done = threading.Event()
+
+    def answer() -> None:
+        while not done.is_set():
+            try:
+                data, anc, _flags, addr = sock.recvmsg(2048, socket.CMSG_SPACE(16))
+            except TimeoutError:
+                continue
+            msg, _ = protocol.decode_monitoring(data)
+            cmd = client.step(msg, None)
+            if cmd is not None:
+                sock.sendto(protocol.encode_command(cmd), addr)
+            got = _kernel_stamp(anc)
+            stamps.append((msg.seq, got))
+            if got is not None and time.time() - got > period / 4:
+                slow[0] += 1
+
+    with FakeControllerProcess(FakeRobotConfig(send_period=period),
+                               client=("127.0.0.1", port)) as fake:
+        thread = threading.Thread(target=answer, daemon=True)
+        thread.start()
+        deadline = time.monotonic() + 30.0
+        while fake.script("info")["session"] != "COMMANDING_ACTIVE":
+            assert time.monotonic() < deadline, fake.script("info")["events"]
+            time.sleep(0.05)
+        before, slow_before, first = fake.script("info"), slow[0], len(stamps)
+        for i in range(stalls):
+            fake.proc.send_signal(signal.SIGSTOP)
+            time.sleep(0.004 + 0.0007 * i)  # 4-24 ms: every phase of the fake's cycle
+            fake.proc.send_signal(signal.SIGCONT)
+            time.sleep(0.05)
+        after = fake.script("info")
+        done.set()
+        thread.join(3.0)
+    sock.close()
+    seen = [(s, t) for s, t in stamps[first:] if t is not None]
+    spacing = [t1 - t0 for (s0, t0), (s1, t1) in zip(seen, seen[1:], strict=False)
+               if s1 == s0 + 1]
+    assert len(spacing) > 100
+    # every deadline the fake counts missed meanwhile, the client was slow for it
+    missed = after["missed"] - before["missed"]
+    close = [t for t in spacing if t < MIN_ANSWER_WINDOW * period - 2e-4]
+    figures = (missed, slow[0] - slow_before, sorted(spacing)[:5])
+    assert after["session"] == "COMMANDING_ACTIVE", after["events"][-3:]
+    assert missed <= slow[0] - slow_before, figures
+    # protocol time: no message within MIN_ANSWER_WINDOW of a period of the last one, but
+    # for one or two the kernel stamped late (its loopback delivery runs deferred under load;
+    # without the fix about one stall in four ends so, within 1 ms)
+    assert len(close) <= 2, figures
+    assert after["timing"]["held_back"] > 0  # the fake did wake late, and waited
