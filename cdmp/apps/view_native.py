@@ -1,15 +1,14 @@
 """``cdmp view``'s per-tick 3D channels in protobuf, the schemas Foxglove's apps know by name.
 
 :class:`NativeSpelling` is a :class:`~cdmp.record.scene.Spelling` that writes protobuf
-instead of JSON dicts. The arm's channels (``/tf``: ``foxglove.FrameTransforms``, the TCP
-poses: ``foxglove.PoseInFrame``), sent on every tick the arm moves, are written here
+instead of JSON dicts. The state's 3D channels (``/tf``: ``foxglove.FrameTransforms``, the
+TCP poses: ``foxglove.PoseInFrame``, the wrench arrow: ``foxglove.SceneUpdate``) are written here
 (:class:`ProtoWriter`): each is a fixed layout of constant bytes (field tags, frame names,
 lengths) and doubles, so one ``struct.pack`` of the rows' floats writes it, on the schema the
 SDK publishes for the type (``foxglove.messages.X.get_schema()``, on a plain protobuf
 channel). Building the SDK's message objects instead (twelve ``FrameTransform`` with their
 ``Vector3`` and ``Quaternion``, then its Rust encoder) cost 190 us per tick in the view's
-loop, where each tick finds the caches cold (``scripts/measure/view_cold.py``); the wrench
-arrow, a ``SceneUpdate`` of varying shape, is still the SDK's object on its typed channel.
+loop, where each tick finds the caches cold (``scripts/measure/view_cold.py``).
 Recordings keep the JSON spelling (:class:`~cdmp.record.scene.JsonSpelling`): the same
 numbers, decided by the same :class:`~cdmp.record.scene.Scene`.
 
@@ -24,7 +23,6 @@ import struct
 from collections.abc import Sequence
 
 import foxglove  # optional: the ``view`` extra (``cdmp`` says so when it is missing)
-from foxglove import channels as fc
 from foxglove import messages as fm
 
 from cdmp.record.scene import SPATIAL_TOPICS, TOPICS, stamp_ns
@@ -35,17 +33,15 @@ __all__ = ["NATIVE_TOPICS", "NativeSpelling", "ProtoWriter", "native_channel"]
 NATIVE_TOPICS = SPATIAL_TOPICS
 """The topics served in the SDK's protobuf schemas (every other one is JSON)."""
 
-_WRITTEN = {TOPICS.tf: fm.FrameTransforms, TOPICS.tcp_measured: fm.PoseInFrame,
-            TOPICS.tcp_commanded: fm.PoseInFrame}  # bytes of ProtoWriter, on a plain channel
+_TYPES = {TOPICS.tf: fm.FrameTransforms, TOPICS.tcp_measured: fm.PoseInFrame,
+          TOPICS.tcp_commanded: fm.PoseInFrame, TOPICS.wrench: fm.SceneUpdate}
 _MATCHING_ID = fm.SceneEntityDeletionType.MatchingId
 
 
 def native_channel(topic: str, context: foxglove.Context):
-    """The protobuf channel of one of :data:`NATIVE_TOPICS`, with the schema the SDK
-    publishes for its type (``/wrench``: the SDK's typed channel)."""
-    if topic == TOPICS.wrench:
-        return fc.SceneUpdateChannel(topic, context=context)
-    return foxglove.Channel(topic, schema=_WRITTEN[topic].get_schema(),
+    """The protobuf channel of one of :data:`NATIVE_TOPICS` (it logs bytes), with the schema
+    the SDK publishes for its type."""
+    return foxglove.Channel(topic, schema=_TYPES[topic].get_schema(),
                             message_encoding="protobuf", context=context)
 
 
@@ -96,6 +92,7 @@ class ProtoWriter:
         self._names = [_len(2, j.parent.encode()) + _len(3, j.child.encode()) for j in joints]
         self._tf: dict[int, tuple[struct.Struct, list[tuple[bytes, bytes]]]] = {}
         self._poses: dict[tuple[int, str], tuple[struct.Struct, bytes]] = {}
+        self._arrows: dict[tuple, tuple[struct.Struct, bytes, bytes, bytes]] = {}
 
     @staticmethod
     def time(stamp: float) -> bytes:
@@ -147,18 +144,40 @@ class ProtoWriter:
         w, qx, qy, qz = wxyz
         return fmt.pack(t, head, x, _Y, y, _Z, z, _QUAT_HEAD, w, _X, qx, _Y, qy, _Z, qz)
 
+    def arrow(self, t: bytes, frame: str, entity: str, pos: Sequence[float],
+              wxyz: Sequence[float], shaft_length: float, shaft_diameter: float,
+              head_length: float, head_diameter: float, rgba: Sequence[float]) -> bytes:
+        """``SceneUpdate`` of one entity (``frame_locked`` false) with one arrow along its
+        pose's x axis (lengths and diameters [m], ``rgba`` 0..1) at time ``t``
+        (:meth:`time`)."""
+        key = (len(t), frame, entity, tuple(rgba))
+        packer = self._arrows.get(key)
+        if packer is None:
+            color = _len(6, struct.pack("<cdcdcdcd", _X, rgba[0], _Y, rgba[1], _Z, rgba[2], _W,
+                                        rgba[3]))
+            arrow_len = len(_pose_head(1)) + 3 * 9 - 1 + len(_QUAT_HEAD) + 4 * 9 - 1 \
+                + 4 * 9 + len(color)
+            tail = _len(2, frame.encode()) + _len(3, entity.encode()) \
+                + _varint(7 << 3 | 2) + _varint(arrow_len) + _pose_head(1)  # arrows: 7
+            body = len(t) + len(tail) + arrow_len - len(_pose_head(1))
+            head = _varint(2 << 3 | 2) + _varint(body)  # SceneUpdate.entities: field 2
+            packer = self._arrows[key] = (struct.Struct(
+                f"<{len(head)}s{len(t)}s{len(tail)}s{_POSE_FORMAT}1sd1sd1sd1sd{len(color)}s"),
+                head, tail, color)
+        fmt, head, tail, color = packer
+        x, y, z = pos
+        w, qx, qy, qz = wxyz
+        return fmt.pack(head, t, tail, x, _Y, y, _Z, z, _QUAT_HEAD, w, _X, qx, _Y, qy, _Z, qz,
+                        b"\x11", shaft_length, b"\x19", shaft_diameter, b"\x21", head_length,
+                        b"\x29", head_diameter, color)
+
 
 _TF_QUAT_HEAD = _varint(5 << 3 | 2) + _varint(_QUAT_LEN) + _W  # FrameTransform.rotation: 5
 
 
-def _pose(pos, wxyz) -> fm.Pose:
-    return fm.Pose(position=fm.Vector3(x=pos[0], y=pos[1], z=pos[2]),
-                   orientation=fm.Quaternion(x=wxyz[1], y=wxyz[2], z=wxyz[3], w=wxyz[0]))
-
-
 class NativeSpelling:
-    """:class:`~cdmp.record.scene.Spelling` as protobuf: the arm's channels as bytes of a
-    :class:`ProtoWriter`, the wrench arrow as ``foxglove.messages`` objects. Its time is
+    """:class:`~cdmp.record.scene.Spelling` as protobuf bytes: of a :class:`ProtoWriter`, and
+    the arrow's deletion (rare) the SDK's encoding of its message. Its time is
     ``(Timestamp field bytes, sec, nsec)``."""
 
     def __init__(self) -> None:
@@ -181,16 +200,11 @@ class NativeSpelling:
         return self._writer_of(self._joints).pose_in_frame(t[0], frame, pos, wxyz)
 
     def arrow(self, t, frame, entity, pos, wxyz, shaft_length, shaft_diameter, head_length,
-              head_diameter, rgba) -> fm.SceneUpdate:
-        r, g, b, a = rgba
-        arrow = fm.ArrowPrimitive(pose=_pose(pos, wxyz), shaft_length=shaft_length,
-                                  shaft_diameter=shaft_diameter, head_length=head_length,
-                                  head_diameter=head_diameter,
-                                  color=fm.Color(r=r, g=g, b=b, a=a))
-        return fm.SceneUpdate(entities=[fm.SceneEntity(
-            timestamp=fm.Timestamp(t[1], t[2]), frame_id=frame, id=entity, frame_locked=False,
-            arrows=[arrow])])
+              head_diameter, rgba) -> bytes:
+        return self._writer_of(self._joints).arrow(
+            t[0], frame, entity, pos, wxyz, shaft_length, shaft_diameter, head_length,
+            head_diameter, rgba)
 
-    def deletion(self, t, entity) -> fm.SceneUpdate:
+    def deletion(self, t, entity) -> bytes:
         return fm.SceneUpdate(deletions=[fm.SceneEntityDeletion(
-            timestamp=fm.Timestamp(t[1], t[2]), type=_MATCHING_ID, id=entity)])
+            timestamp=fm.Timestamp(t[1], t[2]), type=_MATCHING_ID, id=entity)]).encode()

@@ -1,8 +1,9 @@
 """cdmp.apps.view_native: the view's 3D channels in protobuf say what the recordings' JSON
-says. Each message (the arm's written by ProtoWriter, the arrow encoded by the SDK) is decoded
+says. Each message (written by ProtoWriter; the arrow's deletion encoded by the SDK) is decoded
 again with the schema its channel advertises (tests/_lib/protobuf_wire.py, a decoder of its
 own), at random configurations, gripper openings and wrenches; the arrow's deletion too; and
-ProtoWriter's bytes decode to what the SDK's own encoder of the same message decodes to."""
+ProtoWriter's bytes (transforms, poses, the arrow) decode to what the SDK's own encoder of the
+same message decodes to."""
 
 from __future__ import annotations
 
@@ -130,10 +131,20 @@ def test_the_writer_decodes_as_the_sdk_encoding_of_the_same_message(schemas, sta
     assert len(ours["transforms"]) == len(joints)
     pos, wxyz = (0.25, 0.0, -1.5), (0.0, 0.6, 0.0, 0.8)
     name, schema = schemas[TOPICS.tcp_commanded]
-    sdk_pose = fm.PoseInFrame(timestamp=t, frame_id="base", pose=fm.Pose(
-        position=fm.Vector3(x=0.25, y=0.0, z=-1.5),
-        orientation=fm.Quaternion(x=0.6, y=0.0, z=0.8, w=0.0)))
+    pose = fm.Pose(position=fm.Vector3(x=0.25, y=0.0, z=-1.5),
+                   orientation=fm.Quaternion(x=0.6, y=0.0, z=0.8, w=0.0))
+    sdk_pose = fm.PoseInFrame(timestamp=t, frame_id="base", pose=pose)
     ours = schema.decode(writer.pose_in_frame(ProtoWriter.time(stamp), "base", pos, wxyz), name)
     assert ours == schema.decode(sdk_pose.encode(), name)
+    name, schema = schemas[TOPICS.wrench]
+    sdk_arrow = fm.SceneUpdate(entities=[fm.SceneEntity(
+        timestamp=t, frame_id="base", id="wrench", frame_locked=False, arrows=[
+            fm.ArrowPrimitive(pose=pose, shaft_length=0.27, shaft_diameter=0.008,
+                              head_length=0.03, head_diameter=0.0,
+                              color=fm.Color(r=1.0, g=0.35, b=0.0, a=0.9))])])
+    ours = schema.decode(writer.arrow(ProtoWriter.time(stamp), "base", "wrench", pos, wxyz,
+                                      0.27, 0.008, 0.03, 0.0, (1.0, 0.35, 0.0, 0.9)), name)
+    assert ours == schema.decode(sdk_arrow.encode(), name)
+    assert ours["entities"][0]["arrows"][0]["shaft_length"] == 0.27
     with pytest.raises(ValueError, match="rows for"):
         writer.frame_transforms(ProtoWriter.time(stamp), rows[:-1])
