@@ -1,8 +1,8 @@
 """CPU cost of one ``cdmp view`` tick's work on one DriverState: decode, the scene's forward
 kinematics and the encoding of every state channel (``/tf``, TCP poses, wrench, joints,
 contact), three ways: ``json`` (every channel JSON, as recordings spell them and as the view
-did before), ``native`` (what the view does: the 3D channels as the SDK's message objects,
-encoded to protobuf by the SDK, the plots JSON by msgspec) and ``held`` (a held arm: decode,
+did before), ``native`` (what the view does: the 3D channels as protobuf bytes of
+``view_native.ProtoWriter``, the plots JSON by msgspec) and ``held`` (a held arm: decode,
 the wrench arrow and the plots).
 
 Usage::
@@ -39,8 +39,8 @@ def _cost(scene: Scene, payloads: list[bytes], spatial: bool, dumps) -> float:
         for topic, body in scene.state(P.decode(payload, P.DriverState), arm=spatial):
             if isinstance(body, dict):
                 dumps(topic, body)
-            else:
-                body.encode()  # what the SDK's typed channel does in log()
+            elif not isinstance(body, bytes):  # ProtoWriter's bytes are what is sent
+                body.encode()
     return (time.process_time() - t0) / len(payloads)
 
 
