@@ -22,6 +22,12 @@ them (a run of ``torque_timeout`` missed deadlines ends a TORQUE overlay; more t
 ``loss_limits[1]`` of the ``quality_window`` missed drops the quality below GOOD).
 
     nice -n 10 .venv/bin/python scripts/measure/fri_teach_stall.py --transport native
+
+Before / after the fake's pacing fix (``drivers/fri/fake_link.py``, MIN_CYCLE_GAP), the
+same command (``--toggles 4 --teaches 3 --switches 2``) in a ``git archive`` of the commit
+before it and in the tree after, alternating, each under two ``nice -n 10`` busy loops (load
+average 8-10 on the 2 cores): deadlines the fake counted missed over the idle, toggle and
+teach phases (about 26 s of robot time) 161 and 261 before, 3 and 7 after.
 """
 
 from __future__ import annotations
