@@ -80,6 +80,11 @@ stopping from v takes 2 v * RETREAT_SMOOTH of path)."""
 RETRACE_JOINT_SPEED = 0.5
 """The retrace moves each joint at most this fraction of its top speed (``iiwa14.QD_MAX``)."""
 
+BRAKE = 8.0
+"""The retrace's braking target near the oldest setpoint is the path left over this many
+:data:`RETREAT_SMOOTH`: the remaining path and the speed filter then decay together without
+overshoot (the loop's poles are real from 6.75 on; at 2.4 it arrives still moving)."""
+
 CONTACT_KEYS = ("force_limit", "impulse_limit", "release_speed", "backoff", "backoff_max",
                 "retreat_distance", "retreat_speed")
 
@@ -358,9 +363,9 @@ class ExecutedPath:
         rate_hz: the tick rate [Hz].
     """
 
-    __slots__ = ("q", "n", "i", "t", "back", "rate_hz", "_cap", "f", "v", "a", "_ar",
-                 "_idx", "_rows", "_d", "_tcp", "_len", "_m", "_cum", "_cumm", "_inv", "_w",
-                 "_dq")
+    __slots__ = ("q", "n", "i", "t", "back", "rate_hz", "_cap", "f", "r", "a", "brake",
+                 "_ar", "_idx", "_rows", "_d", "_tcp", "_u", "_m", "_cumu", "_inv", "_w",
+                 "_dq", "_pt", "_t3")
 
     WINDOW = 256
     """:meth:`glide_back` looks at most this many recorded setpoints back per tick."""
@@ -374,10 +379,11 @@ class ExecutedPath:
         self.t = 0.0  # [s] of path the retrace has backed out
         self.back = -1  # the setpoint a release went back to (index), or -1
         self.rate_hz = rate_hz
-        # glide_back: the point is at(i) + f (at(i + 1) - at(i)); its TCP speed and its rate
+        # glide_back: the point is at(i) + f (at(i + 1) - at(i)); its rate and its change
         self.f = 0.0
-        self.v = -1.0  # [m/s], < 0 before the first glide
-        self.a = 0.0  # [m/s^2]
+        self.r = -1.0  # [recorded ticks / tick, weighted], < 0 before the first glide
+        self.a = 0.0  # [1 / tick]
+        self.brake = False  # glide_back brakes to a stop (finish), latched
         self._w = 16  # segments the next glide looks at (adapts to the speed)
         w = self.WINDOW
         self._ar = np.arange(w)
@@ -385,10 +391,11 @@ class ExecutedPath:
         self._rows = np.zeros((w + 1, n))  # the glide's point, then at(i), at(i - 1)...
         self._d = np.zeros((w, n))
         self._tcp = np.zeros((w, 3))
-        self._len = np.zeros(w)
+        self._u = np.zeros(w)
         self._m = np.zeros(w)
-        self._cum = np.zeros(w)
-        self._cumm = np.zeros(w)
+        self._cumu = np.zeros(w)
+        self._pt = np.zeros(n)
+        self._t3 = np.zeros(3)
         self._inv = 1.0 / (RETRACE_JOINT_SPEED * np.asarray(iiwa14.QD_MAX, dtype=float)[:n])
 
     def clear(self) -> None:
@@ -437,14 +444,23 @@ class ExecutedPath:
         self.i = at
         self.t = (self.n - at) / self.rate_hz
         self.f = 0.0
-        self.v = -1.0
+        self.r = -1.0
         self.a = 0.0
+        self.brake = False
         self._w = 16
 
+    @property
+    def backed(self) -> float:
+        """How much of the recorded path [s] the retrace has backed out (counted from the
+        newest setpoint, as :meth:`start_retrace`: the part a release skipped counts)."""
+        return 0.0 if self.i < 0 else max(0.0, (self.n - self.i - self.f) / self.rate_hz)
+
     def end_retrace(self) -> None:
-        """Back out no further (a second contact): the retrace ends at its next tick."""
+        """Back out no further (a second contact): the retrace ends at its next tick, where
+        it is (the point between two setpoints forgotten: no step to the oldest one)."""
         if self.i >= 0:
             self.i = self.oldest
+            self.f = 0.0
 
     def step_back(self, dt: float, retreat_time: float | None) -> bool:
         """One tick of the retrace: the cursor one setpoint back; False once it has backed
@@ -460,15 +476,28 @@ class ExecutedPath:
                    out: np.ndarray) -> bool:
         """One tick of a retrace at a controlled speed (the contact reaction's, item 4 of the
         module docstring), the point written into ``out`` [rad]: back along the recorded
-        setpoints (linearly between them) by the TCP speed ``v`` [m/s] times ``dt`` [s], with
-        ``jac_pos`` (the TCP's 3 x n positional Jacobian at the command) measuring the path's
-        TCP length, each joint within :data:`RETRACE_JOINT_SPEED` of its top speed.
+        setpoints (linearly between them), with ``jac_pos`` (the TCP's 3 x n positional
+        Jacobian at the command) measuring the path's TCP length.
 
-        ``v`` follows, through a critically damped filter (:data:`RETREAT_SMOOTH`), the
-        thesis's mirrored speed (one recorded setpoint per tick) or ``v_min`` [m/s] if faster,
-        and 0 once ``finish`` is set or the remaining path (the oldest setpoint kept) is
-        within its stopping distance. False once it has stopped (``out`` is left alone); a
-        second contact (:meth:`end_retrace`) stops it at once."""
+        The glide's rate ``r`` counts recorded ticks of path per tick, each segment weighted
+        by ``u``: 1 (one recorded setpoint per tick, the thesis's mirrored speed) or, where
+        that is slower than ``v_min`` [m/s] at the TCP, the share of a tick that moves it at
+        ``v_min``, but never less than each joint at :data:`RETRACE_JOINT_SPEED` of its top
+        speed allows (``u`` in (0, 1]: at ``r`` = 1 it is never slower than the mirrored
+        retrace, in joint space as at the TCP; a path that barely moves the TCP, a joint 7
+        turning, backs out at least as fast as it came). ``r`` follows its target through a
+        critically damped filter (:data:`RETREAT_SMOOTH`, time constant ``tau``): 1, or
+        ``left / (BRAKE tau)`` if smaller (``left``: the weighted path to the oldest setpoint
+        kept, in ticks; a continuous braking target, no switch: :data:`BRAKE`), 0 once
+        ``finish`` is set (about ``2 r tau`` of path to stop). The first glide starts at the
+        mirrored speed (one setpoint per tick, as the old retrace did).
+
+        It goes no further than the oldest setpoint kept (``max_history``; with 0.5 s and a
+        slow approach that can be only a few mm from the contact: it cannot back out more
+        than it recorded), which it reaches at rest. False once it has stopped (braking, the
+        step under 1e-6 m/s at the TCP and 1e-6 rad/s at every joint; ``out`` is then not a
+        point to command), and at every later call; a second contact (:meth:`end_retrace`)
+        ends it at the next call."""
         self.t += dt
         oldest = self.oldest
         if self.i <= oldest and self.f <= 0.0:
@@ -483,80 +512,101 @@ class ExecutedPath:
         else:
             np.copyto(rows[0], self.at(top))
         avail = top - oldest + (1 if f > 0.0 else 0)  # segments back to the oldest
-        m = self._window(min(self._w, avail), top, f, dt, jac_pos)
-        seg, cum = self._len[:m], self._cum[:m]
-        mirror = float(seg[1] if f > 0.0 and m > 1 else seg[0]) * self.rate_hz if m else 0.0
-        if self.v < 0.0:  # the first glide: from the thesis's mirrored speed
-            self.v, self.a = mirror, 0.0
-        # the TCP path left to the oldest setpoint: all in the window, or at least the chord
-        left = float(cum[-1]) if m else 0.0
-        if m < avail:
-            np.subtract(self.at(oldest), rows[0], out=self._dq)
-            left = max(left, float(np.linalg.norm(jac_pos @ self._dq)))
-        tau = RETREAT_SMOOTH  # stopping from (v, a) through the filter, and a margin
-        stopping = 1.2 * (2.0 * self.v * tau + max(self.a, 0.0) * tau * tau) + self.v * dt
-        target = 0.0 if finish or left <= stopping else max(mirror, v_min)
-        om = 1.0 / RETREAT_SMOOTH
-        self.a += dt * (om * om * (target - self.v) - 2.0 * om * self.a)
-        self.v = max(self.v + dt * self.a, 0.0)
-        if target == 0.0 and self.v < 1e-4:
-            self.v, self.a = 0.0, 0.0
+        if avail <= 0:
             return False
-        step = self.v * dt
-        if m < min(avail, self.WINDOW) and float(cum[-1]) < step and (
-            float(self._cumm[m - 1]) < 1.0
-        ):  # the step goes beyond the window: look further back (the whole window)
-            m = self._window(min(self.WINDOW, avail), top, f, dt, jac_pos)
-        seg, cum = self._len[:m], self._cum[:m]
-        mm, cumm, idx = self._m[:m], self._cumm[:m], self._idx[:m]
-        k = int(np.searchsorted(cum, step)) if m else 0
-        kj = int(np.searchsorted(cumm, 1.0)) if m else 0
-        lam = 1.0
-        if k < m and k <= kj:  # the TCP's step ends in segment k
-            lam = (step - (float(cum[k - 1]) if k else 0.0)) / max(float(seg[k]), 1e-300)
-        if kj < m and kj <= k:  # the joints' limit binds in segment kj
-            lj = (1.0 - (float(cumm[kj - 1]) if kj else 0.0)) / max(float(mm[kj]), 1e-300)
-            if lj < lam or kj < k:  # slower than v: v is what it moves (no step later)
-                lam = lj
-                self.v = ((float(cum[kj - 1]) if kj else 0.0) + lj * float(seg[kj])) / dt
-            k = kj
+        m = self._window(min(self._w, avail), top, f, dt, jac_pos, v_min)
+        if self.r < 0.0:  # the first glide: at the thesis's mirrored speed
+            self.r, self.a = float(self._u[0]), 0.0
+        left = float(self._cumu[m - 1])
+        if m < avail:
+            left += self._rest(m, avail, dt, jac_pos, v_min)
+        tau = RETREAT_SMOOTH / dt  # [ticks]
+        if left < BRAKE * tau and m < min(avail, self.WINDOW):  # braking: the whole window
+            m = self._window(min(self.WINDOW, avail), top, f, dt, jac_pos, v_min)
+            left = float(self._cumu[m - 1])
+            if m < avail:
+                left += self._rest(m, avail, dt, jac_pos, v_min)
+        target = 0.0 if finish else min(1.0, left / (BRAKE * tau))
+        om = 1.0 / tau
+        self.a += om * om * (target - self.r) - 2.0 * om * self.a  # [ticks/tick^2]
+        self.r += self.a
+        if self.r < 0.0:
+            self.r, self.a = 0.0, max(self.a, 0.0)
+        step = self.r
+        if m < min(avail, self.WINDOW) and float(self._cumu[m - 1]) < step:
+            # the step goes beyond the window: look further back (the whole window)
+            m = self._window(min(self.WINDOW, avail), top, f, dt, jac_pos, v_min)
+        u, cu, idx = self._u[:m], self._cumu[:m], self._idx[:m]
+        k = int(np.searchsorted(cu, step))
         self._w = min(self.WINDOW, 2 * k + 8)  # the next tick's window: about twice this one
+        pt = self._pt
         if k >= m:  # the whole window (to the oldest setpoint)
-            np.copyto(out, rows[m])
-            self.i, self.f = (int(idx[-1]), 0.0) if m else (top, 0.0)
-            if self.i <= oldest:
-                self.v, self.a = 0.0, 0.0
-            return True
-        lam = min(max(lam, 0.0), 1.0)
-        np.subtract(rows[k + 1], rows[k], out=out)
-        out *= lam
-        out += rows[k]
-        lower = int(idx[k])  # the point is between at(lower) and at(lower + 1)
-        if k == 0 and f > 0.0:
-            self.i, self.f = top, f * (1.0 - lam)
+            np.copyto(pt, rows[m])
+            i, fr = int(idx[-1]), 0.0
         else:
-            self.i, self.f = lower, 1.0 - lam
+            lam = (step - (float(cu[k - 1]) if k else 0.0)) / max(float(u[k]), 1e-300)
+            lam = min(max(lam, 0.0), 1.0)
+            np.subtract(rows[k + 1], rows[k], out=pt)
+            pt *= lam
+            pt += rows[k]
+            if k == 0 and f > 0.0:  # the point is between at(lower) and at(lower + 1)
+                i, fr = top, f * (1.0 - lam)
+            else:
+                i, fr = int(idx[k]), 1.0 - lam
+        if finish or self.a <= 0.0 and target < 1.0:  # braking: stopped once barely moving
+            d = self._dq
+            np.subtract(pt, rows[0], out=d)
+            np.matmul(jac_pos, d, out=self._t3)
+            slow = float(np.dot(self._t3, self._t3)) < (1e-6 * dt) ** 2
+            np.abs(d, out=d)
+            if slow and float(d.max()) < 1e-6 * dt:
+                self.r, self.a = 0.0, 0.0
+                self.i, self.f = oldest, 0.0  # (no further glide)
+                return False
+        np.copyto(out, pt)
+        self.i, self.f = i, fr
+        if i <= oldest and fr <= 0.0:  # arrived (at rest: the target is 0 there)
+            self.r, self.a = 0.0, 0.0
         return True
 
-    def _window(self, m: int, top: int, f: float, dt: float, jac_pos: np.ndarray) -> int:
+    def _rest(self, m: int, avail: int, dt: float, jac_pos: np.ndarray, v_min: float) -> float:
+        """The weighted path [ticks] from the window's end (``_rows[m]``) to the oldest
+        setpoint, estimated from the chord (the larger of its TCP length at ``v_min`` and
+        its joints' share), at most one tick per segment."""
+        d = self._dq
+        np.subtract(self.at(self.oldest), self._rows[m], out=d)
+        np.matmul(jac_pos, d, out=self._t3)
+        tcp = math.sqrt(float(np.dot(self._t3, self._t3)))
+        np.abs(d, out=d)
+        d *= self._inv
+        joints = float(d.max()) / dt
+        by_tcp = tcp / (v_min * dt) if v_min > 0.0 else math.inf
+        return min(float(avail - m), max(by_tcp, joints))
+
+    def _window(self, m: int, top: int, f: float, dt: float, jac_pos: np.ndarray,
+                v_min: float) -> int:
         """Fill the glide's window of ``m`` segments back from its point (``_rows[0]``):
-        the setpoints (``_rows[1:]``, their indices ``_idx``), each segment's TCP length
-        (``_len``, cumulated ``_cum``) and share of the joints' step per tick (``_m``,
-        ``_cumm``). Returns ``m``."""
+        the setpoints (``_rows[1:]``, their indices ``_idx``) and each segment's weight
+        ``_u`` (see :meth:`glide_back`), cumulated ``_cumu``. Returns ``m``."""
         rows = self._rows
         np.subtract(top if f > 0.0 else top - 1, self._ar[:m], out=self._idx[:m])
         np.take(self.q, self._idx[:m], axis=0, out=rows[1:m + 1], mode="wrap")
-        d, tcp, seg, mm = self._d[:m], self._tcp[:m], self._len[:m], self._m[:m]
+        d, tcp, u, mm = self._d[:m], self._tcp[:m], self._u[:m], self._m[:m]
         np.subtract(rows[1:m + 1], rows[:m], out=d)
-        np.matmul(d, jac_pos.T, out=tcp)
-        np.einsum("ij,ij->i", tcp, tcp, out=seg)
-        np.sqrt(seg, out=seg)
+        if v_min > 0.0:
+            np.matmul(d, jac_pos.T, out=tcp)
+            np.einsum("ij,ij->i", tcp, tcp, out=u)
+            np.sqrt(u, out=u)
+            u *= 1.0 / (v_min * dt)
+        else:
+            u.fill(1.0)
         np.abs(d, out=d)
         d *= self._inv
         np.max(d, axis=1, out=mm)
-        mm /= dt
-        np.cumsum(seg, out=self._cum[:m])
-        np.cumsum(mm, out=self._cumm[:m])
+        mm *= 1.0 / dt
+        np.maximum(u, mm, out=u)
+        np.minimum(u, 1.0, out=u)
+        np.cumsum(u, out=self._cumu[:m])
         return m
 
 

@@ -414,8 +414,16 @@ class GeneratorMachine:
     def _halt(self, why: str) -> None:
         """Stop the motion without a velocity step: a moving runner's speed ramps to zero
         (its ``ramp_time``) and the generator goes idle once it is still; anything else goes
-        idle at once, holding the current setpoint."""
+        idle at once, holding the current setpoint; so does the thesis's retrace (one recorded
+        setpoint per tick). The contact reaction's retrace brakes through its speed filter
+        first (:meth:`~generator.reaction.ContactReaction.brake`), then goes idle."""
         runner = self._runner
+        if runner is not None and self._react.gliding:
+            self._react.brake()
+            self._halting = why
+            self.state = GeneratorState.STOPPED
+            self.message = f"{why}: braking the retrace"
+            return
         if runner is None or runner.speed == 0.0 or self._react.path.retracing or (
             self.state is GeneratorState.DONE
         ):
@@ -514,7 +522,9 @@ class GeneratorMachine:
             react = self._react
             tau_ff = ff.step(self._q_des, dt, k, d) if ff and not react.path.retracing and not (
                 react.releasing) else None
-            if self._halting and self._runner.speed == 0.0:
+            if self._halting and (react.done if react.path.retracing else (
+                self._runner.speed == 0.0
+            )):
                 self._to_idle(self._halting)
             return Tick(self._q_des, k, d, tau_ff)
         elif self._hold is not None and self.state is GeneratorState.IDLE and not held and (

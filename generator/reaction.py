@@ -11,7 +11,8 @@ machine's own (``events``, ``bump``). No allocation per tick.
 After a collision the retreat (either policy) ends clear of what the arm met
 (``ContactParams.retreat_distance``, item 4 of :mod:`generator.contact`):
 :meth:`ContactReaction.retreat_done` says when, from the commanded TCP's distance to where
-the arm was at the collision.
+the contact began (:data:`ONSET`, or the measured TCP at the collision when that onset is
+stale or far, :data:`ONSET_AGE`).
 """
 
 from __future__ import annotations
@@ -39,6 +40,11 @@ ONSET = 0.3
 """A contact begins when the TCP force exceeds this fraction of the force threshold: the
 retreat's distance counts from the measured TCP then (a soft obstacle the arm pressed into
 before the collision was declared springs back to there)."""
+ONSET_AGE = 0.5
+"""An onset older than this before the collision [s] (a steady force bias over ONSET, a contact
+that began before the motion), or farther from the measured TCP at the collision than the
+``retreat_distance``, is no onset of this contact: the retreat's distance then counts from the
+measured TCP at the collision."""
 
 
 def runner_coupling(coupling: Coupling, params: ContactParams | None) -> Coupling:
@@ -77,6 +83,9 @@ class ContactReaction:
         self.has_held = False
         self.onset = np.zeros(3)  # the measured TCP when the force was last under ONSET [m]
         self._onset_n = math.inf  # ONSET x the force threshold [N]
+        self._onset_age = 0  # ticks since the force was last under ONSET
+        self._d3 = np.zeros(3)  # scratch of distance [m]
+        self.done = False  # the retrace has stopped (latched: no more work per tick)
         self.retreat_clock = 0.0  # [s] the phase retreat has run
         self._kin = kinematics
         self._bump = bump
@@ -95,13 +104,15 @@ class ContactReaction:
         self.release = Release(params, self.q_virt.shape[0]) if params is not None else None
         self.has_held = False
         self.retreat_clock = 0.0
+        self.done = False
         self._onset_n = math.inf if threshold is None else ONSET * threshold
+        self._onset_age = 0
         self.onset.fill(math.nan)
 
     @property
     def retreat_distance(self) -> float:
-        """How far [m] a retreat must bring the commanded TCP from where the arm was at the
-        collision (0: ``retreat_time`` alone, the thesis's retreat)."""
+        """How far [m] a retreat must bring the commanded TCP from where the contact began
+        (:attr:`held`; 0: ``retreat_time`` alone, the thesis's retreat)."""
         rel = self.release
         return 0.0 if rel is None else rel.params.retreat_distance
 
@@ -111,12 +122,14 @@ class ContactReaction:
         if not self.has_held:
             return 0.0
         pos, _ = self._kin().fk(q_cmd)
-        return float(np.linalg.norm(pos - self.held))
+        d = np.subtract(pos, self.held, out=self._d3)
+        return math.sqrt(float(np.dot(d, d)))
 
     def retreat_done(self, t: float, q_cmd: np.ndarray) -> bool:
-        """The retreat has run ``t`` [s] with the command at ``q_cmd`` [rad]: may it end?
-        Once ``retreat_time`` has passed (``None``: never by time) and the commanded TCP is
-        :attr:`retreat_distance` from where the arm was when the contact began."""
+        """The retreat has run ``t`` [s] (the retrace: backed out ``t`` of recorded path) with
+        the command at ``q_cmd`` [rad]: may it end? Once ``retreat_time`` has passed
+        (``None``: never by time) and the commanded TCP is :attr:`retreat_distance` from
+        where the contact began (:attr:`held`)."""
         rt = self.retreat_time
         if rt is None or t < rt:
             return False
@@ -159,6 +172,9 @@ class ContactReaction:
         mon, rel = self.monitor, self.release
         if force < self._onset_n or math.isnan(self.onset[0]):  # (NaN: none yet)
             np.copyto(self.onset, st.tcp_pose[:3])
+            self._onset_age = 0
+        else:
+            self._onset_age += 1
         if mon is None or halting or rel.releasing or rel.stop:
             return 0
         if not rel.active and runner.settling:
@@ -201,8 +217,7 @@ class ContactReaction:
         lead = rel.start(q_cmd, st.q, to=to)
         np.copyto(self.q_virt, q_cmd)
         if not self.has_held:  # the first collision of this motion: the retreat's origin
-            np.copyto(self.held, st.tcp_pose[:3] if math.isnan(self.onset[0]) else
-                      self.onset)
+            self._hold_origin(st.tcp_pose[:3])
             self.has_held = True
         self.retreat_clock = 0.0
         if self.monitor is not None:
@@ -210,6 +225,33 @@ class ContactReaction:
         self._bump("releases")
         self._events.append(("contact_release", f"{self.name}: {why}; releasing the "
                              f"setpoint's lead of {lead * 1e3:.1f} mrad", Severity.WARNING))
+
+    def _hold_origin(self, tcp: np.ndarray) -> None:
+        """Where the retreat's distance counts from (:attr:`held`), the measured TCP at the
+        collision being ``tcp`` [m]: the contact's onset, unless it is older than
+        :data:`ONSET_AGE` or farther than the ``retreat_distance`` (a bias, not this
+        contact's beginning: the measured TCP at the collision then)."""
+        onset = self.onset
+        stale = self._onset_age > ONSET_AGE * self.path.rate_hz
+        if math.isnan(onset[0]) or stale or float(np.linalg.norm(onset - tcp)) > (
+            self.retreat_distance
+        ):
+            np.copyto(self.held, tcp)
+        else:
+            np.copyto(self.held, onset)
+
+    @property
+    def gliding(self) -> bool:
+        """The contact reaction's retrace is under way, past its release (it brakes)."""
+        rel = self.release
+        return (self.path.retracing and rel is not None and not rel.stop and not rel.releasing
+                and not self.done)
+
+    def brake(self) -> None:
+        """Stop the retrace without a velocity step (a STOP or HOLD): it brakes through its
+        filter (about 2 v x :data:`~generator.contact.RETREAT_SMOOTH` of path) and
+        :attr:`done` is set once it is still."""
+        self.path.brake = True
 
     def take_over(self, releasing: bool) -> None:
         """Retrace the executed path instead of reversing the phase (the runner collided):
@@ -226,8 +268,11 @@ class ContactReaction:
         mechanism alone (no contact settings) backs out one setpoint per tick; with them
         (:meth:`ExecutedPath.glide_back`) at least ``retreat_speed``, until also
         ``retreat_distance`` is reached (:meth:`retreat_done`), stopping smoothly. False once
-        the retrace has finished (the command stays)."""
+        the retrace has finished (the command stays), and at every tick after (:attr:`done`
+        latched: no kinematics)."""
         path, rel = self.path, self.release
+        if self.done:
+            return False
         if rel is not None and rel.stop:  # a second contact: release, then hold there
             rel.apply(dt, q_cmd, q_cmd)
             return True
@@ -237,12 +282,15 @@ class ContactReaction:
             return True
         if rel is None:  # the thesis's mechanism alone: one setpoint per tick
             if not path.step_back(dt, self.retreat_time):
+                self.done = True
                 return False
             q_cmd[:] = path.at(path.i)
             return True
-        finish = self.retreat_done(path.t, q_cmd)
+        if not path.brake and self.retreat_done(path.backed, q_cmd):
+            path.brake = True  # (latched: no FK per tick once it brakes)
         jac = self._kin().jacobian(q_cmd)[:3]
-        if not path.glide_back(dt, jac, rel.params.retreat_speed, finish, self._cand):
+        if not path.glide_back(dt, jac, rel.params.retreat_speed, path.brake, self._cand):
+            self.done = True
             return False
         if rel.active:
             rel.apply(dt, self._cand, q_cmd)

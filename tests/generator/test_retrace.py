@@ -322,7 +322,8 @@ def test_the_retrace_skips_slowly_recorded_setpoints_at_the_minimum_speed(kin, r
     switch = len(arm.sent)
     end = arm.until(S.STOPPED, limit=20000)
     forward, back = arm.sent[first:switch], arm.sent[switch:end + 1]
-    assert len(back) < 0.5 * len(forward)  # faster than one setpoint per tick
+    near = int(np.argmax(np.abs(np.array(back) - Q0).max(axis=1) < 1e-3))  # 1 mrad from it
+    assert 0 < near < 0.5 * len(forward)  # faster than one setpoint per tick
     tcp = np.array([kin.fk(q)[0] for q in back[::10]])
     speed = np.linalg.norm(np.diff(tcp, axis=0), axis=1) / (10 * DT)
     assert speed.max() >= 0.045  # the minimum speed reached...
