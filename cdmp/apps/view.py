@@ -20,10 +20,11 @@ The 3D channels of a state (``/tf``, the TCP poses, the wrench arrow) are protob
 Foxglove's schemas (:mod:`cdmp.apps.view_native`: the arm's written by one ``struct.pack``
 of plain floats, the arrow the SDK's message); the plots, the plan, the obstacles and the log
 are JSON, as in recordings. A tick runs every 33 ms on a machine with other processes, so it
-finds the CPU caches cold, where a numpy, Pinocchio or SDK-object call costs 5-10x its
-tight-loop time: the moving arm's tick is plain Python floats (forward kinematics of the
-links and of the commanded TCP by :meth:`~cdmp.robot.frames.LinkFrames.rows`, the held
-check) but for the state's decoding. A held arm is not drawn again every tick:
+finds the CPU caches cold, where a numpy, Pinocchio or SDK-object call costs 10-30x its
+tight-loop time (``scripts/measure/view_cold.py``): the moving arm's tick is plain Python
+floats (forward kinematics of the links and of the commanded TCP by
+:meth:`~cdmp.robot.frames.LinkFrames.rows`, the held check) but for the state's decoding.
+A held arm is not drawn again every tick:
 the arm's channels (``/tf``, the TCP poses) go out when ``q`` or ``q_cmd`` moved by more than
 :data:`HELD_Q_RAD` or the gripper moved, a client subscribed, or :data:`HELD_RESEND_S`
 passed; the wrench arrow (a noisy measurement: 0.2-0.5 N from one state to the next in the

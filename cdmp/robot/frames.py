@@ -17,16 +17,17 @@ axis by its angle (revolute), a translation along it (prismatic) or none (fixed)
 The origins come from Pinocchio (each joint's transform at the neutral configuration), and
 the rows of all joints are a handful of numpy operations on ``(n_joints,)`` arrays
 (``w = w0 cos(a/2) - sin(a/2) v0.axis``, ``v = v0 cos(a/2) + sin(a/2) (w0 axis + v0 x axis)``,
-``t = t0 + d R0 axis``), about 25 us against 150 us for twelve Pinocchio placements. The
+``t = t0 + d R0 axis``), about 25 us against 150 us for twelve Pinocchio placements (warm). The
 constructor checks them against Pinocchio's forward kinematics at random configurations
 (1e-9) and refuses a URDF whose joints they do not reproduce.
 
 :meth:`~LinkFrames.rows` is the same closed form in plain Python floats, and
 :meth:`~LinkFrames.root_pose` composes its rows from the root to one link: ``cdmp view``'s
 tick uses these. A view ticks every 33 ms on a machine that runs other processes, and each
-tick finds the CPU caches cold: there a numpy or Pinocchio call costs 5-10x its tight-loop
-time (``transforms`` 186 us, a Pinocchio TCP pose 150 us) while a short loop of Python float
-arithmetic does not (``rows`` 30 us: ``scripts/measure/view_cold.py``).
+tick finds the CPU caches cold: each alone after a 33 ms sleep, ``transforms`` took 270 us
+(22 warm), a Pinocchio TCP pose 288 us (9), ``rows`` 94 us (5) and ``root_pose`` of new rows
+113 us (12), each with a first-call-after-wake floor of about 90 us
+(``scripts/measure/view_cold.py``).
 
 A :class:`LinkFrames` holds Pinocchio work data and preallocated output: use one per thread.
 """
