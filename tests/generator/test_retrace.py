@@ -291,7 +291,14 @@ def test_a_slow_approach_still_retreats_the_minimum_distance_smoothly(kin, reach
     ``retreat_distance`` away, then stops with no velocity or acceleration step."""
     arm, held, after = _slow_collision(kin, reach, retreat, space)
     end = arm.until(S.STOPPED, limit=20000)
-    arm.run(1000)  # (a phase retreat stops as the runner does: its speed ramps down)
+    # it ran at least retreat_time (0.3 s) after the release; the retrace was still at
+    # STOPPED (judged on the ticks up to it; a phase retreat is STOPPED as its runner's
+    # speed starts ramping down: the velocity and acceleration bounds below judge the ramp)
+    assert end - after >= int(0.3 / DT)
+    if retreat == "retrace":
+        stop_v = np.abs(np.diff(np.array(arm.sent[end - 5:end + 1]), axis=0)).max() / DT
+        assert stop_v < 1e-3, stop_v
+    arm.run(1000)
     q = np.array(arm.sent[after:])
     assert np.linalg.norm(kin.fk(q[-1])[0] - held) >= CLEAR
     assert np.linalg.norm(kin.fk(q[-1])[0] - held) < 0.1  # ...and not much further
@@ -303,8 +310,6 @@ def test_a_slow_approach_still_retreats_the_minimum_distance_smoothly(kin, reach
     assert np.abs(v).max() < 0.2, np.abs(v).max()
     assert np.abs(acc).max() < 5.0, np.abs(acc).max()
     assert np.abs(np.diff(acc, axis=0)).max() * 1e-3 / DT < 1.0  # and the jerk is bounded
-    assert np.abs(v[-100:]).max() < 1e-3  # still, once STOPPED (task space: the IK settles)
-    assert end >= after
 
 
 def test_the_retrace_skips_slowly_recorded_setpoints_at_the_minimum_speed(kin, reach):
@@ -329,7 +334,9 @@ def test_the_retrace_skips_slowly_recorded_setpoints_at_the_minimum_speed(kin, r
     assert speed.max() >= 0.045  # the minimum speed reached...
     np.testing.assert_allclose(back[-1], Q0, atol=1e-3)  # ...and the start, not beyond
     v = np.diff(np.array(back), axis=0) / DT
-    assert np.abs(v[-1]).max() < 1e-3  # at rest there: braked, no stop from speed
+    moving = np.flatnonzero(np.abs(v).max(axis=1) > 0.0)
+    # at rest there: braked, the last moving tick under 1e-5 rad/s (no stop from speed)
+    assert np.abs(v[moving[-1]]).max() < 1e-5, np.abs(v[moving[-1]]).max()
     assert np.abs(np.diff(v, axis=0)).max() / DT < 5.0
 
 
@@ -349,6 +356,151 @@ def test_a_retreat_distance_out_of_reach_ends_at_the_path_start(kin, reach, retr
     arm.run(1000)
     q = np.array(arm.sent[after:])
     start = kin.fk(Q0)[0]
-    assert np.linalg.norm(kin.fk(q[-1])[0] - start) < 0.01
-    assert np.linalg.norm(kin.fk(q[-1])[0] - held) < 0.5  # it could not get that far
+    # at the start (the phase: within its settling; the retrace: the oldest setpoint, Q0)
+    tol = 1e-6 if retreat == "retrace" else 0.01
+    assert np.linalg.norm(kin.fk(q[-1])[0] - start) < tol
     assert np.abs(np.diff(q[-100:], axis=0)).max() == 0.0  # and stays there
+
+
+# ------------------------------------- the glide's review (issue 13 item 1): each fails before
+def _glide(path: ExecutedPath, kin, v_min: float = 0.03, ticks: int = 20000,
+           finish_at: int | None = None) -> np.ndarray:
+    """Glide ``path`` back from its newest setpoint until it stops (``finish`` from tick
+    ``finish_at`` on); returns the points, the newest setpoint first."""
+    path.start_retrace(path.n)
+    out, pts = np.zeros(7), [path.at(path.n - 1).copy()]
+    for t in range(ticks):
+        finish = finish_at is not None and t >= finish_at
+        if not path.glide_back(DT, kin.jacobian(pts[-1])[:3], v_min, finish, out):
+            break
+        pts.append(out.copy())
+    return np.array(pts)
+
+
+def test_a_path_that_barely_moves_the_tcp_backs_out_no_slower_than_it_came(kin):
+    """Joint 7 alone (screwing, reorienting: the TCP does not move): the glide still backs
+    out at least one recorded setpoint per tick (it stopped at its second tick)."""
+    path = ExecutedPath(5000, 7, 1.0 / DT)
+    for k in range(3000):  # joint 7 at 0.05 rad/s for 3 s
+        q = Q0.copy()
+        q[6] += 0.05 * k * DT
+        path.record(q)
+    pts = _glide(path, kin)
+    v7 = np.diff(pts[:, 6]) / DT
+    assert len(pts) > 100
+    assert np.all(v7[:100] <= -0.05 + 1e-9), v7[:100].max()  # never slower than mirrored
+    assert np.abs(v7).max() <= 0.5 * np.deg2rad(135) + 1e-9  # half joint 7's top speed
+    np.testing.assert_allclose(pts[-1], Q0, atol=1e-6)  # back to its start, at rest
+    assert abs(v7[-1]) < 1e-5
+
+
+def _slow_line(kin, n: int = 6000) -> ExecutedPath:
+    """A slow reach (Q0 + DQ in 6 s at constant joint speed) in a ring of 2 s: the glide
+    ends at the ring's oldest setpoint, far from the path's start."""
+    path = ExecutedPath(2000, 7, 1.0 / DT)
+    for k in range(n):
+        path.record(Q0 + DQ * k / n)
+    return path
+
+
+def test_the_glide_brakes_continuously_onto_the_oldest_setpoint(kin):
+    """No chattering target near the oldest setpoint (the acceleration's sign flipped tick
+    after tick as a braking switch flipped), and it arrives there at rest."""
+    path = _slow_line(kin)
+    pts = _glide(path, kin)
+    v = np.diff(pts, axis=0) / DT
+    acc = np.diff(v, axis=0) / DT
+    speed = np.linalg.norm(v, axis=1)
+    np.testing.assert_allclose(pts[-1], path.at(path.oldest), atol=1e-6)
+    # braking: the speed falls monotonically once it has started falling (no re-acceleration)
+    peak = int(np.argmax(speed))
+    assert np.all(np.diff(speed[peak:]) <= 1e-12), np.diff(speed[peak:]).max()
+    assert np.abs(acc).max() < 1.0
+    assert speed[-1] < 1e-5
+
+
+def test_the_glide_stops_without_a_velocity_step(kin):
+    """Braked to a stop (``finish``): the last tick that moved moved under 1e-5 rad/s (the
+    old snap set up to 1e-4 m/s to 0; the snap is at 1e-6 m/s and 1e-6 rad/s a joint)."""
+    pts = _glide(_slow_line(kin), kin, finish_at=100)
+    v = np.abs(np.diff(pts, axis=0)).max(axis=1) / DT
+    assert len(pts) > 150 and v[:100].min() > 1e-3  # it was moving when told to finish
+    assert v[-1] < 1e-5, v[-1]
+
+
+def test_end_retrace_stops_the_glide_where_it_is(kin):
+    """A second contact (end_retrace) between two setpoints: the glide ends, no step to the
+    oldest setpoint (it jumped 0.047 rad)."""
+    path = ExecutedPath(1000, 7, 1.0 / DT)
+    for k in range(800):
+        path.record(Q0 + DQ * 0.2 * k / 800)
+    path.start_retrace(path.n)
+    out, jac = np.zeros(7), kin.jacobian(Q0)[:3]
+    for _ in range(50):
+        assert path.glide_back(DT, jac, 0.03, False, out)
+    here = out.copy()
+    path.end_retrace()
+    assert not path.glide_back(DT, jac, 0.03, False, out)
+    np.testing.assert_array_equal(out, here)
+
+
+def test_once_the_retrace_has_stopped_a_tick_asks_no_kinematics(kin, reach):
+    """STOPPED after the retrace: no FK, no Jacobian per tick any more (51 us a tick)."""
+    calls = []
+
+    class Counted(Kinematics):
+        def fk(self, q, frame=None):
+            calls.append("fk")
+            return super().fk(q, frame)
+
+        def jacobian(self, q, frame=None):
+            calls.append("jacobian")
+            return super().jacobian(q, frame)
+
+    counted = Counted(kin.model)
+    arm, _, _ = _slow_collision(kin, reach, "retrace", "joint")
+    arm.until(S.STOPPED, limit=20000)
+    react = arm.core.machine._react
+    react._kin = lambda: counted
+    q = arm.sent[-1].copy()
+    for _ in range(100):
+        assert not react.step_retrace(DT, q)
+    assert calls == []
+    np.testing.assert_array_equal(q, arm.sent[-1])
+
+
+@pytest.mark.parametrize("op", [Op.STOP, Op.HOLD])
+def test_a_stop_or_hold_during_the_glide_brakes_then_idles(kin, reach, op):
+    """With the contact reaction the retrace moves at ~30 mm/s: a STOP or HOLD brakes it
+    through its filter (it stopped from speed in one tick, 43 rad/s^2), then goes idle."""
+    arm, _, _ = _slow_collision(kin, reach, "retrace", "joint")
+    arm.run(250)
+    assert arm.core.state is S.RETREATING
+    i0 = len(arm.sent)
+    speed = np.abs(arm.sent[-1] - arm.sent[-2]).max() / DT
+    assert speed > 0.01
+    arm.request(op)
+    arm.run(2000)
+    assert arm.core.state is S.IDLE
+    q = np.array(arm.sent[i0 - 20:])
+    v = np.diff(q, axis=0) / DT
+    assert np.abs(np.diff(v, axis=0)).max() / DT < 1.0  # [rad/s^2]
+    assert np.abs(v[-100:]).max() == 0.0  # still at the end
+
+
+def test_a_steady_force_bias_does_not_pin_the_contact_onset(kin, reach):
+    """A force over 0.3 x the threshold all along (a sensor bias, 3 N of a 5 N threshold):
+    the onset would be the motion's first tick, the distance met at once (1.4 mm); the
+    retreat counts from the TCP at the collision instead."""
+    arm = Arm(kin, reach)
+    arm.request(Op.RUN, name="reach", tau=SLOW, coupling={**COLLIDE, "retreat_time": 0.3},
+                options={"retreat": "retrace", "contact": True})
+    arm.force = 3.0
+    arm.run(int(0.9 * SLOW / DT))
+    held = kin.fk(arm.q)[0]
+    arm.blocked, arm.force = True, 20.0
+    arm.run(2)
+    assert arm.core.machine.counters.get("releases") == 1
+    arm.blocked, arm.force = False, 3.0
+    arm.until(S.STOPPED, limit=20000)
+    assert np.linalg.norm(kin.fk(arm.sent[-1])[0] - held) >= CLEAR
