@@ -35,13 +35,18 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    retreat now goes on until both ``retreat_time`` has passed and the commanded TCP is
    ``retreat_distance`` from where the contact began (the measured TCP when the force last
    rose over 0.3 x the threshold, :data:`generator.reaction.ONSET`: a soft obstacle pressed
-   into springs back to there), bounded by the path's start (the phase back at its start; the
-   oldest executed setpoint), and a second contact still stops it. Measured on the same cases
-   after: worst 12.1 mm and 10.1 mm; contact time, peak and force left unchanged. The
-   retrace also backs out no slower than ``retreat_speed`` at the TCP (it skips setpoints
-   recorded closer together, each joint within half its top speed), and its speed follows
-   its target through a critically damped filter (:data:`RETREAT_SMOOTH`): the command's
-   velocity and acceleration stay continuous, its end included
+   into springs back to there; the measured TCP at the collision when that onset is older
+   than 0.5 s or farther than ``retreat_distance``, a force bias), bounded by the path's start
+   (the phase back at its start; the oldest executed setpoint kept), and a second contact
+   still stops it. Measured on the same cases after: worst 12.1 mm and 10.1 mm; contact time,
+   peak and force left unchanged. The retrace backs out no slower than the thesis's (one
+   recorded setpoint per tick), nor than ``retreat_speed`` at the TCP (it skips setpoints
+   recorded closer together, each joint within half its top speed), and its rate follows
+   its target through a critically damped filter (:data:`RETREAT_SMOOTH`), braking
+   continuously onto the oldest setpoint and braking to a stop on a STOP or HOLD: the
+   command's velocity stays continuous, and its acceleration too but for the retreat's
+   first tick (the velocity reverses, as the thesis's retrace did) and a second contact
+   (its release stops the motion into what it met at once); it stops under 1e-6 m/s
    (:meth:`ExecutedPath.glide_back`).
 
 The same release lets a holding arm give way to a push (:class:`HoldYield`), and
@@ -107,8 +112,10 @@ class ContactParams:
             fraction of the setpoint's lead at the collision [-].
         backoff_max: the backoff's limit per joint [rad].
         retreat_distance: a retreat after a collision goes on until the commanded TCP is at
-            least this far from the measured TCP at the collision [m] (and ``retreat_time``
-            has passed), bounded by the path's start; 0: ``retreat_time`` alone.
+            least this far [m] from where the contact began (the measured TCP when the force
+            last rose over :data:`generator.reaction.ONSET` of the threshold, or at the
+            collision, :data:`generator.reaction.ONSET_AGE`) and ``retreat_time`` has
+            passed, bounded by the path's start; 0: ``retreat_time`` alone.
         retreat_speed: the ``retrace`` retreat's smallest TCP speed [m/s]: it skips executed
             setpoints recorded closer together (a slow approach); 0: one per tick at least.
     """

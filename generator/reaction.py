@@ -165,7 +165,10 @@ class ContactReaction:
         :data:`SECOND`.
 
         A contact during the retreat that follows a release releases again from the command
-        ``q_cmd`` [rad] (along the external torque, :meth:`away`) and stops the runner there.
+        ``q_cmd`` [rad] (along the external torque, :meth:`away`) and stops the runner there:
+        at once, not braked (the retrace's motion is taken as into what it met; the release
+        moves off it at ``release_speed``). While a STOP or HOLD brakes the retreat
+        (``halting``) the trigger is off, as during a runner's ramp down.
         Once the primitive's nominal duration has elapsed (it only settles onto its goal: the
         task has moved on, e.g. to a grasp whose squeeze reads as a TCP force) the thesis's
         law alone watches."""

@@ -1,0 +1,94 @@
+"""The contact retrace's per-tick cost in the generator (ContactReaction.step_retrace): CPU
+time [us] and bytes allocated (tracemalloc) per tick while gliding and once STOPPED, and the
+STOP brake's largest joint acceleration; on the lockstep ``Arm`` of
+tests/generator/test_retrace.py, a reach 6x slower than its 1 s (not the tests' 8x) blocked
+at 80 % of it.
+
+    nice -n 10 .venv/bin/python scripts/measure/retreat_ticks.py
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path[:0] = [str(ROOT / "tests"), str(ROOT / "tests" / "generator"), str(ROOT)]
+
+import test_retrace as T  # noqa: E402
+
+from cdmp.robot.kinematics import Kinematics  # noqa: E402
+from generator import reaction  # noqa: E402
+
+TAU, AT = 6.0, 0.8
+
+
+def collide(kin, reach):
+    arm = T.Arm(kin, reach)
+    arm.request(T.Op.RUN, name="reach", tau=TAU, coupling={**T.COLLIDE, "retreat_time": 0.3},
+                options={"retreat": "retrace", "contact": True})
+    arm.run(int(AT * TAU / T.DT))
+    arm.blocked, arm.force = True, 20.0
+    arm.run(2)
+    arm.blocked, arm.force = False, 0.0
+    return arm
+
+
+def main() -> int:
+    kin = Kinematics.from_mjcf()
+    reach = T.reach.__wrapped__(kin)
+    times: list[tuple[float, bool]] = []
+    allocs: dict[bool, list[int]] = {True: [], False: []}
+    orig = reaction.ContactReaction.step_retrace
+
+    def timed(self, dt, q):
+        before = tracemalloc.get_traced_memory()[1] if tracemalloc.is_tracing() else 0
+        if tracemalloc.is_tracing():
+            tracemalloc.reset_peak()
+            base = tracemalloc.get_traced_memory()[0]
+        t0 = time.perf_counter()
+        r = orig(self, dt, q)
+        times.append((time.perf_counter() - t0, r))
+        if tracemalloc.is_tracing():
+            allocs[r].append(tracemalloc.get_traced_memory()[1] - base)
+        del before
+        return r
+
+    reaction.ContactReaction.step_retrace = timed
+    arm = collide(kin, reach)
+    arm.until(T.S.STOPPED, limit=20000)
+    arm.run(2000)
+    moving = [t for t, r in times if r]
+    stopped = [t for t, r in times if not r]
+    print(f"gliding: {len(moving)} ticks, median {np.median(moving) * 1e6:.1f} us; "
+          f"STOPPED: {len(stopped)} ticks, median {np.median(stopped) * 1e6:.2f} us")
+    times.clear()
+    tracemalloc.start()
+    arm = collide(kin, reach)
+    arm.until(T.S.STOPPED, limit=20000)
+    arm.run(500)
+    tracemalloc.stop()
+    for r, name in ((True, "gliding"), (False, "STOPPED")):
+        a = allocs[r]
+        print(f"{name}: peak bytes allocated within a tick, median {np.median(a):.0f}, "
+              f"max {max(a)}") if a else None
+    reaction.ContactReaction.step_retrace = orig
+    arm = collide(kin, reach)
+    arm.run(250)
+    i0 = len(arm.sent)
+    arm.request(T.Op.STOP)
+    arm.run(2000)
+    q = np.array(arm.sent[i0 - 20:])
+    v = np.diff(q, axis=0) / T.DT
+    print(f"STOP while gliding: speed before {np.abs(v[15]).max():.4f} rad/s, largest joint "
+          f"acceleration {np.abs(np.diff(v, axis=0)).max() / T.DT:.3f} rad/s^2, "
+          f"state {arm.core.state.value}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
