@@ -499,12 +499,14 @@ class ExecutedPath:
         ``finish`` is set (about ``2 r tau`` of path to stop). The first glide starts at the
         mirrored speed (one setpoint per tick, as the old retrace did).
 
-        It goes no further than the oldest setpoint kept (``max_history``; with 0.5 s and a
-        slow approach that can be only a few mm from the contact: it cannot back out more
-        than it recorded), which it reaches at rest. False once it has stopped (braking, the
-        step under 1e-6 m/s at the TCP and 1e-6 rad/s at every joint; ``out`` is then not a
-        point to command), and at every later call; a second contact (:meth:`end_retrace`)
-        ends it at the next call."""
+        It goes no further than the oldest setpoint kept (``max_history``: it cannot back out
+        more than it recorded; with 0.5 s, an 8 s reach blocked at 90 % ends 4.1 mm from the
+        TCP at the collision, ``scripts/measure/retreat_ticks.py --max-history 0.5``), which
+        it reaches at rest: the braking is an exponential approach (about 0.19 s time
+        constant), so the last tenth of a mm takes a second or two before it stops. False
+        once it has stopped (braking, the step under 1e-6 m/s at the TCP and 1e-6 rad/s at
+        every joint; ``out`` is then not a point to command), and at every later call; a
+        second contact (:meth:`end_retrace`) ends it at the next call."""
         self.t += dt
         oldest = self.oldest
         if self.i <= oldest and self.f <= 0.0:

@@ -2,9 +2,10 @@
 time [us] and bytes allocated (tracemalloc) per tick while gliding and once STOPPED, and the
 STOP brake's largest joint acceleration; on the lockstep ``Arm`` of
 tests/generator/test_retrace.py, a reach 6x slower than its 1 s (not the tests' 8x) blocked
-at 80 % of it.
+at 80 % of it. ``--max-history S``: instead, how far [mm] from the TCP at the collision
+the retrace ends when the ring keeps only S seconds of path (the tests' 8x reach at 90 %).
 
-    nice -n 10 .venv/bin/python scripts/measure/retreat_ticks.py
+    nice -n 10 .venv/bin/python scripts/measure/retreat_ticks.py [--max-history 0.5]
 """
 
 from __future__ import annotations
@@ -38,9 +39,32 @@ def collide(kin, reach):
     return arm
 
 
+def short_history(kin, reach, seconds: float) -> None:
+    import functools
+
+    from generator.core import GeneratorCore
+    T.GeneratorCore = functools.partial(GeneratorCore, max_history=seconds)
+    arm = T.Arm(kin, reach)
+    arm.request(T.Op.RUN, name="reach", tau=8.0, coupling={**T.COLLIDE, "retreat_time": 0.3},
+                options={"retreat": "retrace", "contact": True})
+    arm.run(int(0.9 * 8.0 / T.DT))
+    held = kin.fk(arm.q)[0]
+    arm.blocked, arm.force = True, 20.0
+    arm.run(2)
+    arm.blocked, arm.force = False, 0.0
+    after = len(arm.sent)
+    end = arm.until(T.S.STOPPED, limit=20000)
+    d = np.linalg.norm(kin.fk(arm.sent[-1])[0] - held)
+    print(f"max_history {seconds} s: the retrace ends {d * 1e3:.2f} mm from the TCP at the "
+          f"collision after {(end - after) * T.DT:.2f} s")
+
+
 def main() -> int:
     kin = Kinematics.from_mjcf()
     reach = T.reach.__wrapped__(kin)
+    if "--max-history" in sys.argv:
+        short_history(kin, reach, float(sys.argv[sys.argv.index("--max-history") + 1]))
+        return 0
     times: list[tuple[float, bool]] = []
     allocs: dict[bool, list[int]] = {True: [], False: []}
     orig = reaction.ContactReaction.step_retrace
