@@ -24,11 +24,12 @@ finds the CPU caches cold, where a numpy, Pinocchio or SDK-object call costs 10-
 tight-loop time (``scripts/measure/view_cold.py``): the moving arm's tick is plain Python
 floats (forward kinematics of the links and of the commanded TCP by
 :meth:`~cdmp.robot.frames.LinkFrames.rows`, the held check) but for the state's decoding.
-A held arm is not drawn again every tick:
-the arm's channels (``/tf``, the TCP poses) go out when ``q`` or ``q_cmd`` moved by more than
-:data:`HELD_Q_RAD` or the gripper moved, a client subscribed, or :data:`HELD_RESEND_S`
-passed; the wrench arrow (a noisy measurement: 0.2-0.5 N from one state to the next in the
-sim) and the plots go out every tick.
+Every link's transform goes out every tick (``--rate``, 30 Hz), the arm moving or held: a
+client that judges the stream's rate sees 30 Hz whatever the robot does. ``--held-rate HZ``
+below the view's rate sends a held arm's channels (``/tf``, the TCP poses) less often: they
+go out when ``q`` or ``q_cmd`` moved by more than :data:`HELD_Q_RAD` or the gripper moved, a
+client subscribed, or every ``1 / HZ`` s; the wrench arrow (a noisy measurement: 0.2-0.5 N
+from one state to the next in the sim) and the plots go out every tick.
 The newest plan (``<ns>/generator/plan``) is drawn when it comes, sent again to a client that
 subscribes later, and deleted when the generator's telemetry says the motion ended.
 The obstacles are asked of the sim (``<ns>/sim/obstacle`` ``list``) once a second from a side
@@ -106,7 +107,8 @@ HELD_Q_RAD = 1e-5
 at the TCP of the stretched arm), with the same gripper opening (1e-4), leaves the arm on
 screen as it is."""
 HELD_RESEND_S = 1.0
-"""... but a held arm's channels are sent again this often [s of the view's ticks]."""
+"""... but a held arm's channels are sent again this often [s of the view's ticks] with
+``--held-rate 1`` (the default held rate is the view's own: every tick)."""
 _HELD_GRIPPER = 1e-4  # [0..1]
 
 
@@ -214,6 +216,8 @@ class Viewer:
         host: address to serve on (``0.0.0.0``: every interface).
         port: TCP port (0: any free port; :attr:`port` tells which).
         rate_hz: the view's update rate [Hz] (1 .. 240).
+        held_rate_hz: how often a held arm's channels are sent again [Hz] (0 < .. <= rate_hz;
+            ``None``: ``rate_hz``, every tick).
         zenoh_config: optional Zenoh JSON5 file.
         bus_port: base port of the local bus profile (default ``CDMP_BUS_PORT``).
 
@@ -222,11 +226,15 @@ class Viewer:
     """
 
     def __init__(self, *, ns: str = "iiwa", host: str = "0.0.0.0", port: int = 8765,
-                 rate_hz: float = 30.0, zenoh_config: str | None = None,
-                 bus_port: int | None = None) -> None:
+                 rate_hz: float = 30.0, held_rate_hz: float | None = None,
+                 zenoh_config: str | None = None, bus_port: int | None = None) -> None:
         if not (isinstance(rate_hz, int | float) and 1.0 <= rate_hz <= 240.0):
             raise ConfigError(f"--rate {rate_hz!r} Hz out of range [1, 240]", value=rate_hz,
                               allowed=(1, 240))
+        held_rate_hz = rate_hz if held_rate_hz is None else held_rate_hz
+        if not (isinstance(held_rate_hz, int | float) and 0.0 < held_rate_hz <= rate_hz):
+            raise ConfigError(f"--held-rate {held_rate_hz!r} Hz out of range (0, --rate = "
+                              f"{rate_hz:g}]", value=held_rate_hz, allowed=(0, rate_hz))
         if not (isinstance(port, int) and 0 <= port <= 65535):
             raise ConfigError(f"--port {port!r} out of range [0, 65535]", value=port,
                               allowed=(0, 65535))
@@ -238,7 +246,8 @@ class Viewer:
         self._server: Any = None
         self._context: Any = None
         self._channels: dict[str, Any] = {}  # topic -> foxglove.Channel or a typed channel
-        self._held = _Held(max(1, round(HELD_RESEND_S * self.rate_hz)))
+        self.held_rate_hz = float(held_rate_hz)
+        self._held = _Held(max(1, round(self.rate_hz / self.held_rate_hz)))
         self._scene: Scene | None = None
         self._urdf = b""
         self._events: collections.deque[bytes] = collections.deque()
@@ -546,6 +555,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="address to serve on (default 0.0.0.0: every interface)")
     ap.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0: any)")
     ap.add_argument("--rate", type=float, default=30.0, help="update rate [Hz] (default 30)")
+    ap.add_argument("--held-rate", metavar="HZ", type=float, default=None,
+                    help="send a held arm's transforms and TCP poses only this often [Hz] "
+                         "(default: the update rate, every tick)")
     ap.add_argument("--duration", metavar="S", type=float, default=None,
                     help="stop after S seconds (default: until Ctrl-C)")
     ap.add_argument("--replay", metavar="FILE", type=Path, default=None,
@@ -591,7 +603,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{counters['channels']} channels", flush=True)
             return 0
         with Viewer(ns=args.ns, host=args.host, port=args.port, rate_hz=args.rate,
-                    zenoh_config=args.zenoh_config) as viewer:
+                    held_rate_hz=args.held_rate, zenoh_config=args.zenoh_config) as viewer:
             _announce(args.host, viewer.port, f"robot {args.ns!r}")
             rate = viewer.run(stop)
             c = viewer.counters

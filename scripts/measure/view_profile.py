@@ -154,6 +154,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--window", type=float, default=20.0, help="seconds of ticks (20)")
     ap.add_argument("--rate", type=float, default=30.0, help="the view's rate [Hz] (30)")
+    ap.add_argument("--held-rate", type=float, default=None,
+                    help="the view's --held-rate [Hz] (default: its rate, every tick)")
     ap.add_argument("--top", type=int, default=25, help="profile rows shown (25)")
     ap.add_argument("--no-profile", action="store_true", help="time the ticks only")
     ap.add_argument("--no-client", action="store_true",
@@ -183,7 +185,8 @@ def main() -> int:
                              stderr=subprocess.STDOUT) for cmd in commands]
     child = None
     try:
-        with Viewer(host="127.0.0.1", port=0, rate_hz=args.rate) as viewer:
+        with Viewer(host="127.0.0.1", port=0, rate_hz=args.rate,
+                    held_rate_hz=args.held_rate) as viewer:
             if not args.no_client:
                 child = subprocess.Popen([sys.executable, __file__, "--client",
                                           f"ws://127.0.0.1:{viewer.port}",

@@ -1,5 +1,6 @@
-"""``cdmp view`` does not redraw a held arm every tick, yet draws a moved one at the next
-tick: a real Zenoh bus on loopback (this test's session plays the driver and puts
+"""``cdmp view`` draws the arm every tick by default, held or not; with a held rate below its
+own (``--held-rate 1``) it does not redraw a held arm every tick, yet draws a moved one at the
+next tick: a real Zenoh bus on loopback (this test's session plays the driver and puts
 DriverStates on ``<ns>/driver/state/slow``), a real :class:`~cdmp.apps.view.Viewer` ticked
 by the test (lockstep: one state, one tick) and a client of Foxglove's protocol subscribed to
 ``/tf``, ``/wrench`` and ``/joints``. Every tick sends ``/joints`` (the plots) after the 3D
@@ -17,6 +18,7 @@ from support import wait_for
 from cdmp import protocol as P
 from cdmp.apps.view import HELD_Q_RAD, HELD_RESEND_S, Viewer
 from cdmp.bus import Bus
+from cdmp.errors import ConfigError
 from cdmp.record.scene import TOPICS, stamp_ns
 from cdmp.robot import iiwa14
 
@@ -69,11 +71,32 @@ def step(driver: Driver, viewer: Viewer, fox: FoxgloveClient, q, *, force=0.0,
     return bool(tf)
 
 
+def test_by_default_a_held_arm_is_drawn_every_tick(bus_port):
+    rng = np.random.default_rng(9)
+    q0 = np.array(iiwa14.Q_HOME)
+    with Bus("driver") as bus, Viewer(host="127.0.0.1", port=0, rate_hz=RATE_HZ) as viewer, \
+            FoxgloveClient(f"ws://127.0.0.1:{viewer.port}") as fox:
+        driver = Driver(bus, viewer)
+        fox.subscribe(TOPICS.tf, TOPICS.wrench, TOPICS.joints)
+        wait_for(lambda: viewer._listener.subscriptions >= 3, 30, "the client's subscriptions")
+        sent = [step(driver, viewer, fox, q0 + rng.uniform(-0.3, 0.3, 7) * HELD_Q_RAD)
+                for _ in range(RESEND_TICKS)]
+        assert sent == [True] * RESEND_TICKS, sent
+        assert viewer.counters["held"] == 0
+
+
+def test_a_held_rate_out_of_range_is_refused_by_name():
+    for bad in (0.0, -1.0, 31.0):
+        with pytest.raises(ConfigError, match="--held-rate"):
+            Viewer(host="127.0.0.1", port=0, rate_hz=RATE_HZ, held_rate_hz=bad)
+
+
 def test_a_held_arm_is_not_redrawn_every_tick_but_a_moved_one_is_drawn_at_the_next_tick(
         bus_port):
     rng = np.random.default_rng(8)
     q0 = np.array(iiwa14.Q_HOME)
-    with Bus("driver") as bus, Viewer(host="127.0.0.1", port=0, rate_hz=RATE_HZ) as viewer, \
+    with Bus("driver") as bus, Viewer(host="127.0.0.1", port=0, rate_hz=RATE_HZ,
+                                      held_rate_hz=1.0 / HELD_RESEND_S) as viewer, \
             FoxgloveClient(f"ws://127.0.0.1:{viewer.port}") as fox:
         driver = Driver(bus, viewer)
         fox.subscribe(TOPICS.tf, TOPICS.wrench, TOPICS.joints)
