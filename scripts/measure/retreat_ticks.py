@@ -3,9 +3,12 @@ time [us] and bytes allocated (tracemalloc) per tick while gliding and once STOP
 STOP brake's largest joint acceleration; on the lockstep ``Arm`` of
 tests/generator/test_retrace.py, a reach 6x slower than its 1 s (not the tests' 8x) blocked
 at 80 % of it. ``--max-history S``: instead, how far [mm] from the TCP at the collision
-the retrace ends when the ring keeps only S seconds of path (the tests' 8x reach at 90 %).
+the retrace ends when the ring keeps only S seconds of path (the tests' 8x reach at 90 %),
+how often its TCP acceleration changes sign in the last second before it stops (a braking
+switch chattering) and the speeds of its last moving tick (a stop from speed); ``--far``:
+with ``retreat_distance`` 0.5 m and no ``retreat_time`` (it brakes onto the oldest setpoint).
 
-    nice -n 10 .venv/bin/python scripts/measure/retreat_ticks.py [--max-history 0.5]
+    nice -n 10 .venv/bin/python scripts/measure/retreat_ticks.py [--max-history 2 [--far]]
 """
 
 from __future__ import annotations
@@ -45,8 +48,11 @@ def short_history(kin, reach, seconds: float) -> None:
     from generator.core import GeneratorCore
     T.GeneratorCore = functools.partial(GeneratorCore, max_history=seconds)
     arm = T.Arm(kin, reach)
-    arm.request(T.Op.RUN, name="reach", tau=8.0, coupling={**T.COLLIDE, "retreat_time": 0.3},
-                options={"retreat": "retrace", "contact": True})
+    far = "--far" in sys.argv
+    arm.request(T.Op.RUN, name="reach", tau=8.0,
+                coupling={**T.COLLIDE, "retreat_time": None if far else 0.3},
+                options={"retreat": "retrace",
+                         "contact": {"retreat_distance": 0.5} if far else True})
     arm.run(int(0.9 * 8.0 / T.DT))
     held = kin.fk(arm.q)[0]
     arm.blocked, arm.force = True, 20.0
@@ -57,6 +63,15 @@ def short_history(kin, reach, seconds: float) -> None:
     d = np.linalg.norm(kin.fk(arm.sent[-1])[0] - held)
     print(f"max_history {seconds} s: the retrace ends {d * 1e3:.2f} mm from the TCP at the "
           f"collision after {(end - after) * T.DT:.2f} s")
+    q = np.array(arm.sent[after:end + 1])
+    tcp = np.array([kin.fk(x)[0] for x in q[-1001:]])
+    speed = np.linalg.norm(np.diff(tcp, axis=0), axis=1) / T.DT
+    acc = np.diff(speed)
+    flips = int(np.sum(np.sign(acc[1:]) * np.sign(acc[:-1]) < 0))
+    v = np.abs(np.diff(q, axis=0)).max(axis=1) / T.DT
+    last = np.flatnonzero(v > 0.0)[-1]
+    print(f"  TCP acceleration sign changes in its last 1000 ticks: {flips}; last moving tick: "
+          f"{speed[last - len(v)] * 1e3:.2e} mm/s at the TCP, {v[last]:.2e} rad/s a joint")
 
 
 def main() -> int:
