@@ -46,6 +46,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import enum
+import errno
 import json
 import logging
 import math
@@ -105,6 +106,8 @@ class ProcessGroup:
         ``exec``s the command: the child keeps its pid), its imports included."""
         argv = spec.argv
         if spec.nice > 0:
+            if shutil.which(argv[0]) is None:  # as Popen would, not nice's exit 127
+                raise FileNotFoundError(errno.ENOENT, "no such program", argv[0])
             if _NICE is None:
                 log.warning("no 'nice' program: %s starts at the launcher's niceness",
                             spec.name)

@@ -17,18 +17,19 @@ fixed-rate loop (``--rate``, default 30 Hz) decodes it, computes the forward kin
 sends one set of channels per tick. Each transform is
 stamped with the DriverState's ``stamp``, so a client pairs it with the state it came from.
 The 3D channels of a state (``/tf``, the TCP poses, the wrench arrow) are protobuf in
-Foxglove's schemas (:mod:`cdmp.apps.view_native`: the arm's written by one ``struct.pack``
-of plain floats, the arrow the SDK's message); the plots, the plan, the obstacles and the log
-are JSON, as in recordings. A tick runs every 33 ms on a machine with other processes, so it
-finds the CPU caches cold, where a numpy, Pinocchio or SDK-object call costs 10-30x its
-tight-loop time (``scripts/measure/view_cold.py``): the moving arm's tick is plain Python
-floats (forward kinematics of the links and of the commanded TCP by
+Foxglove's schemas (:mod:`cdmp.apps.view_native`: each written by one ``struct.pack`` of
+plain floats; the wrench arrow's deletion is the SDK's message); the plots, the plan, the
+obstacles and the log are JSON, as in recordings. A tick runs every 33 ms on a machine with
+other processes, so it finds the CPU caches cold, where a numpy, Pinocchio or SDK-object
+call costs 10-30x its tight-loop time (``scripts/measure/view_cold.py``): the moving arm's
+tick is plain Python floats (forward kinematics of the links and of the commanded TCP by
 :meth:`~cdmp.robot.frames.LinkFrames.rows`, the held check) but for the state's decoding.
 Every link's transform goes out every tick (``--rate``, 30 Hz), the arm moving or held: a
 client that judges the stream's rate sees 30 Hz whatever the robot does. ``--held-rate HZ``
 below the view's rate sends a held arm's channels (``/tf``, the TCP poses) less often: they
 go out when ``q`` or ``q_cmd`` moved by more than :data:`HELD_Q_RAD` or the gripper moved, a
-client subscribed, or every ``1 / HZ`` s; the wrench arrow (a noisy measurement: 0.2-0.5 N
+client subscribed, or at least ``HZ`` times a second (every ``floor(rate / HZ)`` ticks); the
+wrench arrow (a noisy measurement: 0.2-0.5 N
 from one state to the next in the sim) and the plots go out every tick.
 The newest plan (``<ns>/generator/plan``) is drawn when it comes, sent again to a client that
 subscribes later, and deleted when the generator's telemetry says the motion ended.
@@ -247,7 +248,8 @@ class Viewer:
         self._context: Any = None
         self._channels: dict[str, Any] = {}  # topic -> foxglove.Channel or a typed channel
         self.held_rate_hz = float(held_rate_hz)
-        self._held = _Held(max(1, round(self.rate_hz / self.held_rate_hz)))
+        # whole ticks, never fewer resends than asked (20 Hz at 30: every tick)
+        self._held = _Held(max(1, math.floor(self.rate_hz / self.held_rate_hz + 1e-9)))
         self._scene: Scene | None = None
         self._urdf = b""
         self._events: collections.deque[bytes] = collections.deque()

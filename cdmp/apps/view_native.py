@@ -78,8 +78,9 @@ _QUAT_HEAD = _varint(2 << 3 | 2) + _varint(_QUAT_LEN) + _W  # field 2 of the pos
 
 
 class ProtoWriter:
-    """Writes ``foxglove.FrameTransforms`` (one transform per URDF joint) and
-    ``foxglove.PoseInFrame`` as protobuf bytes, from rows ``x y z [m], qw qx qy qz``.
+    """Writes ``foxglove.FrameTransforms`` (one transform per URDF joint),
+    ``foxglove.PoseInFrame`` and the wrench arrow's ``foxglove.SceneUpdate`` (one entity, one
+    arrow) as protobuf bytes, from rows ``x y z [m], qw qx qy qz``.
 
     Args:
         joints: the URDF joints, one per row (:attr:`~cdmp.robot.frames.LinkFrames.joints`).

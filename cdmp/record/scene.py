@@ -230,17 +230,18 @@ def _x_to(direction: Sequence[float]) -> tuple[float, float, float, float]:
 
 
 class Spelling(Protocol):
-    """How the per-state 3D messages are written (:class:`JsonSpelling`, or the SDK's message
-    classes for ``cdmp view``). ``t`` is what :meth:`time` made of the state's ``stamp``;
-    positions are [m] in ``frame``, quaternions ``w x y z``."""
+    """How the per-state 3D messages are written (:class:`JsonSpelling` for recordings, or
+    protobuf bytes for ``cdmp view``: :class:`cdmp.apps.view_native.ProtoWriter`). ``t`` is
+    what :meth:`time` made of the state's ``stamp``; positions are [m] in ``frame``,
+    quaternions ``w x y z``."""
 
     def time(self, stamp: float) -> Any:
         """A ``stamp`` [s since epoch] as the messages' time."""
 
     def frame_transforms(self, t: Any, joints: Sequence[JointLink],
-                         rows: list[list[float]]) -> Any:
+                         rows: Sequence[Sequence[float]]) -> Any:
         """``foxglove.FrameTransforms``: each joint's child in its parent, from rows
-        ``x y z qw qx qy qz`` (:meth:`~cdmp.robot.frames.LinkFrames.transforms`)."""
+        ``x y z qw qx qy qz`` (:meth:`~cdmp.robot.frames.LinkFrames.rows`)."""
 
     def pose_in_frame(self, t: Any, frame: str, pos: Sequence[float],
                       wxyz: Sequence[float]) -> Any:

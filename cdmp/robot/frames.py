@@ -202,10 +202,11 @@ class LinkFrames:
             gripper = float(rng.uniform())
             fast = self.transforms(q, gripper).copy()
             slow = self._pinocchio_rows(self._q)
-            err = max(float(np.abs(fast - slow).max()),
-                      float(np.abs(np.array(self.rows(q.tolist(), gripper)) - slow).max()))
+            off = np.maximum(np.abs(fast - slow), np.abs(np.array(
+                self.rows(q.tolist(), gripper)) - slow))  # either way of computing them
+            err = float(off.max())
             if not err <= _SELF_CHECK_TOL:
-                worst = self._joints[int(np.abs(fast - slow).max(axis=1).argmax())].joint
+                worst = self._joints[int(off.max(axis=1).argmax())].joint
                 raise KinematicsError(f"URDF joint {worst!r} does not move its child as "
                                       f"origin * motion ({err:.3g} off Pinocchio)",
                                       value=worst)

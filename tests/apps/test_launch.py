@@ -241,13 +241,18 @@ def test_the_events_publisher_drops_rather_than_blocks(bus_port):
         assert launcher._events_pub.congestion_control == zenoh.CongestionControl.DROP
 
 
-def test_a_command_that_cannot_start_counts_as_a_death():
-    missing = Spec("ghost", ("/nonexistent/cdmp-ghost",))
+@pytest.mark.parametrize("nice", [0, 7])
+def test_a_command_that_cannot_start_counts_as_a_death(nice):
+    missing = Spec("ghost", ("/nonexistent/cdmp-ghost",), nice)
     policy = RestartPolicy(backoff=0.01, max_restarts=2)
     with Launcher([SLEEP, missing], policy=policy, bus=False, stagger=0.0) as launcher:
         _poll_until(launcher, lambda: launcher.status()["processes"]["ghost"]["state"]
                     == ProcState.GAVE_UP.value)
         assert launcher.status()["processes"]["sleeper"]["state"] == "running"
+        # refused as a program that cannot start, niced or not (not a child that exited)
+        exits = [e for e in launcher.events if e.kind == "process_exit"]
+        assert exits and all("failed to start" in e.message and e.data["pid"] == 0
+                             for e in exits), [e.message for e in launcher.events]
 
 
 def test_a_niced_process_runs_niced_from_its_first_start_and_after_every_restart(tmp_path):
@@ -268,6 +273,7 @@ def test_a_niced_process_runs_niced_from_its_first_start_and_after_every_restart
     lines = [tuple(map(int, line.split())) for line in out.read_text().splitlines()]
     assert [n for _, n in lines] == [min(base + 7, 19)] * 3, lines
     # the pids the launcher saw die are the ones that wrote (the last one: given up)
+    assert len(exits) == len(lines) - 1, (lines, exits)
     assert [pid for pid, _ in lines][:len(exits)] == [e["pid"] for e in exits], (lines, exits)
 
 

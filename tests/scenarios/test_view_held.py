@@ -85,6 +85,14 @@ def test_by_default_a_held_arm_is_drawn_every_tick(bus_port):
         assert viewer.counters["held"] == 0
 
 
+@pytest.mark.parametrize(("held_hz", "every"), [(30.0, 1), (20.0, 1), (15.0, 2), (1.0, 30),
+                                               (0.7, 42)])
+def test_a_held_arm_is_sent_again_at_least_as_often_as_asked(held_hz, every):
+    with Viewer(host="127.0.0.1", port=0, rate_hz=RATE_HZ, held_rate_hz=held_hz) as viewer:
+        assert viewer._held.resend_ticks == every  # whole ticks, never below the asked rate
+        assert RATE_HZ / every >= held_hz
+
+
 def test_a_held_rate_out_of_range_is_refused_by_name():
     for bad in (0.0, -1.0, 31.0):
         with pytest.raises(ConfigError, match="--held-rate"):
