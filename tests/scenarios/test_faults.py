@@ -541,11 +541,15 @@ def test_duplicated_and_reordered_commands_are_refused_and_never_applied(linked,
     seqs = [s.last_command_seq for s in ordered]
     assert all(b >= a for a, b in zip(seqs, seqs[1:], strict=False)), "an old seq applied"
     commands = sent.commands()
-    checked = guessed = 0
+    checked = guessed = gaps = 0
     reach = EXTRAPOLATE_CYCLES * iiwa14.QD_MAX * DT + 1e-12
     for a, s in zip(ordered, ordered[1:], strict=False):
         c = commands.get(s.last_command_seq)
         if c is None or s.status is not DriverStatus.COMMANDING:
+            continue
+        if s.seq != a.seq + 1:  # a state this log never got (the state publisher drops under
+            # congestion, by design): whether s took a new command is not known from a
+            gaps += 1
             continue
         off = np.abs(np.asarray(s.q_cmd) - np.asarray(c.q_des))
         if s.last_command_seq == a.last_command_seq:
@@ -558,7 +562,7 @@ def test_duplicated_and_reordered_commands_are_refused_and_never_applied(linked,
     print(f"dup/reorder: relay duplicated {stats['duplicated']}, reordered "
           f"{stats['reordered']} of {stats['received']}; driver refused {refused} as stale, "
           f"{checked} applied setpoints checked against their command ({guessed} of them "
-          "extrapolated)")
+          f"extrapolated; {gaps} after a state the log missed, not judged)")
 
 
 
@@ -567,6 +571,11 @@ LOCKSTEP = ("--lockstep", "--heartbeat", "1.0")
 and ``cut`` make it cycle without a new one, see tests/_lib/relay.py), its state published
 again only after 1 s without a command: the relay and the generator may be descheduled for
 tens of milliseconds on a loaded machine without that ever looking like a lost command."""
+
+
+INFLIGHT = 2
+"""Commands in flight between the relay's and the driver's counters at either snapshot of
+the missed-commands test (lockstep: one command per cycle, so one at each end)."""
 
 
 def _hiccup(v_peak: float) -> float:
@@ -598,6 +607,7 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
     _gen(client, GeneratorOp.LOAD, name="back",
          primitive=_swing_primitive(q0 + SWING, q0).to_dict())
     c_start = latest_state(drv_states).counters
+    r_start = relay.request("stats")["cmd"]
     profiles = {}
     for miss in (0.0, 0.1):
         relay.request("set", direction="cmd", miss=miss)
@@ -615,6 +625,7 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
     _wait_commanding(drv_states)
     c_end = wait_for(lambda: (s := latest_state(drv_states)) and s.counters.get(
         "accepted", 0) > c_start.get("accepted", 0) + 100 and s.counters, 30, "more cycles")
+    r_end = relay.request("stats")["cmd"]
     for name in ("out", "back"):
         base, lossy = profiles[(0.0, name)], profiles[(0.1, name)]
         hiccup = _hiccup(base["v_peak"])
@@ -649,10 +660,21 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
     # looked at: overwritten by a command that came with it, counted as superseded);
     # nothing else was refused, the watchdog never held
     superseded = c_end.get("superseded", 0) - c_start.get("superseded", 0)
+    # ... or for one the bus dropped on the way (the control publishers drop under congestion,
+    # by design): after a dropped command its stand-in is new to the driver, and taken. The
+    # drops are what the relay forwarded less what the driver received (taken, refused or
+    # superseded), within the commands in flight at the two snapshots (one each, lockstep)
+    def delta(name: str) -> int:
+        return c_end.get(name, 0) - c_start.get(name, 0)
+
+    forwarded = r_end["forwarded"] - r_start["forwarded"]
+    dropped = forwarded - (delta("accepted") + delta("rejected") + superseded)
+    assert -INFLIGHT <= dropped <= INFLIGHT + 0.002 * forwarded, (dropped, forwarded)
     for reason in ("stale", "step", "far_from_hold", "joint_limit", "bad_payload"):
-        n = c_end.get(f"rejected_{reason}", 0) - c_start.get(f"rejected_{reason}", 0)
+        n = delta(f"rejected_{reason}")
         if reason == "stale":
-            assert missed - superseded <= n <= missed, (n, missed, superseded)
+            assert missed - superseded - max(dropped, 0) - INFLIGHT <= n <= missed, (
+                n, missed, superseded, dropped)
         else:
             assert n == 0, (reason, n)
     assert c_end.get("watchdog_trips", 0) == c_start.get("watchdog_trips", 0)
