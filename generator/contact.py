@@ -40,8 +40,13 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    (the phase back at its start; the oldest executed setpoint kept), and a second contact
    still stops it. Measured on the same cases after: worst 12.1 mm and 10.1 mm; contact time,
    peak and force left unchanged. The retrace backs out no slower than the thesis's (one
-   recorded setpoint per tick), nor than ``retreat_speed`` at the TCP (it skips setpoints
-   recorded closer together, each joint within half its top speed), and its rate follows
+   recorded setpoint per tick), nor than ``retreat_speed`` at the TCP if one is set (it skips
+   setpoints recorded closer together, each joint within half its top speed; the default 0
+   keeps the thesis's mirrored speed: with 30 mm/s the 5.7 retrace backed out 161 mm instead
+   of 132 mm and its link 7 ended 10.8 mm from the box instead of 14.5, once 4.8 mm in CI:
+   backing further along the path brings back links that passed where the box now stands),
+   it stops where ``retreat_time`` ends (its braking, about ``2 r tau`` of path, starts that
+   much earlier), and its rate follows
    its target through a critically damped filter (:data:`RETREAT_SMOOTH`), braking
    continuously onto the oldest setpoint and braking to a stop on a STOP or HOLD: the
    command's velocity stays continuous, and its acceleration too but for the retreat's
@@ -117,7 +122,8 @@ class ContactParams:
             collision, :data:`generator.reaction.ONSET_AGE`) and ``retreat_time`` has
             passed, bounded by the path's start; 0: ``retreat_time`` alone.
         retreat_speed: the ``retrace`` retreat's smallest TCP speed [m/s]: it skips executed
-            setpoints recorded closer together (a slow approach); 0: one per tick at least.
+            setpoints recorded closer together (a slow approach); 0 (the default): one per
+            tick, the thesis's mirrored speed (item 4 of the module docstring says why).
     """
 
     force_limit: float | None = None
@@ -126,7 +132,7 @@ class ContactParams:
     backoff: float = 1.0
     backoff_max: float = 0.1
     retreat_distance: float = 0.015
-    retreat_speed: float = 0.03
+    retreat_speed: float = 0.0
 
     def __post_init__(self) -> None:
         for name in CONTACT_KEYS:

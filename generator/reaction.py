@@ -27,7 +27,14 @@ from cdmp.protocol import DriverState, RetreatPolicy, Severity
 from cdmp.robot.kinematics import Kinematics
 
 from .canonical import Coupling
-from .contact import ContactMonitor, ContactParams, ExecutedPath, Release, away_from_contact
+from .contact import (
+    RETREAT_SMOOTH,
+    ContactMonitor,
+    ContactParams,
+    ExecutedPath,
+    Release,
+    away_from_contact,
+)
 from .runner import Runner, RunnerState
 
 __all__ = ["ContactReaction", "FIRST", "SECOND", "runner_coupling"]
@@ -289,7 +296,18 @@ class ContactReaction:
                 return False
             q_cmd[:] = path.at(path.i)
             return True
-        if not path.brake and self.retreat_done(path.backed, q_cmd):
+        # braking from the glide's rate r (recorded ticks per tick) and its change a still
+        # backs out 2 r tau + a tau^2 of recorded path (critically damped to 0, time constant
+        # tau = RETREAT_SMOOTH): it
+        # starts that early, so the retrace stops where retreat_time ends, as the thesis's
+        # does (not further back, where other links passed: 5.7, link 7 ended 4.8 mm from the
+        # box after braking past it by ~38 mm of path)
+        tau = RETREAT_SMOOTH * path.rate_hz  # [ticks]; the rest from r and its change a
+        ahead = max(2.0 * path.r * tau + path.a * tau * tau, 0.0) / path.rate_hz  # [s]
+        # retreat_time on the retrace's own clock (path.t: the part a release skipped and the
+        # release's own ticks count, as in the thesis's retrace; the glide backs out at least
+        # one recorded setpoint per tick, so never less path than that)
+        if not path.brake and self.retreat_done(path.t + ahead, q_cmd):
             path.brake = True  # (latched: no FK per tick once it brakes)
         jac = self._kin().jacobian(q_cmd)[:3]
         if not path.glide_back(dt, jac, rel.params.retreat_speed, path.brake, self._cand):

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
 
 import pytest
@@ -17,13 +20,30 @@ def _burn(seconds: float) -> None:
         pass
 
 
-def test_a_cycle_is_the_cpu_time_between_two_marks():
-    cpu = CycleCpu()
+_CYCLES = """
+import json, time
+from cdmp.rt import CycleCpu
+
+def burn(seconds):
+    end = time.process_time() + seconds
+    while time.process_time() < end:
+        pass
+
+cpu = CycleCpu()
+cpu.mark()
+for i in range(101):  # 99 cycles of 1 ms and 2 of 10 ms
+    burn(0.010 if i in (30, 70) else 0.001)
     cpu.mark()
-    for i in range(101):  # 99 cycles of 1 ms and 2 of 10 ms
-        _burn(0.010 if i in (30, 70) else 0.001)
-        cpu.mark()
-    r = cpu.report()
+print(json.dumps(cpu.report()))
+"""
+
+
+def test_a_cycle_is_the_cpu_time_between_two_marks():
+    """In a fresh interpreter: process time counts every thread, and this test process runs
+    others (bus sessions of earlier tests) that would add their CPU to the cycles'."""
+    out = subprocess.run([sys.executable, "-c", _CYCLES], capture_output=True, text=True,
+                         timeout=60, check=True)
+    r = json.loads(out.stdout)
     assert r["cpu_cycles"] == 101
     # CPU time, not wall time: a loaded machine stretches the wall clock, not these
     assert 1000 <= r["cpu_us_p50"] < 1300

@@ -175,7 +175,8 @@ def test_the_retreat_backs_out_along_the_path_it_came(kin, q0):
 
 def test_a_second_contact_during_the_retreat_releases_and_stops(kin, q0):
     c = _cases(kin, q0, 1, seed=13)[0]
-    cell = ContactCell(kin, c["prim"], space="joint", options={"retreat": "retrace"})
+    cell = ContactCell(kin, c["prim"], space="joint", options={
+        "retreat": "retrace", "contact": {"retreat_speed": 0.03}})  # a glide at >= 30 mm/s
     cell.sim.add_obstacle("box", shape="box", size=[c["half"]] * 3,
                           pos=box_on_path(c["pos"], c["fraction"], c["half"]))
     placed, tcp = [], []

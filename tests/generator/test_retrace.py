@@ -263,6 +263,8 @@ def test_executed_path_ring_keeps_the_newest_and_counts_from_the_start():
 # ------------------------------------------- the retreat ends clear, however slow the approach
 SLOW = 8.0  # tau of the slow reach: the reach takes 8 s [-]
 CLEAR = 0.015  # the contact reaction's default retreat_distance [m]
+GLIDE = 0.03  # the retrace's TCP speed floor these tests run with [m/s] (default 0: the
+# thesis's mirrored speed, one recorded setpoint per tick)
 
 
 def _slow_collision(kin, reach, retreat: str, space: str, tau: float = SLOW, **contact):
@@ -272,7 +274,7 @@ def _slow_collision(kin, reach, retreat: str, space: str, tau: float = SLOW, **c
     arm = Arm(kin, reach)
     arm.request(Op.RUN, name="reach", space=space, tau=tau,
                 coupling={**COLLIDE, "retreat_time": 0.3},
-                options={"retreat": retreat, "contact": contact or True})
+                options={"retreat": retreat, "contact": {"retreat_speed": GLIDE, **contact}})
     arm.run(int(0.9 * tau / DT))
     held = kin.fk(arm.q)[0]
     arm.blocked, arm.force = True, 20.0  # an obstacle: the arm stops, 20 N at the TCP
