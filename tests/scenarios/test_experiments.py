@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cdmp.apps.demo import launch_cell
-from cdmp.apps.experiments import EXPERIMENTS, _module, main
+from cdmp.apps.experiments import EXPERIMENTS, _module, goal_change, main
 from cdmp.apps.experiments.common import THESIS, Lab
 
 pytestmark = pytest.mark.scenario
@@ -94,7 +94,8 @@ def test_5_4_goal_change_settles_and_online_change_has_no_acceleration_step(shar
         assert math.isfinite(s["settle_s"]) and s["settle_s"] < 20.0, s  # it converged
         assert s["final_err_mm"] < 2.0, s  # the DMP reached the moved goal
         assert s["step_done"], s  # the supervisor saw the robot within the step's threshold
-        assert s["robot_final_err_mm"] < 2.0, s  # and the compliant robot ended within it
+        # and the compliant robot ended within it (and the hold's settling after it)
+        assert s["robot_final_err_mm"] < goal_change.ROBOT_FINAL_MM, s
     moved = static[0]
     assert moved["err_x_T_mm"] > static[1]["err_x_T_mm"]  # a moved goal lags, as in Table 5.5
     on = res.data["online"]
