@@ -47,6 +47,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from fri_conformance import _port as quiet_port  # (this folder: a bindable, quiet FRI port)
 
 from cdmp.apps.cell import Cell
 from cdmp.bus import free_base_port
@@ -55,20 +56,6 @@ from cdmp.protocol import DriverState, DriverStatus, Mode, SimRequest, decode
 from drivers.fri import fake_script
 
 PERIOD = 0.005  # [s] the story test's send period
-
-
-def _quiet_port() -> int:
-    import select
-
-    for port in range(30209, 30199, -1):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            try:
-                s.bind(("0.0.0.0", port))
-            except OSError:
-                continue
-            if not select.select([s], [], [], 0.3)[0]:
-                return port
-    raise SystemExit("no quiet FRI port in 30200-30209")
 
 
 class _Watch:
@@ -173,7 +160,7 @@ def main() -> int:
 
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port), "PYTHONUNBUFFERED": "1"}
-    fri_port = _quiet_port()
+    fri_port = quiet_port()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         fake_address = s.getsockname()
