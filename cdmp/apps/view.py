@@ -61,6 +61,7 @@ import collections
 import json
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -568,8 +569,28 @@ def _parser() -> argparse.ArgumentParser:
                     help="replay speed, times real time (default 1)")
     ap.add_argument("--layout", action="store_true",
                     help="print the Foxglove layout (deploy/foxglove/cdmp.layout.json) and exit")
+    ap.add_argument("--nice", type=int, default=NICE, metavar="N",
+                    help=f"CPU niceness of the view, 0-19 (default {NICE}: below the cell's "
+                         "control loop on a shared host; never lowered)")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
     return ap
+
+
+NICE = 10
+"""The view's default CPU niceness: a client's view is never in the control loop, and on the
+cell's own host its ticks (about 1.4 ms of CPU every 33 ms, in bursts) compete with the 1 kHz
+driver and generator for the cores; the library is niced the same way (``library.nice``)."""
+
+
+def lower_priority(nice: int) -> int:
+    """Raise this process's niceness to ``nice`` (0-19) if it is below; it is never lowered
+    (a view started under ``nice -n 19`` stays there). Call it before any thread starts: a
+    Linux thread takes its niceness from the thread that creates it (Zenoh's and the Foxglove
+    server's threads included). Returns the niceness now."""
+    if not 0 <= nice <= 19:
+        raise ConfigError(f"--nice {nice!r} out of range [0, 19]", value=nice, allowed=(0, 19))
+    now = os.nice(0)
+    return os.nice(nice - now) if nice > now else now
 
 
 def _announce(host: str, port: int, what: str) -> None:
@@ -583,6 +604,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.layout:
         sys.stdout.write(layout())
         return 0
+    lower_priority(args.nice)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ConfigError(f"--duration must be a positive number of seconds, got "
                           f"{args.duration!r}", value=args.duration)

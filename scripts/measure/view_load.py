@@ -46,6 +46,7 @@ sys.path.insert(0, str(ROOT / "tests" / "_lib"))
 from foxglove_client import FoxgloveClient  # noqa: E402
 
 from cdmp.apps import bench_loop  # noqa: E402
+from cdmp.apps.view import NICE  # noqa: E402
 from cdmp.bus import free_base_port  # noqa: E402
 from cdmp.errors import BusError  # noqa: E402
 from cdmp.record.scene import SCHEMAS, TOPICS  # noqa: E402
@@ -117,14 +118,34 @@ class _Watcher(threading.Thread):
             self.result["error"] = f"{type(e).__name__}: {e}"
 
 
+BURN = """
+import os, sys, time
+os.nice(int(sys.argv[3]))
+burn, period = float(sys.argv[1]) * 1e-6, 1.0 / float(sys.argv[2])
+nxt = time.monotonic()
+while True:
+    t = time.thread_time()
+    while time.thread_time() - t < burn:
+        pass
+    nxt += period
+    time.sleep(max(0.0, nxt - time.monotonic()))
+"""
+
+
 def _run(view_root: Path | None, rate: float, duration: float, window: float,
-         view_rate: float) -> dict:
-    """One bench run; with ``cdmp view`` (and a client) from ``view_root`` unless None."""
+         view_rate: float, burn_us: float = 0.0) -> dict:
+    """One bench run; with ``cdmp view`` (and a client) from ``view_root`` unless None; with
+    a process burning ``burn_us`` of CPU per view tick instead (at the view's niceness) if
+    that is above 0."""
     port = free_base_port()
     bench_loop.free_base_port = lambda: port  # the bench's cell on the port the view watches
-    view = watcher = None
+    view = watcher = burner = None
     log = ROOT / f".view_load_{port}.log"
     load_before = _loadavg().split()[:3]
+    if burn_us > 0.0:
+        burner = subprocess.Popen([sys.executable, "-c", BURN, str(burn_us), str(view_rate),
+                                   str(NICE)])
+        cpu0, t0 = _cpu_s(burner.pid), time.monotonic()
     if view_root is not None:
         env = {**os.environ, "CDMP_BUS_PORT": str(port)}
         if view_root != ROOT:  # another checkout's cdmp first on the path
@@ -153,9 +174,15 @@ def _run(view_root: Path | None, rate: float, duration: float, window: float,
         if view is not None:
             view.terminate()
             view.wait(20)
+        if burner is not None:
+            burn_pct = round(100 * (_cpu_s(burner.pid) - cpu0) / (time.monotonic() - t0), 2)
+            burner.kill()
+            burner.wait(20)
     keep = ("error", "rate_hz", "deadline_miss_pct", "jitter_us_p99", "driver_overruns",
             "driver_cycles", "latency_us", "motions")
     row = {"view": None if view_root is None else str(view_root),
+           **({"burner_us_per_tick": burn_us, "burner_cpu_pct_of_one_core": burn_pct}
+              if burner is not None else {}),
            **{k: out[k] for k in keep if k in out},
            "loadavg": [load_before, _loadavg().split()[:3]]}
     if out.get("driver_cycles"):
@@ -177,6 +204,10 @@ def main() -> int:
     ap.add_argument("--view-rate", type=float, default=30.0, help="the view's rate [Hz] (30)")
     ap.add_argument("--baseline", metavar="DIR", type=Path, default=None,
                     help="also run the cdmp view of this checkout (a third case per pair)")
+    ap.add_argument("--burner", metavar="US", type=float, default=0.0,
+                    help="also run, instead of the view, a process that burns US of CPU per "
+                         "view tick at the view's niceness: does any load of that size do "
+                         "what the view does? (a further case per pair)")
     args = ap.parse_args()
     if args.window > args.duration - 5:
         ap.error("--window must be at least 5 s shorter than --duration")
@@ -188,6 +219,10 @@ def main() -> int:
         for view_root in cases:
             report["runs"].append(_run(view_root, args.rate, args.duration, args.window,
                                        args.view_rate))
+            print(json.dumps(report["runs"][-1]), file=sys.stderr, flush=True)
+        if args.burner > 0.0:
+            report["runs"].append(_run(None, args.rate, args.duration, args.window,
+                                       args.view_rate, args.burner))
             print(json.dumps(report["runs"][-1]), file=sys.stderr, flush=True)
     report["loadavg_after"] = _loadavg()
     print(json.dumps(report, indent=1))

@@ -37,10 +37,13 @@ def test_the_repository_layout_is_the_generated_one_and_uses_the_served_topics(c
     (["--port", "70000"], r"--port 70000 out of range"),
     (["--speed", "0"], r"--speed 0.0 out of range"),
     (["--duration", "-1"], r"--duration must be a positive"),
+    (["--nice", "20"], r"--nice 20 out of range"),
+    (["--nice", "-1"], r"--nice -1 out of range"),
 ])
 def test_bad_options_are_refused_by_name(argv, match):
+    # (in this process: --nice 0 keeps the test process's niceness where it is)
     with pytest.raises(ConfigError, match=match):
-        view.main(argv)
+        view.main(["--nice", "0", *argv])
 
 
 def test_a_replay_of_a_missing_or_non_mcap_file_is_refused(tmp_path):

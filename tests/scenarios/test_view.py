@@ -15,8 +15,10 @@ the same way (its states are in the file), then served by ``cdmp view --replay``
 from __future__ import annotations
 
 import collections
+import os
 import re
 import time
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -25,6 +27,7 @@ from foxglove_client import SUBPROTOCOLS, FoxgloveClient
 from mcap.reader import make_reader
 from support import wait_for
 
+from cdmp.apps import view
 from cdmp.apps.cell import Cell
 from cdmp.apps.view import URDF_URI
 from cdmp.protocol import (
@@ -96,13 +99,30 @@ def random_poses(n: int, seed: int) -> list[np.ndarray]:
 
 
 def start_view(procs, *args: str) -> int:
-    procs.start("view", "view", "--host", "127.0.0.1", "--port", "0", *args)
+    proc = procs.start("view", "view", "--host", "127.0.0.1", "--port", "0", *args)
 
     def port():
         m = re.search(r"ws://127\.0\.0\.1:(\d+)", procs.log("view"))
         return int(m.group(1)) if m else None
 
-    return wait_for(port, 60, "cdmp view to serve", show=lambda: procs.log("view"))
+    port = wait_for(port, 60, "cdmp view to serve", show=lambda: procs.log("view"))
+    # serving: its Zenoh and Foxglove server threads run, each at the view's niceness (a
+    # Linux thread takes it from the thread that made it), below the control loop's
+    nices = thread_nices(proc.pid)
+    assert len(nices) >= 3 and set(nices.values()) == {max(view.NICE, os.nice(0))}, nices
+    return port
+
+
+def thread_nices(pid: int) -> dict[str, int]:
+    """Each thread's niceness (``/proc/<pid>/task/<tid>/stat`` field 19), by ``name/tid``."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            head, rest = (task / "stat").read_text().rsplit(")", 1)
+        except FileNotFoundError:  # a thread that just ended
+            continue
+        out[f"{head.split('(', 1)[1]}/{task.name}"] = int(rest.split()[16])
+    return out
 
 
 def ns_of(time_dict: dict) -> int:
