@@ -621,6 +621,9 @@ class ExecutedPath:
         mm *= 1.0 / dt
         np.maximum(u, mm, out=u)
         np.minimum(u, 1.0, out=u)
+        if f > 0.0 and u[0] > f:  # the point is f of a segment from at(top): f of a tick
+            u[0] = f  # (weighted as a whole tick, the glide crept up to it and never reached
+            # it: without a floor it stopped there dead, braking at r 0.999)
         np.cumsum(u, out=self._cumu[:m])
         return m
 

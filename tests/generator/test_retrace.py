@@ -35,7 +35,7 @@ from cdmp.protocol import (
 )
 from cdmp.robot.kinematics import Kinematics
 from generator import fit, make_continuous
-from generator.contact import ExecutedPath
+from generator.contact import RETREAT_SMOOTH, ExecutedPath
 from generator.core import GeneratorCore
 
 Q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])  # the start pose [rad]
@@ -427,6 +427,26 @@ def test_the_glide_stops_without_a_velocity_step(kin):
     pts = _glide(_slow_line(kin), kin, finish_at=100)
     v = np.abs(np.diff(pts, axis=0)).max(axis=1) / DT
     assert len(pts) > 150 and v[:100].min() > 1e-3  # it was moving when told to finish
+    assert v[-1] < 1e-5, v[-1]
+
+
+def test_at_the_mirrored_speed_the_glide_brakes_through_its_braking_path(kin):
+    """No floor (``retreat_speed`` 0, the default): one recorded setpoint per tick until told
+    to finish, then a smooth stop 2 tau of path further back (critically damped from r = 1:
+    the path the reaction's braking anticipates). The glide's first segment, from a point
+    between two setpoints, weighed as a whole tick stopped it dead within two ticks of the
+    finish, 0.1 s of path short of where retreat_time ends."""
+    path = _slow_line(kin)
+    finish_at = 300
+    pts = _glide(path, kin, v_min=0.0, finish_at=finish_at)
+    newest = path.at(path.n - 1)
+    step = DQ / 6000
+    backed = (newest - pts) @ step / (step @ step)  # recorded ticks back along the line
+    np.testing.assert_allclose(backed[:finish_at + 1], np.arange(finish_at + 1), atol=1e-9)
+    braking = backed[-1] - finish_at
+    tau = RETREAT_SMOOTH / DT
+    assert abs(braking - 2 * tau) < 2.0, braking
+    v = np.abs(np.diff(pts, axis=0)).max(axis=1) / DT
     assert v[-1] < 1e-5, v[-1]
 
 
