@@ -82,6 +82,15 @@ HOLD_YIELD_MAX = 0.3
 """A holding arm gives way to one push by at most this much in all [rad, joint norm]: a
 force that goes on (a load, a wall it was parked against) must not walk the arm away."""
 
+RELEASED = 1.0
+"""A holding arm that gave way to a push goes on giving way while the TCP force stays this much
+[N] above its level with nothing pushing (:class:`HoldYield`): a push that stops just under the
+threshold is left, not pressed on with up to the threshold."""
+
+BASE_TIME = 1.0
+"""The time constant [s] of :class:`HoldYield`'s level of the TCP force with nothing pushing
+(the estimate's bias and model error at the held pose; a push's force stays out of it)."""
+
 RETREAT_SMOOTH = 0.05
 """Time constant [s] of the critically damped filter the retrace's TCP speed follows its
 target through (a speed step of dv gives at most dv / (e * RETREAT_SMOOTH) of acceleration;
@@ -653,6 +662,8 @@ class HoldYield:
         self._bump = bump
         self._events = events
         self._since = 10**9  # ticks since the last yield
+        self._base = math.nan  # [N] the TCP force with nothing pushing (a slow mean)
+        self._k_base = 1.0 / (BASE_TIME * rate_hz)
         self._yielded = 0.0  # how far [rad] the hold gave way to the push going on
 
     def take_over(self, q_cmd: np.ndarray, running: Release | None) -> None:
@@ -663,9 +674,15 @@ class HoldYield:
         if running is not None and running.releasing:
             hold.start(q_cmd, running.target, to=running.target, stop=True)
 
-    def step(self, dt: float, q_cmd: np.ndarray, q: np.ndarray, force: float) -> None:
+    def step(self, dt: float, q_cmd: np.ndarray, q: np.ndarray, force: float,
+             away=None) -> None:
         """One holding tick: the setpoint ``q_cmd`` [rad] (updated in place), the arm at
-        ``q`` [rad], the TCP force [N]."""
+        ``q`` [rad], the TCP force [N]. ``away``: a callable returning the joint move [rad]
+        away from what pushes (:func:`away_from_contact`; called only to give way), or None:
+        the arm's deflection from the setpoint (``q - q_cmd``, ``backoff`` times beyond
+        the arm) tells the direction, which holds only for an arm that was still: just
+        after a release the arm lags a setpoint already moved off the obstacle, and its
+        deflection points back into it."""
         rel, mon = self.release, self.monitor
         self._since += 1
         if rel.active:
@@ -678,7 +695,16 @@ class HoldYield:
         if new_push:
             self._yielded = 0.0
         if not mon.step(dt, force):
-            return
+            if new_push:  # nothing pushing: the estimate's own level (bias, model error)
+                if force < mon.threshold:
+                    base = self._base
+                    self._base = force if math.isnan(base) else base + self._k_base * (
+                        force - base)
+                return
+            if not force > self._base + RELEASED or self._yielded >= HOLD_YIELD_MAX:
+                return
+            # a push given way to still presses, under the threshold (a hand that stopped):
+            # on until it is left, RELEASED above the level with nothing pushing
         if self._yielded >= HOLD_YIELD_MAX:  # a push that goes on and on: hold from here
             if self._yielded < math.inf:  # once per push
                 self._bump("hold_yield_limits")
@@ -689,7 +715,7 @@ class HoldYield:
             self._since = 0
             mon.impulse = 0.0
             return
-        lead = rel.start(q_cmd, q, stop=True)
+        lead = rel.start(q_cmd, q, stop=True, away=None if away is None else away())
         self._yielded += float(np.linalg.norm(rel.target - q_cmd))
         self._bump("hold_yields")
         if new_push:  # one event per push, not per yield

@@ -40,7 +40,7 @@ from cdmp.robot.kinematics import Kinematics
 
 from .blend import Blend
 from .canonical import Coupling
-from .contact import AWAY_TCP, HOLD_YIELD_MAX, ContactParams, HoldYield
+from .contact import AWAY_TCP, HOLD_YIELD_MAX, ContactParams, HoldYield, away_from_contact
 from .feedforward import FeedForward
 from .handguide import HandGuidance
 from .primitive import Primitive
@@ -60,6 +60,10 @@ LOCKSTEP_STALE = 10.0
 (``SupervisorPolicy.stale_after_lockstep``): a silent lockstep driver has stopped its robot
 clock, so nothing moves; a loaded machine stalled one for over 2 s. A dead driver is caught at
 once by the supervisor's watch of its liveliness token (the supervisor then stops us)."""
+
+STILL = 1e-4
+"""A stopped motion is at rest once no joint of its setpoint moves faster than this [rad/s]:
+its hold may take over without a velocity or acceleration step."""
 
 RETREAT_POLICIES = tuple(RetreatPolicy)
 """``phase``: the thesis's latched negative decay rate (3.17), the DMP runs backwards in phase;
@@ -161,6 +165,12 @@ class GeneratorMachine:
         self._hold = None if hold_contact is None else HoldYield(
             hold_threshold, hold_contact, N_JOINTS, rate_hz, bump=self.bump,
             events=self.events)
+        self._stopped_hold = False  # a stopped motion, still: the hold gives way (see tick)
+        self._away_st: DriverState | None = None
+        self._away_k = np.zeros(N_JOINTS)
+        self._away_buf = np.zeros(N_JOINTS)
+        self._moved = math.inf  # [rad] the runner's setpoint moved last tick, at most a joint
+        self._dt = 1.0 / rate_hz
 
     # --------------------------------------------------------------- inputs
     def bump(self, key: str) -> None:
@@ -359,6 +369,7 @@ class GeneratorMachine:
         runner = prim.runner(start=start, goal=goal, tau=req.tau,
                              coupling=runner_coupling(coupling, contact))
         self._runner = runner
+        self._stopped_hold, self._moved = False, math.inf
         self._ff = FeedForward(self.kinematics, self._q_des) if feedforward else None
         self._react.begin(req.name, policy, coupling.retreat_time, contact,
                           coupling.force_threshold, coupling.mode is CanonicalMode.AUTONOMOUS
@@ -401,8 +412,38 @@ class GeneratorMachine:
             return np.concatenate([pos, quat])
         return self._q_des.copy()
 
+    def _away(self) -> np.ndarray:
+        """A hold's way out of a push: along the external torque of the state it last saw
+        (:func:`~generator.contact.away_from_contact`), not the arm's lag behind a setpoint
+        that a release (or the hold's own last yield) has just moved off the obstacle."""
+        st = self._away_st
+        return away_from_contact(st.tau_ext, self._away_k,
+                                 self._hold.release.params.backoff_max,
+                                 self.kinematics.jacobian(st.q)[:3], self._away_buf)
+
+    def _motion_still(self) -> bool:
+        """STOPPED by the motion itself and at rest, with the contact reaction on: the
+        retrace finished, or the phase retreat's runner ramped to rest, or a second
+        contact's release arrived (not a STOP or HOLD still ramping down: that goes idle
+        once still)."""
+        if self._stopped_hold:
+            return True
+        react = self._react
+        if self.state is not GeneratorState.STOPPED or self._halting or react.release is None:
+            return False  # (a run with the thesis's mechanism alone holds stiffly, as its)
+        if react.release.releasing:
+            return False
+        if react.stopped:
+            return True
+        if self._moved > STILL * self._dt:  # (a task-space setpoint: the IK converging)
+            return False
+        if react.path.retracing:
+            return react.done
+        return self._runner.state is RunnerState.STOPPED and self._runner.speed == 0.0
+
     def _to_idle(self, why: str) -> None:
-        if self._hold is not None:
+        holding, self._stopped_hold = self._stopped_hold, False
+        if self._hold is not None and not holding:  # (a stopped hold's yield goes on)
             self._hold.take_over(self._q_des, self._react.release)
         self._runner = self._ff = None
         self._react.end()
@@ -517,7 +558,26 @@ class GeneratorMachine:
             if k_override is not None:
                 k = k_override
         elif self._runner is not None and dt > 0.0:
+            if self._hold is not None and self._motion_still():
+                # a retreat (or a second contact's release) has come to rest: the motion is
+                # over (a resume runs the step again from here), so the arm holds as when
+                # idle and gives way to what pushes it (a hand that goes on moving into it,
+                # the soft obstacle it left pressed), not the runner's stiff setpoint
+                if not self._stopped_hold:
+                    self._hold.take_over(self._q_des, None)
+                    self._stopped_hold = True
+                if held:  # the driver holds: adopt its setpoint, as when idle
+                    self._q_des[:] = st.q_cmd
+                else:
+                    self._away_st, self._away_k = st, k
+                    self._hold.step(dt, self._q_des, st.q, self._force, self._away)
+                return Tick(self._q_des, k, d)
+            before = self._away_buf  # (free until a yield: the last tick's setpoint)
+            np.copyto(before, self._q_des)
             self._step_runner(dt, st)
+            np.subtract(self._q_des, before, out=before)
+            np.abs(before, out=before)
+            self._moved = float(before.max())
             ff = self._ff  # not while retracing the recorded setpoints, nor after a release
             react = self._react
             tau_ff = ff.step(self._q_des, dt, k, d) if ff and not react.path.retracing and not (
@@ -530,7 +590,8 @@ class GeneratorMachine:
         elif self._hold is not None and self.state is GeneratorState.IDLE and not held and (
             dt > 0.0
         ):
-            self._hold.step(dt, self._q_des, st.q, self._force)
+            self._away_st, self._away_k = st, k
+            self._hold.step(dt, self._q_des, st.q, self._force, self._away)
         return Tick(self._q_des, k, d)
 
     def _step_runner(self, dt: float, st: DriverState) -> None:

@@ -235,10 +235,57 @@ def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
     assert rest[False] > THRESHOLD  # held stiffly, the arm presses back...
     print(f"moving box: above threshold {t[0]:.3f} s yielding, {t[1]:.3f} s stiff; left "
           f"{rest[True]:.2f} N yielding, {rest[False]:.2f} N stiff")
-    # ...giving way, it does not. It yields while the force is above the threshold, so a push
-    # that stops just under it is left pressing with up to the threshold (issue 13 asks for
-    # < 1 N: not met here; a lower level would make the arm drift on sensor noise)
-    assert t[0] < 0.3 and rest[True] < THRESHOLD
+    # ...giving way, it does not, and it goes on giving way to a push that stopped under the
+    # threshold until it is left (generator.contact.RELEASED: 4.2 N was left pressing)
+    assert t[0] < 0.3 and rest[True] < 1.0
+
+
+@pytest.mark.parametrize("space", ["joint", "task"])
+@pytest.mark.parametrize("retreat", ["phase", "retrace"])
+def test_a_stopped_arm_gives_way_to_an_obstacle_moving_into_it_after_its_retreat(
+        kin, q0, retreat, space):
+    """After a collision's retreat the generator is STOPPED, holding where the retreat
+    ended, until the supervisor runs the step again: a hand that then moves into the arm
+    (bench contact's ``hand`` case: it came on after the retreat) is given way to, as when
+    idle; the runner's stiff hold pressed 44 N back at it for good (the thesis's mechanism
+    alone still holds stiffly). The box comes from a random side, seeded."""
+    c = _cases(kin, q0, 1, seed=17)[0]
+    rng = np.random.default_rng([("phase", "retrace").index(retreat),
+                                 ("joint", "task").index(space)])
+    out = {}
+    for contact in (True, False):
+        cell = ContactCell(kin, c["prim"], space=space,
+                           options={"retreat": retreat, "contact": contact})
+        cell.sim.add_obstacle("box", shape="box", size=[c["half"]] * 3,
+                              pos=box_on_path(c["pos"], 0.5, c["half"]))
+        first = cell.run(c["duration"] * 1.2 + 2.5, obstacle="box")
+        assert first.end == "STOPPED" and first.counters.get("releases", 0) == int(contact)
+        cell.sim.remove_obstacle("box")
+        for _ in range(300):  # the hold settles on
+            cell.step()
+        side = rng.normal(size=3)
+        side[2] = abs(side[2])
+        side /= np.linalg.norm(side)
+        tcp = cell.sim.tcp_pose[:3].copy()
+        cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=tcp)
+        for gap in np.arange(0.06, 0.3, 0.005):  # 5-10 mm clear of the arm (the gripper)
+            start = tcp + side * gap
+            cell.sim.move_obstacle("hand", start)
+            if cell.sim.clearance("hand")[0] > 0.005:
+                break
+        t0 = cell.time
+        for k in range(1500):  # 5 cm/s for 4 cm into the arm, then it stays
+            cell.sim.move_obstacle("hand", start - side * min(k, 800) * 0.05e-3)
+            cell.step()
+        f = cell.sim.contact_log.since(t0).forces["hand"]
+        out[contact] = (float((f > THRESHOLD).sum()) * 1e-3, float(f[-200:].mean()),
+                        cell.machine.state.value, cell.machine.counters.get("hold_yields", 0))
+    print(f"{retreat}/{space}: after the retreat (contact time, left, end, yields) giving "
+          f"way {out[True]}, thesis alone {out[False]}")
+    t, left, end, yields = out[True]
+    assert out[False][3] == 0 and out[False][1] > max(2.0, left + 1.0)  # stiff: presses on
+    assert end == "STOPPED" and yields >= 1  # (still the stopped motion: resume re-runs)
+    assert t < 0.3 and left < 1.0
 
 
 def test_a_step_with_planned_contact_takes_its_force_limit(kin, q0):
