@@ -31,7 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cdmp.apps.cell import Cell
-from cdmp.errors import CdmpError
+from cdmp.errors import CdmpError, KinematicsError
 from cdmp.protocol import GeneratorState, Mode
 from cdmp.robot.kinematics import Kinematics
 from generator.orientation import make_continuous
@@ -104,8 +104,9 @@ def make_reach(kin: Kinematics, rng: np.random.Generator, *, name: str, space: s
         goal = p0 + dist * direction
         if not _workspace_ok(goal):
             continue
-        q_goal, info = kin.ik(q0, goal, quat0)
-        if not info.converged:
+        try:  # (an unreachable goal raises: draw another)
+            q_goal, _ = kin.ik(q0, goal, quat0)
+        except KinematicsError:
             continue
         dur = float(rng.uniform(*duration))
         t = np.linspace(0.0, dur, int(round(dur * RATE)) + 1)
@@ -115,9 +116,10 @@ def make_reach(kin: Kinematics, rng: np.random.Generator, *, name: str, space: s
             q = q0.copy()
             ok = True
             for i, si in enumerate(s):
-                q, info = kin.ik(q, p0 + si * (goal - p0), quat0, restarts=0,
-                                 max_iterations=50)
-                if not info.converged:
+                try:  # the line leaves the reachable workspace on the way: draw another
+                    q, _ = kin.ik(q, p0 + si * (goal - p0), quat0, restarts=0,
+                                  max_iterations=50)
+                except KinematicsError:
                     ok = False
                     break
                 y[i, :7] = q

@@ -13,6 +13,12 @@ joint space; retreat policy phase or retrace. Prints one row per case and the wo
 ``--feedforward`` runs every case with the RUN option ``feedforward`` on; ``--thesis`` runs the
 thesis's mechanism alone (RUN option ``contact = false``) on the same cases, for comparison.
 
+``--slower F,...``: each case run again on the same path F times slower (its reach learned
+with F times the duration): the TCP speed at the first touch and the 10 ms peak at each speed
+(with ``--oracle``, the oracle trigger's too), and each peak over its speed: for a hard box the
+first 10 ms are the arm's momentum meeting the contact (about effective mass x speed / the
+contact's time constant), which no trigger can take back.
+
 ``--slow``: the late-near-goal family instead: slow reaches (8-14 s) whose TCP meets the box
 at 0.97-0.995 of the path, where the reach is slower still (and the force gating slows it
 further before the collision is declared), both retreat policies, task and joint space. The
@@ -166,6 +172,8 @@ def main(argv=None) -> int:
                     help="the coupling's retreat_time [s] (default: the supervisor's, 2 s); "
                          "a short one shows how far the thesis's retreat gets after a slow "
                          "approach")
+    ap.add_argument("--slower", type=lambda v: [float(x) for x in v.split(",")], default=[],
+                    metavar="F,...", help="also run each case on its path F times slower")
     ap.add_argument("--json", default=None, metavar="FILE", help="write the rows here")
     a = ap.parse_args(argv)
     rng = np.random.default_rng(a.seed)
@@ -209,6 +217,19 @@ def main(argv=None) -> int:
                     feedforward=a.feedforward, policy=policy)
             line += f"   | {o['contact_s']:7.3f} {o['peak_10ms']:6.1f}"
             worst["oracle_peak"] = max(worst.get("oracle_peak", 0.0), o["peak_10ms"])
+        for f in a.slower:
+            slow = dict(c, duration=c["duration"] * f)
+            slow["prim"], slow["pos"] = reach(kin, q0, c["dq"], slow["duration"])
+            s = run(kin, slow, contact=a.contact, sensing=a.sensing_seed, policy=policy,
+                    oracle=a.oracle, feedforward=a.feedforward)
+            if s is None or not s["touched"]:
+                line += f"   | x{f:g}: missed"
+                continue
+            line += (f"   | x{f:g}: {s['speed']:.3f} m/s {s['peak_10ms']:6.1f} N "
+                     f"({s['peak_10ms'] / max(s['speed'], 1e-9):.0f} N s/m)")
+            rows[-1][f"slower_{f:g}"] = s
+        if a.slower:
+            line += f"   | x1: {r['peak_10ms'] / max(r['speed'], 1e-9):.0f} N s/m"
         print(line, flush=True)
     print(f"worst: contact {worst['contact_s']:.3f} s, 10 ms peak {worst['peak_10ms']:.1f} N, "
           f"left {worst['left']:.2f} N, clearance {worst['clearance'] * 1e3:.1f} mm"

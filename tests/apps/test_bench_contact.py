@@ -89,3 +89,20 @@ def test_a_tiny_bench_reports_the_figures_of_its_contact_log() -> None:
     assert r["worst_peak_10ms_n"] == box["peak_10ms_n"]
     assert r["worst_left_n"] == box["left_n"]
     assert r["worst_clearance_m"] == box["clearance_m"]
+
+
+def test_reaches_are_drawn_again_past_unreachable_goals() -> None:
+    """The bench's seeded reaches, as it draws them (``[seed, run]``, task then joint):
+    seed 5's first task reach aims at a goal the IK cannot reach, which raised through the
+    whole bench ('IK did not converge'); an unreachable goal or line is drawn again."""
+    from cdmp.apps.contact_scenes import make_reach
+    from cdmp.robot.kinematics import Kinematics
+
+    kin = Kinematics.from_mjcf()
+    for seed in (5, 6, 7):
+        rng = np.random.default_rng([seed, 0])
+        for space in ("task", "joint"):
+            reach = make_reach(kin, rng, name=f"{space}-{seed}", space=space)
+            assert 0.2 <= reach.length <= 0.36 and 2.0 <= reach.duration <= 3.0
+            q = np.asarray(reach.body["Y"])[:, :7]
+            assert np.isfinite(q).all() and np.abs(np.diff(q, axis=0)).max() <= 0.01
