@@ -72,11 +72,16 @@ from cdmp.protocol import Severity
 from cdmp.robot import iiwa14
 
 __all__ = ["ContactParams", "ContactMonitor", "Release", "HoldYield", "ExecutedPath",
-           "away_from_contact", "CONTACT_KEYS", "AWAY_TCP", "HOLD_YIELD_MAX",
+           "away_from_contact", "CONTACT_KEYS", "AWAY_TCP", "SECOND_AWAY_TCP", "HOLD_YIELD_MAX",
            "RETREAT_SMOOTH"]
 
 AWAY_TCP = 0.01
 """A release moves the arm away from what it met by at most this much at the TCP [m]."""
+
+SECOND_AWAY_TCP = (0.015, 0.02)
+"""A second contact (the retreat ran into something) releases away from it by this much at the
+TCP [m] (at least, at most; :func:`away_from_contact`): the release is the last move before
+the hold, and twice the deflection of a contact at the elbow left the arm 2 mm from it."""
 
 HOLD_YIELD_MAX = 0.3
 """A holding arm gives way to one push by at most this much in all [rad, joint norm]: a
@@ -90,6 +95,14 @@ threshold is left, not pressed on with up to the threshold."""
 BASE_TIME = 1.0
 """The time constant [s] of :class:`HoldYield`'s level of the TCP force with nothing pushing
 (the estimate's bias and model error at the held pose; a push's force stays out of it)."""
+
+BASE_SETTLE = 0.1
+""":class:`HoldYield` gives way under the threshold only once its level has this much [s] of
+quiet ticks behind it (at a hold's start the level is the first quiet force seen)."""
+
+RELEASED_MAX = 0.1
+"""Of a push's :data:`HOLD_YIELD_MAX`, at most this much [rad, joint norm] is given way under
+the threshold (:data:`RELEASED`): a level that is off cannot walk the arm far."""
 
 RETREAT_SMOOTH = 0.05
 """Time constant [s] of the critically damped filter the retrace's TCP speed follows its
@@ -353,20 +366,26 @@ class Release:
 
 
 def away_from_contact(tau_ext: np.ndarray, stiffness: np.ndarray, backoff_max: float,
-                      jac_pos: np.ndarray, out: np.ndarray) -> np.ndarray:
+                      jac_pos: np.ndarray, out: np.ndarray, *, tcp_min: float = 0.0,
+                      tcp_max: float = AWAY_TCP) -> np.ndarray:
     """The joint move [rad] away from what the arm met, written into ``out``: along the
     external torque ``tau_ext`` [N m] (which pushes the arm away from it), twice the deflection
     it gives through the joint ``stiffness`` [N m / rad], each joint within ``backoff_max``
-    [rad], and at most :data:`AWAY_TCP` at the TCP (``jac_pos``: the TCP's 3 x n positional
-    Jacobian at the measured joints): a wrist joint's small stiffness must not swing the tool.
+    [rad], and at most ``tcp_max`` at the TCP (``jac_pos``: the TCP's 3 x n positional
+    Jacobian at the measured joints): a wrist joint's small stiffness must not swing the tool;
+    at least ``tcp_min`` there (the same direction, each joint still within ``backoff_max``):
+    twice a small deflection leaves the arm only that deflection clear of what it met.
     A non-finite torque moves nothing."""
     np.divide(tau_ext, np.maximum(stiffness, 1.0), out=out)
     out *= 2.0
     np.nan_to_num(out, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
     np.clip(out, -backoff_max, backoff_max, out=out)
     tcp = float(np.linalg.norm(jac_pos @ out))
-    if tcp > AWAY_TCP:
-        out *= AWAY_TCP / tcp
+    if tcp > tcp_max:
+        out *= tcp_max / tcp
+    elif 0.0 < tcp < tcp_min:
+        out *= tcp_min / tcp
+        np.clip(out, -backoff_max, backoff_max, out=out)
     return out
 
 
@@ -640,10 +659,19 @@ class ExecutedPath:
 class HoldYield:
     """A holding arm gives way to a contact: above the threshold (by the rules of
     :class:`ContactMonitor`) the setpoint moves onto the measured arm and beyond (a release
-    that stops there), again while the push goes on: the arm gives way to what pushes it (an
+    that stops there), again while the push goes on, and, once it has given way, on while the
+    force stays :data:`RELEASED` above its level with nothing pushing (a push that stopped
+    under the threshold is left, not pressed on): the arm gives way to what pushes it (an
     obstacle moving into it, a hand) instead of pressing back with its stiffness; by at most
-    :data:`HOLD_YIELD_MAX` per push (a force that goes on, a load or a wall it was parked
-    against, must not walk the arm away).
+    :data:`HOLD_YIELD_MAX` per push, of which at most :data:`RELEASED_MAX` under the threshold
+    (a force that goes on, a load or a wall it was parked against, must not walk the arm
+    away, nor may the estimate's noise).
+
+    The level (:attr:`base`, and :attr:`tau_base` of the external torque) is a slow mean
+    (:data:`BASE_TIME`) over the ticks with nothing pushing, learned afresh at each hold (the
+    estimate's bias and model error depend on the pose); until it has :data:`BASE_SETTLE` of
+    them, only the threshold gives way. The way out (``away`` of :meth:`step`) takes the
+    external torque less that level.
 
     Args:
         threshold: the force threshold [N].
@@ -661,28 +689,48 @@ class HoldYield:
         self.rate_hz = rate_hz
         self._bump = bump
         self._events = events
-        self._since = 10**9  # ticks since the last yield
-        self._base = math.nan  # [N] the TCP force with nothing pushing (a slow mean)
         self._k_base = 1.0 / (BASE_TIME * rate_hz)
+        self._settle = int(BASE_SETTLE * rate_hz)
+        self.tau_base = np.zeros(n)  # [N m] the external torque with nothing pushing
+        self._tmp = np.zeros(n)
+        self._last = 0.0  # [rad] the last yield's move
+        self._reset()
+
+    def _reset(self) -> None:
+        self._since = 10**9  # ticks since the last yield
         self._yielded = 0.0  # how far [rad] the hold gave way to the push going on
+        self._continued = 0.0  # ...of it under the threshold [rad]
+        self.base = math.nan  # [N] the TCP force with nothing pushing (a slow mean)
+        self._quiet = 0  # ticks of that mean
+        self.tau_base.fill(0.0)
+        self.monitor.impulse = 0.0
+
+    @property
+    def settled(self) -> bool:
+        """The level with nothing pushing is known (:data:`BASE_SETTLE` of quiet ticks)."""
+        return self._quiet >= self._settle
 
     def take_over(self, q_cmd: np.ndarray, running: Release | None) -> None:
         """The arm goes to hold at ``q_cmd`` [rad]: a release the motion had begun (a STOP or
-        HOLD mid-release) finishes here, and then the hold stays there."""
+        HOLD mid-release) finishes here, and then the hold stays there; a yield of an earlier
+        hold in flight ends (it would go on from where that hold was), and the level with
+        nothing pushing is learned again."""
         hold = self.release
         hold.active = False
+        self._reset()
         if running is not None and running.releasing:
             hold.start(q_cmd, running.target, to=running.target, stop=True)
 
     def step(self, dt: float, q_cmd: np.ndarray, q: np.ndarray, force: float,
-             away=None) -> None:
+             away=None, tau_ext: np.ndarray | None = None) -> None:
         """One holding tick: the setpoint ``q_cmd`` [rad] (updated in place), the arm at
-        ``q`` [rad], the TCP force [N]. ``away``: a callable returning the joint move [rad]
-        away from what pushes (:func:`away_from_contact`; called only to give way), or None:
-        the arm's deflection from the setpoint (``q - q_cmd``, ``backoff`` times beyond
-        the arm) tells the direction, which holds only for an arm that was still: just
-        after a release the arm lags a setpoint already moved off the obstacle, and its
-        deflection points back into it."""
+        ``q`` [rad], the TCP force [N], the external torque ``tau_ext`` [N m] (for its level
+        with nothing pushing). ``away``: a callable returning the joint move [rad] away from
+        what pushes (:func:`away_from_contact` of the external torque less
+        :attr:`tau_base`; called only to give way), or None: the arm's deflection from the
+        setpoint (``q - q_cmd``, ``backoff`` times beyond the arm) tells the direction, which
+        holds only for an arm that was still: just after a release the arm lags a setpoint
+        already moved off the obstacle, and its deflection points back into it."""
         rel, mon = self.release, self.monitor
         self._since += 1
         if rel.active:
@@ -693,18 +741,21 @@ class HoldYield:
             return
         new_push = self._since > int(0.5 * self.rate_hz)
         if new_push:
-            self._yielded = 0.0
+            self._yielded = self._continued = 0.0
         if not mon.step(dt, force):
             if new_push:  # nothing pushing: the estimate's own level (bias, model error)
                 if force < mon.threshold:
-                    base = self._base
-                    self._base = force if math.isnan(base) else base + self._k_base * (
-                        force - base)
+                    self._learn(force, tau_ext)
                 return
-            if not force > self._base + RELEASED or self._yielded >= HOLD_YIELD_MAX:
+            if not (self.settled and force > self.base + RELEASED) or (
+                self._yielded >= HOLD_YIELD_MAX or self._continued >= RELEASED_MAX
+            ):
                 return
             # a push given way to still presses, under the threshold (a hand that stopped):
             # on until it is left, RELEASED above the level with nothing pushing
+            lead = self._give_way(q_cmd, q, away)
+            self._continued += lead
+            return
         if self._yielded >= HOLD_YIELD_MAX:  # a push that goes on and on: hold from here
             if self._yielded < math.inf:  # once per push
                 self._bump("hold_yield_limits")
@@ -715,10 +766,26 @@ class HoldYield:
             self._since = 0
             mon.impulse = 0.0
             return
-        lead = rel.start(q_cmd, q, stop=True, away=None if away is None else away())
-        self._yielded += float(np.linalg.norm(rel.target - q_cmd))
-        self._bump("hold_yields")
+        self._give_way(q_cmd, q, away)
         if new_push:  # one event per push, not per yield
             self._events.append(("contact_yield", f"contact while holding ({mon.why}): giving "
-                                 f"way by {lead * 1e3:.1f} mrad", Severity.WARNING))
+                                 f"way by {self._last * 1e3:.1f} mrad", Severity.WARNING))
+
+    def _learn(self, force: float, tau_ext: np.ndarray | None) -> None:
+        k = max(self._k_base, 1.0 / (self._quiet + 1))  # a plain mean until it is that long
+        self.base = force if self._quiet == 0 else self.base + k * (force - self.base)
+        if tau_ext is not None and np.isfinite(tau_ext).all():
+            np.subtract(tau_ext, self.tau_base, out=self._tmp)
+            self._tmp *= k
+            self.tau_base += self._tmp
+        self._quiet += 1
+
+    def _give_way(self, q_cmd: np.ndarray, q: np.ndarray, away) -> float:
+        """Start one yield; returns how far [rad] it moves the setpoint (joint norm)."""
+        rel = self.release
+        rel.start(q_cmd, q, stop=True, away=None if away is None else away())
+        self._last = float(np.linalg.norm(rel.target - q_cmd))
+        self._yielded += self._last
+        self._bump("hold_yields")
         self._since = 0
+        return self._last

@@ -169,6 +169,7 @@ class GeneratorMachine:
         self._away_st: DriverState | None = None
         self._away_k = np.zeros(N_JOINTS)
         self._away_buf = np.zeros(N_JOINTS)
+        self._away_tau = np.zeros(N_JOINTS)
         self._moved = math.inf  # [rad] the runner's setpoint moved last tick, at most a joint
         self._dt = 1.0 / rate_hz
 
@@ -393,6 +394,7 @@ class GeneratorMachine:
             raise GeneratorError(f"bad FOLLOW options {sorted(opts)}: {e}",
                                  value=sorted(opts)) from None
         self._runner = self._ff = None
+        self._stopped_hold = False
         self._follow = follow
         follow.reset(self._q_des)
         self._set_impedance(req)
@@ -416,9 +418,10 @@ class GeneratorMachine:
         """A hold's way out of a push: along the external torque of the state it last saw
         (:func:`~generator.contact.away_from_contact`), not the arm's lag behind a setpoint
         that a release (or the hold's own last yield) has just moved off the obstacle."""
-        st = self._away_st
-        return away_from_contact(st.tau_ext, self._away_k,
-                                 self._hold.release.params.backoff_max,
+        st, hold = self._away_st, self._hold
+        tau = self._away_tau
+        np.subtract(st.tau_ext, hold.tau_base, out=tau)  # (its level with nothing pushing)
+        return away_from_contact(tau, self._away_k, hold.release.params.backoff_max,
                                  self.kinematics.jacobian(st.q)[:3], self._away_buf)
 
     def _motion_still(self) -> bool:
@@ -442,8 +445,8 @@ class GeneratorMachine:
         return self._runner.state is RunnerState.STOPPED and self._runner.speed == 0.0
 
     def _to_idle(self, why: str) -> None:
-        holding, self._stopped_hold = self._stopped_hold, False
-        if self._hold is not None and not holding:  # (a stopped hold's yield goes on)
+        self._stopped_hold = False
+        if self._hold is not None:  # (a stopped hold's yield in flight ends where it is)
             self._hold.take_over(self._q_des, self._react.release)
         self._runner = self._ff = None
         self._react.end()
@@ -455,10 +458,14 @@ class GeneratorMachine:
     def _halt(self, why: str) -> None:
         """Stop the motion without a velocity step: a moving runner's speed ramps to zero
         (its ``ramp_time``) and the generator goes idle once it is still; anything else goes
-        idle at once, holding the current setpoint; so does the thesis's retrace (one recorded
-        setpoint per tick). The contact reaction's retrace brakes through its speed filter
-        first (:meth:`~generator.reaction.ContactReaction.brake`), then goes idle."""
+        idle at once, holding the current setpoint (a stopped motion's hold included); so does
+        the thesis's retrace (one recorded setpoint per tick). The contact reaction's retrace
+        brakes through its speed filter first
+        (:meth:`~generator.reaction.ContactReaction.brake`), then goes idle."""
         runner = self._runner
+        if self._stopped_hold:  # at rest, holding (its runner is no longer stepped)
+            self._to_idle(why)
+            return
         if runner is not None and self._react.gliding:
             self._react.brake()
             self._halting = why
@@ -485,6 +492,9 @@ class GeneratorMachine:
         self._react.end()
         self._follow = None
         self._halting = ""
+        self._stopped_hold = False
+        if self._hold is not None:  # the setpoint comes from the driver at the next sync
+            self._hold.take_over(self._q_des, None)
         self.state = GeneratorState.NO_DRIVER
         self.message = why
         self._synced = False
@@ -547,6 +557,8 @@ class GeneratorMachine:
             self._to_idle(f"driver {st.status.value}: {st.reason}")
         elif held and self.state is GeneratorState.IDLE:
             self._q_des[:] = st.q_cmd
+            if self._hold is not None:  # a yield in flight would resume from before
+                self._hold.take_over(self._q_des, None)
         self._driver_dropped = False
         k = self._k.step(dt)
         d = self._d.step(dt)
@@ -568,9 +580,11 @@ class GeneratorMachine:
                     self._stopped_hold = True
                 if held:  # the driver holds: adopt its setpoint, as when idle
                     self._q_des[:] = st.q_cmd
+                    self._hold.take_over(self._q_des, None)
                 else:
                     self._away_st, self._away_k = st, k
-                    self._hold.step(dt, self._q_des, st.q, self._force, self._away)
+                    self._hold.step(dt, self._q_des, st.q, self._force, self._away,
+                                    st.tau_ext)
                 return Tick(self._q_des, k, d)
             before = self._away_buf  # (free until a yield: the last tick's setpoint)
             np.copyto(before, self._q_des)
@@ -591,7 +605,8 @@ class GeneratorMachine:
             dt > 0.0
         ):
             self._away_st, self._away_k = st, k
-            self._hold.step(dt, self._q_des, st.q, self._force, self._away)
+            self._hold.step(dt, self._q_des, st.q, self._force, self._away,
+                                    st.tau_ext)
         return Tick(self._q_des, k, d)
 
     def _step_runner(self, dt: float, st: DriverState) -> None:

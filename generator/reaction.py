@@ -28,7 +28,9 @@ from cdmp.robot.kinematics import Kinematics
 
 from .canonical import Coupling
 from .contact import (
+    AWAY_TCP,
     RETREAT_SMOOTH,
+    SECOND_AWAY_TCP,
     ContactMonitor,
     ContactParams,
     ExecutedPath,
@@ -193,7 +195,7 @@ class ContactReaction:
             return 0
         if not rel.active:
             return FIRST if runner.state is RunnerState.RUNNING else 0
-        away = self.away(st, k)
+        away = self.away(st, k, SECOND_AWAY_TCP)
         mon.disarm()
         lead = rel.start(q_cmd, st.q, away=away, stop=True)
         runner.stop()
@@ -204,11 +206,14 @@ class ContactReaction:
                              Severity.WARNING))
         return SECOND
 
-    def away(self, st: DriverState, k: np.ndarray) -> np.ndarray:
-        """The joint move [rad] away from what the arm met at the joint stiffness ``k``
+    def away(self, st: DriverState, k: np.ndarray,
+             tcp: tuple[float, float] = (0.0, AWAY_TCP)) -> np.ndarray:
+        """The joint move [rad] away from what the arm met at the joint stiffness ``k``, its
+        TCP displacement within ``tcp`` (at least, at most [m])
         (:func:`~generator.contact.away_from_contact`; this object's buffer)."""
         return away_from_contact(st.tau_ext, k, self.release.params.backoff_max,
-                                 self._kin().jacobian(st.q)[:3], self._cand)
+                                 self._kin().jacobian(st.q)[:3], self._cand, tcp_min=tcp[0],
+                                 tcp_max=tcp[1])
 
     def start_release(self, st: DriverState, q_cmd: np.ndarray, k: np.ndarray, why: str) -> None:
         """A collision: move the setpoint ``q_cmd`` [rad] onto the arm and off the obstacle

@@ -18,6 +18,7 @@ import pytest
 from contact_cell import THRESHOLD, ContactCell, box_on_path, reach
 
 from cdmp.errors import GeneratorError
+from cdmp.protocol import GeneratorControl, GeneratorOp
 from cdmp.robot import iiwa14
 from cdmp.robot.kinematics import Kinematics
 from drivers.mujoco.sim import IiwaSim
@@ -37,6 +38,52 @@ def q0():
 
 
 # ------------------------------------------------------------------ the parts
+def _hold_yield():
+    from generator.contact import HoldYield
+    counts: dict = {}
+    hold = HoldYield(5.0, ContactParams(), 7, 1000.0,
+                     bump=lambda k: counts.__setitem__(k, counts.get(k, 0) + 1), events=[])
+    return hold, counts
+
+
+def _hold_ticks(hold, q_cmd, forces, away):
+    for f in forces:
+        hold.step(1e-3, q_cmd, q_cmd.copy(), float(f), away)  # (the arm follows exactly)
+
+
+def test_a_hold_gives_way_under_the_threshold_only_after_a_push_and_only_so_far():
+    """The level with nothing pushing (a 2 N bias and 0.3 N of noise) is learned; a 12 N push
+    is given way to; a push that stops 1.5 N above the level is given way to further, but
+    at most RELEASED_MAX; noise around the level alone moves nothing; a new hold (take_over)
+    learns its level afresh, so a steady 3.5 N it starts with is no push (an earlier hold's
+    yield had left it ready to give way to anything over its old level + 1 N)."""
+    from generator.contact import RELEASED_MAX
+    rng = np.random.default_rng(8)
+    step = np.full(7, 0.01)  # [rad] each yield's move
+    hold, counts = _hold_yield()
+    q_cmd = np.zeros(7)
+    hold.take_over(q_cmd, None)
+    _hold_ticks(hold, q_cmd, 2.0 + rng.normal(0, 0.3, 600), lambda: step)
+    assert hold.settled and abs(hold.base - 2.0) < 0.1 and not counts
+    np.testing.assert_array_equal(q_cmd, 0.0)
+    _hold_ticks(hold, q_cmd, [12.0] * 5, lambda: step)
+    assert counts.get("hold_yields") == 1
+    _hold_ticks(hold, q_cmd, [3.5] * 400, lambda: step)  # the push stopped, still pressing
+    under = counts["hold_yields"] - 1
+    moved = float(np.linalg.norm(q_cmd))
+    assert 1 <= under <= math.ceil(RELEASED_MAX / np.linalg.norm(step)) + 1
+    assert moved <= RELEASED_MAX + 2 * np.linalg.norm(step) + 1e-9
+    _hold_ticks(hold, q_cmd, 2.0 + rng.normal(0, 0.3, 2000), lambda: step)  # quiet again
+    assert counts["hold_yields"] == under + 1  # noise around the level: nothing
+    _hold_ticks(hold, q_cmd, [12.0] * 5, lambda: step)  # a push, given way to...
+    assert counts["hold_yields"] == under + 2
+    hold.take_over(q_cmd, None)  # ...then at once a motion and a new hold, at 3.5 N
+    before = q_cmd.copy()
+    _hold_ticks(hold, q_cmd, [3.5] * 1000, lambda: step)
+    assert counts["hold_yields"] == under + 2
+    np.testing.assert_array_equal(q_cmd, before)
+
+
 def test_the_monitor_fires_on_the_limit_on_the_impulse_and_on_nan():
     m = ContactMonitor(5.0, ContactParams(impulse_limit=0.01))
     assert m.limit == 7.5
@@ -173,10 +220,14 @@ def test_the_retreat_backs_out_along_the_path_it_came(kin, q0):
         assert d.max() < 0.03, retreat
 
 
-def test_a_second_contact_during_the_retreat_releases_and_stops(kin, q0):
+@pytest.mark.parametrize("retreat", ["retrace", "phase"])
+def test_a_second_contact_during_the_retreat_releases_and_stops(kin, q0, retreat):
+    """...and holds there, giving way (the stopped hold); a HOLD then goes idle at once,
+    without a step (the phase runner's speed ramp, frozen by the stopped hold, kept the
+    generator STOPPED 'stopping' for good)."""
     c = _cases(kin, q0, 1, seed=13)[0]
     cell = ContactCell(kin, c["prim"], space="joint", options={
-        "retreat": "retrace", "contact": {"retreat_speed": 0.03}})  # a glide at >= 30 mm/s
+        "retreat": retreat, "contact": {"retreat_speed": 0.03}})  # a glide at >= 30 mm/s
     cell.sim.add_obstacle("box", shape="box", size=[c["half"]] * 3,
                           pos=box_on_path(c["pos"], c["fraction"], c["half"]))
     placed, tcp = [], []
@@ -206,6 +257,11 @@ def test_a_second_contact_during_the_retreat_releases_and_stops(kin, q0):
     assert cell.machine.counters.get("second_contacts") == 1
     assert out.end == "STOPPED"
     assert wall[-200:].mean() < 1.0
+    last = cell.q_cmd.copy()
+    cell.machine.handle(GeneratorControl(op=GeneratorOp.HOLD), cell.time)
+    cell.step()
+    assert cell.machine.state.value == "IDLE"
+    assert np.all(np.abs(cell.q_cmd - last) <= STEP_LIMIT)
 
 
 def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
@@ -220,8 +276,12 @@ def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
             cell.machine.tick(0.0, cell.time)
         tcp = cell.sim.tcp_pose[:3].copy()
         side = np.array([0.0, 1.0, 0.0])
-        start = tcp + side * 0.08
-        cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=start)
+        cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=tcp)
+        for gap in np.arange(0.06, 0.3, 0.005):  # 5-10 mm clear of the arm (the gripper)
+            start = tcp + side * gap
+            cell.sim.move_obstacle("hand", start)
+            if cell.sim.clearance("hand")[0] > 0.005:
+                break
         force = []
         for k in range(1500):  # the box moves 4 cm into the arm at 5 cm/s, then stays
             cell.sim.move_obstacle("hand", start - side * min(k, 800) * 0.05e-3)
@@ -286,6 +346,47 @@ def test_a_stopped_arm_gives_way_to_an_obstacle_moving_into_it_after_its_retreat
     assert out[False][3] == 0 and out[False][1] > max(2.0, left + 1.0)  # stiff: presses on
     assert end == "STOPPED" and yields >= 1  # (still the stopped motion: resume re-runs)
     assert t < 0.3 and left < 1.0
+
+
+@pytest.mark.parametrize("op", ["FOLLOW", "HOLD", "STOP"])
+def test_an_operation_during_a_stopped_holds_yield_takes_over_without_a_step(kin, q0, op):
+    """A yield of the stopped hold in flight (a hand pushing after the retreat), then hand
+    guidance, a HOLD or a STOP, then a HOLD: the setpoint never steps faster than the driver
+    accepts, and the generator ends idle (a yield left active resumed from where the earlier
+    hold had been once hand guidance ended)."""
+    c = _cases(kin, q0, 1, seed=17)[0]
+    cell = ContactCell(kin, c["prim"], space="joint", options={"retreat": "retrace"})
+    cell.sim.add_obstacle("box", shape="box", size=[c["half"]] * 3,
+                          pos=box_on_path(c["pos"], 0.5, c["half"]))
+    assert cell.run(c["duration"] * 1.2 + 2.5, obstacle="box").end == "STOPPED"
+    cell.sim.remove_obstacle("box")
+    tcp = cell.sim.tcp_pose[:3].copy()
+    side = np.random.default_rng([1, 0]).normal(size=3)  # (as the retrace/joint case above)
+    side[2] = abs(side[2])
+    side /= np.linalg.norm(side)
+    cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=tcp)
+    for gap in np.arange(0.06, 0.3, 0.005):
+        start = tcp + side * gap
+        cell.sim.move_obstacle("hand", start)
+        if cell.sim.clearance("hand")[0] > 0.005:
+            break
+    hold = cell.machine._hold
+    sent, done = [cell.q_cmd.copy()], None
+    for k in range(3000):
+        if done is None or k < done + 500:
+            cell.sim.move_obstacle("hand", start - side * min(k, 800) * 0.05e-3)
+        if done is None and hold.release.active and hold.release.releasing:
+            cell.machine.handle(GeneratorControl(op=GeneratorOp[op]), cell.time)
+            done = k
+        if done is not None and k == done + 500:
+            cell.sim.remove_obstacle("hand")
+            cell.machine.handle(GeneratorControl(op=GeneratorOp.HOLD), cell.time)
+        cell.step()
+        sent.append(cell.q_cmd.copy())
+    assert done is not None, "no yield of the stopped hold"
+    steps = np.abs(np.diff(np.array(sent), axis=0))
+    assert np.all(steps <= STEP_LIMIT), steps.max(axis=0) / STEP_LIMIT
+    assert cell.machine.state.value == "IDLE"
 
 
 def test_a_step_with_planned_contact_takes_its_force_limit(kin, q0):
