@@ -38,6 +38,29 @@ def q0():
 
 
 # ------------------------------------------------------------------ the parts
+def _hand_beside(cell, tcp: np.ndarray, side) -> tuple[np.ndarray, np.ndarray]:
+    """A 6 cm cube "hand" beside the TCP at ``tcp``: towards ``side`` (a unit vector) or, a
+    ``np.random.Generator``, a random side from above or level (drawn again where the arm is
+    in the way), at the nearest place 5-10 mm clear of the arm (the gripper); returns its
+    centre [m] and the side."""
+    cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=tcp)
+    for _ in range(20):
+        if isinstance(side, np.random.Generator):
+            way = side.normal(size=3)
+            way[2] = abs(way[2])
+            way /= np.linalg.norm(way)
+        else:
+            way = side
+        for gap in np.arange(0.06, 0.3, 0.005):
+            start = tcp + way * gap
+            cell.sim.move_obstacle("hand", start)
+            if cell.sim.clearance("hand")[0] > 0.005:
+                return start, way
+        if not isinstance(side, np.random.Generator):
+            break
+    raise AssertionError("no place for the hand clear of the arm")
+
+
 def _hold_yield():
     from generator.contact import HoldYield
     counts: dict = {}
@@ -275,13 +298,7 @@ def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
             cell.machine.on_state(cell._state(), cell.time)
             cell.machine.tick(0.0, cell.time)
         tcp = cell.sim.tcp_pose[:3].copy()
-        side = np.array([0.0, 1.0, 0.0])
-        cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=tcp)
-        for gap in np.arange(0.06, 0.3, 0.005):  # 5-10 mm clear of the arm (the gripper)
-            start = tcp + side * gap
-            cell.sim.move_obstacle("hand", start)
-            if cell.sim.clearance("hand")[0] > 0.005:
-                break
+        start, side = _hand_beside(cell, tcp, np.array([0.0, 1.0, 0.0]))
         force = []
         for k in range(1500):  # the box moves 4 cm into the arm at 5 cm/s, then stays
             cell.sim.move_obstacle("hand", start - side * min(k, 800) * 0.05e-3)
@@ -323,16 +340,8 @@ def test_a_stopped_arm_gives_way_to_an_obstacle_moving_into_it_after_its_retreat
         cell.sim.remove_obstacle("box")
         for _ in range(300):  # the hold settles on
             cell.step()
-        side = rng.normal(size=3)
-        side[2] = abs(side[2])
-        side /= np.linalg.norm(side)
         tcp = cell.sim.tcp_pose[:3].copy()
-        cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=tcp)
-        for gap in np.arange(0.06, 0.3, 0.005):  # 5-10 mm clear of the arm (the gripper)
-            start = tcp + side * gap
-            cell.sim.move_obstacle("hand", start)
-            if cell.sim.clearance("hand")[0] > 0.005:
-                break
+        start, side = _hand_beside(cell, tcp, rng)
         t0 = cell.time
         for k in range(1500):  # 5 cm/s for 4 cm into the arm, then it stays
             cell.sim.move_obstacle("hand", start - side * min(k, 800) * 0.05e-3)
@@ -361,15 +370,7 @@ def test_an_operation_during_a_stopped_holds_yield_takes_over_without_a_step(kin
     assert cell.run(c["duration"] * 1.2 + 2.5, obstacle="box").end == "STOPPED"
     cell.sim.remove_obstacle("box")
     tcp = cell.sim.tcp_pose[:3].copy()
-    side = np.random.default_rng([1, 0]).normal(size=3)  # (as the retrace/joint case above)
-    side[2] = abs(side[2])
-    side /= np.linalg.norm(side)
-    cell.sim.add_obstacle("hand", shape="box", size=[0.03, 0.03, 0.03], pos=tcp)
-    for gap in np.arange(0.06, 0.3, 0.005):
-        start = tcp + side * gap
-        cell.sim.move_obstacle("hand", start)
-        if cell.sim.clearance("hand")[0] > 0.005:
-            break
+    start, side = _hand_beside(cell, tcp, np.random.default_rng([1, 0]))
     hold = cell.machine._hold
     sent, done = [cell.q_cmd.copy()], None
     for k in range(3000):
