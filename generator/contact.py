@@ -209,11 +209,17 @@ class ContactMonitor:
         params: the limits.
     """
 
-    __slots__ = ("threshold", "limit", "impulse_limit", "impulse", "why", "armed", "_quiet")
+    __slots__ = ("threshold", "limit", "impulse_limit", "impulse", "why", "armed", "_quiet",
+                 "_over")
 
     REARM_TIME = 0.02
     """After a reaction the monitor re-arms once the force has stayed under the threshold
     this long [s]: the same contact fading is no new one."""
+
+    PERSIST_TIME = 0.1
+    """...but a contact that stays over the threshold this long [s] after the reaction (the
+    monitor stepped: past the release's move) is one the reaction is not leaving (a hand
+    following the arm, the retreat pressing into what it met): a collision again."""
 
     def __init__(self, threshold: float, params: ContactParams) -> None:
         self.limit = 1.5 * threshold if params.force_limit is None else params.force_limit
@@ -223,18 +229,30 @@ class ContactMonitor:
         self.why = ""
         self.armed = True
         self._quiet = 0.0
+        self._over = 0.0
 
     def disarm(self) -> None:
-        """A reaction started: ignore this contact until the force has gone."""
+        """A reaction started: ignore this contact until the force has gone, unless it stays
+        (:data:`PERSIST_TIME`)."""
         self.impulse = 0.0
         self.armed = False
         self._quiet = 0.0
+        self._over = 0.0
 
     def step(self, dt: float, force: float) -> bool:
         """Take the TCP force [N] of one tick of ``dt`` [s]; True when it is a collision
         (``why`` says which rule). A NaN force counts as a collision (the safe side)."""
         if not self.armed:
-            self._quiet = self._quiet + dt if force <= self.threshold else 0.0
+            if force <= self.threshold:
+                self._quiet += dt
+                self._over = 0.0
+            else:
+                self._quiet = 0.0
+                self._over += dt  # (NaN: over, as below)
+                if self._over >= self.PERSIST_TIME:
+                    self.why = (f"TCP force {force:.1f} N still over the {self.threshold:.1f} "
+                                f"N threshold {self._over:.2f} s after the reaction")
+                    return True
             self.armed = self._quiet >= self.REARM_TIME
             return False
         if not force <= self.limit:  # also NaN

@@ -125,12 +125,24 @@ def test_the_monitor_fires_on_the_limit_on_the_impulse_and_on_nan():
 def test_a_disarmed_monitor_waits_for_the_contact_to_go():
     m = ContactMonitor(5.0, ContactParams())
     m.disarm()
-    assert not any(m.step(0.001, 50.0) for _ in range(100))  # the same contact fading
+    assert not any(m.step(0.001, 50.0) for _ in range(90))  # the same contact fading
     for _ in range(19):
         m.step(0.001, 1.0)
     assert not m.armed
     m.step(0.001, 1.0)  # 20 ms quiet
     assert m.armed and m.step(0.001, 8.0)
+
+
+def test_a_contact_that_stays_after_the_reaction_is_a_collision_again():
+    """Disarmed, a force that stays over the threshold for PERSIST_TIME (a hand following
+    the retreating arm pressed 70 N on it for 2.3 s in bench contact) fires; one that dips
+    under it starts counting again."""
+    m = ContactMonitor(5.0, ContactParams())
+    m.disarm()
+    fired = [m.step(0.001, 6.0 if k != 50 else 4.0) for k in range(300)]
+    first = fired.index(True)
+    assert first == 50 + round(ContactMonitor.PERSIST_TIME / 0.001), first
+    assert "still over" in m.why
 
 
 @pytest.mark.parametrize("bad", [{"backoff": -1.0}, {"release_speed": 0.0},
