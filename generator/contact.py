@@ -23,7 +23,12 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    setpoint, offset by what the release moved, and never moves the setpoint back towards the
    obstacle (the component along the pressing direction that would is removed, a continuous
    projection; each joint's step stays within its top speed). A second contact during the
-   retreat (once the first has gone for 20 ms) releases again and stops there.
+   retreat (once the first has gone for 20 ms, or when the first stays over the threshold
+   :data:`ContactMonitor.PERSIST_TIME` after the release: the retreat is not leaving it, a
+   hand follows the arm) releases again, 15-20 mm at the TCP away along the external torque
+   (:data:`SECOND_AWAY_TCP`), and stops there. Measured (``cdmp bench contact --seed 5
+   --runs 2``): a hand following the retreating arm pressed 70 N on it for 2.3 s before;
+   worst contact of the matrix 0.36 s after.
 
 4. **A retreat that ends clear** (``retreat_distance``, ``retreat_speed``): the thesis's
    retreat lasts ``retreat_time``: the phase reversed at the slowed rate, or the executed path
@@ -54,8 +59,24 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    (its release stops the motion into what it met at once); it stops under 1e-6 m/s
    (:meth:`ExecutedPath.glide_back`).
 
-The same release lets a holding arm give way to a push (:class:`HoldYield`), and
+5. **A stopped motion gives way** (:class:`HoldYield`, by the generator once the retreat or a
+   second contact's release has come to rest): the thesis's arm holds where the retreat ended
+   with its full stiffness until the operator acts, and pressed back at what kept pushing
+   (bench contact's hand moving in after the retreat: 44 N left, 0.71 s over the threshold);
+   it now gives way as an idle hold does, along the external torque less its level with
+   nothing pushing, on until the push is left (1 N over that level, :data:`RELEASED`).
+   The thesis's mechanism alone (RUN option ``contact = false``) still holds stiffly.
+
+The same release lets an idle arm give way to a push (:class:`HoldYield`), and
 :class:`ExecutedPath` keeps the setpoints a ``retrace`` retreat backs out along.
+
+What no reaction changes: the first 10 ms of a hard contact at speed. The arm's momentum meets
+the contact before any trigger can act: ``scripts/measure/contact.py --seed 31 --cases 8
+--slower 2,4 --oracle`` gives a 10 ms peak proportional to the TCP speed for a hard box
+(108, 102 N s/m at the TCP, 575, 571 at link 4: 22 N at 0.20 m/s, 91 N at 0.16 m/s on the
+elbow), the same with a trigger that fires at the first touching physics step (the oracle).
+Below 2x the threshold on a hard obstacle takes an approach under 0.1 m/s at the TCP, under
+0.02 m/s at the elbow.
 
 All of it is pure: arrays in, arrays out, no allocation per tick.
 """
@@ -78,10 +99,15 @@ __all__ = ["ContactParams", "ContactMonitor", "Release", "HoldYield", "ExecutedP
 AWAY_TCP = 0.01
 """A release moves the arm away from what it met by at most this much at the TCP [m]."""
 
+AWAY_FLOOR = 1e-4
+"""A move away from a contact that shifts the TCP less than this [m] (a torque that hardly
+moves it: noise, or a contact by the base) is not scaled up to a minimum."""
+
 SECOND_AWAY_TCP = (0.015, 0.02)
 """A second contact (the retreat ran into something) releases away from it by this much at the
 TCP [m] (at least, at most; :func:`away_from_contact`): the release is the last move before
-the hold, and twice the deflection of a contact at the elbow left the arm 2 mm from it."""
+the hold, and twice a small deflection left the arm 2 mm from what it met (bench contact's
+second cases; at the TCP, so a contact nearer the base moves less there)."""
 
 HOLD_YIELD_MAX = 0.3
 """A holding arm gives way to one push by at most this much in all [rad, joint norm]: a
@@ -210,7 +236,7 @@ class ContactMonitor:
     """
 
     __slots__ = ("threshold", "limit", "impulse_limit", "impulse", "why", "armed", "_quiet",
-                 "_over")
+                 "_over", "_from")
 
     REARM_TIME = 0.02
     """After a reaction the monitor re-arms once the force has stayed under the threshold
@@ -218,8 +244,13 @@ class ContactMonitor:
 
     PERSIST_TIME = 0.1
     """...but a contact that stays over the threshold this long [s] after the reaction (the
-    monitor stepped: past the release's move) is one the reaction is not leaving (a hand
-    following the arm, the retreat pressing into what it met): a collision again."""
+    monitor stepped: past the release's move; a tick under it takes a tick off) and has not
+    fallen below :data:`PERSIST_KEEP` of the force it had then is one the reaction is not
+    leaving (a hand following the arm, the retreat pressing into what it met): a collision
+    again. A soft obstacle the retreat is leaving has a falling force: its window starts
+    again from the force it has."""
+
+    PERSIST_KEEP = 0.8
 
     def __init__(self, threshold: float, params: ContactParams) -> None:
         self.limit = 1.5 * threshold if params.force_limit is None else params.force_limit
@@ -230,6 +261,7 @@ class ContactMonitor:
         self.armed = True
         self._quiet = 0.0
         self._over = 0.0
+        self._from = math.inf  # [N] the force when the persistence window began
 
     def disarm(self) -> None:
         """A reaction started: ignore this contact until the force has gone, unless it stays
@@ -238,21 +270,34 @@ class ContactMonitor:
         self.armed = False
         self._quiet = 0.0
         self._over = 0.0
+        self._from = math.inf
 
-    def step(self, dt: float, force: float) -> bool:
+    def step(self, dt: float, force: float, persist: bool = True) -> bool:
         """Take the TCP force [N] of one tick of ``dt`` [s]; True when it is a collision
-        (``why`` says which rule). A NaN force counts as a collision (the safe side)."""
+        (``why`` says which rule). A NaN force counts as a collision (the safe side).
+        ``persist`` False: no :data:`PERSIST_TIME` rule this tick (a runner settling onto
+        its goal: the next step's squeeze is no contact to leave)."""
         if not self.armed:
             if force <= self.threshold:
                 self._quiet += dt
-                self._over = 0.0
-            else:
+                self._over = max(0.0, self._over - dt)
+                if self._over == 0.0:
+                    self._from = math.inf
+            elif persist:
                 self._quiet = 0.0
+                if self._from == math.inf:
+                    self._from = force
                 self._over += dt  # (NaN: over, as below)
                 if self._over >= self.PERSIST_TIME:
-                    self.why = (f"TCP force {force:.1f} N still over the {self.threshold:.1f} "
-                                f"N threshold {self._over:.2f} s after the reaction")
-                    return True
+                    if not force >= self.PERSIST_KEEP * self._from:  # (NaN: fires)
+                        self._over, self._from = dt, force  # falling: a fresh window
+                    else:
+                        self.why = (f"TCP force {force:.1f} N still over the "
+                                    f"{self.threshold:.1f} N threshold {self._over:.2f} s "
+                                    "after the reaction")
+                        return True
+            else:
+                self._quiet = 0.0
             self.armed = self._quiet >= self.REARM_TIME
             return False
         if not force <= self.limit:  # also NaN
@@ -391,8 +436,9 @@ def away_from_contact(tau_ext: np.ndarray, stiffness: np.ndarray, backoff_max: f
     it gives through the joint ``stiffness`` [N m / rad], each joint within ``backoff_max``
     [rad], and at most ``tcp_max`` at the TCP (``jac_pos``: the TCP's 3 x n positional
     Jacobian at the measured joints): a wrist joint's small stiffness must not swing the tool;
-    at least ``tcp_min`` there (the same direction, each joint still within ``backoff_max``):
-    twice a small deflection leaves the arm only that deflection clear of what it met.
+    at least ``tcp_min`` there if it moves the TCP :data:`AWAY_FLOOR` at all (scaled as a
+    whole, the direction kept, so no joint beyond ``backoff_max``; then it may be less): twice
+    a small deflection leaves the arm only that deflection clear of what it met.
     A non-finite torque moves nothing."""
     np.divide(tau_ext, np.maximum(stiffness, 1.0), out=out)
     out *= 2.0
@@ -401,9 +447,9 @@ def away_from_contact(tau_ext: np.ndarray, stiffness: np.ndarray, backoff_max: f
     tcp = float(np.linalg.norm(jac_pos @ out))
     if tcp > tcp_max:
         out *= tcp_max / tcp
-    elif 0.0 < tcp < tcp_min:
-        out *= tcp_min / tcp
-        np.clip(out, -backoff_max, backoff_max, out=out)
+    elif AWAY_FLOOR <= tcp < tcp_min:  # scaled as a whole: the direction stays
+        top = float(np.abs(out).max())
+        out *= min(tcp_min / tcp, backoff_max / top)
     return out
 
 
@@ -711,6 +757,7 @@ class HoldYield:
         self._settle = int(BASE_SETTLE * rate_hz)
         self.tau_base = np.zeros(n)  # [N m] the external torque with nothing pushing
         self._tmp = np.zeros(n)
+        self._fin = np.zeros(n, dtype=bool)
         self._last = 0.0  # [rad] the last yield's move
         self._reset()
 
@@ -730,14 +777,17 @@ class HoldYield:
 
     def take_over(self, q_cmd: np.ndarray, running: Release | None) -> None:
         """The arm goes to hold at ``q_cmd`` [rad]: a release the motion had begun (a STOP or
-        HOLD mid-release) finishes here, and then the hold stays there; a yield of an earlier
-        hold in flight ends (it would go on from where that hold was), and the level with
-        nothing pushing is learned again."""
+        HOLD mid-release, or this hold's own yield: ``running``) finishes here, from
+        ``q_cmd``, and then the hold stays there; the level with nothing pushing is learned
+        again."""
         hold = self.release
+        go_on = running is not None and running.releasing
+        if go_on:
+            np.copyto(self._tmp, running.target)  # (running may be this hold's own yield)
         hold.active = False
         self._reset()
-        if running is not None and running.releasing:
-            hold.start(q_cmd, running.target, to=running.target, stop=True)
+        if go_on:
+            hold.start(q_cmd, self._tmp, to=self._tmp, stop=True)
 
     def step(self, dt: float, q_cmd: np.ndarray, q: np.ndarray, force: float,
              away=None, tau_ext: np.ndarray | None = None) -> None:
@@ -792,7 +842,7 @@ class HoldYield:
     def _learn(self, force: float, tau_ext: np.ndarray | None) -> None:
         k = max(self._k_base, 1.0 / (self._quiet + 1))  # a plain mean until it is that long
         self.base = force if self._quiet == 0 else self.base + k * (force - self.base)
-        if tau_ext is not None and np.isfinite(tau_ext).all():
+        if tau_ext is not None and np.isfinite(tau_ext, out=self._fin).all():
             np.subtract(tau_ext, self.tau_base, out=self._tmp)
             self._tmp *= k
             self.tau_base += self._tmp

@@ -445,9 +445,10 @@ class GeneratorMachine:
         return self._runner.state is RunnerState.STOPPED and self._runner.speed == 0.0
 
     def _to_idle(self, why: str) -> None:
-        self._stopped_hold = False
-        if self._hold is not None:  # (a stopped hold's yield in flight ends where it is)
-            self._hold.take_over(self._q_des, self._react.release)
+        holding, self._stopped_hold = self._stopped_hold, False
+        if self._hold is not None:  # (a stopped hold's yield in flight goes on from here)
+            self._hold.take_over(self._q_des, self._hold.release if holding else (
+                self._react.release))
         self._runner = self._ff = None
         self._react.end()
         self._follow = None

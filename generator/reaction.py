@@ -191,7 +191,7 @@ class ContactReaction:
             return 0
         if not rel.active and runner.settling:
             return 0
-        if not mon.step(dt, force):
+        if not mon.step(dt, force, persist=not runner.settling):
             return 0
         if not rel.active:
             return FIRST if runner.state is RunnerState.RUNNING else 0

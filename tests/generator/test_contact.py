@@ -133,16 +133,48 @@ def test_a_disarmed_monitor_waits_for_the_contact_to_go():
     assert m.armed and m.step(0.001, 8.0)
 
 
+def test_a_second_contacts_release_is_scaled_as_a_whole_within_its_tcp_bounds(kin, q0):
+    """A contact near the base (torque on joints 1-3 only, stiff joints): twice its deflection
+    hardly moves the TCP, so the release is scaled up to SECOND_AWAY_TCP's minimum, as a
+    whole (clipping each joint after scaling turned it, and moved the TCP 54 mm); a torque
+    that moves the TCP under AWAY_FLOOR (noise) is not scaled up."""
+    from generator.contact import AWAY_FLOOR, SECOND_AWAY_TCP, away_from_contact
+    rng = np.random.default_rng(4)
+    jac = kin.jacobian(q0)[:3]
+    lo, hi = SECOND_AWAY_TCP
+    for _ in range(50):
+        tau = np.zeros(7)
+        tau[:3] = rng.normal(0, 3.0, 3)
+        k = np.full(7, rng.uniform(150.0, 3000.0))
+        raw = 2.0 * tau / k
+        out = away_from_contact(tau, k, 0.1, jac, np.zeros(7), tcp_min=lo, tcp_max=hi)
+        tcp = float(np.linalg.norm(jac @ out))
+        cos = float(out @ raw) / (np.linalg.norm(out) * np.linalg.norm(raw))
+        assert cos > 1.0 - 1e-12 and np.abs(out).max() <= 0.1 + 1e-12
+        assert tcp <= hi + 1e-12 and (tcp >= lo - 1e-12 or np.abs(out).max() >= 0.1 - 1e-12)
+    tiny = np.zeros(7)
+    tiny[0] = 1e-4
+    out = away_from_contact(tiny, np.full(7, 3000.0), 0.1, jac, np.zeros(7), tcp_min=lo,
+                            tcp_max=hi)
+    assert np.linalg.norm(jac @ out) < AWAY_FLOOR
+
+
 def test_a_contact_that_stays_after_the_reaction_is_a_collision_again():
     """Disarmed, a force that stays over the threshold for PERSIST_TIME (a hand following
-    the retreating arm pressed 70 N on it for 2.3 s in bench contact) fires; one that dips
-    under it starts counting again."""
+    the retreating arm pressed 70 N on it for 2.3 s in bench contact) fires, a tick under
+    the threshold taking a tick off; a falling force (a soft obstacle the retreat is
+    leaving) does not, nor does any force while the runner settles (persist False)."""
+    n = round(ContactMonitor.PERSIST_TIME / 0.001)
     m = ContactMonitor(5.0, ContactParams())
     m.disarm()
     fired = [m.step(0.001, 6.0 if k != 50 else 4.0) for k in range(300)]
-    first = fired.index(True)
-    assert first == 50 + round(ContactMonitor.PERSIST_TIME / 0.001), first
+    assert n + 1 <= fired.index(True) <= n + 3, fired.index(True)
     assert "still over" in m.why
+    m.disarm()
+    assert not any(m.step(0.001, f) for f in np.linspace(30.0, 5.5, 300))
+    m.disarm()
+    assert not any(m.step(0.001, 6.0, persist=False) for _ in range(300))
+    assert m.step(0.001, 6.0) is False  # (the window starts now)
 
 
 @pytest.mark.parametrize("bad", [{"backoff": -1.0}, {"release_speed": 0.0},
