@@ -126,6 +126,9 @@ BASE_SETTLE = 0.1
 """:class:`HoldYield` gives way under the threshold only once its level has this much [s] of
 quiet ticks behind it (at a hold's start the level is the first quiet force seen)."""
 
+TAU_EVERY = 10
+""":class:`HoldYield` updates its level of the external torque every this many quiet ticks."""
+
 RELEASED_MAX = 0.1
 """Of a push's :data:`HOLD_YIELD_MAX`, at most this much [rad, joint norm] is given way under
 the threshold (:data:`RELEASED`): a level that is off cannot walk the arm far."""
@@ -840,13 +843,17 @@ class HoldYield:
                                  f"way by {self._last * 1e3:.1f} mrad", Severity.WARNING))
 
     def _learn(self, force: float, tau_ext: np.ndarray | None) -> None:
-        k = max(self._k_base, 1.0 / (self._quiet + 1))  # a plain mean until it is that long
-        self.base = force if self._quiet == 0 else self.base + k * (force - self.base)
-        if tau_ext is not None and np.isfinite(tau_ext, out=self._fin).all():
+        n = self._quiet
+        k = max(self._k_base, 1.0 / (n + 1))  # a plain mean until it is that long
+        self.base = force if n == 0 else self.base + k * (force - self.base)
+        # the torque's level every TAU_EVERY-th quiet tick (a 1 s mean: 2.5 us a tick saved)
+        if n % TAU_EVERY == 0 and tau_ext is not None and np.isfinite(
+            tau_ext, out=self._fin
+        ).all():
             np.subtract(tau_ext, self.tau_base, out=self._tmp)
-            self._tmp *= k
+            self._tmp *= max(TAU_EVERY * self._k_base, 1.0 / (n // TAU_EVERY + 1))
             self.tau_base += self._tmp
-        self._quiet += 1
+        self._quiet = n + 1
 
     def _give_way(self, q_cmd: np.ndarray, q: np.ndarray, away) -> float:
         """Start one yield; returns how far [rad] it moves the setpoint (joint norm)."""
