@@ -40,9 +40,10 @@ from cdmp.robot.kinematics import Kinematics
 
 from .blend import Blend
 from .canonical import Coupling
-from .contact import AWAY_TCP, HOLD_YIELD_MAX, ContactParams, HoldYield, away_from_contact
+from .contact import AWAY_TCP, ContactParams, away_from_contact
 from .feedforward import FeedForward
 from .handguide import HandGuidance
+from .hold import HOLD_YIELD_MAX, HoldYield
 from .primitive import Primitive
 from .reaction import FIRST, SECOND, ContactReaction, runner_coupling
 from .runner import Runner, RunnerState
@@ -110,7 +111,7 @@ class GeneratorMachine:
         blend_time: impedance changes are blended over this time [s].
         max_history: how much executed path the ``retrace`` retreat can back out of [s].
         hold_contact: the reaction of a holding arm (IDLE) to a contact above
-            ``hold_threshold`` [N] of TCP force (:class:`~generator.contact.HoldYield`: it
+            ``hold_threshold`` [N] of TCP force (:class:`~generator.hold.HoldYield`: it
             gives way to what pushes it); ``None`` = hold stiffly.
     """
 

@@ -29,14 +29,13 @@ from cdmp.robot.kinematics import Kinematics
 from .canonical import Coupling
 from .contact import (
     AWAY_TCP,
-    RETREAT_SMOOTH,
     SECOND_AWAY_TCP,
     ContactMonitor,
     ContactParams,
-    ExecutedPath,
     Release,
     away_from_contact,
 )
+from .retrace_path import RETREAT_SMOOTH, ExecutedPath
 from .runner import Runner, RunnerState
 
 __all__ = ["ContactReaction", "FIRST", "SECOND", "runner_coupling"]
@@ -264,7 +263,7 @@ class ContactReaction:
 
     def brake(self) -> None:
         """Stop the retrace without a velocity step (a STOP or HOLD): it brakes through its
-        filter (about 2 v x :data:`~generator.contact.RETREAT_SMOOTH` of path) and
+        filter (about 2 v x :data:`~generator.retrace_path.RETREAT_SMOOTH` of path) and
         :attr:`done` is set once it is still."""
         self.path.brake = True
 

@@ -1,4 +1,4 @@
-"""CPU cost of the executed path's per-tick work (generator.contact.ExecutedPath): ``record``
+"""CPU cost of the executed path's per-tick work (generator.retrace_path.ExecutedPath): ``record``
 (every running tick, the hot loop) and ``glide_back`` (every retrace tick with the contact
 reaction on), on a recorded slow reach (a joint ramp, 20 s at 1 kHz, 0.02 rad/s).
 
@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from cdmp.robot.kinematics import Kinematics
-from generator.contact import ExecutedPath
+from generator.retrace_path import ExecutedPath
 
 Q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])
 

@@ -62,7 +62,7 @@ def _hand_beside(cell, tcp: np.ndarray, side) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _hold_yield():
-    from generator.contact import HoldYield
+    from generator.hold import HoldYield
     counts: dict = {}
     hold = HoldYield(5.0, ContactParams(), 7, 1000.0,
                      bump=lambda k: counts.__setitem__(k, counts.get(k, 0) + 1), events=[])
@@ -80,7 +80,7 @@ def test_a_hold_gives_way_under_the_threshold_only_after_a_push_and_only_so_far(
     at most RELEASED_MAX; noise around the level alone moves nothing; a new hold (take_over)
     learns its level afresh, so a steady 3.5 N it starts with is no push (an earlier hold's
     yield had left it ready to give way to anything over its old level + 1 N)."""
-    from generator.contact import RELEASED_MAX
+    from generator.hold import RELEASED_MAX
     rng = np.random.default_rng(8)
     step = np.full(7, 0.01)  # [rad] each yield's move
     hold, counts = _hold_yield()

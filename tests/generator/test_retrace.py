@@ -35,8 +35,8 @@ from cdmp.protocol import (
 )
 from cdmp.robot.kinematics import Kinematics
 from generator import fit, make_continuous
-from generator.contact import RETREAT_SMOOTH, ExecutedPath
 from generator.core import GeneratorCore
+from generator.retrace_path import RETREAT_SMOOTH, ExecutedPath
 
 Q0 = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.9, 0.0])  # the start pose [rad]
 DQ = np.array([0.25, 0.15, -0.2, 0.25, 0.1, -0.15, 0.2])  # the reach [rad]
