@@ -19,7 +19,7 @@ import numpy as np
 from cdmp.errors import CdmpError
 
 __all__ = ["tune_gil", "realtime_priority", "freeze_heap", "install_stop_signals",
-           "raise_priority", "CycleCpu"]
+           "raise_priority", "lower_priority", "CycleCpu"]
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +88,25 @@ def raise_priority(nice: int) -> None:
             log.info("cannot raise thread %d to nice %d: %s", tid, nice, e)
     if changed:
         log.info("nice %d for %d threads", nice, changed)
+
+
+def lower_priority(nice: int) -> int:
+    """Set this process's nice value to ``nice`` (0-19) where it is below: a process outside
+    the control loop on the cell's host (the view, the library) yields the cores to it. Never
+    lowers it (a process started under ``nice -n 19`` stays there). Every thread of the process
+    now, and the threads started later (they inherit it): call it before Zenoh's or a server's
+    threads start. Returns the main thread's nice value now."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:  # the thread is gone
+            continue
+    return os.getpriority(os.PRIO_PROCESS, 0)
 
 
 class CycleCpu:

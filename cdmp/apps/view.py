@@ -61,7 +61,6 @@ import collections
 import json
 import logging
 import math
-import os
 import signal
 import sys
 import threading
@@ -91,7 +90,7 @@ from cdmp.protocol import (
 )
 from cdmp.rate import Rate
 from cdmp.record.scene import ARM_TOPICS, SCHEMAS, TOPICS, Scene, stamp_ns
-from cdmp.rt import install_stop_signals
+from cdmp.rt import install_stop_signals, lower_priority
 
 __all__ = ["URDF_URI", "HELD_Q_RAD", "HELD_RESEND_S", "Viewer", "replay", "main"]
 
@@ -582,17 +581,6 @@ cell's own host its ticks (about 1.4 ms of CPU every 33 ms, in bursts) compete w
 driver and generator for the cores; the library is niced the same way (``library.nice``)."""
 
 
-def lower_priority(nice: int) -> int:
-    """Raise this process's niceness to ``nice`` (0-19) if it is below; it is never lowered
-    (a view started under ``nice -n 19`` stays there). Call it before any thread starts: a
-    Linux thread takes its niceness from the thread that creates it (Zenoh's and the Foxglove
-    server's threads included). Returns the niceness now."""
-    if not 0 <= nice <= 19:
-        raise ConfigError(f"--nice {nice!r} out of range [0, 19]", value=nice, allowed=(0, 19))
-    now = os.nice(0)
-    return os.nice(nice - now) if nice > now else now
-
-
 def _announce(host: str, port: int, what: str) -> None:
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     print(f"cdmp view: serving {what} on ws://{shown}:{port} (Foxglove: open connection, "
@@ -604,7 +592,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.layout:
         sys.stdout.write(layout())
         return 0
-    lower_priority(args.nice)
+    if not 0 <= args.nice <= 19:
+        raise ConfigError(f"--nice {args.nice!r} out of range [0, 19]", value=args.nice,
+                          allowed=(0, 19))
+    lower_priority(args.nice)  # (before any thread: Zenoh's and the server's take it)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ConfigError(f"--duration must be a positive number of seconds, got "
                           f"{args.duration!r}", value=args.duration)

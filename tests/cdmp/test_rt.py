@@ -31,10 +31,12 @@ def burn(seconds):
 
 cpu = CycleCpu()
 cpu.mark()
+t0 = time.process_time()
 for i in range(101):  # 99 cycles of 1 ms and 2 of 10 ms
     burn(0.010 if i in (30, 70) else 0.001)
     cpu.mark()
-print(json.dumps(cpu.report()))
+total = time.process_time() - t0  # (read beside the marks: the cycles' own CPU time)
+print(json.dumps({**cpu.report(), "own_us_mean": 1e6 * total / 101}))
 """
 
 
@@ -48,7 +50,9 @@ def test_a_cycle_is_the_cpu_time_between_two_marks():
     # CPU time, not wall time: a loaded machine stretches the wall clock, not these
     assert 1000 <= r["cpu_us_p50"] < 1300
     assert 10000 <= r["cpu_us_p99"] < 11000  # the 2nd largest of 101
-    assert 1150 <= r["cpu_us_mean"] < 1450  # (99 + 20) / 101 ms
+    # (99 + 20) / 101 ms at least; the mean is the cycles' own: this VM's process clock
+    # sometimes steps 4 ms at once (a 1 ms burn read 5 ms), which moved a bound of 1450 us
+    assert r["cpu_us_mean"] >= 1150 and abs(r["cpu_us_mean"] - r["own_us_mean"]) < 2
 
 
 def test_sleeping_costs_no_cpu_and_each_report_starts_a_new_window():
