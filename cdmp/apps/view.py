@@ -37,7 +37,10 @@ The obstacles are asked of the sim (``<ns>/sim/obstacle`` ``list``) once a secon
 thread; with the FRI driver nobody answers and the view asks every 10 s.
 
 ``--replay FILE.mcap`` serves a recording (``cdmp telemetry --record``: its 3D channels too)
-instead, every channel as recorded, paced by its log times (``--speed`` times real time).
+instead, every channel as recorded, paced by its log times (``--speed`` times real time). Its
+clock starts when a client first subscribes (``--no-wait``: at once), so the client that opens
+the connection a while after the server started still sees the recording from its beginning;
+the server stops at the recording's end.
 
 Open Foxglove, connect to ``ws://HOST:PORT`` and import ``deploy/foxglove/cdmp.layout.json``
 (3D panel with the URDF, plots, log). The URDF is also served as the asset
@@ -485,50 +488,86 @@ def _obstacle_ok(o) -> bool:
             and ("quat" not in o or _numbers(o["quat"], (4,))))
 
 
+def _recorded_channels(path: Path) -> dict[int, tuple[Any, Any]]:
+    """A recording's channels and their schemas, ``{channel id: (schema, channel)}``: from its
+    summary, or from a pass over its messages when it has none (a recording cut short)."""
+    found: dict[int, tuple[Any, Any]] = {}
+    with open(path, "rb") as f:
+        try:
+            summary = make_reader(f).get_summary()
+            if summary is not None and summary.channels:
+                return {cid: (summary.schemas.get(channel.schema_id), channel)
+                        for cid, channel in summary.channels.items()}
+        except (McapError, EOFError, ValueError):
+            pass
+        f.seek(0)
+        try:
+            for schema, channel, _ in make_reader(f).iter_messages():
+                found.setdefault(channel.id, (schema, channel))
+        except (McapError, EOFError, ValueError) as e:
+            if not found:
+                raise ConfigError(f"{str(path)!r} is not a readable MCAP file ({e})",
+                                  value=str(path)) from None
+    return found
+
+
 def replay(path: Path, *, host: str, port: int, speed: float, stop: threading.Event,
-           ready=None) -> dict[str, int]:
+           ready=None, wait: bool = True) -> dict[str, int]:
     """Serve a recording to Foxglove at ``speed`` times real time, every channel as recorded
     (schema, encoding, bytes, log time); returns counters.
 
+    The recording's channels are offered at once; its clock starts when a client first
+    subscribes to one of them (``wait``), so a client that connects a while after the server
+    started still sees the recording from its start, at its pace.
+
     Args:
         ready: called as ``ready(port)`` once the server listens.
+        wait: wait for a client's first subscription before starting (False: start at once).
 
     Raises:
-        ConfigError: the file is missing or not an MCAP file, or the port is taken.
+        ConfigError: the file is missing, not an MCAP file or holds no channel, or the port
+            is taken.
     """
     if not path.is_file():
         raise ConfigError(f"no such recording: {str(path)!r}", value=str(path))
+    recorded = _recorded_channels(path)
+    if not recorded:
+        raise ConfigError(f"{str(path)!r} holds no channel to replay", value=str(path))
     context = foxglove.Context()
+    listener = _Listener()
     try:
         server = foxglove.start_server(name=f"cdmp view {path.name}", host=host, port=port,
-                                       context=context)
+                                       server_listener=listener, context=context)
     except RuntimeError as e:
         raise ConfigError(f"cannot serve on {host}:{port}: {e}", value=f"{host}:{port}") \
             from None
     counters: dict[str, int] = collections.Counter()
-    channels: dict[int, foxglove.Channel] = {}
+    channels = {cid: foxglove.Channel(
+        channel.topic, schema=None if schema is None else foxglove.Schema(
+            name=schema.name, encoding=schema.encoding, data=schema.data),
+        message_encoding=channel.message_encoding, context=context)
+        for cid, (schema, channel) in recorded.items()}
     try:
         if ready is not None:
             ready(server.port)
+        if wait:
+            while not listener.subscriptions and not stop.wait(0.02):
+                pass
         with open(path, "rb") as f:
             reader = make_reader(f)
             t0_wall = None
             t0_log = 0
-            for schema, channel, message in reader.iter_messages(log_time_order=True):
+            for _, channel, message in reader.iter_messages(log_time_order=True):
                 if stop.is_set():
                     break
                 out = channels.get(channel.id)
-                if out is None:
-                    fox_schema = None if schema is None else foxglove.Schema(
-                        name=schema.name, encoding=schema.encoding, data=schema.data)
-                    out = channels[channel.id] = foxglove.Channel(
-                        channel.topic, schema=fox_schema,
-                        message_encoding=channel.message_encoding, context=context)
+                if out is None:  # not in the summary: a recording that is not ours
+                    continue
                 if t0_wall is None:
                     t0_wall, t0_log = time.monotonic(), message.log_time
                 due = t0_wall + (message.log_time - t0_log) * 1e-9 / speed
-                wait = due - time.monotonic()
-                if wait > 0 and stop.wait(wait):
+                wait_s = due - time.monotonic()
+                if wait_s > 0 and stop.wait(wait_s):
                     break
                 out.log(message.data, log_time=message.log_time)
                 counters["sent"] += 1
@@ -566,6 +605,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="serve this MCAP recording instead of the bus")
     ap.add_argument("--speed", type=float, default=1.0,
                     help="replay speed, times real time (default 1)")
+    ap.add_argument("--no-wait", action="store_true",
+                    help="start the replay at once (default: when a client first subscribes)")
     ap.add_argument("--layout", action="store_true",
                     help="print the Foxglove layout (deploy/foxglove/cdmp.layout.json) and exit")
     ap.add_argument("--nice", type=int, default=NICE, metavar="N",
@@ -612,8 +653,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.replay is not None:
             counters = replay(args.replay, host=args.host, port=args.port, speed=args.speed,
-                              stop=stop, ready=lambda p: _announce(args.host, p,
-                                                                   str(args.replay)))
+                              stop=stop, wait=not args.no_wait,
+                              ready=lambda p: _announce(args.host, p, str(args.replay)))
             print(f"cdmp view: replayed {counters['sent']} messages on "
                   f"{counters['channels']} channels", flush=True)
             return 0

@@ -297,14 +297,17 @@ def test_a_recording_holds_transforms_that_match_fk_and_replays_to_a_foxglove_cl
     assert schemas[TOPICS.tf].name == "foxglove.FrameTransforms"
     assert schemas[TOPICS.tf].encoding == "jsonschema"
 
-    # served again: the client gets the recorded /tf messages, byte for byte
+    # served again: the client gets the recorded /tf messages, byte for byte, from the first
+    # one on (the replay's clock starts at a client's first subscription, however late the
+    # client connects after the server started)
     recorded = {ns_of(b["transforms"][0]["timestamp"]): b for _, b in tf}
     port = start_view(procs, "--replay", str(path), "--speed", "1")
     with FoxgloveClient(f"ws://127.0.0.1:{port}") as fox:
         fox.subscribe(TOPICS.tf)
         fox.collect(lambda r: sum(m.topic == TOPICS.tf for m in r) >= 10, 60)
-        for m in fox.received:
-            body = m.json()
+        bodies = [m.json() for m in fox.received if m.topic == TOPICS.tf]
+        assert bodies[0] == tf[0][1]
+        for body in bodies:
             assert recorded[ns_of(body["transforms"][0]["timestamp"])] == body
 
 
