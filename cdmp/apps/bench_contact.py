@@ -18,7 +18,7 @@ matrix: each reach x each retreat policy (``phase``, ``retrace``) x the obstacle
 
 cube half sizes 1-4 cm (2-8 cm across), hard ones at the scene's 0.02 s. Every case starts at
 home; the run ends when the supervisor is IDLE, HOLD or FAULT, and the arm is left holding
-for ``HOLD_S`` more.
+for ``HOLD_S`` more (counted from the end of a hand's glide if it still pushes then).
 
 Per case, from the simulator's contact log (the TRUE robot-vs-obstacle normal force of every
 1 ms physics step, summed over the case's obstacles; not the driver's estimate): contact time
@@ -248,7 +248,9 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
     started = time.monotonic()
     t_cmd = cell.robot_time()  # the reference path's time 0
     res, stuck = _run(cell, reach, retreat=spec.policy, during=scene)
-    cell.wait_robot(HOLD_S)
+    # the arm left holding: HOLD_S, after a hand that still pushes has come to its stop
+    moving = getattr(scene, "ends_at", math.nan) - cell.robot_time()
+    cell.wait_robot(HOLD_S + (moving if moving > 0.0 else 0.0))
     log = cell.sim.contact_log(since=t0)
     force = log.total  # every obstacle in the scene: the case's (the reset cleared the rest)
     each = {n: {k: v for k, v in figures(log.time, f, log.dt, threshold).items()

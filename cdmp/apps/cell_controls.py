@@ -108,10 +108,13 @@ class SimControls:
                             time_constant=time_constant, clearance=clearance)
 
     def obstacle_move(self, name: str, pos: Sequence[float],
-                      quat: Sequence[float] | None = None) -> dict:
-        """Move obstacle ``name`` to ``pos`` [m] (and ``quat``)."""
+                      quat: Sequence[float] | None = None, *,
+                      speed: float | None = None) -> dict:
+        """Move obstacle ``name`` to ``pos`` [m] (and ``quat``) at once, or gliding there at
+        ``speed`` [m/s] of robot time (the sim steps it)."""
+        extra = {} if speed is None else {"speed": float(speed)}
         return self.request("obstacle", action="move", name=name, pos=_vector(pos, "pos"),
-                            quat=None if quat is None else _vector(quat, "quat"))
+                            quat=None if quat is None else _vector(quat, "quat"), **extra)
 
     def obstacle_remove(self, name: str) -> dict:
         """Remove obstacle ``name``."""

@@ -14,8 +14,8 @@ free run) at a seeded fraction of its arc length:
   its near face where that point passes at the fraction; placed before the run, where the
   simulation finds it clear of the arm;
 - :class:`MovingBox`: a box that appears beside the path ahead of the TCP once it is at the
-  fraction and moves into the path at a set speed (the operator's hand), stepped on every
-  poll in robot time;
+  fraction and glides into the path at a set speed (the operator's hand), moved by the
+  simulator a physics step at a time (robot time, whatever the polling);
 - :class:`SecondBox`: a first :class:`PathBox`, then, once the generator reports the
   collision, a second box on the path behind the arm (what the retreat runs into).
 
@@ -236,9 +236,9 @@ class MovingBox:
     """A cube (the operator's hand) that appears once the TCP is ``fraction`` along, a gap
     (the first of ``gaps`` [m] clear of the arm) beside the gripper's path (from above or
     the side, never from the table) at the point the gripper will reach, by the reference
-    run's timing, just when the cube's face does; it moves at ``speed`` [m/s, robot time]
-    into the path and ``depth`` [m] beyond it, then stays. Stepped on every poll:
-    ``steps_mm`` says how far each step went."""
+    run's timing, just when the cube's face does; it glides at ``speed`` [m/s, robot time]
+    into the path and ``depth`` [m] beyond it, then stays (the simulator moves it a physics
+    step at a time: the glide does not depend on how often this is polled)."""
 
     def __init__(self, ref: PathRef, *, fraction: float, half: float, tc: float | None,
                  speed: float, rng: np.random.Generator,
@@ -253,9 +253,7 @@ class MovingBox:
         self.at = math.nan
         self.refused = ""
         self.where: list[float] = []
-        self._t0 = math.nan
-        self._last = 0.0
-        self.steps_mm: list[float] = []
+        self.ends_at = math.nan  # robot time the glide ends [s]
 
     def setup(self, cell: Cell) -> None:
         self._cell = cell
@@ -294,13 +292,9 @@ class MovingBox:
                 return
             self.placed.append(self.name)
             self.at, self.where = float(self.ref.arc[i]), self._pos(0.0).tolist()
-            self._t0 = state.robot_time
-            return
-        travel = min(self.speed * (state.robot_time - self._t0), self.gap + self.depth)
-        if travel - self._last > 1e-4:
-            cell.sim.obstacle_move(self.name, self._pos(travel).tolist())
-            self.steps_mm.append((travel - self._last) * 1e3)
-            self._last = travel
+            cell.sim.obstacle_move(self.name, self._pos(self.gap + self.depth).tolist(),
+                                   speed=self.speed)
+            self.ends_at = state.robot_time + (self.gap + self.depth) / self.speed
 
 
 class SecondBox:
@@ -381,8 +375,8 @@ def describe(scene: Any) -> dict:
            "where": list(scene.where)}
     if not scene.placed:
         out["refused"] = scene.refused
-    if isinstance(scene, MovingBox) and scene.steps_mm:
-        out["step_mm"] = float(np.mean(scene.steps_mm))
+    if isinstance(scene, MovingBox) and scene.placed:
+        out["speed_m_s"] = scene.speed
     if isinstance(scene, SecondBox):
         out["second_at"] = None if math.isnan(scene.second_at) else scene.second_at
         if len(scene.placed) < 2:

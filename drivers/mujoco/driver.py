@@ -262,7 +262,8 @@ class SimBackend:
                                pos=_req(args, "pos", list), quat=args.get("quat"),
                                time_constant=args.get("time_constant"))
         if action == "move":
-            o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"))
+            o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"),
+                                  speed=args.get("speed"))
             return {"obstacle": o._asdict()}
         if action == "remove":
             sim.remove_obstacle(name)

@@ -28,6 +28,8 @@ __all__ = ["OBSTACLE_SHAPES", "Obstacle", "ObstacleSlots", "place_clear"]
 OBSTACLE_SHAPES: tuple[str, ...] = ("box", "cylinder")
 _GEOM_TYPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
 _TIME_CONSTANT_RANGE = (0.002, 0.5)  # contact time constant an obstacle may take [s]
+GLIDE_SPEED_MAX = 2.0
+"""The fastest an obstacle may glide [m/s] (a hand's quick push is about 1 m/s)."""
 
 
 class Obstacle(NamedTuple):
@@ -105,6 +107,7 @@ class ObstacleSlots:
         self._slots = _obstacle_slots(model)
         self._free = {shape: pool[::-1] for shape, pool in self._slots.items()}
         self._placed: dict[str, tuple[Obstacle, _Slot]] = {}
+        self._glides: dict[str, tuple[np.ndarray, float]] = {}  # name: (target [m], [m/s])
         self._solref_default = model.geom_solref.copy()  # obstacles may be made softer per add
         self._robot_geoms = _robot_collision_geoms(model)
 
@@ -222,19 +225,41 @@ class ObstacleSlots:
         self._on_change()
         return obstacle
 
-    def move(self, name: str, pos: Any, quat: Any = None) -> Obstacle:
-        """Move an obstacle (teleport: it is static, contacts resolve on the next step).
+    def move(self, name: str, pos: Any, quat: Any = None, *,
+             speed: float | None = None) -> Obstacle:
+        """Move an obstacle: at once (a teleport: it is static, contacts resolve on the next
+        step), or gliding there in a straight line at ``speed``, a physics step at a time
+        (:meth:`advance`: the robot's clock paces it, not the caller's), e.g. an operator's
+        hand pushing into the arm. A new move replaces a glide in flight.
 
         Args:
             name: an existing obstacle.
             pos: new centre in the world frame [m].
-            quat: new orientation ``w x y z``; default keep the current one.
+            quat: new orientation ``w x y z``; default keep the current one (at once only).
+            speed: glide there at this speed [m/s], (0, :data:`GLIDE_SPEED_MAX`];
+                default move at once.
+
+        Returns:
+            The obstacle as it is now (a glide's start).
 
         Raises:
-            SimError: unknown obstacle or bad pose.
+            SimError: unknown obstacle, bad pose or speed, or a glide with a new orientation.
         """
         obstacle, slot = self._lookup(name)
         position = as_vector(pos, 3, "pos")
+        self._glides.pop(name, None)
+        if speed is not None:
+            if isinstance(speed, bool) or not isinstance(speed, int | float) or not (
+                0.0 < speed <= GLIDE_SPEED_MAX
+            ):
+                raise SimError(f"obstacle speed must be a number of m/s in (0, "
+                               f"{GLIDE_SPEED_MAX:g}], got {speed!r}", value=speed,
+                               allowed=(0.0, GLIDE_SPEED_MAX))
+            if quat is not None:
+                raise SimError("a gliding obstacle keeps its orientation: move it without "
+                               "'speed' to turn it", value=quat)
+            self._glides[name] = (position, float(speed))
+            return obstacle
         orientation = np.array(obstacle.quat) if quat is None else as_unit_quat(quat)
         self._data.mocap_pos[slot.mocap] = position
         self._data.mocap_quat[slot.mocap] = orientation
@@ -242,6 +267,27 @@ class ObstacleSlots:
         self._placed[name] = (moved, slot)
         self._on_change()
         return moved
+
+    @property
+    def gliding(self) -> bool:
+        """Whether an obstacle is on its way somewhere (cheap: for a per-step check)."""
+        return bool(self._glides)
+
+    def advance(self, dt: float) -> None:
+        """Move every gliding obstacle on by ``dt`` [s] of its glide (the simulator calls this
+        once per physics step, before the step's collision detection)."""
+        for name, (target, speed) in list(self._glides.items()):
+            obstacle, slot = self._placed[name]
+            p = self._data.mocap_pos[slot.mocap]
+            delta = target - p
+            dist = math.sqrt(float(delta @ delta))
+            step = speed * dt
+            if dist <= step:
+                p[:] = target
+                del self._glides[name]
+            else:
+                p += delta * (step / dist)
+            self._placed[name] = (obstacle._replace(pos=tuple(p.tolist())), slot)
 
     def remove(self, name: str) -> None:
         """Remove an obstacle and free its slot.
@@ -252,18 +298,22 @@ class ObstacleSlots:
         _, slot = self._lookup(name)
         self._park(slot)
         del self._placed[name]
+        self._glides.pop(name, None)
         self._free[slot.shape].append(slot)
         self._on_change()
 
     def clear(self) -> None:
         """Remove every obstacle (without calling ``on_change``: the caller recomputes)."""
+        self._glides.clear()
         for name in list(self._placed):
             _, slot = self._placed.pop(name)
             self._park(slot)
             self._free[slot.shape].append(slot)
 
     def restore_poses(self) -> None:
-        """Put every obstacle back where it was placed (after ``MjData`` was reset)."""
+        """Put every obstacle back where it is (after ``MjData`` was reset); a glide in
+        flight ends there (a reset starts the scene again, at rest)."""
+        self._glides.clear()
         d = self._data
         for obstacle, slot in self._placed.values():
             d.mocap_pos[slot.mocap] = obstacle.pos

@@ -351,6 +351,8 @@ class IiwaSim:
         ext -= self._actuator
         if self._sensing is not None:
             self._sensing.update(ext, out=self._tau_ext)
+        if self._obstacles.gliding:  # before the next step's collision detection
+            self._obstacles.advance(m.opt.timestep)
         mujoco.mj_step1(m, d)
         self._tcp_fresh = False
 
@@ -453,18 +455,15 @@ class IiwaSim:
         return self._obstacles.add(name, shape=shape, size=size, pos=pos, quat=quat,
                                    time_constant=time_constant)
 
-    def move_obstacle(self, name: str, pos: Any, quat: Any = None) -> Obstacle:
-        """Move an obstacle (teleport: it is static, contacts resolve on the next step).
-
-        Args:
-            name: an existing obstacle.
-            pos: new centre in the world frame [m].
-            quat: new orientation ``w x y z``; default keep the current one.
+    def move_obstacle(self, name: str, pos: Any, quat: Any = None, *,
+                      speed: float | None = None) -> Obstacle:
+        """Move an obstacle at once, or gliding there at ``speed`` [m/s] in robot time: see
+        :meth:`.obstacles.ObstacleSlots.move`.
 
         Raises:
-            SimError: unknown obstacle or bad pose.
+            SimError: unknown obstacle, bad pose or speed.
         """
-        return self._obstacles.move(name, pos, quat)
+        return self._obstacles.move(name, pos, quat, speed=speed)
 
     def remove_obstacle(self, name: str) -> None:
         """Remove an obstacle and free its slot.

@@ -270,6 +270,69 @@ def test_obstacle_changes_are_cheap_and_keep_the_state(sim: IiwaSim) -> None:
     assert sim.time == t
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_gliding_obstacle_moves_at_its_speed_in_robot_time_and_stops_there(
+        sim: IiwaSim, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    start = np.array([1.0, -0.4, 0.3]) + rng.uniform(-0.05, 0.05, 3)
+    target = start + rng.uniform(-0.1, 0.1, 3)
+    speed = float(rng.uniform(0.05, 0.5))
+    sim.add_obstacle("hand", size=(0.03, 0.03, 0.03), pos=start)
+    geom = sim._obstacles.geom("hand")  # noqa: SLF001 - where the physics has it
+    assert sim.move_obstacle("hand", target, speed=speed).pos == pytest.approx(tuple(start))
+    dist = float(np.linalg.norm(target - start))
+    steps = int(0.5 * dist / speed / sim.timestep)
+    run(sim, sim.q, steps)
+    travelled = np.linalg.norm(sim.data.geom_xpos[geom] - start)
+    assert travelled == pytest.approx(steps * sim.timestep * speed, abs=1e-9 + speed * 1e-3)
+    line = (sim.data.geom_xpos[geom] - start) / travelled
+    np.testing.assert_allclose(line, (target - start) / dist, atol=1e-9)
+    assert sim.obstacles["hand"].pos == pytest.approx(tuple(sim.data.geom_xpos[geom]))
+    run(sim, sim.q, steps + 10)  # past the end: it stops there
+    np.testing.assert_allclose(sim.data.geom_xpos[geom], target, atol=1e-12)
+    run(sim, sim.q, 50)
+    np.testing.assert_allclose(sim.data.geom_xpos[geom], target, atol=1e-12)
+    # a new move replaces a glide in flight; a reset ends one where it is
+    sim.move_obstacle("hand", start, speed=speed)
+    run(sim, sim.q, 5)
+    sim.move_obstacle("hand", target)
+    np.testing.assert_allclose(sim.data.geom_xpos[geom], target, atol=1e-12)
+    run(sim, sim.q, 20)
+    np.testing.assert_allclose(sim.data.geom_xpos[geom], target, atol=1e-12)
+    sim.move_obstacle("hand", start, speed=speed)
+    run(sim, sim.q, 5)
+    at = tuple(sim.data.geom_xpos[geom])
+    sim.reset()
+    run(sim, sim.q, 20)
+    np.testing.assert_allclose(sim.data.geom_xpos[geom], at, atol=1e-12)
+
+
+def test_a_gliding_obstacle_pushes_into_the_arm(sim: IiwaSim) -> None:
+    palm = sim.data.geom_xpos[sim.model.geom("palm_col").id].copy()
+    sim.add_obstacle("hand", size=(0.04, 0.04, 0.04), pos=palm + (0.3, 0.0, 0.0))
+    q, x0 = sim.q, sim.tcp_pose[0]
+    run(sim, q, 200)
+    assert np.abs(sim.tau_ext).max() < 1e-3
+    sim.move_obstacle("hand", palm + (0.05, 0.0, 0.0), speed=0.2)  # 2 cm into the palm
+    force = []
+    for _ in range(1500):
+        sim.step(q, HAND_GUIDANCE * 10, 0.9)
+        force.append(sim.wrench_tcp[0])
+    assert min(force) < -5.0  # pushed along -x, the way the hand moves
+    assert sim.tcp_pose[0] < x0 - 0.005  # and the compliant arm gave way
+
+
+@pytest.mark.parametrize("speed", [0.0, -0.1, 2.5, float("nan"), "fast", True])
+def test_a_glide_with_a_bad_speed_or_a_new_orientation_is_refused(sim: IiwaSim, speed) -> None:
+    sim.add_obstacle("hand", size=(0.03, 0.03, 0.03), pos=(1.0, -0.4, 0.3))
+    with pytest.raises(SimError, match="speed"):
+        sim.move_obstacle("hand", (1.0, -0.3, 0.3), speed=speed)
+    with pytest.raises(SimError, match="keeps its orientation"):
+        sim.move_obstacle("hand", (1.0, -0.3, 0.3), (0.0, 1.0, 0.0, 0.0), speed=0.1)
+    run(sim, sim.q, 10)
+    assert sim.obstacles["hand"].pos == (1.0, -0.4, 0.3)
+
+
 @pytest.mark.parametrize(
     ("shape", "size"), [("box", (0.12, 0.12, 0.02)), ("cylinder", (0.12, 0.02))]
 )
