@@ -112,7 +112,7 @@ class SimControls:
                       speed: float | None = None) -> dict:
         """Move obstacle ``name`` to ``pos`` [m] (and ``quat``) at once, or gliding there at
         ``speed`` [m/s] of robot time (the sim steps it)."""
-        extra = {} if speed is None else {"speed": float(speed)}
+        extra = {} if speed is None else {"speed": speed}  # (the sim checks it)
         return self.request("obstacle", action="move", name=name, pos=_vector(pos, "pos"),
                             quat=None if quat is None else _vector(quat, "quat"), **extra)
 

@@ -290,11 +290,11 @@ class MovingBox:
                 self.refused = why
             else:
                 return
-            self.placed.append(self.name)
-            self.at, self.where = float(self.ref.arc[i]), self._pos(0.0).tolist()
             cell.sim.obstacle_move(self.name, self._pos(self.gap + self.depth).tolist(),
                                    speed=self.speed)
-            self.ends_at = state.robot_time + (self.gap + self.depth) / self.speed
+            self.ends_at = cell.robot_time() + (self.gap + self.depth) / self.speed
+            self.placed.append(self.name)
+            self.at, self.where = float(self.ref.arc[i]), self._pos(0.0).tolist()
 
 
 class SecondBox:

@@ -38,9 +38,10 @@ thread; with the FRI driver nobody answers and the view asks every 10 s.
 
 ``--replay FILE.mcap`` serves a recording (``cdmp telemetry --record``: its 3D channels too)
 instead, every channel as recorded, paced by its log times (``--speed`` times real time). Its
-clock starts when a client first subscribes (``--no-wait``: at once), so the client that opens
-the connection a while after the server started still sees the recording from its beginning;
-the server stops at the recording's end.
+clock starts once a client has subscribed (``--no-wait``: at once), so the client that opens
+the connection a while after the server started still gets the recording from its beginning
+(the robot description first); the server stops at the recording's end. A recording cut short
+(the recorder killed: no summary) is served up to where it ends.
 
 Open Foxglove, connect to ``ws://HOST:PORT`` and import ``deploy/foxglove/cdmp.layout.json``
 (3D panel with the URDF, plots, log). The URDF is also served as the asset
@@ -65,6 +66,7 @@ import json
 import logging
 import math
 import signal
+import struct
 import sys
 import threading
 import time
@@ -75,7 +77,7 @@ import foxglove  # optional: the ``view`` extra (``cdmp`` says so when it is mis
 import msgspec
 import zenoh
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 from cdmp.apps.view_layout import layout
 from cdmp.apps.view_native import NATIVE_TOPICS, NativeSpelling, native_channel
@@ -139,11 +141,18 @@ class _Listener:
         self._lock = threading.Lock()
         self._new: set[str] = set()
         self.subscriptions = 0
+        self._last = 0.0  # monotonic time of the newest subscription [s]
 
     def on_subscribe(self, client: Any, channel: Any) -> None:
         with self._lock:
             self._new.add(channel.topic)
             self.subscriptions += 1
+            self._last = time.monotonic()
+
+    def subscribed(self) -> tuple[int, float]:
+        """The subscriptions now, and the monotonic time [s] of the newest one."""
+        with self._lock:
+            return self.subscriptions, self._last
 
     def on_unsubscribe(self, client: Any, channel: Any) -> None:
         with self._lock:
@@ -488,41 +497,57 @@ def _obstacle_ok(o) -> bool:
             and ("quat" not in o or _numbers(o["quat"], (4,))))
 
 
-def _recorded_channels(path: Path) -> dict[int, tuple[Any, Any]]:
-    """A recording's channels and their schemas, ``{channel id: (schema, channel)}``: from its
-    summary, or from a pass over its messages when it has none (a recording cut short)."""
-    found: dict[int, tuple[Any, Any]] = {}
+_UNREADABLE = (McapError, EOFError, ValueError, OSError, struct.error)  # what a bad file raises
+
+SUBSCRIBE_SETTLE = 0.25
+"""A replay's clock starts once a client's subscriptions have settled: this long [s] without a
+new one after the first (a client subscribes channel by channel as its panels open)."""
+
+
+def _recorded_channels(path: Path) -> tuple[dict[int, tuple[Any, Any]], bool]:
+    """A recording's channels and their schemas, ``{channel id: (schema, channel)}``, and
+    whether they came from its summary; without one (a recording cut short, its footer
+    missing), from a pass over its records up to where it ends.
+
+    Raises:
+        ConfigError: not an MCAP file, or not a channel in it.
+    """
     with open(path, "rb") as f:
         try:
             summary = make_reader(f).get_summary()
-            if summary is not None and summary.channels:
-                return {cid: (summary.schemas.get(channel.schema_id), channel)
-                        for cid, channel in summary.channels.items()}
-        except (McapError, EOFError, ValueError):
-            pass
+        except _UNREADABLE:
+            summary = None
+        if summary is not None and summary.channels:
+            return {cid: (summary.schemas.get(channel.schema_id), channel)
+                    for cid, channel in summary.channels.items()}, True
         f.seek(0)
+        found: dict[int, tuple[Any, Any]] = {}
         try:
-            for schema, channel, _ in make_reader(f).iter_messages():
+            for schema, channel, _ in NonSeekingReader(f, record_size_limit=1 << 30
+                                                       ).iter_messages(log_time_order=False):
                 found.setdefault(channel.id, (schema, channel))
-        except (McapError, EOFError, ValueError) as e:
+        except _UNREADABLE as e:
             if not found:
                 raise ConfigError(f"{str(path)!r} is not a readable MCAP file ({e})",
                                   value=str(path)) from None
-    return found
+    return found, False
 
 
 def replay(path: Path, *, host: str, port: int, speed: float, stop: threading.Event,
-           ready=None, wait: bool = True) -> dict[str, int]:
+           ready=None, wait: bool = True, settle: float = SUBSCRIBE_SETTLE) -> dict[str, int]:
     """Serve a recording to Foxglove at ``speed`` times real time, every channel as recorded
     (schema, encoding, bytes, log time); returns counters.
 
-    The recording's channels are offered at once; its clock starts when a client first
-    subscribes to one of them (``wait``), so a client that connects a while after the server
-    started still sees the recording from its start, at its pace.
+    The recording's channels are offered at once; its clock starts once a client has
+    subscribed (``wait``: ``settle`` after its newest subscription so far), so a
+    client that connects a while after the server started still gets the recording from its
+    start (its one-off messages, the robot description first, included), at its pace. A
+    recording cut short (no summary) is replayed in the order it was written, up to its end.
 
     Args:
         ready: called as ``ready(port)`` once the server listens.
-        wait: wait for a client's first subscription before starting (False: start at once).
+        wait: wait for a client's subscriptions before starting (False: start at once).
+        settle: how long [s] after its newest subscription the clock starts.
 
     Raises:
         ConfigError: the file is missing, not an MCAP file or holds no channel, or the port
@@ -530,7 +555,7 @@ def replay(path: Path, *, host: str, port: int, speed: float, stop: threading.Ev
     """
     if not path.is_file():
         raise ConfigError(f"no such recording: {str(path)!r}", value=str(path))
-    recorded = _recorded_channels(path)
+    recorded, summarized = _recorded_channels(path)
     if not recorded:
         raise ConfigError(f"{str(path)!r} holds no channel to replay", value=str(path))
     context = foxglove.Context()
@@ -550,14 +575,18 @@ def replay(path: Path, *, host: str, port: int, speed: float, stop: threading.Ev
     try:
         if ready is not None:
             ready(server.port)
-        if wait:
-            while not listener.subscriptions and not stop.wait(0.02):
-                pass
+        while wait and not stop.wait(0.02):
+            subscribed, last = listener.subscribed()
+            if subscribed and time.monotonic() - last >= settle:
+                break
         with open(path, "rb") as f:
-            reader = make_reader(f)
+            # (without a summary, in the order written: the recorder writes in log time)
+            messages = make_reader(f).iter_messages(log_time_order=True) if summarized else \
+                NonSeekingReader(f, record_size_limit=1 << 30).iter_messages(
+                    log_time_order=False)
             t0_wall = None
             t0_log = 0
-            for _, channel, message in reader.iter_messages(log_time_order=True):
+            for _, channel, message in messages:
                 if stop.is_set():
                     break
                 out = channels.get(channel.id)
@@ -571,15 +600,14 @@ def replay(path: Path, *, host: str, port: int, speed: float, stop: threading.Ev
                     break
                 out.log(message.data, log_time=message.log_time)
                 counters["sent"] += 1
-    except (McapError, EOFError, ValueError) as e:
+    except _UNREADABLE as e:
         if not counters["sent"]:
             raise ConfigError(f"{str(path)!r} is not a readable MCAP file ({e})",
                               value=str(path)) from None
         log.warning("%s is cut short (%s): replayed up to there", path, e)
     finally:
         server.stop()
-    counters["channels"] = len(channels)
-    return counters
+    return {"sent": counters["sent"], "channels": len(channels)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -606,7 +634,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--speed", type=float, default=1.0,
                     help="replay speed, times real time (default 1)")
     ap.add_argument("--no-wait", action="store_true",
-                    help="start the replay at once (default: when a client first subscribes)")
+                    help="start the replay at once (default: once a client has subscribed)")
     ap.add_argument("--layout", action="store_true",
                     help="print the Foxglove layout (deploy/foxglove/cdmp.layout.json) and exit")
     ap.add_argument("--nice", type=int, default=NICE, metavar="N",

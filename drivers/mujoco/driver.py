@@ -14,6 +14,7 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
   scripted operator's hand guiding the TCP (see :mod:`drivers.mujoco.hand`);
   ``{action: report}``: the force it needed; ``{action: stop}``;
 - ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``;
+  a move with ``speed`` [m/s] glides there in robot time (:meth:`.obstacles.ObstacleSlots.move`);
 - ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
   pose (HOLD), so the generator re-adopts it without a jump;
 - ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``; ``path``

@@ -230,7 +230,8 @@ class ObstacleSlots:
         """Move an obstacle: at once (a teleport: it is static, contacts resolve on the next
         step), or gliding there in a straight line at ``speed``, a physics step at a time
         (:meth:`advance`: the robot's clock paces it, not the caller's), e.g. an operator's
-        hand pushing into the arm. A new move replaces a glide in flight.
+        hand pushing into the arm. A new move replaces a glide in flight; a refused one leaves
+        it going.
 
         Args:
             name: an existing obstacle.
@@ -246,8 +247,7 @@ class ObstacleSlots:
             SimError: unknown obstacle, bad pose or speed, or a glide with a new orientation.
         """
         obstacle, slot = self._lookup(name)
-        position = as_vector(pos, 3, "pos")
-        self._glides.pop(name, None)
+        position = np.array(as_vector(pos, 3, "pos"))  # (a copy: a glide keeps it)
         if speed is not None:
             if isinstance(speed, bool) or not isinstance(speed, int | float) or not (
                 0.0 < speed <= GLIDE_SPEED_MAX
@@ -258,9 +258,10 @@ class ObstacleSlots:
             if quat is not None:
                 raise SimError("a gliding obstacle keeps its orientation: move it without "
                                "'speed' to turn it", value=quat)
-            self._glides[name] = (position, float(speed))
+            self._glides[name] = (position, float(speed))  # (replaces one in flight)
             return obstacle
         orientation = np.array(obstacle.quat) if quat is None else as_unit_quat(quat)
+        self._glides.pop(name, None)
         self._data.mocap_pos[slot.mocap] = position
         self._data.mocap_quat[slot.mocap] = orientation
         moved = obstacle._replace(pos=tuple(position.tolist()), quat=tuple(orientation.tolist()))

@@ -461,7 +461,7 @@ class IiwaSim:
         :meth:`.obstacles.ObstacleSlots.move`.
 
         Raises:
-            SimError: unknown obstacle, bad pose or speed.
+            SimError: unknown obstacle, bad pose or speed, or a glide with a new orientation.
         """
         return self._obstacles.move(name, pos, quat, speed=speed)
 

@@ -331,6 +331,16 @@ def test_a_glide_with_a_bad_speed_or_a_new_orientation_is_refused(sim: IiwaSim, 
         sim.move_obstacle("hand", (1.0, -0.3, 0.3), (0.0, 1.0, 0.0, 0.0), speed=0.1)
     run(sim, sim.q, 10)
     assert sim.obstacles["hand"].pos == (1.0, -0.4, 0.3)
+    # a refused move leaves a glide in flight going; the glide keeps its own target
+    target = np.array([1.0, -0.3, 0.3])
+    sim.move_obstacle("hand", target, speed=0.1)
+    target[:] = 0.0
+    run(sim, sim.q, 10)
+    for bad in ({"speed": speed}, {"quat": (0.0, 0.0, 0.0, 0.0)}):
+        with pytest.raises(SimError):
+            sim.move_obstacle("hand", (1.0, 0.0, 0.3), **bad)
+    run(sim, sim.q, 1000)
+    assert sim.obstacles["hand"].pos == pytest.approx((1.0, -0.3, 0.3), abs=1e-12)
 
 
 @pytest.mark.parametrize(
