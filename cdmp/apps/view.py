@@ -40,8 +40,8 @@ thread; with the FRI driver nobody answers and the view asks every 10 s.
 instead, every channel as recorded, paced by its log times (``--speed`` times real time). Its
 clock starts once a client has subscribed (``--no-wait``: at once), so the client that opens
 the connection a while after the server started still gets the recording from its beginning
-(the robot description first); the server stops at the recording's end. A recording cut short
-(the recorder killed: no summary) is served up to where it ends.
+(the robot description first); the server closes a second after the recording's end. A
+recording cut short (the recorder killed: no summary) is served up to where it ends.
 
 Open Foxglove, connect to ``ws://HOST:PORT`` and import ``deploy/foxglove/cdmp.layout.json``
 (3D panel with the URDF, plots, log). The URDF is also served as the asset
@@ -504,6 +504,11 @@ SUBSCRIBE_SETTLE = 0.25
 new one after the first (a client subscribes channel by channel as its panels open)."""
 
 
+END_LINGER = 1.0
+"""A replay serves this long [s] after its last message (queued messages still go out), then
+its server closes."""
+
+
 def _recorded_channels(path: Path) -> tuple[dict[int, tuple[Any, Any]], bool]:
     """A recording's channels and their schemas, ``{channel id: (schema, channel)}``, and
     whether they came from its summary; without one (a recording cut short, its footer
@@ -606,6 +611,8 @@ def replay(path: Path, *, host: str, port: int, speed: float, stop: threading.Ev
                               value=str(path)) from None
         log.warning("%s is cut short (%s): replayed up to there", path, e)
     finally:
+        if counters["sent"]:  # the last messages reach the clients before the server closes
+            stop.wait(END_LINGER)
         server.stop()
     return {"sent": counters["sent"], "channels": len(channels)}
 
