@@ -64,8 +64,14 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    pushing (bench contact's hand moving in after the retreat: 44 N left, 0.71 s over the
    threshold); it now gives way as an idle hold does, along the external torque less its level
    with nothing pushing, on until the push is left (1 N over that level,
-   :data:`generator.hold.RELEASED`). The thesis's mechanism alone (RUN option ``contact =
-   false``) still holds stiffly.
+   :data:`generator.hold.RELEASED`). What stopped it may still push under the threshold (a
+   hand that goes on moving into the arm): this hold gives way to that too, over
+   :data:`generator.hold.CONTACT_LEVEL` until it has learned its own level, which it does only
+   once nothing has made it give way for half a second (it used to learn the hand's light push
+   as its level and hold against it), and its trigger sums the force less the threshold
+   instead of starting again at every tick under it (a push that hovers at the threshold in
+   the estimate's noise fired no hold, and the arm was left pressed with 3.3 N). The thesis's
+   mechanism alone (RUN option ``contact = false``) still holds stiffly.
 
 The same release lets an idle arm give way to a push (:class:`generator.hold.HoldYield`), and
 :class:`generator.retrace_path.ExecutedPath` keeps the setpoints a ``retrace`` retreat backs
@@ -198,10 +204,15 @@ class ContactMonitor:
     Args:
         threshold: the coupling's force threshold [N] (the gate of 3.17).
         params: the limits.
+        cumulative: the impulse is a cumulative sum of the force less the threshold, floored
+            at 0 (a tick under the threshold takes its part off), not restarted each time the
+            force falls under it: a holding arm's (:class:`generator.hold.HoldYield`), where
+            a push that hovers at the threshold in the estimate's noise is still a push. A
+            motion's keeps the restart: a task's intended contacts press near it.
     """
 
     __slots__ = ("threshold", "limit", "impulse_limit", "impulse", "why", "armed", "_quiet",
-                 "_over", "_from")
+                 "_over", "_from", "cumulative")
 
     REARM_TIME = 0.02
     """After a reaction the monitor re-arms once the force has stayed under the threshold
@@ -217,7 +228,9 @@ class ContactMonitor:
 
     PERSIST_KEEP = 0.8
 
-    def __init__(self, threshold: float, params: ContactParams) -> None:
+    def __init__(self, threshold: float, params: ContactParams, *,
+                 cumulative: bool = False) -> None:
+        self.cumulative = cumulative
         self.limit = 1.5 * threshold if params.force_limit is None else params.force_limit
         self.threshold = max(threshold, self.limit / 1.5)  # the impulse's base [N]
         self.impulse_limit = params.impulse_limit
@@ -270,7 +283,9 @@ class ContactMonitor:
             return True
         over = force - self.threshold
         if over <= 0.0:
-            self.impulse = 0.0
+            # cumulative: the force under the threshold takes its part off (a cumulative sum:
+            # a push that hovers at the threshold in the estimate's noise adds up)
+            self.impulse = max(0.0, self.impulse + over * dt) if self.cumulative else 0.0
             return False
         self.impulse += over * dt
         if self.impulse_limit > 0.0 and self.impulse >= self.impulse_limit:

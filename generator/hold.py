@@ -12,7 +12,7 @@ from cdmp.protocol import Severity
 
 from .contact import ContactMonitor, ContactParams, Release
 
-__all__ = ["HoldYield", "HOLD_YIELD_MAX", "RELEASED", "RELEASED_MAX"]
+__all__ = ["HoldYield", "HOLD_YIELD_MAX", "RELEASED", "RELEASED_MAX", "CONTACT_LEVEL"]
 
 HOLD_YIELD_MAX = 0.3
 """A holding arm gives way to one push by at most this much in all [rad, joint norm]: a
@@ -33,6 +33,15 @@ quiet ticks behind it (at a hold's start the level is the first quiet force seen
 
 TAU_EVERY = 10
 """:class:`HoldYield` updates its level of the external torque every this many quiet ticks."""
+
+CONTACT_LEVEL = 1.5
+"""A hold that follows a contact (a stopped motion's, :meth:`HoldYield.take_over` with
+``contact``) takes this [N] for the TCP force with nothing pushing until it has learned its
+own level: what pushed it may still push under the threshold (a hand that goes on moving into
+the arm, a soft obstacle springing back), so the hold goes on giving way while the force
+stays :data:`RELEASED` above it, and learns its level only once nothing has made it give way
+for half a second. The sensor model's own level at rest is 0.49-1.17 N, sd 0.20-0.28 N
+(``scripts/measure/held_force_level.py``)."""
 
 RELEASED_MAX = 0.1
 """Of a push's :data:`HOLD_YIELD_MAX`, at most this much [rad, joint norm] is given way under
@@ -67,7 +76,7 @@ class HoldYield:
 
     def __init__(self, threshold: float, params: ContactParams, n: int, rate_hz: float, *,
                  bump, events: list) -> None:
-        self.monitor = ContactMonitor(threshold, params)
+        self.monitor = ContactMonitor(threshold, params, cumulative=True)
         self.release = Release(params, n)
         self.rate_hz = rate_hz
         self._bump = bump
@@ -78,6 +87,7 @@ class HoldYield:
         self._tmp = np.zeros(n)
         self._fin = np.zeros(n, dtype=bool)
         self._last = 0.0  # [rad] the last yield's move
+        self._after_contact = False  # a contact's push may go on under the threshold
         self._reset()
 
     def _reset(self) -> None:
@@ -94,17 +104,28 @@ class HoldYield:
         """The level with nothing pushing is known (:data:`BASE_SETTLE` of quiet ticks)."""
         return self._quiet >= self._settle
 
-    def take_over(self, q_cmd: np.ndarray, running: Release | None) -> None:
+    @property
+    def after_contact(self) -> bool:
+        """The hold follows a contact and gives way as if to it (:data:`CONTACT_LEVEL`)."""
+        return self._after_contact
+
+    def take_over(self, q_cmd: np.ndarray, running: Release | None, *,
+                  contact: bool = False) -> None:
         """The arm goes to hold at ``q_cmd`` [rad]: a release the motion had begun (a STOP or
         HOLD mid-release, or this hold's own yield: ``running``) finishes here, from
         ``q_cmd``, and then the hold stays there; the level with nothing pushing is learned
-        again."""
+        again. ``contact``: the hold follows a contact (a collision's retreat at rest): what
+        pushed may go on pushing, and is given way to under the threshold too, above
+        :data:`CONTACT_LEVEL` until the hold has learned its own level."""
         hold = self.release
         go_on = running is not None and running.releasing
         if go_on:
             np.copyto(self._tmp, running.target)  # (running may be this hold's own yield)
         hold.active = False
         self._reset()
+        self._after_contact = contact
+        if contact:
+            self._since = 0  # the contact's push: not a new one, not yet a level to learn
         if go_on:
             hold.start(q_cmd, self._tmp, to=self._tmp, stop=True)
 
@@ -129,12 +150,15 @@ class HoldYield:
         new_push = self._since > int(0.5 * self.rate_hz)
         if new_push:
             self._yielded = self._continued = 0.0
+            self._after_contact = False  # half a second without giving way: it has gone
         if not mon.step(dt, force):
             if new_push:  # nothing pushing: the estimate's own level (bias, model error)
                 if force < mon.threshold:
                     self._learn(force, tau_ext)
                 return
-            if not (self.settled and force > self.base + RELEASED) or (
+            level = self.base if self.settled else (
+                CONTACT_LEVEL if self._after_contact else math.inf)
+            if not force > level + RELEASED or (
                 self._yielded >= HOLD_YIELD_MAX or self._continued >= RELEASED_MAX
             ):
                 return

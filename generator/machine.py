@@ -449,7 +449,7 @@ class GeneratorMachine:
         holding, self._stopped_hold = self._stopped_hold, False
         if self._hold is not None:  # (a stopped hold's yield in flight goes on from here)
             self._hold.take_over(self._q_des, self._hold.release if holding else (
-                self._react.release))
+                self._react.release), contact=holding and self._hold.after_contact)
         self._runner = self._ff = None
         self._react.end()
         self._follow = None
@@ -578,7 +578,7 @@ class GeneratorMachine:
                 # idle and gives way to what pushes it (a hand that goes on moving into it,
                 # the soft obstacle it left pressed), not the runner's stiff setpoint
                 if not self._stopped_hold:
-                    self._hold.take_over(self._q_des, None)
+                    self._hold.take_over(self._q_des, None, contact=True)
                     self._stopped_hold = True
                 if held:  # the driver holds: adopt its setpoint, as when idle
                     self._q_des[:] = st.q_cmd

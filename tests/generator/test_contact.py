@@ -331,6 +331,55 @@ def test_a_second_contact_during_the_retreat_releases_and_stops(kin, q0, retreat
     assert np.all(np.abs(cell.q_cmd - last) <= STEP_LIMIT)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_push_hovering_at_the_threshold_in_noise_fires_a_hold_not_a_motion(seed):
+    """A hold's monitor sums the force less the threshold (floored at 0); a motion's starts
+    its impulse again at every tick under it: 5.2 N with 0.4 N of noise (under the threshold
+    one tick in three) adds up in the first, never in the second."""
+    rng = np.random.default_rng(seed)
+    forces = 5.2 + rng.normal(0.0, 0.4, 2000)
+    fired = {}
+    for cumulative in (True, False):
+        m = ContactMonitor(5.0, ContactParams(impulse_limit=0.01), cumulative=cumulative)
+        fired[cumulative] = next((i for i, f in enumerate(forces) if m.step(1e-3, float(f))),
+                                 None)
+    assert fired[False] is None
+    assert fired[True] is not None and fired[True] < 300  # 0.2 N over: ~50 ticks of mean
+    m = ContactMonitor(5.0, ContactParams(impulse_limit=0.01), cumulative=True)
+    for f in [6.0] * 5 + [4.0] * 3:  # 5 mN s over, then 3 mN s under: 2 mN s left
+        m.step(1e-3, f)
+    assert m.impulse == pytest.approx(0.002)
+    for _ in range(10):
+        m.step(1e-3, 0.0)
+    assert m.impulse == 0.0
+
+
+def test_a_hold_after_a_contact_gives_way_to_what_still_pushes_under_the_threshold():
+    """A stopped motion's hold (take_over with ``contact``) gives way to a steady 3.5 N (under
+    the threshold) as to what pushed it, at most RELEASED_MAX, and learns its level only once
+    nothing has made it give way for half a second; a plain hold takes 3.5 N for its level
+    (test above)."""
+    from generator.hold import CONTACT_LEVEL, RELEASED, RELEASED_MAX
+    step = np.full(7, 0.01)
+    hold, counts = _hold_yield()
+    q_cmd = np.zeros(7)
+    hold.take_over(q_cmd, None, contact=True)
+    assert hold.after_contact and CONTACT_LEVEL + RELEASED < 3.5
+    _hold_ticks(hold, q_cmd, [3.5] * 300, lambda: step)
+    moved = float(np.linalg.norm(q_cmd))
+    assert counts.get("hold_yields", 0) >= 2 and not hold.settled
+    assert RELEASED_MAX - np.linalg.norm(step) <= moved <= RELEASED_MAX + 2 * np.linalg.norm(step)
+    before = q_cmd.copy()
+    _hold_ticks(hold, q_cmd, [3.5] * 700, lambda: step)  # its share used: no more; it has gone
+    np.testing.assert_array_equal(q_cmd, before)
+    assert not hold.after_contact and hold.settled and hold.base == pytest.approx(3.5)
+    # a plain hold at once after: the same steady force is its level, nothing given way
+    hold.take_over(q_cmd, None)
+    n = counts["hold_yields"]
+    _hold_ticks(hold, q_cmd, [3.5] * 1000, lambda: step)
+    assert counts["hold_yields"] == n and not hold.after_contact
+
+
 def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
     t, rest = [], {}
     for hold_contact in (True, False):

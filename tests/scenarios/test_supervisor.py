@@ -47,6 +47,10 @@ def test_teach_learn_run_reaches_the_demonstrated_goal(system):
     assert learned["learn_ms"] < 200 and max(learned["rmse"]) < 0.01
     demo_end = np.array(op.state().tcp_pose[:3])
     assert np.linalg.norm(demo_end - way[-1, 1:4]) < 0.02  # the hand got the arm there
+    # the goal learned: the TCP where the recording ends (the arm read after the mode change
+    # may have moved on since, by as much as the wall time the learning took in robot time)
+    goal = np.asarray(op.library.get("demo", "reach")["Y"], float)[-1, 7:10]
+    assert np.linalg.norm(goal - way[-1, 1:4]) < 0.02
     # put the robot back where the demonstration started and run the primitive
     op.sim.reset()
     op.wait_robot(0.3)
@@ -55,7 +59,9 @@ def test_teach_learn_run_reaches_the_demonstrated_goal(system):
     op.wait_mode(Mode.AUTONOMOUS)
     op.wait_mode(Mode.IDLE, timeout=120)
     end = np.array(op.state().tcp_pose[:3])
-    assert np.linalg.norm(end - demo_end) < 0.01
+    print(f"run end {np.linalg.norm(end - goal) * 1e3:.1f} mm from the demonstration's end; "
+          f"the arm after teaching {np.linalg.norm(demo_end - goal) * 1e3:.1f} mm from it")
+    assert np.linalg.norm(end - goal) < 0.01
     kinds = [e.kind for e in op.events()]
     assert "task_done" in kinds and "collision" not in kinds
 
