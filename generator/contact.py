@@ -212,7 +212,7 @@ class ContactMonitor:
     """
 
     __slots__ = ("threshold", "limit", "impulse_limit", "impulse", "why", "armed", "_quiet",
-                 "_over", "_from", "cumulative")
+                 "_over", "_from", "cumulative", "_total")
 
     REARM_TIME = 0.02
     """After a reaction the monitor re-arms once the force has stayed under the threshold
@@ -228,6 +228,13 @@ class ContactMonitor:
 
     PERSIST_KEEP = 0.8
 
+    PERSIST_MAX = 0.2
+    """...and one over the threshold this long [s] in all after the reaction is, falling or
+    not: a force that falls as slowly as that is not being left (a hand that goes on pushing
+    across the arm's retreat: 31 -> 17 -> 12 -> 8 N over 0.3 s, each 0.1 s window a fall of
+    more than a fifth, in bench contact's task/retrace/hand, seed 0, before its wrist ran into
+    the hand at 144 N)."""
+
     def __init__(self, threshold: float, params: ContactParams, *,
                  cumulative: bool = False) -> None:
         self.cumulative = cumulative
@@ -240,6 +247,7 @@ class ContactMonitor:
         self._quiet = 0.0
         self._over = 0.0
         self._from = math.inf  # [N] the force when the persistence window began
+        self._total = 0.0  # [s] over the threshold in all since the reaction
 
     def disarm(self) -> None:
         """A reaction started: ignore this contact until the force has gone, unless it stays
@@ -249,6 +257,7 @@ class ContactMonitor:
         self._quiet = 0.0
         self._over = 0.0
         self._from = math.inf
+        self._total = 0.0
 
     def step(self, dt: float, force: float, persist: bool = True) -> bool:
         """Take the TCP force [N] of one tick of ``dt`` [s]; True when it is a collision
@@ -266,6 +275,11 @@ class ContactMonitor:
                 if self._from == math.inf:
                     self._from = force
                 self._over += dt  # (NaN: over, as below)
+                self._total += dt
+                if self._total >= self.PERSIST_MAX:
+                    self.why = (f"TCP force {force:.1f} N over the {self.threshold:.1f} N "
+                                f"threshold {self._total:.2f} s in all after the reaction")
+                    return True
                 if self._over >= self.PERSIST_TIME:
                     if not force >= self.PERSIST_KEEP * self._from:  # (NaN: fires)
                         self._over, self._from = dt, force  # falling: a fresh window

@@ -163,15 +163,21 @@ def test_a_contact_that_stays_after_the_reaction_is_a_collision_again():
     """Disarmed, a force that stays over the threshold for PERSIST_TIME (a hand following
     the retreating arm pressed 70 N on it for 2.3 s in bench contact) fires, a tick under
     the threshold taking a tick off; a falling force (a soft obstacle the retreat is
-    leaving) does not, nor does any force while the runner settles (persist False)."""
+    leaving) does not, unless it stays over the threshold PERSIST_MAX in all, nor does any
+    force while the runner settles (persist False)."""
     n = round(ContactMonitor.PERSIST_TIME / 0.001)
     m = ContactMonitor(5.0, ContactParams())
     m.disarm()
-    fired = [m.step(0.001, 6.0 if k != 50 else 4.0) for k in range(300)]
-    assert n + 1 <= fired.index(True) <= n + 3, fired.index(True)
+    first = next(k for k in range(300) if m.step(0.001, 6.0 if k != 50 else 4.0))
+    assert n + 1 <= first <= n + 3, first
     assert "still over" in m.why
     m.disarm()
-    assert not any(m.step(0.001, f) for f in np.linspace(30.0, 5.5, 300))
+    assert not any(m.step(0.001, f) for f in np.linspace(30.0, 4.0, 180))
+    # ...unless it falls so slowly that it stays over the threshold PERSIST_MAX in all
+    m.disarm()
+    first = next(i for i, f in enumerate(np.linspace(30.0, 5.5, 300)) if m.step(0.001, f))
+    k = round(ContactMonitor.PERSIST_MAX / 0.001)
+    assert k - 2 <= first <= k + 1 and "in all" in m.why
     m.disarm()
     assert not any(m.step(0.001, 6.0, persist=False) for _ in range(300))
     assert m.step(0.001, 6.0) is False  # (the window starts now)
