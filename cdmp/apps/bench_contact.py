@@ -11,10 +11,12 @@ matrix: each reach x each retreat policy (``phase``, ``retrace``) x the obstacle
   along while the arm would touch it at the start;
 - ``late-soft``: a soft cube (contact time constant 0.1-0.3 s) 70-95 % along;
 - ``link``: a cube where the elbow or the forearm (link 3, 4 or 5) passes 30-80 % along;
-- ``hand``: a soft cube that comes in from beside the path ahead of the TCP (the operator's
-  hand) and moves into it;
+- ``hand``: a soft cube that comes in from beside the path ahead of the TCP (an obstacle
+  moving into the arm) at 0.05-0.15 m/s and goes on 2 cm past it, whatever it meets;
 - ``second``: a cube on the path 40-70 % along, then a second one on the path behind the arm
   once the generator reports the collision (the retreat runs into it);
+- ``push``: the ``hand``'s cube as the operator's hand, pushing with at most 10-50 N
+  (``HAND_PUSH``): it stops while the arm resists with that much, until the arm gives way;
 
 cube half sizes 1-4 cm (2-8 cm across), hard ones at the scene's 0.02 s. Every case starts at
 home; the run ends when the supervisor is IDLE, HOLD or FAULT, and the arm is left holding
@@ -58,7 +60,7 @@ from cdmp.robot.kinematics import Kinematics
 __all__ = ["main", "run", "figures", "format_table", "KINDS", "ALL_KINDS", "POLICIES",
            "RESULT_KEYS", "THESIS_CONTACT_S"]
 
-KINDS = ("early-hard", "late-soft", "link", "hand", "second")
+KINDS = ("early-hard", "late-soft", "link", "hand", "second", "push")
 ALL_KINDS = (*KINDS, "none")  # "none": the control case, the same run without an obstacle
 POLICIES = ("phase", "retrace")
 SPACES = ("task", "joint")
@@ -69,6 +71,9 @@ PEAK_WINDOW_S = 0.01  # the peak: of the moving average over this [s]
 HARD = None  # the scene's default contact time constant (0.02 s)
 SOFT = (0.1, 0.3)  # soft obstacles' contact time constant [s]
 HALF = (0.01, 0.04)  # cube half sizes [m]
+HAND_PUSH = (10.0, 50.0)  # the most a hand pushes with [N]: a deliberate one-handed push on
+# a robot arm (hand guidance takes a few newtons, Table 5.3), well under ISO/TS 15066's
+# 140 N quasi-static limit for the hand
 STEP_THRESHOLD = {"task": 0.005, "joint": 0.01}  # goal reached [m] / [rad]
 STUCK_S = 3.0  # robot time past a step's time-out after which a run is stuck [s]
 WALL_TIMEOUT_S = 300.0  # a run that has not ended after this much wall time is an error [s]
@@ -210,9 +215,12 @@ def _scene(spec: CaseSpec, ref: PathRef, threshold: float) -> Any:
         link = scenes.LINKS[int(rng.integers(len(scenes.LINKS)))]
         return PathBox(ref, point=link, fraction=scenes.uniform(rng, (0.3, 0.8)), half=half,
                        tc=HARD if rng.random() < 0.5 else soft)
-    if spec.kind == "hand":
-        return MovingBox(ref, fraction=scenes.uniform(rng, (0.2, 0.5)), half=half, tc=soft,
-                         speed=scenes.uniform(rng, (0.05, 0.15)), rng=rng)
+    if spec.kind in ("hand", "push"):
+        box = MovingBox(ref, fraction=scenes.uniform(rng, (0.2, 0.5)), half=half, tc=soft,
+                        speed=scenes.uniform(rng, (0.05, 0.15)), rng=rng)
+        if spec.kind == "push":  # (drawn last: the hand's draws stay the ram's)
+            box.push = scenes.uniform(rng, HAND_PUSH)
+        return box
     if spec.kind == "second":
         return SecondBox(ref, fraction=scenes.uniform(rng, (0.4, 0.7)), half=half,
                          tc=HARD if rng.random() < 0.5 else soft,

@@ -109,10 +109,12 @@ class SimControls:
 
     def obstacle_move(self, name: str, pos: Sequence[float],
                       quat: Sequence[float] | None = None, *,
-                      speed: float | None = None) -> dict:
+                      speed: float | None = None, force_limit: float | None = None) -> dict:
         """Move obstacle ``name`` to ``pos`` [m] (and ``quat``) at once, or gliding there at
-        ``speed`` [m/s] of robot time (the sim steps it)."""
-        extra = {} if speed is None else {"speed": speed}  # (the sim checks it)
+        ``speed`` [m/s] of robot time (the sim steps it), pushing with at most ``force_limit``
+        [N] if given."""
+        extra = {k: v for k, v in (("speed", speed), ("force_limit", force_limit))
+                 if v is not None}  # (the sim checks them)
         return self.request("obstacle", action="move", name=name, pos=_vector(pos, "pos"),
                             quat=None if quat is None else _vector(quat, "quat"), **extra)
 

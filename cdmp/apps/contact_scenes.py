@@ -238,13 +238,16 @@ class MovingBox:
     the side, never from the table) at the point the gripper will reach, by the reference
     run's timing, just when the cube's face does; it glides at ``speed`` [m/s, robot time]
     into the path and ``depth`` [m] beyond it, then stays (the simulator moves it a physics
-    step at a time: the glide does not depend on how often this is polled)."""
+    step at a time: the glide does not depend on how often this is polled), pushing with at
+    most ``push`` [N] (``None``: a ram, whatever it meets): a hand that meets that much
+    resistance stops until the arm gives way."""
 
     def __init__(self, ref: PathRef, *, fraction: float, half: float, tc: float | None,
                  speed: float, rng: np.random.Generator,
                  gaps: Sequence[float] = (0.06, 0.09, 0.12), depth: float = 0.02,
-                 name: str = "hand") -> None:
+                 name: str = "hand", push: float | None = None) -> None:
         self.ref, self.fraction, self.half, self.tc, self.speed = ref, fraction, half, tc, speed
+        self.push = push
         self.name, self.gaps, self.depth = name, tuple(gaps), depth
         self.gap = self.gaps[0]
         self._random = rng.normal(size=3)
@@ -291,7 +294,7 @@ class MovingBox:
             else:
                 return
             cell.sim.obstacle_move(self.name, self._pos(self.gap + self.depth).tolist(),
-                                   speed=self.speed)
+                                   speed=self.speed, force_limit=self.push)
             self.ends_at = cell.robot_time() + (self.gap + self.depth) / self.speed
             self.placed.append(self.name)
             self.at, self.where = float(self.ref.arc[i]), self._pos(0.0).tolist()
@@ -376,7 +379,7 @@ def describe(scene: Any) -> dict:
     if not scene.placed:
         out["refused"] = scene.refused
     if isinstance(scene, MovingBox) and scene.placed:
-        out["speed_m_s"] = scene.speed
+        out["speed_m_s"], out["push_n"] = scene.speed, scene.push
     if isinstance(scene, SecondBox):
         out["second_at"] = None if math.isnan(scene.second_at) else scene.second_at
         if len(scene.placed) < 2:

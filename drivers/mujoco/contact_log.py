@@ -125,6 +125,14 @@ class ContactLog:
         self._next = (row + 1) % self._capacity
         self._count = min(self._count + 1, self._capacity)
 
+    def latest(self, geom: int) -> float:
+        """The newest step's true normal force [N] between the robot and the obstacle slot of
+        ``geom`` (0 with no step logged, or for a geom that is no slot's)."""
+        column = int(self._column[geom])
+        if not self._count or column < 0:
+            return 0.0
+        return float(self._force[(self._next - 1) % self._capacity, column])
+
     def since(self, since: float) -> ContactRows:
         """The rows stamped after robot time ``since`` [s], oldest first (a row within 1 us
         of ``since`` is the step at ``since``: not after it; robot times are sums of steps).

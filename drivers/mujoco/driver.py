@@ -14,7 +14,8 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
   scripted operator's hand guiding the TCP (see :mod:`drivers.mujoco.hand`);
   ``{action: report}``: the force it needed; ``{action: stop}``;
 - ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``;
-  a move with ``speed`` [m/s] glides there in robot time (:meth:`.obstacles.ObstacleSlots.move`);
+  a move with ``speed`` [m/s] glides there in robot time, with ``force_limit`` [N] pushing
+  with at most that force (:meth:`.obstacles.ObstacleSlots.move`);
 - ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
   pose (HOLD), so the generator re-adopts it without a jump;
 - ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``; ``path``
@@ -264,7 +265,7 @@ class SimBackend:
                                time_constant=args.get("time_constant"))
         if action == "move":
             o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"),
-                                  speed=args.get("speed"))
+                                  speed=args.get("speed"), force_limit=args.get("force_limit"))
             return {"obstacle": o._asdict()}
         if action == "remove":
             sim.remove_obstacle(name)

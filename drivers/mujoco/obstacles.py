@@ -30,6 +30,8 @@ _GEOM_TYPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGE
 _TIME_CONSTANT_RANGE = (0.002, 0.5)  # contact time constant an obstacle may take [s]
 GLIDE_SPEED_MAX = 2.0
 """The fastest an obstacle may glide [m/s] (a hand's quick push is about 1 m/s)."""
+GLIDE_FORCE_MAX = 1000.0
+"""The largest force limit [N] a glide may have."""
 
 
 class Obstacle(NamedTuple):
@@ -107,7 +109,8 @@ class ObstacleSlots:
         self._slots = _obstacle_slots(model)
         self._free = {shape: pool[::-1] for shape, pool in self._slots.items()}
         self._placed: dict[str, tuple[Obstacle, _Slot]] = {}
-        self._glides: dict[str, tuple[np.ndarray, float]] = {}  # name: (target [m], [m/s])
+        # name: (target [m], speed [m/s], force limit [N] or inf)
+        self._glides: dict[str, tuple[np.ndarray, float, float]] = {}
         self._solref_default = model.geom_solref.copy()  # obstacles may be made softer per add
         self._robot_geoms = _robot_collision_geoms(model)
 
@@ -226,12 +229,15 @@ class ObstacleSlots:
         return obstacle
 
     def move(self, name: str, pos: Any, quat: Any = None, *,
-             speed: float | None = None) -> Obstacle:
+             speed: float | None = None, force_limit: float | None = None) -> Obstacle:
         """Move an obstacle: at once (a teleport: it is static, contacts resolve on the next
         step), or gliding there in a straight line at ``speed``, a physics step at a time
         (:meth:`advance`: the robot's clock paces it, not the caller's), e.g. an operator's
-        hand pushing into the arm. A new move replaces a glide in flight; a refused one leaves
-        it going.
+        hand pushing into the arm. With ``force_limit`` the glide pushes with at most that
+        force: it does not go on while the arm presses on the obstacle with that much or more
+        (the contact log's newest step), as a hand that meets that resistance stops (it does
+        not give way: it holds where it is until the arm does). A new move replaces a glide in
+        flight; a refused one leaves it going.
 
         Args:
             name: an existing obstacle.
@@ -239,6 +245,8 @@ class ObstacleSlots:
             quat: new orientation ``w x y z``; default keep the current one (at once only).
             speed: glide there at this speed [m/s], (0, :data:`GLIDE_SPEED_MAX`];
                 default move at once.
+            force_limit: a glide's push at most [N], (0, :data:`GLIDE_FORCE_MAX`]; default
+                none (it goes on whatever it meets).
 
         Returns:
             The obstacle as it is now (a glide's start).
@@ -258,8 +266,19 @@ class ObstacleSlots:
             if quat is not None:
                 raise SimError("a gliding obstacle keeps its orientation: move it without "
                                "'speed' to turn it", value=quat)
-            self._glides[name] = (position, float(speed))  # (replaces one in flight)
+            limit = math.inf
+            if force_limit is not None:
+                if isinstance(force_limit, bool) or not isinstance(force_limit, int | float) or (
+                    not 0.0 < force_limit <= GLIDE_FORCE_MAX
+                ):
+                    raise SimError(f"obstacle force_limit must be a number of N in (0, "
+                                   f"{GLIDE_FORCE_MAX:g}], got {force_limit!r}",
+                                   value=force_limit, allowed=(0.0, GLIDE_FORCE_MAX))
+                limit = float(force_limit)
+            self._glides[name] = (position, float(speed), limit)  # (replaces one in flight)
             return obstacle
+        if force_limit is not None:
+            raise SimError("force_limit is a glide's: give 'speed' too", value=force_limit)
         orientation = np.array(obstacle.quat) if quat is None else as_unit_quat(quat)
         self._glides.pop(name, None)
         self._data.mocap_pos[slot.mocap] = position
@@ -274,11 +293,15 @@ class ObstacleSlots:
         """Whether an obstacle is on its way somewhere (cheap: for a per-step check)."""
         return bool(self._glides)
 
-    def advance(self, dt: float) -> None:
+    def advance(self, dt: float, force_of: Callable[[int], float] | None = None) -> None:
         """Move every gliding obstacle on by ``dt`` [s] of its glide (the simulator calls this
-        once per physics step, before the step's collision detection)."""
-        for name, (target, speed) in list(self._glides.items()):
+        once per physics step, before the step's collision detection); ``force_of(geom)``:
+        the true force [N] on an obstacle's geom in the step just made (a glide with a force
+        limit holds while it is at the limit)."""
+        for name, (target, speed, limit) in list(self._glides.items()):
             obstacle, slot = self._placed[name]
+            if limit < math.inf and force_of is not None and force_of(slot.geom) >= limit:
+                continue  # pushing as hard as it may: it holds
             p = self._data.mocap_pos[slot.mocap]
             delta = target - p
             dist = math.sqrt(float(delta @ delta))

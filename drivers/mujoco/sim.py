@@ -352,7 +352,7 @@ class IiwaSim:
         if self._sensing is not None:
             self._sensing.update(ext, out=self._tau_ext)
         if self._obstacles.gliding:  # before the next step's collision detection
-            self._obstacles.advance(m.opt.timestep)
+            self._obstacles.advance(m.opt.timestep, self.contact_log.latest)
         mujoco.mj_step1(m, d)
         self._tcp_fresh = False
 
@@ -456,14 +456,14 @@ class IiwaSim:
                                    time_constant=time_constant)
 
     def move_obstacle(self, name: str, pos: Any, quat: Any = None, *,
-                      speed: float | None = None) -> Obstacle:
-        """Move an obstacle at once, or gliding there at ``speed`` [m/s] in robot time: see
-        :meth:`.obstacles.ObstacleSlots.move`.
+                      speed: float | None = None, force_limit: float | None = None) -> Obstacle:
+        """Move an obstacle at once, or gliding there at ``speed`` [m/s] in robot time (and
+        pushing with at most ``force_limit`` [N]): see :meth:`.obstacles.ObstacleSlots.move`.
 
         Raises:
             SimError: unknown obstacle, bad pose or speed, or a glide with a new orientation.
         """
-        return self._obstacles.move(name, pos, quat, speed=speed)
+        return self._obstacles.move(name, pos, quat, speed=speed, force_limit=force_limit)
 
     def remove_obstacle(self, name: str) -> None:
         """Remove an obstacle and free its slot.

@@ -322,6 +322,35 @@ def test_a_gliding_obstacle_pushes_into_the_arm(sim: IiwaSim) -> None:
     assert sim.tcp_pose[0] < x0 - 0.005  # and the compliant arm gave way
 
 
+@pytest.mark.parametrize("limit", [8.0, 25.0])
+def test_a_glide_with_a_force_limit_pushes_with_at_most_that_force(sim: IiwaSim, limit) -> None:
+    palm = sim.data.geom_xpos[sim.model.geom("palm_col").id].copy()
+    q = sim.q
+    peaks = {}
+    for name, force_limit in (("limited", limit), ("ram", None)):
+        sim.reset(q, clear_obstacles=True)
+        sim.add_obstacle(name, size=(0.04, 0.04, 0.04), pos=palm + (0.2, 0.0, 0.0))
+        geom = sim._obstacles.geom(name)  # noqa: SLF001 - where the physics has it
+        target = palm + (0.03, 0.0, 0.0)  # 3 cm into the palm: the arm (stiff) holds it off
+        sim.move_obstacle(name, target, speed=0.1, force_limit=force_limit)
+        force = []
+        for _ in range(2500):
+            sim.step(q, STIFF, 0.9)
+            force.append(sim.contact_log.latest(geom))
+        peaks[name] = max(force)
+        if force_limit is not None:
+            assert np.mean(force[-500:]) > 0.5 * limit  # it still pushes...
+            assert sim.data.geom_xpos[geom][0] > target[0] + 0.005  # ...held off the target
+    assert peaks["limited"] < limit * 1.5 + 2.0, peaks  # a step past the limit at the most
+    assert peaks["ram"] > 2.0 * peaks["limited"], peaks
+    sim.add_obstacle("x", size=(0.03, 0.03, 0.03), pos=(1.0, -0.4, 0.3))
+    for bad in (0.0, -5.0, 2000.0, float("nan"), True, "hard"):
+        with pytest.raises(SimError, match="force_limit"):
+            sim.move_obstacle("x", (1.0, -0.3, 0.3), speed=0.1, force_limit=bad)
+    with pytest.raises(SimError, match="give 'speed'"):
+        sim.move_obstacle("x", (1.0, -0.3, 0.3), force_limit=10.0)
+
+
 @pytest.mark.parametrize("speed", [0.0, -0.1, 2.5, float("nan"), "fast", True])
 def test_a_glide_with_a_bad_speed_or_a_new_orientation_is_refused(sim: IiwaSim, speed) -> None:
     sim.add_obstacle("hand", size=(0.03, 0.03, 0.03), pos=(1.0, -0.4, 0.3))
