@@ -24,8 +24,9 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    obstacle (the component along the pressing direction that would is removed, a continuous
    projection; each joint's step stays within its top speed). A second contact during the
    retreat (once the first has gone for 20 ms, or when the first stays over the threshold
-   :data:`ContactMonitor.PERSIST_TIME` after the release: the retreat is not leaving it, a
-   hand follows the arm) releases again, 15-20 mm at the TCP away along the external torque
+   :data:`ContactMonitor.PERSIST_TIME` after the release, or
+   :data:`ContactMonitor.PERSIST_MAX` in all however it falls: the retreat is not leaving
+   it, a hand follows the arm) releases again, 15-20 mm at the TCP away along the external torque
    (:data:`SECOND_AWAY_TCP`), and stops there. Measured (``cdmp bench contact --seed 5
    --runs 2``): a hand following the retreating arm pressed 70 N on it for 2.3 s before;
    worst contact of the matrix 0.36 s after.
@@ -224,7 +225,7 @@ class ContactMonitor:
     fallen below :data:`PERSIST_KEEP` of the force it had then is one the reaction is not
     leaving (a hand following the arm, the retreat pressing into what it met): a collision
     again. A soft obstacle the retreat is leaving has a falling force: its window starts
-    again from the force it has."""
+    again from the force it has (up to :data:`PERSIST_MAX` in all)."""
 
     PERSIST_KEEP = 0.8
 
@@ -232,8 +233,8 @@ class ContactMonitor:
     """...and one over the threshold this long [s] in all after the reaction is, falling or
     not: a force that falls as slowly as that is not being left (a hand that goes on pushing
     across the arm's retreat: 31 -> 17 -> 12 -> 8 N over 0.3 s, each 0.1 s window a fall of
-    more than a fifth, in bench contact's task/retrace/hand, seed 0, before its wrist ran into
-    the hand at 144 N)."""
+    more than a fifth, in bench contact's task/retrace/hand of seed 0 as the bench was at
+    a13525c, before its wrist ran into the hand at 144 N)."""
 
     def __init__(self, threshold: float, params: ContactParams, *,
                  cumulative: bool = False) -> None:
@@ -242,6 +243,7 @@ class ContactMonitor:
         self.threshold = max(threshold, self.limit / 1.5)  # the impulse's base [N]
         self.impulse_limit = params.impulse_limit
         self.impulse = 0.0  # [N s] above the threshold since the force last fell under it
+        # (cumulative: the sum of the force less the threshold, floored at 0)
         self.why = ""
         self.armed = True
         self._quiet = 0.0
@@ -251,7 +253,7 @@ class ContactMonitor:
 
     def disarm(self) -> None:
         """A reaction started: ignore this contact until the force has gone, unless it stays
-        (:data:`PERSIST_TIME`)."""
+        (:data:`PERSIST_TIME`, :data:`PERSIST_MAX`)."""
         self.impulse = 0.0
         self.armed = False
         self._quiet = 0.0

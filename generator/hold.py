@@ -34,14 +34,15 @@ quiet ticks behind it (at a hold's start the level is the first quiet force seen
 TAU_EVERY = 10
 """:class:`HoldYield` updates its level of the external torque every this many quiet ticks."""
 
-CONTACT_LEVEL = 1.5
+CONTACT_LEVEL = 2.0
 """A hold that follows a contact (a stopped motion's, :meth:`HoldYield.take_over` with
 ``contact``) takes this [N] for the TCP force with nothing pushing until it has learned its
 own level: what pushed it may still push under the threshold (a hand that goes on moving into
 the arm, a soft obstacle springing back), so the hold goes on giving way while the force
 stays :data:`RELEASED` above it, and learns its level only once nothing has made it give way
 for half a second. The sensor model's own level at rest is 0.49-1.17 N, sd 0.20-0.28 N
-(``scripts/measure/held_force_level.py``)."""
+(``scripts/measure/held_force_level.py``): 2 N is its highest mean and three of its sd.
+(1.5 N moved an arm with nothing pushing on a 1.8 N bias, within :data:`RELEASED_MAX`.)"""
 
 RELEASED_MAX = 0.1
 """Of a push's :data:`HOLD_YIELD_MAX`, at most this much [rad, joint norm] is given way under
@@ -57,13 +58,16 @@ class HoldYield:
     obstacle moving into it, a hand) instead of pressing back with its stiffness; by at most
     :data:`HOLD_YIELD_MAX` per push, of which at most :data:`RELEASED_MAX` under the threshold
     (a force that goes on, a load or a wall it was parked against, must not walk the arm
-    away, nor may the estimate's noise).
+    away, nor may the estimate's noise); a push given way to ends only once the force has
+    been back near its level for half a second.
 
     The level (:attr:`base`, and :attr:`tau_base` of the external torque) is a slow mean
     (:data:`BASE_TIME`) over the ticks with nothing pushing, learned afresh at each hold (the
     estimate's bias and model error depend on the pose); until it has :data:`BASE_SETTLE` of
-    them, only the threshold gives way. The way out (``away`` of :meth:`step`) takes the
-    external torque less that level.
+    them, only the threshold gives way, but for a hold that follows a contact
+    (:data:`CONTACT_LEVEL`). The way out (``away`` of :meth:`step`) takes the external torque
+    less that level. The trigger's impulse is a cumulative sum (``ContactMonitor``'s
+    ``cumulative``).
 
     Args:
         threshold: the force threshold [N].
@@ -92,6 +96,8 @@ class HoldYield:
 
     def _reset(self) -> None:
         self._since = 10**9  # ticks since the last yield
+        self._calm = 10**9  # ticks the force has stayed near its level with nothing pushing
+        self._told = False  # the push being given way to has had its event
         self._yielded = 0.0  # how far [rad] the hold gave way to the push going on
         self._continued = 0.0  # ...of it under the threshold [rad]
         self.base = math.nan  # [N] the TCP force with nothing pushing (a slow mean)
@@ -122,10 +128,16 @@ class HoldYield:
         if go_on:
             np.copyto(self._tmp, running.target)  # (running may be this hold's own yield)
         hold.active = False
+        # the same contact's hold again (a stopped hold going idle): its push and what it
+        # gave way to so far go on, not a fresh allowance
+        carry = (self._yielded, self._continued, self._since, self._told) if (
+            contact and self._after_contact) else None
         self._reset()
         self._after_contact = contact
         if contact:
-            self._since = 0  # the contact's push: not a new one, not yet a level to learn
+            self._since = self._calm = 0  # the contact's push: not a new one, no level yet
+        if carry is not None:
+            self._yielded, self._continued, self._since, self._told = carry
         if go_on:
             hold.start(q_cmd, self._tmp, to=self._tmp, stop=True)
 
@@ -147,10 +159,18 @@ class HoldYield:
                 rel.active = False
                 mon.impulse = 0.0  # armed again: a push that goes on yields again
             return
-        new_push = self._since > int(0.5 * self.rate_hz)
+        calm = self.base + RELEASED if self.settled else CONTACT_LEVEL + RELEASED
+        self._calm = self._calm + 1 if force < calm else 0  # (NaN: not calm)
+        half = int(0.5 * self.rate_hz)
+        # a new push: half a second without giving way, and, once this one was given way
+        # to, with the force back near its level (a load that stays does not earn the arm
+        # a new HOLD_YIELD_MAX every half second: it walked 0.5-0.9 rad in 20 s at 5 N)
+        new_push = self._since > half and (
+            self._calm > half or (self._yielded == 0.0 and not self._after_contact))
         if new_push:
             self._yielded = self._continued = 0.0
             self._after_contact = False  # half a second without giving way: it has gone
+            self._told = False
         if not mon.step(dt, force):
             if new_push:  # nothing pushing: the estimate's own level (bias, model error)
                 if force < mon.threshold:
@@ -178,7 +198,8 @@ class HoldYield:
             mon.impulse = 0.0
             return
         self._give_way(q_cmd, q, away)
-        if new_push:  # one event per push, not per yield
+        if new_push or not self._told:  # one event per push, not per yield
+            self._told = True
             self._events.append(("contact_yield", f"contact while holding ({mon.why}): giving "
                                  f"way by {self._last * 1e3:.1f} mrad", Severity.WARNING))
 

@@ -578,7 +578,7 @@ class GeneratorMachine:
                 # idle and gives way to what pushes it (a hand that goes on moving into it,
                 # the soft obstacle it left pressed), not the runner's stiff setpoint
                 if not self._stopped_hold:
-                    self._hold.take_over(self._q_des, None, contact=True)
+                    self._hold.take_over(self._q_des, None, contact=self._react.has_held)
                     self._stopped_hold = True
                 if held:  # the driver holds: adopt its setpoint, as when idle
                     self._q_des[:] = st.q_cmd

@@ -16,11 +16,13 @@ matrix: each reach x each retreat policy (``phase``, ``retrace``) x the obstacle
 - ``second``: a cube on the path 40-70 % along, then a second one on the path behind the arm
   once the generator reports the collision (the retreat runs into it);
 - ``push``: the ``hand``'s cube as the operator's hand, pushing with at most 10-50 N
-  (``HAND_PUSH``): it stops while the arm resists with that much, until the arm gives way;
+  (``HAND_PUSH``): it stops while the arm resists with that much, until the arm gives way
+  (its cases draw their seeds apart: the other kinds' cases are what they were for a seed);
 
 cube half sizes 1-4 cm (2-8 cm across), hard ones at the scene's 0.02 s. Every case starts at
 home; the run ends when the supervisor is IDLE, HOLD or FAULT, and the arm is left holding
-for ``HOLD_S`` more (counted from the end of a hand's glide if it still pushes then).
+for ``HOLD_S`` more (counted from the end of a hand's glide if it still pushes then; a hand
+held up by the arm is waited for up to ``GLIDE_WAIT_S``).
 
 Per case, from the simulator's contact log (the TRUE robot-vs-obstacle normal force of every
 1 ms physics step, summed over the case's obstacles; not the driver's estimate): contact time
@@ -71,6 +73,9 @@ PEAK_WINDOW_S = 0.01  # the peak: of the moving average over this [s]
 HARD = None  # the scene's default contact time constant (0.02 s)
 SOFT = (0.1, 0.3)  # soft obstacles' contact time constant [s]
 HALF = (0.01, 0.04)  # cube half sizes [m]
+GLIDE_WAIT_S = 3.0  # robot time a held-up hand is waited for at the most [s]
+LATER_KINDS = ("push",)  # kinds added later: their seeds come from a stream of their own, so
+# the cases of the others stay what they were for a seed
 HAND_PUSH = (10.0, 50.0)  # the most a hand pushes with [N]: a deliberate one-handed push on
 # a robot arm (hand guidance takes a few newtons, Table 5.3), well under ISO/TS 15066's
 # 140 N quasi-static limit for the hand
@@ -218,7 +223,7 @@ def _scene(spec: CaseSpec, ref: PathRef, threshold: float) -> Any:
     if spec.kind in ("hand", "push"):
         box = MovingBox(ref, fraction=scenes.uniform(rng, (0.2, 0.5)), half=half, tc=soft,
                         speed=scenes.uniform(rng, (0.05, 0.15)), rng=rng)
-        if spec.kind == "push":  # (drawn last: the hand's draws stay the ram's)
+        if spec.kind == "push":  # (drawn last)
             box.push = scenes.uniform(rng, HAND_PUSH)
         return box
     if spec.kind == "second":
@@ -256,9 +261,16 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
     started = time.monotonic()
     t_cmd = cell.robot_time()  # the reference path's time 0
     res, stuck = _run(cell, reach, retreat=spec.policy, during=scene)
-    # the arm left holding: HOLD_S, after a hand that still pushes has come to its stop
+    # the arm left holding: HOLD_S, after a hand that still pushes has come to its stop (a
+    # force-limited one may be held up: up to GLIDE_WAIT_S more, then it counts as left)
     moving = getattr(scene, "ends_at", math.nan) - cell.robot_time()
-    cell.wait_robot(HOLD_S + (moving if moving > 0.0 else 0.0))
+    if moving > 0.0:
+        cell.wait_robot(moving)
+    for _ in range(int(GLIDE_WAIT_S / 0.1)):
+        if not scenes.gliding(cell, scene):
+            break
+        cell.wait_robot(0.1)
+    cell.wait_robot(HOLD_S)
     log = cell.sim.contact_log(since=t0)
     force = log.total  # every obstacle in the scene: the case's (the reset cleared the rest)
     each = {n: {k: v for k, v in figures(log.time, f, log.dt, threshold).items()
@@ -396,6 +408,7 @@ def run(*, runs: int = 1, seed: int = 0, free_runs: int = 50,
     with _Lab(overrides, say) as lab:
         for r in range(runs):
             rng = np.random.default_rng([seed, r])
+            later = np.random.default_rng([seed, r, 1])
             reaches = [scenes.make_reach(kin, rng, name=f"{space}-reach-{r}", space=space)
                        for space in spaces]
             refs = {}
@@ -407,8 +420,9 @@ def run(*, runs: int = 1, seed: int = 0, free_runs: int = 50,
             for reach in reaches:
                 for policy in policies:
                     for kind in kinds:
+                        source = later if kind in LATER_KINDS else rng
                         spec = CaseSpec(reach.space, policy, kind,
-                                        int(rng.integers(2**31 - 1)))
+                                        int(source.integers(2**31 - 1)))
                         c, errors = _retrying(lab, lambda cell, reach=reach, spec=spec, ref=refs[
                             reach.space]: _case(cell, reach, ref, spec, threshold, keep_logs))
                         if c is None:

@@ -131,6 +131,10 @@ class SimControls:
         """The obstacles in the scene, by name."""
         return self.request("obstacle", action="list")["obstacles"]
 
+    def gliding(self) -> list[str]:
+        """The obstacles still gliding (a move with ``speed``), by name."""
+        return list(self.request("obstacle", action="list")["gliding"])
+
     def reset(self, q: Sequence[float] | None = None, *, clear_obstacles: bool = False) -> dict:
         """Put the robot at ``q`` [rad] (default: home) and hold it there; the robot clock
         starts again."""

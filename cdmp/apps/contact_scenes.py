@@ -37,7 +37,7 @@ from cdmp.robot.kinematics import Kinematics
 from generator.orientation import make_continuous
 
 __all__ = ["Reach", "PathRef", "make_reach", "path_ref", "PathBox", "MovingBox", "SecondBox",
-           "LINKS", "place", "describe", "uniform"]
+           "LINKS", "place", "describe", "uniform", "gliding"]
 
 GROUPS: dict[str, Any] = {"joints": 7, "position": 3, "quaternion": "quaternion"}
 RATE = 1000.0  # demonstration sample rate [Hz]
@@ -385,6 +385,13 @@ def describe(scene: Any) -> dict:
         if len(scene.placed) < 2:
             out["second_refused"] = scene.second_refused or "no collision reported"
     return out
+
+
+def gliding(cell: Cell, scene: Any) -> bool:
+    """Whether the scene's moving box is still on its way (held up by the arm, if it pushes
+    with a force limit)."""
+    return isinstance(scene, MovingBox) and bool(scene.placed) and (
+        scene.name in cell.sim.gliding())
 
 
 def uniform(rng: np.random.Generator, span: Sequence[float]) -> float:

@@ -128,7 +128,7 @@ class ContactLog:
     def latest(self, geom: int) -> float:
         """The newest step's true normal force [N] between the robot and the obstacle slot of
         ``geom`` (0 with no step logged, or for a geom that is no slot's)."""
-        column = int(self._column[geom])
+        column = int(self._column[geom]) if 0 <= geom < self._column.size else -1
         if not self._count or column < 0:
             return 0.0
         return float(self._force[(self._next - 1) % self._capacity, column])

@@ -13,7 +13,8 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
 - ``hand``: ``{action: start, waypoints: [[t, x, y, z(, qw, qx, qy, qz)]...], kp, kd, ...}`` a
   scripted operator's hand guiding the TCP (see :mod:`drivers.mujoco.hand`);
   ``{action: report}``: the force it needed; ``{action: stop}``;
-- ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``;
+- ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``
+  (``list``: the obstacles, and the names of those ``gliding``);
   a move with ``speed`` [m/s] glides there in robot time, with ``force_limit`` [N] pushing
   with at most that force (:meth:`.obstacles.ObstacleSlots.move`);
 - ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
@@ -256,7 +257,8 @@ class SimBackend:
         sim = self.sim
         action = args.get("action", "add")
         if action == "list":
-            return {"obstacles": {n: o._asdict() for n, o in sim.obstacles.items()}}
+            return {"obstacles": {n: o._asdict() for n, o in sim.obstacles.items()},
+                    "gliding": sim.gliding_obstacles}
         name = _req(args, "name", str)
         if action == "add":  # placed only where it does not touch the arm, if asked
             return place_clear(sim, name, args.get("clearance"),

@@ -293,6 +293,11 @@ class ObstacleSlots:
         """Whether an obstacle is on its way somewhere (cheap: for a per-step check)."""
         return bool(self._glides)
 
+    @property
+    def gliding_names(self) -> list[str]:
+        """The obstacles on their way somewhere (a force-limited one held at its limit too)."""
+        return sorted(self._glides)
+
     def advance(self, dt: float, force_of: Callable[[int], float] | None = None) -> None:
         """Move every gliding obstacle on by ``dt`` [s] of its glide (the simulator calls this
         once per physics step, before the step's collision detection); ``force_of(geom)``:

@@ -455,6 +455,11 @@ class IiwaSim:
         return self._obstacles.add(name, shape=shape, size=size, pos=pos, quat=quat,
                                    time_constant=time_constant)
 
+    @property
+    def gliding_obstacles(self) -> list[str]:
+        """The obstacles still gliding (:meth:`move_obstacle` with ``speed``), by name."""
+        return self._obstacles.gliding_names
+
     def move_obstacle(self, name: str, pos: Any, quat: Any = None, *,
                       speed: float | None = None, force_limit: float | None = None) -> Obstacle:
         """Move an obstacle at once, or gliding there at ``speed`` [m/s] in robot time (and

@@ -288,8 +288,10 @@ def test_a_gliding_obstacle_moves_at_its_speed_in_robot_time_and_stops_there(
     line = (sim.data.geom_xpos[geom] - start) / travelled
     np.testing.assert_allclose(line, (target - start) / dist, atol=1e-9)
     assert sim.obstacles["hand"].pos == pytest.approx(tuple(sim.data.geom_xpos[geom]))
+    assert sim.gliding_obstacles == ["hand"]
     run(sim, sim.q, steps + 10)  # past the end: it stops there
     np.testing.assert_allclose(sim.data.geom_xpos[geom], target, atol=1e-12)
+    assert sim.gliding_obstacles == []
     run(sim, sim.q, 50)
     np.testing.assert_allclose(sim.data.geom_xpos[geom], target, atol=1e-12)
     # a new move replaces a glide in flight; a reset ends one where it is

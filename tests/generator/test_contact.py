@@ -363,7 +363,7 @@ def test_a_push_hovering_at_the_threshold_in_noise_fires_a_hold_not_a_motion(see
 def test_a_hold_after_a_contact_gives_way_to_what_still_pushes_under_the_threshold():
     """A stopped motion's hold (take_over with ``contact``) gives way to a steady 3.5 N (under
     the threshold) as to what pushed it, at most RELEASED_MAX, and learns its level only once
-    nothing has made it give way for half a second; a plain hold takes 3.5 N for its level
+    the force has been back near it for half a second; a plain hold takes 3.5 N for its level
     (test above)."""
     from generator.hold import CONTACT_LEVEL, RELEASED, RELEASED_MAX
     step = np.full(7, 0.01)
@@ -376,14 +376,42 @@ def test_a_hold_after_a_contact_gives_way_to_what_still_pushes_under_the_thresho
     assert counts.get("hold_yields", 0) >= 2 and not hold.settled
     assert RELEASED_MAX - np.linalg.norm(step) <= moved <= RELEASED_MAX + 2 * np.linalg.norm(step)
     before = q_cmd.copy()
-    _hold_ticks(hold, q_cmd, [3.5] * 700, lambda: step)  # its share used: no more; it has gone
+    _hold_ticks(hold, q_cmd, [3.5] * 1500, lambda: step)  # its share used: it holds...
     np.testing.assert_array_equal(q_cmd, before)
-    assert not hold.after_contact and hold.settled and hold.base == pytest.approx(3.5)
-    # a plain hold at once after: the same steady force is its level, nothing given way
+    assert hold.after_contact and not hold.settled  # ...and 3.5 N is still that push
+    _hold_ticks(hold, q_cmd, [1.0] * 700, lambda: step)  # gone for half a second: a level
+    np.testing.assert_array_equal(q_cmd, before)
+    assert not hold.after_contact and hold.settled and hold.base == pytest.approx(1.0)
+    # a plain hold at once after: a steady force it starts with is its level, nothing given
+    # way to
     hold.take_over(q_cmd, None)
     n = counts["hold_yields"]
     _hold_ticks(hold, q_cmd, [3.5] * 1000, lambda: step)
     assert counts["hold_yields"] == n and not hold.after_contact
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_load_that_stays_at_the_threshold_does_not_walk_a_holding_arm(seed):
+    """A steady 5 N (the threshold) with low-passed noise: the hold gives way, but a push
+    given way to ends only once the force is back near its level, so the load earns no new
+    HOLD_YIELD_MAX every half second (it walked 0.5-0.9 rad in 20 s)."""
+    from generator.hold import HOLD_YIELD_MAX
+    rng = np.random.default_rng(seed)
+    white = rng.normal(0.0, 1.0, 20_000)
+    noise = np.zeros_like(white)
+    a = math.exp(-2 * math.pi * 10.0 * 1e-3)  # a 10 Hz low-pass, as the sensor model's
+    for i in range(1, white.size):
+        noise[i] = a * noise[i - 1] + (1 - a) * white[i]
+    noise *= 0.25 / noise[1000:].std()
+    step = np.full(7, 0.003)
+    for contact in (False, True):
+        hold, counts = _hold_yield()
+        q_cmd = np.zeros(7)
+        hold.take_over(q_cmd, None, contact=contact)
+        _hold_ticks(hold, q_cmd, 1.0 + noise[:1000], lambda: step)  # the level first
+        _hold_ticks(hold, q_cmd, 5.0 + noise[1000:], lambda: step)  # then the load, 19 s
+        assert counts.get("hold_yields", 0) >= 1
+        assert float(np.linalg.norm(q_cmd)) <= HOLD_YIELD_MAX + 2 * np.linalg.norm(step)
 
 
 def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
