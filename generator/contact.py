@@ -68,8 +68,8 @@ controller's lag, keeps pressing. Measured in-process on a 33 cm reach (a 5 cm b
    :data:`generator.hold.RELEASED`). What stopped it may still push under the threshold (a
    hand that goes on moving into the arm): this hold gives way to that too, over
    :data:`generator.hold.CONTACT_LEVEL` until it has learned its own level, which it does only
-   once nothing has made it give way for half a second (it used to learn the hand's light push
-   as its level and hold against it), and its trigger sums the force less the threshold
+   once the force has been back near that for half a second (it used to learn the hand's light
+   push as its level and hold against it), and its trigger sums the force less the threshold
    instead of starting again at every tick under it (a push that hovers at the threshold in
    the estimate's noise fired no hold, and the arm was left pressed with 3.3 N). The thesis's
    mechanism alone (RUN option ``contact = false``) still holds stiffly.
