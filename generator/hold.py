@@ -41,8 +41,7 @@ own level: what pushed it may still push under the threshold (a hand that goes o
 the arm, a soft obstacle springing back), so the hold goes on giving way while the force
 stays :data:`RELEASED` above it, and learns its level only once the force has been back near
 this one for half a second. The sensor model's own level at rest is 0.49-1.17 N, sd 0.20-0.28 N
-(``scripts/measure/held_force_level.py``): 2 N is its highest mean and three of its sd.
-(1.5 N moved an arm with nothing pushing on a 1.8 N bias, within :data:`RELEASED_MAX`.)"""
+(``scripts/measure/held_force_level.py``): 2 N is its highest mean and three of its sd."""
 
 RELEASED_MAX = 0.1
 """Of a push's :data:`HOLD_YIELD_MAX`, at most this much [rad, joint norm] is given way under

@@ -111,13 +111,32 @@ class ObstacleSlots:
         self._placed: dict[str, tuple[Obstacle, _Slot]] = {}
         # name: (target [m], speed [m/s], force limit [N] or inf)
         self._glides: dict[str, tuple[np.ndarray, float, float]] = {}
+        self._delta = np.zeros(3)  # advance()'s work array
         self._solref_default = model.geom_solref.copy()  # obstacles may be made softer per add
         self._robot_geoms = _robot_collision_geoms(model)
 
     @property
     def placed(self) -> dict[str, Obstacle]:
-        """The obstacles now in the scene, by name."""
+        """The obstacles now in the scene, by name (a gliding one where it is now)."""
+        for name in self._glides:
+            self._sync(name)
         return {name: obstacle for name, (obstacle, _) in self._placed.items()}
+
+    def _sync(self, name: str) -> Obstacle:
+        """The record of ``name`` brought to where its mocap body is (a glide moves only the
+        body, a physics step at a time: no record per step)."""
+        obstacle, slot = self._placed[name]
+        pos = tuple(self._data.mocap_pos[slot.mocap].tolist())
+        if pos != obstacle.pos:
+            obstacle = obstacle._replace(pos=pos)
+            self._placed[name] = (obstacle, slot)
+        return obstacle
+
+    def stop_glides(self) -> None:
+        """End every glide where its obstacle is now (before ``MjData`` is reset)."""
+        for name in self._glides:
+            self._sync(name)
+        self._glides.clear()
 
     @property
     def any_placed(self) -> bool:
@@ -255,6 +274,8 @@ class ObstacleSlots:
             SimError: unknown obstacle, bad pose or speed, or a glide with a new orientation.
         """
         obstacle, slot = self._lookup(name)
+        if name in self._glides:
+            obstacle = self._sync(name)
         position = np.array(as_vector(pos, 3, "pos"))  # (a copy: a glide keeps it)
         if speed is not None:
             if isinstance(speed, bool) or not isinstance(speed, int | float) or not (
@@ -303,20 +324,26 @@ class ObstacleSlots:
         once per physics step, before the step's collision detection); ``force_of(geom)``:
         the true force [N] on an obstacle's geom in the step just made (a glide with a force
         limit holds while it is at the limit)."""
-        for name, (target, speed, limit) in list(self._glides.items()):
-            obstacle, slot = self._placed[name]
+        arrived = None
+        delta = self._delta
+        for name, (target, speed, limit) in self._glides.items():
+            slot = self._placed[name][1]
             if limit < math.inf and force_of is not None and force_of(slot.geom) >= limit:
                 continue  # pushing as hard as it may: it holds
-            p = self._data.mocap_pos[slot.mocap]
-            delta = target - p
+            p = self._data.mocap_pos[slot.mocap]  # (a view: moved in place)
+            np.subtract(target, p, out=delta)
             dist = math.sqrt(float(delta @ delta))
             step = speed * dt
             if dist <= step:
                 p[:] = target
-                del self._glides[name]
+                arrived = [name] if arrived is None else [*arrived, name]
             else:
-                p += delta * (step / dist)
-            self._placed[name] = (obstacle._replace(pos=tuple(p.tolist())), slot)
+                delta *= step / dist
+                p += delta
+        if arrived is not None:
+            for name in arrived:
+                del self._glides[name]
+                self._sync(name)
 
     def remove(self, name: str) -> None:
         """Remove an obstacle and free its slot.
@@ -341,7 +368,8 @@ class ObstacleSlots:
 
     def restore_poses(self) -> None:
         """Put every obstacle back where it is (after ``MjData`` was reset); a glide in
-        flight ends there (a reset starts the scene again, at rest)."""
+        flight ends there (a reset starts the scene again, at rest: the simulator calls
+        :meth:`stop_glides` before it resets ``MjData``)."""
         self._glides.clear()
         d = self._data
         for obstacle, slot in self._placed.values():

@@ -387,6 +387,7 @@ class IiwaSim:
                     allowed=(iiwa14.Q_MIN.tolist(), iiwa14.Q_MAX.tolist()),
                 )
         m, d = self._model, self._data
+        self._obstacles.stop_glides()  # (where they are now: the reset puts them back there)
         mujoco.mj_resetDataKeyframe(m, d, self._keyframes[keyframe])
         if q_start is not None:
             self._q[:] = q_start

@@ -343,6 +343,8 @@ def test_a_glide_with_a_force_limit_pushes_with_at_most_that_force(sim: IiwaSim,
         if force_limit is not None:
             assert np.mean(force[-500:]) > 0.5 * limit  # it still pushes...
             assert sim.data.geom_xpos[geom][0] > target[0] + 0.005  # ...held off the target
+    print(f"glide into a stiff arm: peak {peaks['limited']:.1f} N at a {limit:g} N limit, "
+          f"{peaks['ram']:.1f} N with none")
     assert peaks["limited"] < limit * 1.5 + 2.0, peaks  # a step past the limit at the most
     assert peaks["ram"] > 2.0 * peaks["limited"], peaks
     sim.add_obstacle("x", size=(0.03, 0.03, 0.03), pos=(1.0, -0.4, 0.3))

@@ -410,8 +410,11 @@ def test_a_load_that_stays_at_the_threshold_does_not_walk_a_holding_arm(seed):
         hold.take_over(q_cmd, None, contact=contact)
         _hold_ticks(hold, q_cmd, 1.0 + noise[:1000], lambda: step)  # the level first
         _hold_ticks(hold, q_cmd, 5.0 + noise[1000:], lambda: step)  # then the load, 19 s
+        moved = float(np.linalg.norm(q_cmd))
+        print(f"a 5 N load for 19 s (contact {contact}): the hold gave way {moved:.3f} rad in "
+              f"{counts.get('hold_yields', 0)} yields")
         assert counts.get("hold_yields", 0) >= 1
-        assert float(np.linalg.norm(q_cmd)) <= HOLD_YIELD_MAX + 2 * np.linalg.norm(step)
+        assert moved <= HOLD_YIELD_MAX + 2 * np.linalg.norm(step)
 
 
 def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
