@@ -43,6 +43,7 @@ __all__ = [
     "make_config",
     "Bus",
     "Latest",
+    "Polled",
     "Service",
     "RequestQueue",
     "free_base_port",
@@ -240,6 +241,86 @@ class Latest:
         return self._event.wait(timeout)
 
 
+class Polled:
+    """A latest-value subscription read by polling a ring channel, for a loop that shares its
+    session with the publisher (:meth:`Bus.share`): a local ``put`` lands in the channel
+    inside the call, so the reader finds it at once, with no callback and no thread wake-up
+    between the two roles. Samples from other processes land there too (from Zenoh's receive
+    thread). The interface is :class:`Latest`'s; the arrival time is when the loop took the
+    sample out of the channel, and ``received`` counts what the loop found there (a ring
+    of ``RING`` samples: more arrivals between two reads than that are dropped uncounted).
+
+    :meth:`wait` finds a local sample at once; anything else it polls for every
+    ``POLL_S``, so it is for the lockstep pair, not for a real-time loop.
+    """
+
+    RING = 16
+    POLL_S = 0.0002  # [s]
+
+    __slots__ = ("_sub", "_payload", "_stamp", "_count", "_taken")
+
+    def __init__(self, sub) -> None:
+        self._sub = sub
+        self._payload: bytes | None = None
+        self._stamp = 0.0
+        self._count = 0
+        self._taken = 0
+
+    def _pull(self) -> None:
+        got = None
+        while (sample := self._sub.try_recv()) is not None:
+            got = sample
+            self._count += 1
+        if got is not None:
+            self._payload = got.payload.to_bytes()
+            self._stamp = time.monotonic()
+
+    @property
+    def received(self) -> int:
+        self._pull()
+        return self._count
+
+    @property
+    def fresh(self) -> bool:
+        self._pull()
+        return self._taken != self._count
+
+    @property
+    def stamp(self) -> float:
+        return self._stamp
+
+    @property
+    def age(self) -> float:
+        self._pull()
+        return time.monotonic() - self._stamp if self._count else float("inf")
+
+    def take(self) -> bytes | None:
+        self._pull()
+        if self._taken == self._count:
+            return None
+        self._taken = self._count
+        return self._payload
+
+    def take_stamped(self) -> tuple[bytes | None, float]:
+        payload = self.take()
+        return (payload, self._stamp) if payload is not None else (None, 0.0)
+
+    def peek(self) -> bytes | None:
+        self._pull()
+        return self._payload
+
+    def wait(self, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while True:
+            self._pull()
+            if self._taken != self._count:
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return False
+            time.sleep(min(self.POLL_S, left))
+
+
 class RequestQueue:
     """Hands requests from a service thread to a hot loop and their results back.
 
@@ -414,6 +495,27 @@ class Bus:
         self._closers: list[Callable[[], None]] = []
         self._services: list[Service] = []
         self._opened = 0.0
+        self._owner: Bus | None = None  # the bus whose session this one shares
+        self._shared = False  # another role's bus shares this one's session
+
+    def share(self, role: str) -> Bus:
+        """Another role's bus on this open bus's session (one process running two roles:
+        :mod:`cdmp.apps.pair`). Whatever is put on one is delivered to the other's
+        subscribers inside the ``put``, with no network and no thread in between. Closing the
+        shared bus undeclares what it declared and leaves the session open; this bus closes
+        the session.
+
+        Raises:
+            BusError: this bus is not open, or ``role`` is unknown.
+        """
+        if role not in ROLE_PORT_OFFSET:
+            raise BusError(f"unknown role {role!r}", value=role, allowed=sorted(ROLE_PORT_OFFSET))
+        other = Bus(role, ns=self.keys.ns)
+        other.session = self._s()
+        other._opened = self._opened
+        other._owner = self
+        self._shared = True
+        return other
 
     def open(self) -> Bus:
         cfg = make_config(self.role, config=self._config, port=self._port)
@@ -440,10 +542,10 @@ class Bus:
             with contextlib.suppress(Exception):
                 closer()
         self._closers.clear()
-        if self.session is not None:
+        if self.session is not None and self._owner is None:
             with contextlib.suppress(Exception):
                 self.session.close()
-            self.session = None
+        self.session = None
         deadline = time.monotonic() + 1.0  # one shared bound for every serving thread
         for svc in self._services:
             svc.join(deadline - time.monotonic())
@@ -498,8 +600,13 @@ class Bus:
         return pub
 
     # subscribing
-    def latest(self, key: str) -> Latest:
-        """Subscribe to ``key`` keeping only the newest payload."""
+    def latest(self, key: str) -> Latest | Polled:
+        """Subscribe to ``key`` keeping only the newest payload (on a bus that shares its
+        session with another role's, :meth:`share`, a :class:`Polled` one)."""
+        if self._owner is not None or self._shared:
+            sub = self._s().declare_subscriber(key, zenoh.handlers.RingChannel(Polled.RING))
+            self._closers.append(sub.undeclare)
+            return Polled(sub)
         latest = Latest()
         sub = self._s().declare_subscriber(key, latest._on_sample)
         latest._sub = sub

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import threading
+from typing import Any
 
 from cdmp.bus import Bus
 from cdmp.config import SensingConfig
@@ -16,11 +17,13 @@ from drivers.fri.driver import FRI_OPS, make_backend
 from drivers.mujoco.driver import SIM_OPS, SimBackend
 from drivers.runtime import DriverRuntime
 
-__all__ = ["main"]
+__all__ = ["main", "parser", "backend_of"]
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="cdmp driver", description="Run a driver process.")
+def parser(prog: str = "cdmp driver",
+           description: str = "Run a driver process.") -> argparse.ArgumentParser:
+    """The driver's command line (``cdmp pair`` takes the same after its own options)."""
+    ap = argparse.ArgumentParser(prog=prog, description=description)
     ap.add_argument("--ns", default="iiwa", help="robot namespace (default iiwa)")
     ap.add_argument("--zenoh-config", default=None, help="Zenoh JSON5 config file")
     ap.add_argument("--command-timeout", type=float, default=0.02,
@@ -72,7 +75,26 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = parser().parse_args(argv)
+    backend, ops, lockstep, heartbeat = backend_of(args)
+    tune_gil()
+    realtime_priority(args.rt_priority)  # before the session: Zenoh's threads inherit it
+    stop = threading.Event()
+    install_stop_signals(stop)
+    with Bus("driver", ns=args.ns, config=args.zenoh_config) as bus:
+        DriverRuntime(backend, bus, lockstep=lockstep, command_timeout=args.command_timeout,
+                      sim_ops=ops, heartbeat=heartbeat,
+                      extrapolate_cycles=args.extrapolate_cycles).run(stop)
+    return 0
+
+
+def backend_of(args: argparse.Namespace) -> tuple[Any, tuple[str, ...], bool, float]:
+    """The backend of parsed :func:`parser` arguments, with its control-surface operations,
+    lockstep and heartbeat [s].
+
+    Raises:
+        ConfigError: a flag out of its range (named).
+    """
     if not 0.002 <= args.command_timeout <= 1.0:
         raise ConfigError(f"--command-timeout {args.command_timeout} outside [0.002, 1] s")
     if not 0 <= args.extrapolate_cycles <= 20:
@@ -95,19 +117,8 @@ def main(argv: list[str] | None = None) -> int:
                               f"driver cycles ({args.cycle_ms:g} ms)")
         backend = SimBackend(args.scene, q0=q0, viewer=args.viewer, burndy=burndy,
                              cycle_ms=args.cycle_ms, sensing=_sensing(args))
-        ops, lockstep, heartbeat = SIM_OPS, args.lockstep, args.heartbeat
-    else:
-        backend = make_backend(args)
-        ops, lockstep, heartbeat = FRI_OPS, False, 0.05
-    tune_gil()
-    realtime_priority(args.rt_priority)  # before the session: Zenoh's threads inherit it
-    stop = threading.Event()
-    install_stop_signals(stop)
-    with Bus("driver", ns=args.ns, config=args.zenoh_config) as bus:
-        DriverRuntime(backend, bus, lockstep=lockstep, command_timeout=args.command_timeout,
-                      sim_ops=ops, heartbeat=heartbeat,
-                      extrapolate_cycles=args.extrapolate_cycles).run(stop)
-    return 0
+        return backend, SIM_OPS, args.lockstep, args.heartbeat
+    return make_backend(args), FRI_OPS, False, 0.05
 
 
 def _sensing(args: argparse.Namespace) -> SensingConfig:

@@ -233,119 +233,134 @@ class DriverRuntime:
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: threading.Event) -> None:
+        """Run the loop until ``stop`` is set, then leave the robot holding."""
+        self.start()
+        try:
+            while not stop.is_set():
+                self.iterate()
+        finally:
+            self.finish()
+
+    def start(self) -> None:
+        """Declare the driver's keys, open the backend and announce the driver (the loop's
+        first half: :meth:`iterate` then runs one cycle at a time, :meth:`finish` ends)."""
         keys, bus = self.bus.keys, self.bus
-        state_pub = bus.control_publisher(keys.driver_state)
-        slow_pub = bus.control_publisher(keys.driver_state_slow)  # the supervisor's feed
+        self._state_pub = bus.control_publisher(keys.driver_state)
+        self._slow_pub = bus.control_publisher(keys.driver_state_slow)  # the supervisor's feed
         self._events_pub = bus.event_publisher(keys.events_of("driver"), hot_loop=True)
-        stats_pub = bus.telemetry_publisher(keys.telemetry("driver"))
-        commands = bus.latest(keys.driver_command)
+        self._stats_pub = bus.telemetry_publisher(keys.telemetry("driver"))
+        self._commands = bus.latest(keys.driver_command)
         for op in self._sim_ops:
             bus.serve(keys.sim(op), SimRequest, self._submit(op), self._svc_counters)
         for op in ("gripper", "clear_fault", "loop_stats"):
             bus.serve(keys.driver(op), SimRequest, self._submit(op), self._svc_counters)
 
-        info = encode(self.backend.capabilities.info(stamp=time.time()))
-        bus.serve_fixed(keys.driver_info, info)
-        info_pub = bus.telemetry_publisher(keys.driver_info)
-        info_pub.put(info)
+        self._info = encode(self.backend.capabilities.info(stamp=time.time()))
+        bus.serve_fixed(keys.driver_info, self._info)
+        self._info_pub = bus.telemetry_publisher(keys.driver_info)
+        self._info_pub.put(self._info)
         self._measured = self.backend.open()
         self.core.dt = self.backend.dt  # the backend knows its cycle once open
         self.core.start(self._measured)
         freeze_heap()
         bus.declare_alive("driver")
         paced = self.lockstep or self.backend.paced_by_robot
-        slow_period = 1.0 / SLOW_HZ - 0.5 * self.backend.dt  # [s]; the half cycle: rounding
-        last_slow = -math.inf
-        rate = None if paced else Rate(1.0 / self.backend.dt)
-        last_stats = 0.0
-        last_info = time.monotonic()  # the announcement was just put
-        stats_seq = 0
-        trips = 0
-        last_publish = time.monotonic()
-        examined = 0
-        last_payload: bytes | None = None
-        counters = self.core.counters.values
-        counters["superseded"] = 0
-        cpu = CycleCpu()
-        try:
-            while not stop.is_set():
-                if self.lockstep and not commands.wait(self._heartbeat):
-                    # heartbeat: the same state again (same seq), so the generator knows its
-                    # command was lost and re-sends it; nothing advances without a command
-                    if last_payload is None:
-                        last_payload = encode(self.core.state(self._measured))
-                    state_pub.put(last_payload)
-                    slow_pub.put(last_payload)  # the supervisor sees the driver is alive
-                    self._requests.drain(self._apply_request)
-                    if time.monotonic() - last_info >= 1.0:  # idle: announce all the same
-                        last_info = time.monotonic()
-                        info_pub.put(info)
-                    cpu.skip()  # an idle heartbeat is no cycle: not in the CPU per cycle
-                    continue
-                cpu.mark()  # a cycle starts: the process's CPU time since the last one
-                payload, arrived = commands.take_stamped()
-                taken = time.monotonic()
-                now = self._measured.robot_time if self.lockstep else taken
-                sample = -1
-                if payload is not None:
-                    examined += 1
-                    if self.core.offer(payload, now, self._measured):
-                        sample = self._record_latency(arrived, taken)
-                    # commands overwritten before a cycle could look at them are counted too
-                    counters["superseded"] = commands.received - examined
-                setpoint = self.core.update(now, self._measured)
-                self._measured = self.backend.cycle(setpoint)
-                fault = self.backend.fault()
-                if fault:  # report a fault in the very state that shows it
-                    self.core.fault(fault)
-                if self._on_cycle is not None:
-                    self._on_cycle(self._measured)
-                state = self.core.state(self._measured)
-                last_payload = encode(state)
-                handed = self._sent_at[state.seq & _RING_MASK] = time.monotonic()
-                state_pub.put(last_payload)
-                last_publish = time.monotonic()
-                # (now < last_slow: a simulation reset set the robot clock back to 0)
-                if now - last_slow >= slow_period or now < last_slow:
-                    last_slow = now
-                    slow_pub.put(last_payload)
-                if sample >= 0:
-                    self._work[sample] = (handed - taken) * 1e6
-                self._requests.drain(self._apply_request)
-                for reason, message in self.core.drain_rejections():
-                    self._event(f"command_rejected:{reason.value}", message)
-                if self.core.counters.values.get("watchdog_trips", 0) != trips:
-                    trips = self.core.counters.values["watchdog_trips"]
-                    self._event("watchdog", self.core.reason, Severity.WARNING)
-                if last_publish - last_info >= 1.0:
-                    last_info = last_publish
-                    info_pub.put(info)
-                if last_publish - last_stats >= 1.0:
-                    last_stats = last_publish
-                    stats_seq += 1
-                    report = dict(counters)
-                    report.update(self._svc_counters)
-                    report.update(getattr(self.backend, "counters", {}))
-                    report.update(cpu.report())  # this process's CPU per cycle [us]
-                    if rate is not None:
-                        st = rate.stats()
-                        counters["overruns"] = report["overruns"] = st.overruns
-                        report["missed_cycles"] = st.missed
-                        report["jitter_us_p99"] = int(st.jitter_us_p99)
-                    stats_pub.put(encode(ProcessStats(
-                        seq=stats_seq, stamp=time.time(), process="driver", counters=report,
-                        rss_mb=_rss_mb())))
-                if rate is not None:
-                    rate.sleep()
-        finally:
-            # leave the robot holding where it is, and say so
-            self.core.hold(self._measured.q, "driver stopped: holding")
-            with contextlib.suppress(CdmpError):
-                last_payload = encode(self.core.state(self._measured))
-                state_pub.put(last_payload)
-                slow_pub.put(last_payload)
-            self.backend.close()
+        self._slow_period = 1.0 / SLOW_HZ - 0.5 * self.backend.dt  # [s]; the half cycle: rounding
+        self._last_slow = -math.inf
+        self._rate = None if paced else Rate(1.0 / self.backend.dt)
+        self._last_stats = 0.0
+        self._last_info = time.monotonic()  # the announcement was just put
+        self._stats_seq = 0
+        self._trips = 0
+        self._examined = 0
+        self._last_payload: bytes | None = None
+        self._counters = self.core.counters.values
+        self._counters["superseded"] = 0
+        self._cpu = CycleCpu()
 
+    def iterate(self) -> bool:
+        """One turn of the loop: a robot cycle (True), or in lockstep with no command for
+        ``heartbeat`` the last state again (False)."""
+        commands, counters, cpu = self._commands, self._counters, self._cpu
+        if self.lockstep and not commands.wait(self._heartbeat):
+            # heartbeat: the same state again (same seq), so the generator knows its
+            # command was lost and re-sends it; nothing advances without a command
+            if self._last_payload is None:
+                self._last_payload = encode(self.core.state(self._measured))
+            self._state_pub.put(self._last_payload)
+            self._slow_pub.put(self._last_payload)  # the supervisor sees the driver is alive
+            self._requests.drain(self._apply_request)
+            if time.monotonic() - self._last_info >= 1.0:  # idle: announce all the same
+                self._last_info = time.monotonic()
+                self._info_pub.put(self._info)
+            cpu.skip()  # an idle heartbeat is no cycle: not in the CPU per cycle
+            return False
+        cpu.mark()  # a cycle starts: the process's CPU time since the last one
+        payload, arrived = commands.take_stamped()
+        taken = time.monotonic()
+        now = self._measured.robot_time if self.lockstep else taken
+        sample = -1
+        if payload is not None:
+            self._examined += 1
+            if self.core.offer(payload, now, self._measured):
+                sample = self._record_latency(arrived, taken)
+            # commands overwritten before a cycle could look at them are counted too
+            counters["superseded"] = commands.received - self._examined
+        setpoint = self.core.update(now, self._measured)
+        self._measured = self.backend.cycle(setpoint)
+        fault = self.backend.fault()
+        if fault:  # report a fault in the very state that shows it
+            self.core.fault(fault)
+        if self._on_cycle is not None:
+            self._on_cycle(self._measured)
+        state = self.core.state(self._measured)
+        self._last_payload = last_payload = encode(state)
+        handed = self._sent_at[state.seq & _RING_MASK] = time.monotonic()
+        self._state_pub.put(last_payload)
+        last_publish = time.monotonic()
+        # (now < last_slow: a simulation reset set the robot clock back to 0)
+        if now - self._last_slow >= self._slow_period or now < self._last_slow:
+            self._last_slow = now
+            self._slow_pub.put(last_payload)
+        if sample >= 0:
+            self._work[sample] = (handed - taken) * 1e6
+        self._requests.drain(self._apply_request)
+        for reason, message in self.core.drain_rejections():
+            self._event(f"command_rejected:{reason.value}", message)
+        if counters.get("watchdog_trips", 0) != self._trips:
+            self._trips = counters["watchdog_trips"]
+            self._event("watchdog", self.core.reason, Severity.WARNING)
+        if last_publish - self._last_info >= 1.0:
+            self._last_info = last_publish
+            self._info_pub.put(self._info)
+        rate = self._rate
+        if last_publish - self._last_stats >= 1.0:
+            self._last_stats = last_publish
+            self._stats_seq += 1
+            report = dict(counters)
+            report.update(self._svc_counters)
+            report.update(getattr(self.backend, "counters", {}))
+            report.update(cpu.report())  # this process's CPU per cycle [us]
+            if rate is not None:
+                st = rate.stats()
+                counters["overruns"] = report["overruns"] = st.overruns
+                report["missed_cycles"] = st.missed
+                report["jitter_us_p99"] = int(st.jitter_us_p99)
+            self._stats_pub.put(encode(ProcessStats(
+                seq=self._stats_seq, stamp=time.time(), process="driver", counters=report,
+                rss_mb=_rss_mb())))
+        if rate is not None:
+            rate.sleep()
+        return True
+
+    def finish(self) -> None:
+        """Leave the robot holding where it is, say so, and close the backend."""
+        self.core.hold(self._measured.q, "driver stopped: holding")
+        with contextlib.suppress(CdmpError):
+            self._last_payload = encode(self.core.state(self._measured))
+            self._state_pub.put(self._last_payload)
+            self._slow_pub.put(self._last_payload)
+        self.backend.close()
 
 def _rss_mb() -> float:
     """Peak resident memory of this process [MB]."""

@@ -65,72 +65,101 @@ def run(bus: Bus, stop: threading.Event, *, rate_hz: float = 1000.0,
     past its deadline, so a silent driver changes nothing but the wake-up reason (and the
     driver's watchdog and the staleness check work as before).
     """
-    keys = bus.keys
-    core = core or GeneratorCore(rate_hz=rate_hz, rss_mb=_rss_mb)
-    cmd_pub = bus.control_publisher(keys.driver_command)
-    status_pub = bus.event_publisher(keys.generator_status, hot_loop=True)
-    telem_pub = bus.telemetry_publisher(keys.telemetry("generator"))
-    slow_pub = bus.telemetry_publisher(keys.telemetry_slow("generator"))
-    slow_every = max(1, round(core.telemetry_hz / SLOW_HZ))  # telemetry samples per slow one
-    telem_n = 0
-    kin = core.machine.kinematics
-    planner = Planner(bus.event_publisher(keys.generator_plan).put,
-                      lambda: Kinematics(kin.model, tcp_frame=kin.tcp_frame)) if plans else None
-    stats_pub = bus.telemetry_publisher(keys.telemetry("generator_stats"))
-    events_pub = bus.event_publisher(keys.events_of("generator"), hot_loop=True)
-    states = bus.latest(keys.driver_state)
-    requests = RequestQueue()
-    svc_counters: dict[str, int] = {}
-    core.service_counters = svc_counters
-    bus.serve(keys.generator_control, GeneratorControl,
-              lambda req: requests.submit(req, timeout=5.0), svc_counters)
-    bus.declare_alive("generator")
-
-    rate = Rate(rate_hz)
-    rate_stats = rate.stats
-    cpu = CycleCpu()
-    examined = 0
-    if planner is not None:
-        planner.open()
-        core.service_counters = collections.ChainMap(svc_counters, planner.counters)
+    loop = GeneratorLoop(bus, rate_hz=rate_hz, core=core, plans=plans)
+    loop.start()
     try:
         while not stop.is_set():
+            loop.iterate()
+    finally:
+        loop.finish()
+
+
+class GeneratorLoop:
+    """The generator's loop in three parts: :meth:`start` (declare, serve, announce),
+    :meth:`iterate` (one pass, and in real time the wait for the next) and :meth:`finish`.
+    :func:`run` runs them in a thread of their own; the in-process pair
+    (:mod:`cdmp.apps.pair`) turns it in one thread with the lockstep driver's cycle."""
+
+    def __init__(self, bus: Bus, *, rate_hz: float = 1000.0,
+                 core: GeneratorCore | None = None, plans: bool = True) -> None:
+        self.bus = bus
+        self.core = core or GeneratorCore(rate_hz=rate_hz, rss_mb=_rss_mb)
+        self.rate_hz = rate_hz
+        self._plans = plans
+
+    def start(self) -> None:
+        bus, core = self.bus, self.core
+        keys = bus.keys
+        self._cmd_pub = bus.control_publisher(keys.driver_command)
+        self._status_pub = bus.event_publisher(keys.generator_status, hot_loop=True)
+        self._telem_pub = bus.telemetry_publisher(keys.telemetry("generator"))
+        self._slow_pub = bus.telemetry_publisher(keys.telemetry_slow("generator"))
+        # telemetry samples per slow one
+        self._slow_every = max(1, round(core.telemetry_hz / SLOW_HZ))
+        self._telem_n = 0
+        kin = core.machine.kinematics
+        self._planner = planner = Planner(
+            bus.event_publisher(keys.generator_plan).put,
+            lambda: Kinematics(kin.model, tcp_frame=kin.tcp_frame)) if self._plans else None
+        self._stats_pub = bus.telemetry_publisher(keys.telemetry("generator_stats"))
+        self._events_pub = bus.event_publisher(keys.events_of("generator"), hot_loop=True)
+        self.states = bus.latest(keys.driver_state)
+        self._requests = requests = RequestQueue()
+        svc_counters: dict[str, int] = {}
+        core.service_counters = svc_counters
+        bus.serve(keys.generator_control, GeneratorControl,
+                  lambda req: requests.submit(req, timeout=5.0), svc_counters)
+        bus.declare_alive("generator")
+        self._rate = Rate(self.rate_hz)
+        self._rate_stats = self._rate.stats
+        self._cpu = CycleCpu()
+        self._examined = 0
+        if planner is not None:
+            planner.open()
+            core.service_counters = collections.ChainMap(svc_counters, planner.counters)
+
+    def iterate(self) -> None:
+        """One pass: the newest state in, the queued requests answered, the core stepped,
+        its outputs put; in real time then the wait for the next tick."""
+        core, states = self.core, self.states
+        try:
             if core.lockstep:  # (stale too: never spin while a lockstep driver is gone)
                 states.wait(LOCKSTEP_WAIT)
-            cpu.mark()  # a pass starts: the process's CPU time since the last one
+            self._cpu.mark()  # a pass starts: the process's CPU time since the last one
             payload = states.take()
             if payload is not None:
-                examined += 1  # states overwritten before a pass could look at them count too
-            core.receive(payload, time.monotonic(), superseded=states.received - examined)
+                self._examined += 1  # states overwritten before a pass could look count too
+            core.receive(payload, time.monotonic(), superseded=states.received - self._examined)
             now = time.monotonic()
-            requests.drain(lambda req, now=now: core.handle(req, now))
-            out = core.step(now, time.time(), stats=rate_stats)
+            self._requests.drain(lambda req, now=now: core.handle(req, now))
+            out = core.step(now, time.time(), stats=self._rate_stats)
             if out.command is not None:
-                cmd_pub.put(encode(out.command))
+                self._cmd_pub.put(encode(out.command))
             if out.telemetry is not None:
                 telem = encode(out.telemetry)
-                telem_pub.put(telem)
-                telem_n += 1
-                if telem_n >= slow_every:
-                    telem_n = 0
-                    slow_pub.put(telem)
-            if out.plan is not None and planner is not None:
-                planner.submit(out.plan)
+                self._telem_pub.put(telem)
+                self._telem_n += 1
+                if self._telem_n >= self._slow_every:
+                    self._telem_n = 0
+                    self._slow_pub.put(telem)
+            if out.plan is not None and self._planner is not None:
+                self._planner.submit(out.plan)
             for event in out.events:
-                events_pub.put(encode(event))
+                self._events_pub.put(encode(event))
             if out.status is not None:
-                status_pub.put(encode(out.status))
+                self._status_pub.put(encode(out.status))
             if out.stats is not None:  # with this process's CPU per pass [us]
-                stats_pub.put(encode(dataclasses.replace(out.stats, counters={
-                    **out.stats.counters, **cpu.report()})))
+                self._stats_pub.put(encode(dataclasses.replace(out.stats, counters={
+                    **out.stats.counters, **self._cpu.report()})))
             if not out.lockstep:
-                rate.sleep(wake=states)
-    except CdmpError:
-        log.exception("generator loop failed")
-        raise
-    finally:
-        if planner is not None:
-            planner.close()
+                self._rate.sleep(wake=states)
+        except CdmpError:
+            log.exception("generator loop failed")
+            raise
+
+    def finish(self) -> None:
+        if self._planner is not None:
+            self._planner.close()
 
 
 def main(argv: list[str] | None = None) -> int:

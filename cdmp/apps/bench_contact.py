@@ -310,7 +310,7 @@ class _Lab:
         self.relaunches = 0
 
     def open(self) -> _Lab:
-        self.cell = Cell.launch(lockstep=True, record=True, **self._overrides)
+        self.cell = Cell.launch(lockstep=True, pair=True, record=True, **self._overrides)
         self.cell.recording = False  # subscribed; kept only for the reference runs (memory)
         for reach in self.reaches:
             _learn(self.cell, reach)

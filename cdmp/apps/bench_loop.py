@@ -28,8 +28,9 @@ Then lockstep pairs run for ``--lockstep-duration`` seconds each: simulated seco
 second with one command per 1 ms physics step, and with one command per ``--lockstep-cycle-ms``
 of physics (sample-and-hold over the cycle's 1 ms steps, as an FRI sample time of 1-5 ms
 does), with the CPU time per driver cycle of each process (the generator answers each
-cycle once). A raw Zenoh round trip (200 B, two processes) is measured in the same run as the
-reference. Prints figures; asserts nothing.
+cycle once); then the same two with the driver and the generator in one process (``cdmp
+pair``, one thread turning both on one Zenoh session). A raw Zenoh round trip (200 B, two
+processes) is measured in the same run as the reference. Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -138,6 +139,8 @@ def _cpu_line(w: dict) -> str:
                 f"{p50 if p50 is not None else float('nan'):.0f} p99 "
                 f"{p99 if p99 is not None else float('nan'):.0f}) {c.get('core_pct', 0):.1f} %")
 
+    if "pair" in w:
+        return one("pair")
     return f"{one('driver')}; {one('generator')}"
 
 
@@ -274,17 +277,22 @@ def _measure_cpu(named: dict, states, gen, history: dict, seconds: float) -> dic
                         history)
 
 
-def _run_lockstep(duration: float, cycle_ms: float = 1.0) -> tuple[float, dict]:
-    """Simulated seconds per wall second of a lockstep pair, and where a cycle's wall time
-    goes (p50 over the run, us): the bus both ways plus the generator's tick (``answer``),
-    the driver's wake-up on the command (``wake``), and its cycle (``work``: guard, physics,
-    state encoding); ``cpu``: each process's CPU time per driver cycle (:class:`_CpuWindow`)."""
+def _run_lockstep(duration: float, cycle_ms: float = 1.0, *,
+                  pair: bool = False) -> tuple[float, dict]:
+    """Simulated seconds per wall second of a lockstep driver and generator, as two processes
+    or as one (``pair``: ``cdmp pair``), and where a cycle's wall time goes (p50 over the run,
+    us): the bus both ways plus the generator's tick (``answer``), the driver's wake-up on
+    the command (``wake``), and its cycle (``work``: guard, physics, state encoding); ``cpu``:
+    each process's CPU time per driver cycle (:class:`_CpuWindow`; the pair's under
+    ``pair``)."""
     port = free_base_port()
     env = {**os.environ, "CDMP_BUS_PORT": str(port)}
     os.environ["CDMP_BUS_PORT"] = str(port)
-    named = {"driver": _spawn(["driver", "sim", "--lockstep", "--cycle-ms", f"{cycle_ms:g}"],
-                              env),
-             "generator": _spawn(["generator"], env)}
+    sim = ["sim", "--lockstep", "--cycle-ms", f"{cycle_ms:g}"]
+    if pair:
+        named = {"pair": _spawn(["pair", *sim[:1], *sim[2:]], env)}
+    else:
+        named = {"driver": _spawn(["driver", *sim], env), "generator": _spawn(["generator"], env)}
     procs = list(named.values())
     history: dict[str, list[tuple[float, ProcessStats]]] = {}
 
@@ -306,7 +314,9 @@ def _run_lockstep(duration: float, cycle_ms: float = 1.0) -> tuple[float, dict]:
             s1 = decode(states.peek(), DriverState)
             wall = time.monotonic() - t0
             cycles = s1.seq - s0.seq
-            cpu = window.close({"driver": cycles, "generator": cycles}, history)
+            # (the pair's per-cycle samples are in the ProcessStats of its driver role)
+            cpu = window.close({name: cycles for name in named},
+                               {"pair": history.get("driver", [])} if pair else history)
             loop = bus.request(bus.keys.driver("loop_stats"), SimRequest(op="loop_stats"),
                                timeout=10.0)
             gen = bus.latest(bus.keys.generator_status)
@@ -349,6 +359,9 @@ def main(argv: list[str] | None = None) -> int:
         raw += probe(3000, 1000.0, state=False, rt_priority=args.rt_priority)["raw"]
         rtf, parts = _run_lockstep(args.lockstep_duration)
         rtf_n, parts_n = _run_lockstep(args.lockstep_duration, args.lockstep_cycle_ms)
+        prtf, pparts = _run_lockstep(args.lockstep_duration, pair=True)
+        prtf_n, pparts_n = _run_lockstep(args.lockstep_duration, args.lockstep_cycle_ms,
+                                         pair=True)
     finally:
         if saved is None:
             os.environ.pop("CDMP_BUS_PORT", None)
@@ -359,7 +372,9 @@ def main(argv: list[str] | None = None) -> int:
     result = {"raw_rtt_us": raw_s, "rt_priority": args.rt_priority, **per_rate,
               "lockstep_rtf": round(rtf, 2),
               "lockstep_rtf_by_cycle_ms": {"1": round(rtf, 2), cyc: round(rtf_n, 2)},
-              "lockstep_cycle_us_p50": {"1": parts, cyc: parts_n}}
+              "lockstep_cycle_us_p50": {"1": parts, cyc: parts_n},
+              "lockstep_pair_rtf_by_cycle_ms": {"1": round(prtf, 2), cyc: round(prtf_n, 2)},
+              "lockstep_pair_cycle_us_p50": {"1": pparts, cyc: pparts_n}}
     if args.json:
         print(json.dumps(result))
         return 0
@@ -395,10 +410,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {key} Hz {mode:<8} {_cpu_line(w)}  (load {_fmt_load(w)})")
     for label, p in (("1", parts), (cyc, parts_n)):
         print(f"  lockstep {label} ms {_cpu_line(p['cpu'])}  (load {_fmt_load(p['cpu'])})")
-    print(f"lockstep, one command per 1 ms physics step: {rtf:.2f} simulated s per wall s")
+    for label, p in (("1", pparts), (cyc, pparts_n)):
+        print(f"  lockstep pair {label} ms {_cpu_line(p['cpu'])}  (load {_fmt_load(p['cpu'])})")
+    print(f"lockstep, one command per 1 ms physics step: {rtf:.2f} simulated s per wall s "
+          f"(two processes), {prtf:.2f} (one: cdmp pair)")
     print(f"lockstep, one command per {cyc} ms (sample-and-hold over {cyc} physics steps of "
-          f"1 ms): {rtf_n:.2f} simulated s per wall s")
-    for label, p in (("1", parts), (cyc, parts_n)):
+          f"1 ms): {rtf_n:.2f} simulated s per wall s (two processes), {prtf_n:.2f} (pair)")
+    for label, p in (("1", parts), (cyc, parts_n), ("pair 1", pparts), (f"pair {cyc}", pparts_n)):
         print(f"  {label} ms cycle, p50 [us]: {p['cycle']:.0f} per cycle = answer (bus both ways "
               f"+ generator) {p['answer'] or 0:.0f} + driver wake {p['wake'] or 0:.0f} + driver "
               f"work {p['work'] or 0:.0f}; {p['resent']} commands re-sent after a lost "

@@ -156,7 +156,8 @@ class Cell:
             grace: shutdown grace before the processes are killed [s].
             say: progress printer.
             overrides: cell keys by dotted name (``**{"driver.sim.viewer": True}``) or short
-                name (``_LAUNCH_KEYS``): ``driver`` (``sim``, ``fri``), ``lockstep``,
+                name (``_LAUNCH_KEYS``): ``driver`` (``sim``, ``fri``), ``lockstep``, ``pair``
+                (the generator in the lockstep driver's process: :mod:`cdmp.apps.pair`),
                 ``scene``, ``burndy`` (``True``: the burndy scene, nominal pose, or ``[x, y,
                 z(, yaw)]`` [m, rad]), ``command_timeout`` [s], ``rate`` [Hz], ``library``,
                 ``ns``, ``port``, ``zenoh_config``, ``ideal_sensing`` (the exact force, no
@@ -192,7 +193,8 @@ class Cell:
         if say is not None:
             clock = "lockstep" if d.sim.lockstep and d.kind == "sim" else "real time"
             scene = ", burndy scene" if d.kind == "sim" and d.sim.burndy else ""
-            say(f"launching driver ({d.kind}, {clock}{scene}), generator, library ({libdir}), "
+            gen = "generator in its process" if cell.paired else "generator"
+            say(f"launching driver ({d.kind}, {clock}{scene}), {gen}, library ({libdir}), "
                 f"supervisor on loopback port {port}")
         stopped: dict[str, int] = {}
 
@@ -216,7 +218,7 @@ class Cell:
         op.group, op.port, op.library_root, op.exit_codes = group, port, libdir, stopped
         try:
             op.wait_ready(timeout=ready_timeout,
-                          processes=tuple(n for n in argvs if n in PROCESSES))
+                          processes=tuple(n for n in cell.roles() if n in PROCESSES))
         except BaseException as e:
             gone = {n: p.poll() for n, p in group.procs.items() if p.poll() is not None}
             op.close()
@@ -566,6 +568,7 @@ def launch_config(config: CellConfig | None = None, **overrides: Any) -> CellCon
 
 
 _LAUNCH_KEYS = {"driver": "driver.kind", "lockstep": "driver.sim.lockstep",
+                "pair": "driver.sim.pair",
                 "scene": "driver.sim.scene", "command_timeout": "driver.command_timeout",
                 "rate": "generator.rate", "library": "library.root", "ns": "namespace",
                 "port": "bus.port", "zenoh_config": "bus.zenoh_config",

@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fri": ("drivers.fri.cli", "FRI tools: fake-controller, a fake Sunrise controller on FRI's "
             "wire protocol"),
     "generator": ("generator.process", "run the fixed-rate DMP generator process"),
+    "pair": ("cdmp.apps.pair", "the lockstep sim driver and the generator in one process "
+             "(fast lockstep)"),
     "supervisor": ("controller.process", "run the supervisor process"),
     "library": ("library.service", "run the library service, or manage the library"),
     "launch": ("cdmp.apps.launch", "start driver, generator, supervisor and library together"),

@@ -318,9 +318,10 @@ def _collision_picture(out: Path, run: dict, obstacle: dict, connector: dict) ->
 def launch_cell(*, burndy: list[float] | None = None, library: Path | None = None,
                 say: Callable[[str], None] = _say) -> Cell:
     """The demo's cell: lockstep sim with the burndy scene (at ``burndy`` = ``[x, y, z(,
-    yaw)]``, or nominal), recording, on a free loopback port; ``library``: its root (default
-    a temporary folder removed on close)."""
-    return Cell.launch(lockstep=True, burndy=True if burndy is None else burndy,
+    yaw)]``, or nominal), the generator in the driver's process (:mod:`cdmp.apps.pair`),
+    recording, on a free loopback port; ``library``: its root (default a temporary folder
+    removed on close)."""
+    return Cell.launch(lockstep=True, pair=True, burndy=True if burndy is None else burndy,
                        library=library, record=True, say=say)
 
 

@@ -60,6 +60,7 @@ def process_specs(args: argparse.Namespace) -> list[Spec]:
     cell = override(CellConfig(), {
         "namespace": args.ns, "bus.zenoh_config": args.zenoh_config or "",
         "driver.kind": args.driver, "driver.sim.lockstep": bool(args.lockstep),
+        "driver.sim.pair": bool(getattr(args, "pair", False)),
         **({} if getattr(args, "command_timeout", None) is None else {
             "driver.command_timeout": args.command_timeout}),
         "driver.sim.viewer": bool(args.viewer), "generator.rate": args.rate,
@@ -119,6 +120,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="fri only (driver.fri.command_mode): the client command mode the "
                          "Sunrise application opened the session with")
     ap.add_argument("--lockstep", action="store_true", help="sim only: lockstep clock")
+    ap.add_argument("--pair", action="store_true",
+                    help="with --lockstep: the generator runs in the driver's process "
+                         "(cdmp pair; several times faster, the two restart together)")
     ap.add_argument("--viewer", action="store_true", help="sim only: MuJoCo viewer")
     ap.add_argument("--ideal-sensing", action="store_true",
                     help="sim only: the exact external torque and TCP wrench, no sensor model")
@@ -151,8 +155,8 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
-_PROCESS_OPTIONS = ("driver", "lockstep", "viewer", "ideal_sensing", "rate", "command_timeout",
-                    "ns", "library", "zenoh_config", "no_supervisor", *_FRI_KEYS)
+_PROCESS_OPTIONS = ("driver", "lockstep", "pair", "viewer", "ideal_sensing", "rate",
+                    "command_timeout", "ns", "library", "zenoh_config", "no_supervisor", *_FRI_KEYS)
 
 
 def _flag(option: str) -> str:
@@ -189,8 +193,8 @@ def launcher_from_args(args: argparse.Namespace) -> Launcher:
                         restart_driver=not args.no_driver_restart,
                         stagger=cell.launcher.stagger,
                         grace=args.grace if args.grace is not None else cell.launcher.grace)
-    if args.driver == "fri" and (args.lockstep or args.viewer):
-        raise ConfigError("--lockstep and --viewer are sim options", value="fri")
+    if args.driver == "fri" and (args.lockstep or args.viewer or args.pair):
+        raise ConfigError("--lockstep, --pair and --viewer are sim options", value="fri")
     fri = [_flag(a) for a in _FRI_KEYS if getattr(args, a, None) is not None]
     if fri and args.driver != "fri":
         raise ConfigError(f"{' '.join(fri)}: FRI options, but the driver is "
@@ -209,8 +213,11 @@ def launcher_from_args(args: argparse.Namespace) -> Launcher:
 def main(argv: list[str] | None = None) -> int:
     ap = _parser()
     args = ap.parse_args(argv)
-    if args.config is None and args.driver == "fri" and (args.lockstep or args.viewer):
-        ap.error("--lockstep and --viewer are sim options")
+    if args.config is None and args.driver == "fri" and (args.lockstep or args.viewer
+                                                          or args.pair):
+        ap.error("--lockstep, --pair and --viewer are sim options")
+    if args.config is None and args.pair and not args.lockstep:
+        ap.error("--pair runs a lockstep cell: add --lockstep")
     launcher = launcher_from_args(args)
     stop = threading.Event()
 

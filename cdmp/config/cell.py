@@ -144,12 +144,15 @@ class CellConfig(Section):
                 drv += ["--transport", f.transport]
             if f.command_mode != "position":
                 drv += ["--command-mode", f.command_mode]
-        out["driver"] = (*program, *drv)
         g = self.generator
-        gen = ["generator", *self._common(g.zenoh_config), "--rate", str(g.rate)]
-        if g.rt_priority:
-            gen += ["--rt-priority", str(g.rt_priority)]
-        out["generator"] = (*program, *gen)
+        if self.paired:  # the generator in the driver's process (cdmp pair)
+            out["driver"] = (*program, "pair", "--rate", str(g.rate), *drv[1:])
+        else:
+            out["driver"] = (*program, *drv)
+            gen = ["generator", *self._common(g.zenoh_config), "--rate", str(g.rate)]
+            if g.rt_priority:
+                gen += ["--rt-priority", str(g.rt_priority)]
+            out["generator"] = (*program, *gen)
         if self.library.enabled:
             lib = ["library", "serve", *self._common(self.library.zenoh_config),
                    *_opt("--root", self.library.root)]
@@ -162,6 +165,21 @@ class CellConfig(Section):
                 sup += ["--config", str(cell_file)]
             out["supervisor"] = (*program, *sup)
         return out
+
+    @property
+    def paired(self) -> bool:
+        """The generator runs in the driver's process (``driver.sim.pair``, a sim driver):
+        :meth:`process_argv` has no ``generator`` and its ``driver`` runs ``cdmp pair``."""
+        return self.driver.kind == "sim" and self.driver.sim.pair
+
+    def roles(self) -> tuple[str, ...]:
+        """The roles the cell's processes announce (liveliness tokens), in start order: the
+        names of :meth:`process_argv`, with ``generator`` after a paired driver."""
+        names = tuple(self.process_argv())
+        if not self.paired:
+            return names
+        i = names.index("driver") + 1
+        return (*names[:i], "generator", *names[i:])
 
     def niceness(self) -> dict[str, int]:
         """The CPU niceness of each process of :meth:`process_argv` above the launcher's own

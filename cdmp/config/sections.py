@@ -41,6 +41,11 @@ class SimConfig(Section):
 
     PATH: ClassVar[str] = "driver.sim"
     lockstep: bool = key(False, "one driver cycle per received command (deterministic, fast)")
+    pair: bool = key(False, "lockstep only: the generator runs inside the driver's process, one "
+                     "thread turning both on one Zenoh session (cdmp pair): the same code and "
+                     "messages without a loopback round trip per cycle, several times faster; "
+                     "the two live and die together, under the driver's restart policy, and "
+                     "generator.rt_priority and generator.zenoh_config are the driver's")
     viewer: bool = key(False, "open the MuJoCo passive viewer")
     cycle_ms: float = key(1.0, "driver cycle: one command and one state per this much physics "
                            "(whole 1 ms steps)", "ms", lo=1.0, hi=10.0)
@@ -57,6 +62,10 @@ class SimConfig(Section):
             if not lo <= q <= hi:
                 raise ConfigError(f"driver.sim.q0[{i}] = {q:g} rad outside [{lo:g}, {hi:g}]",
                                   value=q, allowed=(float(lo), float(hi)))
+        if self.pair and not self.lockstep:
+            raise ConfigError("driver.sim.pair = true needs driver.sim.lockstep = true (a "
+                              "real-time driver and its generator keep their own threads)",
+                              value=True, allowed="lockstep = true")
         if self.burndy_pose and not self.burndy:
             raise ConfigError("driver.sim.burndy_pose is set but driver.sim.burndy = false",
                               value=self.burndy_pose, allowed="burndy = true")

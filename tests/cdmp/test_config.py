@@ -152,6 +152,7 @@ def test_the_cell_gives_the_guard_and_the_supervisor_policy_their_arguments():
 _COMPANIONS = {
     "driver.sim.burndy_pose": {"driver.sim.burndy": True},
     "driver.sim.cycle_ms": {"driver.command_timeout": 0.5},
+    "driver.sim.pair": {"driver.sim.lockstep": True},
     "launcher.restart.backoff": {"launcher.restart.backoff_max": 60.0},
     "limits.damping_min": {f"gains.{g}": (1.0,) * 7 for g in (
         "damping_ratio", "hand_damping", "hold_damping")},
@@ -209,6 +210,24 @@ def test_every_key_round_trips_through_a_cell_file(key, tmp_path):
         want = changes[key]
         assert got == (tuple(want) if isinstance(want, list) else want)
         assert parse_cell(cell.to_toml(comments=True)) == cell
+
+
+def test_a_paired_cell_runs_the_generator_in_the_lockstep_drivers_process():
+    cell = override(CellConfig(), {"driver.sim.lockstep": True, "driver.sim.pair": True,
+                                   "generator.rate": 500.0, "sensing.seed": 3})
+    argv = cell.process_argv()
+    assert "generator" not in argv
+    assert argv["driver"][:4] == ("cdmp", "pair", "--rate", "500.0")
+    plain = override(CellConfig(), {"driver.sim.lockstep": True, "generator.rate": 500.0,
+                                    "sensing.seed": 3}).process_argv()
+    assert argv["driver"][4:] == plain["driver"][2:]  # the driver's own flags, unchanged
+    assert cell.roles() == ("driver", "generator", "library", "supervisor")
+    assert set(cell.niceness()) == set(argv)
+    with pytest.raises(ConfigError, match="needs driver.sim.lockstep"):
+        override(CellConfig(), {"driver.sim.pair": True})
+    with pytest.raises(ConfigError, match="needs driver.kind"):
+        override(CellConfig(), {"driver.kind": "fri", "driver.sim.lockstep": True,
+                                "driver.sim.pair": True})
 
 
 def test_all_keys_changed_at_once_round_trip():
@@ -394,7 +413,8 @@ def test_every_flag_the_cell_writes_is_a_flag_of_the_process():
 
 
 def test_the_sim_driver_reads_the_sensing_section_from_its_flags():
-    from drivers.cli import _parser, _sensing
+    from drivers.cli import _sensing
+    from drivers.cli import parser as _parser
 
     def driver_sensing(cell: CellConfig):
         argv = cell.process_argv()["driver"]

@@ -16,7 +16,7 @@ import pytest
 import drivers.fri.driver as fri_driver
 from cdmp.config import CellConfig, override
 from cdmp.robot import iiwa14
-from drivers.cli import _parser
+from drivers.cli import parser as _parser
 from drivers.contract import Setpoint
 from drivers.fri.driver import FriBackend, FriConfig, make_backend
 from drivers.fri.session import ClientCommandMode, SessionState

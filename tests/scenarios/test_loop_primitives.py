@@ -1,5 +1,6 @@
-"""The 1 kHz loop end to end: a lockstep sim driver and the generator as real processes run
-joint-space and task-space primitives to their goals, smoothly, with pause and resume."""
+"""The 1 kHz loop end to end: a lockstep sim driver and the generator as real processes (two,
+or one: ``cdmp pair``) run joint-space and task-space primitives to their goals, smoothly,
+with pause and resume."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 from support import latest_state, request_ok, wait_for
 
 from cdmp.protocol import (
+    ClockMode,
     DriverState,
     DriverStatus,
     GeneratorControl,
@@ -56,13 +58,17 @@ def _gen_status(sub) -> GeneratorStatus | None:
     return None if p is None else decode(p, GeneratorStatus)
 
 
-@pytest.fixture
-def loop(procs, client):
+@pytest.fixture(params=["processes", "pair"])
+def loop(request, procs, client):
+    """A lockstep driver and the generator as two processes, or as one (``cdmp pair``)."""
     states = client.latest(client.keys.driver_state)
     gen = client.latest(client.keys.generator_status)
     log = StateLog(client)
-    procs.start("driver", "driver", "sim", "--lockstep")
-    procs.start("generator", "generator")
+    if request.param == "pair":
+        procs.start("pair", "pair", "sim")
+    else:
+        procs.start("driver", "driver", "sim", "--lockstep")
+        procs.start("generator", "generator")
     s0 = wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING
                   and s, 60, "the lockstep loop to run")
     return client, states, gen, log, s0
@@ -162,11 +168,27 @@ def test_a_4_ms_driver_cycle_holds_each_command_over_four_physics_steps(procs, c
     """``--cycle-ms 4``: one command and one state per 4 ms of 1 ms physics (as an FRI sample
     time of 4 ms); the generator integrates the driver's cycle and the primitive still ends at
     its goal without a rejected command or a jump."""
+    run, _ = _swing(procs, client, (("driver", "sim", "--lockstep", "--cycle-ms", "4"),
+                                    ("generator",)))
+    steps = np.diff([s.robot_time for s in run])
+    steps = steps[steps > 0]
+    assert np.allclose(steps, 0.004, atol=1e-9), np.unique(np.round(steps, 6))
+    final = run[-1]
+    assert np.max(np.abs(np.array(final.q) - (np.array(run[0].q_cmd) + SWING))) < 5e-3
+    assert np.all(_max_setpoint_step(run) < iiwa14.QD_MAX * 0.004)
+    assert final.counters.get("rejected", 0) == 0
+
+
+# ------------------------------------------------------------ cdmp pair
+def _swing(procs, client, start: tuple[tuple[str, ...], ...]) -> tuple[list[DriverState], int]:
+    """Start ``start``'s processes, run one 1.5 s joint-space swing to its end (and 0.3 s
+    more), stop them; every state from the RUN on, and the index of the first whose setpoint
+    moved."""
     states = client.latest(client.keys.driver_state)
     gen = client.latest(client.keys.generator_status)
     log = StateLog(client)
-    procs.start("driver", "driver", "sim", "--lockstep", "--cycle-ms", "4")
-    procs.start("generator", "generator")
+    for argv in start:
+        procs.start(argv[0], *argv)
     s0 = wait_for(lambda: (s := latest_state(states)) and s.status is DriverStatus.COMMANDING
                   and s, 60, "the lockstep loop to run")
     q0 = np.array(s0.q_cmd)
@@ -181,12 +203,48 @@ def test_a_4_ms_driver_cycle_holds_each_command_over_four_physics_steps(procs, c
     wait_for(lambda: (g := _gen_status(gen)) and g.state is GeneratorState.DONE, 60,
              "the primitive to finish", show=lambda: _gen_status(gen))
     t_done = latest_state(states).robot_time
-    wait_for(lambda: latest_state(states).robot_time > t_done + 0.5, 30, "settling")
+    wait_for(lambda: latest_state(states).robot_time > t_done + 0.3, 30, "settling")
+    procs.stop_all()
     run = log.states(mark)
-    steps = np.diff([s.robot_time for s in run])
-    steps = steps[steps > 0]
-    assert np.allclose(steps, 0.004, atol=1e-9), np.unique(np.round(steps, 6))
-    final = run[-1]
-    assert np.max(np.abs(np.array(final.q) - (q0 + SWING))) < 5e-3
-    assert np.all(_max_setpoint_step(run) < iiwa14.QD_MAX * 0.004)
-    assert final.counters.get("rejected", 0) == 0
+    q_cmd = np.array([r.q_cmd for r in run])
+    first = int(np.argmax(np.any(np.abs(q_cmd - q_cmd[0]) > 1e-9, axis=1)))
+    assert first > 0, "the setpoint never moved"
+    return run, first
+
+
+def test_a_pair_moves_the_robot_as_the_two_processes_do(procs, client):
+    """The same primitive on the same lockstep robot: the joints of the two processes and of
+    the pair agree cycle for cycle from the first moving setpoint (the code is the same; only
+    the way the bytes go differs), and the pair's motion is the primitive's (it ends at its
+    goal), so a pair that did something else could not pass."""
+    two, i = _swing(procs, client, (("driver", "sim", "--lockstep"), ("generator",)))
+    one, j = _swing(procs, client, (("pair", "sim"),))
+    q_two, cmd_two = (np.array([getattr(r, k) for r in two[i:]]) for k in ("q", "q_cmd"))
+    q_one, cmd_one = (np.array([getattr(r, k) for r in one[j:]]) for k in ("q", "q_cmd"))
+    n = min(len(q_two), len(q_one), 1800)
+    assert n > 1500, (len(q_two), len(q_one))
+    assert np.max(np.abs(cmd_one[:n] - cmd_two[:n])) < 1e-6
+    assert np.max(np.abs(q_one[:n] - q_two[:n])) < 1e-6
+    assert np.max(np.abs(q_one[-1] - q_one[0] - SWING)) < 5e-3
+
+
+def test_a_pair_announces_both_roles_and_they_end_together(procs, client):
+    states = client.latest(client.keys.driver_state_slow)
+    procs.start("pair", "pair", "sim")
+    wait_for(lambda: {"driver", "generator"} <= client.alive_processes(), 60,
+             "both roles' liveliness tokens")
+    s = wait_for(lambda: latest_state(states), 30, "a state")
+    assert s.clock is ClockMode.LOCKSTEP
+    # the generator's control surface answers (it refuses a primitive it does not have)
+    reply = client.request(client.keys.generator_control,
+                           GeneratorControl(op=GeneratorOp.RUN, name="nothing"))
+    assert not reply.ok and "nothing" in reply.error
+    procs.kill("pair")
+    wait_for(lambda: not ({"driver", "generator"} & client.alive_processes()), 30,
+             "both tokens gone")
+
+
+def test_pair_refuses_the_fri_driver(procs):
+    p = procs.start("pair", "pair", "fri")
+    assert p.wait(60) != 0
+    assert "cdmp pair runs the sim driver in lockstep" in procs.log("pair")
