@@ -343,6 +343,8 @@ class RequestQueue:
         return result
 
     def drain(self, handler: Callable[[Any], Any], limit: int = 4) -> int:
+        if self._q.empty():  # the usual tick: no exception raised and caught
+            return 0
         n = 0
         while n < limit:
             try:
@@ -557,29 +559,34 @@ class Bus:
         return self.session
 
     # publishing
-    def control_publisher(self, key: str):
+    def control_publisher(self, key: str, *, block: bool = False):
         """Low-latency publisher for the control path: express, real-time priority.
 
         Congestion control is DROP: a hot loop must never block on a stalled peer (a frozen
         subscriber would otherwise stop the driver's cycle until the link lease expires).
-        Losses are counted by the receiver through ``seq``.
+        Losses are counted by the receiver through ``seq``. ``block``: BLOCK instead, for a
+        lockstep loop, whose clock is robot time: a watcher that falls behind (a recording of
+        every state, at several times real time) slows the loop instead of missing samples.
         """
         pub = self._s().declare_publisher(
             key,
             express=True,
             priority=zenoh.Priority.REAL_TIME,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK if block
+            else zenoh.CongestionControl.DROP,
         )
         self._closers.append(pub.undeclare)
         return pub
 
-    def telemetry_publisher(self, key: str):
-        """Publisher that may drop under congestion, at data priority."""
+    def telemetry_publisher(self, key: str, *, block: bool = False):
+        """Publisher that may drop under congestion, at data priority (``block``: that
+        blocks instead, as :meth:`control_publisher`'s)."""
         pub = self._s().declare_publisher(
             key,
             express=False,
             priority=zenoh.Priority.DATA_LOW,
-            congestion_control=zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK if block
+            else zenoh.CongestionControl.DROP,
         )
         self._closers.append(pub.undeclare)
         return pub

@@ -245,8 +245,11 @@ class DriverRuntime:
         """Declare the driver's keys, open the backend and announce the driver (the loop's
         first half: :meth:`iterate` then runs one cycle at a time, :meth:`finish` ends)."""
         keys, bus = self.bus.keys, self.bus
-        self._state_pub = bus.control_publisher(keys.driver_state)
-        self._slow_pub = bus.control_publisher(keys.driver_state_slow)  # the supervisor's feed
+        # in lockstep a watcher that falls behind (a recording) slows robot time instead of
+        # missing states (Bus.control_publisher)
+        self._state_pub = bus.control_publisher(keys.driver_state, block=self.lockstep)
+        self._slow_pub = bus.control_publisher(keys.driver_state_slow,  # the supervisor's feed
+                                               block=self.lockstep)
         self._events_pub = bus.event_publisher(keys.events_of("driver"), hot_loop=True)
         self._stats_pub = bus.telemetry_publisher(keys.telemetry("driver"))
         self._commands = bus.latest(keys.driver_command)

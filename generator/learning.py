@@ -92,6 +92,7 @@ amplitude.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -255,7 +256,14 @@ def fit_many(demos: Sequence[tuple], *, n_kernels: int = 50, groups=None,
         start=mean_pose([pr.start for pr in prepared], layout),
         goal=mean_pose([pr.goal for pr in prepared], layout),
         regressor=p["regressor"], n_demos=n_demos)
-    prim._store_rmse(_reproduction_rmse(prim, prepared, s_all, phi, band, duration))
+    # the reproduction error, when first read: what it needs outlives this call (the design
+    # is a workspace buffer the next fit reuses: copied; the prepared demonstrations are the
+    # fit's own)
+    if band is not None:
+        band = (band[0].copy(), band[1])
+    elif phi is not None:
+        phi = phi.copy()
+    prim._defer_rmse(functools.partial(_reproduction_rmse, prepared, phi, band, duration))
     return prim
 
 
@@ -304,7 +312,7 @@ def _unpad(prepared, s_all, targets):
 
 
 # ---------------------------------------------------------------------- reproduction error
-def _reproduction_rmse(prim: Primitive, prepared, s_all, phi, band, duration) -> np.ndarray:
+def _reproduction_rmse(prepared, phi, band, duration, prim: Primitive) -> np.ndarray:
     """Per-DOF RMSE of the primitive's Euler rollout against each demonstration."""
     layout = prim.layout
     nf = layout.n_linear

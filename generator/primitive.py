@@ -9,6 +9,7 @@ and goal, and the per-DOF reproduction RMSE measured when it was fitted.
 from __future__ import annotations
 
 import math
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -22,6 +23,8 @@ from .orientation import quat_conjugate, quat_exp, quat_log, quat_multiply
 from .runner import Runner
 from .serialize import primitive_fields, primitive_to_dict
 from .transformation import SAFE_FRACTION, check_form, euler_step_limit, lti_euler
+
+_RMSE_LOCK = threading.Lock()  # a deferred reproduction error is computed once
 
 __all__ = ["Primitive", "Rollout"]
 
@@ -131,17 +134,25 @@ class Primitive:
             a.setflags(write=False)
             setattr(self, name, a)
         self._rmse = None
+        self._rmse_of = None
         self._regressor = regressor
         self._n_demos = n_demos
         return self
 
     def _store_rmse(self, rmse: np.ndarray) -> None:
-        """Attach the fit's reproduction error (used once, by :mod:`generator.learning`):
-        a fresh ``(n_dofs,)`` float array owned by nobody else, made read-only, not copied."""
+        """Attach the fit's reproduction error (by :mod:`generator.learning`): a fresh
+        ``(n_dofs,)`` float array owned by nobody else, made read-only, not copied."""
         if rmse.shape != (self.n_dofs,) or not math.isfinite(float(np.add.reduce(rmse))):
             rmse = _frozen("rmse", rmse, (self.n_dofs,))  # says what is wrong
         rmse.setflags(write=False)
         self._rmse = rmse
+
+    def _defer_rmse(self, compute) -> None:
+        """Attach the fit's reproduction error as ``compute(self)``, called when :attr:`rmse` is
+        first read (used once, by :mod:`generator.learning`: the rollout against the
+        demonstrations is a third of a fit, and a caller that never reads it, e.g. a
+        re-fit with other parameters, does not pay for it)."""
+        self._rmse_of = compute
 
     # ------------------------------------------------------------------ read-only data
     @property
@@ -234,7 +245,13 @@ class Primitive:
 
     @property
     def rmse(self) -> np.ndarray:
-        """Per-DOF RMSE of the Euler rollout against the demonstration(s), ``(D,)``."""
+        """Per-DOF RMSE of the Euler rollout against the demonstration(s), ``(D,)`` (of a
+        fresh fit: computed when first read, then kept)."""
+        if self._rmse is None:
+            with _RMSE_LOCK:  # two readers at once: one computes, the other waits for it
+                if self._rmse is None:
+                    self._store_rmse(self._rmse_of(self))
+                    self._rmse_of = None  # what it kept (the demonstrations) is let go
         return self._rmse
 
     @property
@@ -269,7 +286,7 @@ class Primitive:
             phase_end=self._phase_end, duration=self._duration, dt=self._dt,
             alpha_goal=self._alpha_goal, basis=self._basis,
             weights=self._weights[:, lin], offset=self._offset[lin], scale=self._scale[lin],
-            start=self._start[dof], goal=self._goal[dof], rmse=self._rmse[dof],
+            start=self._start[dof], goal=self._goal[dof], rmse=self.rmse[dof],
             regressor=self._regressor, n_demos=self._n_demos)
 
     # ------------------------------------------------------------------ execution

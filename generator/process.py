@@ -78,22 +78,30 @@ class GeneratorLoop:
     """The generator's loop in three parts: :meth:`start` (declare, serve, announce),
     :meth:`iterate` (one pass, and in real time the wait for the next) and :meth:`finish`.
     :func:`run` runs them in a thread of their own; the in-process pair
-    (:mod:`cdmp.apps.pair`) turns it in one thread with the lockstep driver's cycle."""
+    (:mod:`cdmp.apps.pair`) turns it in one thread with the lockstep driver's cycle, with
+    ``lossless`` telemetry (a watcher that falls behind slows the lockstep loop instead of
+    missing samples: the driver's lockstep states do the same) and ``cpu`` off (the process's
+    CPU per cycle is in the driver role's statistics: one clock read per tick, not two)."""
 
     def __init__(self, bus: Bus, *, rate_hz: float = 1000.0,
-                 core: GeneratorCore | None = None, plans: bool = True) -> None:
+                 core: GeneratorCore | None = None, plans: bool = True,
+                 lossless: bool = False, cpu: bool = True) -> None:
         self.bus = bus
         self.core = core or GeneratorCore(rate_hz=rate_hz, rss_mb=_rss_mb)
         self.rate_hz = rate_hz
         self._plans = plans
+        self._lossless = lossless  # the telemetry blocks rather than drops (lockstep only)
+        self._count_cpu = cpu  # False: the process's CPU per cycle is counted by another role
 
     def start(self) -> None:
         bus, core = self.bus, self.core
         keys = bus.keys
         self._cmd_pub = bus.control_publisher(keys.driver_command)
         self._status_pub = bus.event_publisher(keys.generator_status, hot_loop=True)
-        self._telem_pub = bus.telemetry_publisher(keys.telemetry("generator"))
-        self._slow_pub = bus.telemetry_publisher(keys.telemetry_slow("generator"))
+        self._telem_pub = bus.telemetry_publisher(keys.telemetry("generator"),
+                                                  block=self._lossless)
+        self._slow_pub = bus.telemetry_publisher(keys.telemetry_slow("generator"),
+                                                 block=self._lossless)
         # telemetry samples per slow one
         self._slow_every = max(1, round(core.telemetry_hz / SLOW_HZ))
         self._telem_n = 0
@@ -125,7 +133,8 @@ class GeneratorLoop:
         try:
             if core.lockstep:  # (stale too: never spin while a lockstep driver is gone)
                 states.wait(LOCKSTEP_WAIT)
-            self._cpu.mark()  # a pass starts: the process's CPU time since the last one
+            if self._count_cpu:
+                self._cpu.mark()  # a pass starts: the process's CPU time since the last one
             payload = states.take()
             if payload is not None:
                 self._examined += 1  # states overwritten before a pass could look count too
@@ -150,7 +159,7 @@ class GeneratorLoop:
                 self._status_pub.put(encode(out.status))
             if out.stats is not None:  # with this process's CPU per pass [us]
                 self._stats_pub.put(encode(dataclasses.replace(out.stats, counters={
-                    **out.stats.counters, **self._cpu.report()})))
+                    **out.stats.counters, **(self._cpu.report() if self._count_cpu else {})})))
             if not out.lockstep:
                 self._rate.sleep(wake=states)
         except CdmpError:

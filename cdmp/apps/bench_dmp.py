@@ -28,7 +28,9 @@ machine load:
   also their fastest (``learn_ms_cold_min``) and the median thread CPU time of the same
   calls (``learn_ms_cold_cpu``: the calling thread's CPU time, so time the process was
   preempted is left out, for a loaded machine, and so is BLAS worker threads' time: fair at the
-  default one BLAS thread, not with ``--threads N``).
+  default one BLAS thread, not with ``--threads N``), and ours again with the primitive's
+  reproduction RMSE read (``learn_ms_cold_with_rmse``): ``fit`` computes that rollout against
+  the demonstrations when it is first read, and movement_primitives computes none.
   On a quiet 2-core VM this adds about 0.2 ms to our 2-D fit (~60 %), while
   movement_primitives' 5 ms calls hardly change; on a loaded one (load average 8-14, other
   processes running between the calls) our single calls took 2-3x their steady-state CPU
@@ -147,14 +149,17 @@ def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
     if mp:
         mp()
     fns = [ours, mp] if mp else [ours]
-    cold: list[list[float]] = [[] for _ in fns]
-    cold_cpu: list[list[float]] = [[] for _ in fns]  # the same calls' thread CPU time
+    # ours with its reproduction error read (computed when first read: see generator.fit),
+    # which movement_primitives does not compute: in the single calls, after the others
+    cold_fns = [*fns, lambda: ours().rmse]
+    cold: list[list[float]] = [[] for _ in cold_fns]
+    cold_cpu: list[list[float]] = [[] for _ in cold_fns]  # the same calls' thread CPU time
     warm: list[list[float]] = [[] for _ in fns]
     gc_was = gc.isenabled()
     gc.disable()
     try:
         for _ in range(repeat):  # single calls, alternating: each right after the other's
-            for fn, times, cpu in zip(fns, cold, cold_cpu, strict=True):
+            for fn, times, cpu in zip(cold_fns, cold, cold_cpu, strict=True):
                 c0 = time.thread_time()
                 t0 = time.perf_counter()
                 fn()
@@ -181,6 +186,7 @@ def _compare_learning(t, y, groups, repeat: int, with_mp: bool) -> dict:
         "learn_ours_cold_min": min_cold[0], "learn_mp_cold_min": min_cold[1] if mp else None,
         "learn_ours": med[0], "learn_mp": med[1] if mp else None,
         "learn_ours_cold": med_cold[0], "learn_mp_cold": med_cold[1] if mp else None,
+        "learn_ours_cold_rmse": med_cold[-1],
         "rmse_ours": _rmse(prim.rollout().y, ref),
         "rmse_mp": None,
     }
@@ -294,6 +300,7 @@ def _run(repeat: int, steps: int, demos: list[Demo] | None = None) -> dict:
             "learn_ms": {"ours": r["learn_ours"], "movement_primitives": r["learn_mp"]},
             "learn_ms_cold": {"ours": r["learn_ours_cold"],
                               "movement_primitives": r["learn_mp_cold"]},
+            "learn_ms_cold_with_rmse": {"ours": r["learn_ours_cold_rmse"]},
             "learn_ms_cold_min": {"ours": r["learn_ours_cold_min"],
                                   "movement_primitives": r["learn_mp_cold_min"]},
             "learn_ms_cold_cpu": {"ours": r["learn_ours_cold_cpu"],
@@ -358,6 +365,8 @@ def format_table(r: dict) -> str:
                   c["learn_ms"]["movement_primitives"], ""),
                  ("  single calls, alternating [ms]", c["learn_ms_cold"]["ours"],
                   c["learn_ms_cold"]["movement_primitives"], ""),
+                 ("  single calls, ours with its RMSE read [ms]",
+                  c.get("learn_ms_cold_with_rmse", {}).get("ours"), None, ""),
                  ("  single calls, fastest [ms]", c.get("learn_ms_cold_min", {}).get("ours"),
                   c.get("learn_ms_cold_min", {}).get("movement_primitives"), ""),
                  ("  single calls, CPU time [ms]", c.get("learn_ms_cold_cpu", {}).get("ours"),

@@ -16,7 +16,11 @@ What differs from two processes:
 
 - the two roles live and die together (a crash of one ends both, and the launcher restarts
   the pair under the driver's policy);
-- each role's CPU per cycle (its ProcessStats) is the whole process's, both roles together;
+- the process's CPU per cycle, both roles together, is in the driver role's ProcessStats
+  (``cpu_us_*``); the generator role's has none;
+- in lockstep the driver's states (and here the generator's telemetry) block rather than drop
+  when a watcher falls behind: at several times real time a recording of every state would
+  otherwise miss some (the two processes' lockstep driver does the same);
 - lockstep only: a real-time driver paces itself on its own clock, and its generator must
   keep its own thread (``cdmp driver`` and ``cdmp generator`` as two processes).
 
@@ -70,11 +74,14 @@ def run_pair(driver: DriverRuntime, generator: GeneratorLoop, stop: threading.Ev
 
 
 def _parser() -> argparse.ArgumentParser:
+    drv = driver_parser("cdmp pair")
+    sim = next(a for a in drv._actions if isinstance(a, argparse._SubParsersAction)).choices
     ap = argparse.ArgumentParser(
         prog="cdmp pair", description=__doc__.split("\n\n")[0].split(": ", 1)[1],
-        epilog="The other arguments are the driver's, as `cdmp driver --help` and "
-               "`cdmp driver sim --help` list them, e.g. `cdmp pair --rate 1000 --ns iiwa sim "
-               "--burndy`.")
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="The other arguments are the driver's (--lockstep is implied), e.g. `cdmp pair "
+               "--rate 1000 --ns iiwa sim --burndy`:\n\n" + drv.format_help()
+               + "\n" + sim["sim"].format_help())
     ap.add_argument("--rate", type=float, default=1000.0,
                     help="the generator's tick rate [Hz] (default 1000)")
     ap.add_argument("--no-plan", action="store_true",
@@ -107,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
                                sim_ops=ops, heartbeat=heartbeat,
                                extrapolate_cycles=args.extrapolate_cycles)
         run_pair(driver, GeneratorLoop(shared, rate_hz=own.rate, core=core,
-                                       plans=not own.no_plan), stop)
+                                       plans=not own.no_plan, lossless=True, cpu=False),
+                 stop)
     finally:
         bus.close()  # the session first: the shared bus's serving threads end with it
         shared.close()

@@ -122,6 +122,30 @@ def test_stored_rmse_is_the_rollout_error_for_2d_and_several_demos():
     np.testing.assert_allclose(np.sqrt(sq / (len(t) + len(t2))), q.rmse, rtol=1e-6)
 
 
+@pytest.mark.parametrize("regressor", ["ridge", "lwr"])
+def test_the_rmse_read_after_other_fits_is_its_own_fits(regressor):
+    """The reproduction error is computed when first read, after other fits have reused the
+    learning's scratch buffers (the design, the forcing): it is still this fit's, equal to
+    the rollout error, and reading it from two threads at once gives both the same."""
+    import threading
+
+    t, y = reach_demo(n=1000, duration=1.0)
+    p = fit(t, y, regressor=regressor)
+    t2, y2 = reach_demo(n=1733, duration=1.7, start=(0.3, -0.3), goal=(1.1, 0.4))
+    other = [fit(t2, y2, n_kernels=n, regressor=regressor) for n in (20, 70)]
+    r = p.rollout()
+    np.testing.assert_allclose(np.sqrt(np.mean((r.y - y) ** 2, axis=0)), p.rmse, rtol=1e-6)
+    assert p.rmse is p.rmse and not p.rmse.flags.writeable
+    got = []
+    threads = [threading.Thread(target=lambda q=q: got.append(q.rmse)) for q in other * 2]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert len(got) == 4 and all(g.shape == (2,) for g in got)
+    assert {id(g) for g in got} == {id(q.rmse) for q in other}  # each computed once
+
+
 @pytest.mark.parametrize("form", ["modified", "classic"])
 def test_fused_targets_equal_the_explicit_pipeline(form):
     t, y = reach_demo(n=301)

@@ -217,12 +217,21 @@ def test_a_pair_moves_the_robot_as_the_two_processes_do(procs, client):
     the pair agree cycle for cycle from the first moving setpoint (the code is the same; only
     the way the bytes go differs), and the pair's motion is the primitive's (it ends at its
     goal), so a pair that did something else could not pass."""
-    two, i = _swing(procs, client, (("driver", "sim", "--lockstep"), ("generator",)))
-    one, j = _swing(procs, client, (("pair", "sim"),))
-    q_two, cmd_two = (np.array([getattr(r, k) for r in two[i:]]) for k in ("q", "q_cmd"))
-    q_one, cmd_one = (np.array([getattr(r, k) for r in one[j:]]) for k in ("q", "q_cmd"))
-    n = min(len(q_two), len(q_one), 1800)
-    assert n > 1500, (len(q_two), len(q_one))
+    # a lockstep driver's heartbeat re-sends its state after 50 ms of wall time without a
+    # command, and a loaded machine can make the two processes' generator that late: one
+    # cycle more of the same command (a legitimate lockstep recovery, not the code under test)
+    # shifts the rest of the run by a cycle. On loopback nothing is lost: 5 s keeps it off.
+    two, i = _swing(procs, client, (("driver", "sim", "--lockstep", "--heartbeat", "5"),
+                                    ("generator",)))
+    one, j = _swing(procs, client, (("pair", "sim", "--heartbeat", "5"),))
+    # matched by robot cycle from the first moving setpoint (a watcher on the bus may miss a
+    # state: the control path drops rather than blocks, and the pair runs five times faster)
+    runs = [{r.seq - run[k].seq: r for r in run[k:]} for run, k in ((two, i), (one, j))]
+    common = sorted(set(runs[0]) & set(runs[1]) & set(range(1800)))
+    assert len(common) > 1500, (len(two), len(one), len(common))
+    q_two, cmd_two, q_one, cmd_one = (np.array([getattr(runs[m][c], k) for c in common])
+                                      for m in (0, 1) for k in ("q", "q_cmd"))
+    n = len(common)
     assert np.max(np.abs(cmd_one[:n] - cmd_two[:n])) < 1e-6
     assert np.max(np.abs(q_one[:n] - q_two[:n])) < 1e-6
     assert np.max(np.abs(q_one[-1] - q_one[0] - SWING)) < 5e-3
