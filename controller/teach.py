@@ -143,6 +143,7 @@ def learn(body: dict[str, Any], *, n_kernels: int = 50, **params) -> tuple[Any, 
     t, y, groups = demo_arrays(body)
     t0 = time.perf_counter()
     prim = fit(t, y, n_kernels=n_kernels, groups=groups, **params)
+    prim.rmse  # the reproduction error is part of learning here: read (computed) in the time  # noqa: B018
     learn_ms = (time.perf_counter() - t0) * 1e3
     report = {
         "learn_ms": learn_ms,

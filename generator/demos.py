@@ -68,6 +68,8 @@ def prepare(index: int, t, y, layout: Layout, p) -> Prepared:
     pr.n = y.shape[0]
     pr.duration = dt * (pr.n - 1)
     pr.yT = np.ascontiguousarray(y.T)  # coordinate-major from here on
+    if np.may_share_memory(pr.yT, y):  # (1 column, Fortran order, a uniform grid: a view of
+        pr.yT = pr.yT.copy()           # the caller's array; the deferred RMSE reads it later)
     # the sum of finite values is finite (one reduction, without ndarray.sum's wrapper)
     if not math.isfinite(float(_sum(pr.yT, axis=None))) and not np.all(np.isfinite(pr.yT)):
         bad = np.argwhere(~np.isfinite(y))[0]

@@ -112,8 +112,9 @@ def run_soak(duration: float, *, warmup: float = 60.0, collide_every: int = 3,
         demos, wall = make_demos()
         t_launch = time.monotonic()
         try:
-            cell = Cell.launch(lockstep=lockstep, rate=rate, command_timeout=command_timeout,
-                               port=port, library=logdir / "library", logdir=logdir,
+            cell = Cell.launch(lockstep=lockstep, pair=False, rate=rate,  # two processes
+                               command_timeout=command_timeout, port=port,
+                               library=logdir / "library", logdir=logdir,
                                ready_timeout=120.0, grace=10.0)
         except CdmpError as e:
             raise CdmpError(f"the system did not start: {e}", value=e.value) from None

@@ -3,7 +3,7 @@ calls, as an operator would from the command line.
 
 ::
 
-    with Cell.launch(lockstep=True) as cell:          # driver, generator, library, supervisor
+    with Cell.launch(lockstep=True) as cell:  # driver + generator (cdmp pair), library, supervisor
         cell.mode(Mode.HAND_GUIDANCE)
         cell.teach("reach", cell.path_from_here([(0.1, 0.1, -0.05)], [2.0]))
         cell.learn("reach")
@@ -143,7 +143,8 @@ class Cell:
 
         The processes and their options are ``config``'s (:meth:`CellConfig.process_argv`)
         with ``overrides`` over it (:func:`launch_config`); ``None``: the default cell, in
-        lockstep for the simulation. A given ``config`` is also written to a temporary cell
+        lockstep for the simulation, with the generator in the driver's process (``pair``;
+        ``pair=False``: two processes). A given ``config`` is also written to a temporary cell
         file for the supervisor's ``--config`` (gains, thresholds, retreat time). ``bus.port``
         0: a free port on loopback; ``library.root`` "": a temporary folder removed on close.
 
@@ -193,7 +194,7 @@ class Cell:
         if say is not None:
             clock = "lockstep" if d.sim.lockstep and d.kind == "sim" else "real time"
             scene = ", burndy scene" if d.kind == "sim" and d.sim.burndy else ""
-            gen = "generator in its process" if cell.paired else "generator"
+            gen = "generator in the driver's process" if cell.paired else "generator"
             say(f"launching driver ({d.kind}, {clock}{scene}), {gen}, library ({libdir}), "
                 f"supervisor on loopback port {port}")
         stopped: dict[str, int] = {}
@@ -557,8 +558,13 @@ class Cell:
 
 def launch_config(config: CellConfig | None = None, **overrides: Any) -> CellConfig:
     """The cell :meth:`Cell.launch` starts for these arguments (before its port and library)."""
+    sim = overrides.get("driver") in (None, "sim")
+    given = next((overrides[k] for k in ("lockstep", "driver.sim.lockstep")
+                  if overrides.get(k) is not None), None)
+    lockstep = sim if given is None else bool(given)
+    # the default cell: a lockstep sim runs the generator in the driver's process (cdmp pair)
     changes = {} if config is not None else {
-        "driver.sim.lockstep": overrides.get("driver") in (None, "sim")}
+        "driver.sim.lockstep": sim, "driver.sim.pair": sim and lockstep}
     cell = override(config or CellConfig(), {**changes, **_launch_changes(overrides)})
     sim_only = [n for n in ("burndy", "scene") if overrides.get(n) not in (None, False, "")]
     if cell.driver.kind == "fri" and sim_only:

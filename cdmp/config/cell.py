@@ -208,11 +208,14 @@ class CellConfig(Section):
 
     def unapplied_keys(self) -> tuple[str, ...]:
         """Dotted keys this cell sets away from their default that no process reads yet (see
-        :func:`unread_keys`; with ``driver.kind = "fri"`` also the sim's ``sensing`` keys), in
+        :func:`unread_keys`; with ``driver.kind = "fri"`` also the sim's ``sensing`` keys; in a
+        paired cell the generator's ``rt_priority`` and ``zenoh_config``), in
         file order: ``cdmp deploy check`` warns of each."""
         default = CellConfig()
         unread = unread_keys() + (tuple(k.key for k in cell_keys() if k.key.startswith(
             "sensing.")) if self.driver.kind != "sim" else ())  # the sim's sensor model
+        if self.paired:  # the pair runs on the driver's priority and profile
+            unread += ("generator.rt_priority", "generator.zenoh_config")
         return tuple(k for k in unread if _get(self, k) != _get(default, k))
 
     def guard_limits(self) -> dict[str, float]:

@@ -513,10 +513,10 @@ def test_default_gains_are_the_robot_models():
 
 _PY = (sys.executable, "-m", "cdmp.apps.cli")
 _CELL_LAUNCH_CASES = {  # Cell.launch's options -> the driver and generator it started before
-    "default": ({}, ("driver", "--ns", "iiwa", "sim", "--lockstep"), "1000.0"),
-    "demo": ({"lockstep": True, "burndy": True, "library": Path("/tmp/lib")},
+    "default": ({"pair": False}, ("driver", "--ns", "iiwa", "sim", "--lockstep"), "1000.0"),
+    "demo": ({"lockstep": True, "pair": False, "burndy": True, "library": Path("/tmp/lib")},
              ("driver", "--ns", "iiwa", "sim", "--lockstep", "--burndy"), "1000.0"),
-    "demo-pose": ({"burndy": [0.6, 0.1, 0.2, 0.5]},
+    "demo-pose": ({"burndy": [0.6, 0.1, 0.2, 0.5], "pair": False},
                   ("driver", "--ns", "iiwa", "sim", "--lockstep", "--burndy", "0.600000",
                    "0.100000", "0.200000", "0.500000"), "1000.0"),
     "soak": ({"lockstep": False, "rate": 500.0, "command_timeout": 0.05, "port": 27800,
@@ -525,6 +525,20 @@ _CELL_LAUNCH_CASES = {  # Cell.launch's options -> the driver and generator it s
               "0.05", "sim", "--scene", "/tmp/scene.xml"), "500.0"),
     "fri": ({"driver": "fri"}, ("driver", "--ns", "iiwa", "fri"), "1000.0"),
 }
+
+
+@pytest.mark.parametrize("options", [{}, {"lockstep": True}, {"burndy": True}])
+def test_cell_launch_runs_a_lockstep_sim_as_a_pair_unless_told_otherwise(options):
+    cell = launch_config(None, **options)
+    argv = cell.process_argv(_PY)
+    assert list(argv) == ["driver", "library", "supervisor"]
+    assert argv["driver"][:len(_PY) + 5] == (*_PY, "pair", "--rate", "1000.0", "--ns", "iiwa")
+    assert cell.roles() == ("driver", "generator", "library", "supervisor")
+    two = launch_config(None, pair=False, **options).process_argv(_PY)
+    assert argv["driver"][len(_PY) + 3:] == two["driver"][len(_PY) + 1:]
+    assert "generator" in two
+    # real time: two processes
+    assert "generator" in launch_config(None, **{**options, "lockstep": False}).process_argv(_PY)
 
 
 @pytest.mark.parametrize("case", sorted(_CELL_LAUNCH_CASES))

@@ -132,7 +132,10 @@ def test_the_rmse_read_after_other_fits_is_its_own_fits(regressor):
     t, y = reach_demo(n=1000, duration=1.0)
     p = fit(t, y, regressor=regressor)
     t2, y2 = reach_demo(n=1733, duration=1.7, start=(0.3, -0.3), goal=(1.1, 0.4))
-    other = [fit(t2, y2, n_kernels=n, regressor=regressor) for n in (20, 70)]
+    # larger designs (fresh buffers) and smaller ones (the same buffers, overwritten)
+    t3, y3 = reach_demo(n=700, duration=0.7, start=(0.1, 0.2), goal=(0.9, -0.2))
+    other = [fit(tt, yy, n_kernels=n, regressor=regressor)
+             for tt, yy in ((t2, y2), (t, y), (t3, y3)) for n in (20, 50, 70)]
     r = p.rollout()
     np.testing.assert_allclose(np.sqrt(np.mean((r.y - y) ** 2, axis=0)), p.rmse, rtol=1e-6)
     assert p.rmse is p.rmse and not p.rmse.flags.writeable
@@ -142,8 +145,19 @@ def test_the_rmse_read_after_other_fits_is_its_own_fits(regressor):
         th.start()
     for th in threads:
         th.join()
-    assert len(got) == 4 and all(g.shape == (2,) for g in got)
+    assert len(got) == 2 * len(other) and all(g.shape == (2,) for g in got)
     assert {id(g) for g in got} == {id(q.rmse) for q in other}  # each computed once
+    for q, yy in zip(other, [y2] * 3 + [y] * 3 + [y3] * 3, strict=True):
+        r = q.rollout()
+        np.testing.assert_allclose(np.sqrt(np.mean((r.y[:len(yy)] - yy) ** 2, axis=0)),
+                                   q.rmse, rtol=1e-6)
+    # an input changed after the fit does not change its error (1-D: the fit's array is a view)
+    ts = np.linspace(0.0, 1.0, 800)
+    ys = np.sin(2 * np.pi * ts)
+    p1 = fit(ts, ys, regressor=regressor)
+    ys[:] = 0.0
+    np.testing.assert_allclose(p1.rmse, fit(ts, np.sin(2 * np.pi * ts),
+                                            regressor=regressor).rmse, rtol=1e-9)
 
 
 @pytest.mark.parametrize("form", ["modified", "classic"])

@@ -60,6 +60,7 @@ from cdmp.protocol import (
     Keys,
     LibraryRequest,
     Mode,
+    SimRequest,
     decode,
 )
 from cdmp.robot import iiwa14
@@ -578,6 +579,24 @@ INFLIGHT = 2
 the missed-commands test (lockstep: one command per cycle, so one at each end)."""
 
 
+def _snapshot(client, relay) -> tuple[dict, dict, int]:
+    """The driver's counters (read inside its loop: ``loop_stats``) just before the relay's
+    command counters, the relay's, and how many commands the driver took between its read
+    and a second one just after the relay's: the relay's count fell within those cycles. The
+    loop runs on while the test reads (lockstep does not wait for it), so the two counts are
+    never of one instant; a loaded machine widens the gap, and the test says by how much."""
+    def driver() -> dict:
+        return client.request(DRV.driver("loop_stats"), SimRequest(op="loop_stats"),
+                              timeout=10.0).data["counters"]
+
+    def taken(c: dict) -> int:
+        return c.get("accepted", 0) + c.get("rejected", 0) + c.get("superseded", 0)
+
+    before = driver()
+    r = relay.request("stats")["cmd"]
+    return before, r, taken(driver()) - taken(before)
+
+
 def _hiccup(v_peak: float) -> float:
     """[rad/s^2] what one cycle of sample and hold at ``v_peak`` [rad/s] adds to the setpoint
     acceleration at ACC_WINDOW resolution: the setpoint lags one cycle and catches up, a
@@ -606,8 +625,7 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
          primitive=_swing_primitive(q0, q0 + SWING).to_dict())
     _gen(client, GeneratorOp.LOAD, name="back",
          primitive=_swing_primitive(q0 + SWING, q0).to_dict())
-    c_start = latest_state(drv_states).counters
-    r_start = relay.request("stats")["cmd"]
+    c_start, r_start, gap_start = _snapshot(client, relay)
     profiles = {}
     for miss in (0.0, 0.1):
         relay.request("set", direction="cmd", miss=miss)
@@ -623,9 +641,15 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
     relay.request("set", direction="cmd", miss=0.0)
     missed = relay.request("stats")["cmd"]["missed"]
     _wait_commanding(drv_states)
-    c_end = wait_for(lambda: (s := latest_state(drv_states)) and s.counters.get(
-        "accepted", 0) > c_start.get("accepted", 0) + 100 and s.counters, 30, "more cycles")
-    r_end = relay.request("stats")["cmd"]
+    wait_for(lambda: (s := latest_state(drv_states)) and s.counters.get(
+        "accepted", 0) > c_start.get("accepted", 0) + 100, 30, "more cycles")
+    c_mid, r_end, _ = _snapshot(client, relay)
+    # the end's counters from after the relay's read (the start's are from before it): what
+    # the driver took over the window is counted whole, and up to the two gaps more
+    c_end = client.request(DRV.driver("loop_stats"), SimRequest(op="loop_stats"),
+                           timeout=10.0).data["counters"]
+    gap_end = sum(c_end.get(k, 0) - c_mid.get(k, 0) for k in ("accepted", "rejected",
+                                                                "superseded"))
     for name in ("out", "back"):
         base, lossy = profiles[(0.0, name)], profiles[(0.1, name)]
         hiccup = _hiccup(base["v_peak"])
@@ -664,12 +688,16 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
     # by design): after a dropped command its stand-in is new to the driver, and taken. The
     # drops are what the relay forwarded less what the driver received (taken, refused or
     # superseded), within the commands in flight at the two snapshots (one each, lockstep)
+    # and, below, the cycles the driver ran while the test read the two counts (_snapshot)
     def delta(name: str) -> int:
         return c_end.get(name, 0) - c_start.get(name, 0)
 
     forwarded = r_end["forwarded"] - r_start["forwarded"]
     dropped = forwarded - (delta("accepted") + delta("rejected") + superseded)
-    assert -INFLIGHT <= dropped <= INFLIGHT + 0.002 * forwarded, (dropped, forwarded)
+    gaps = gap_start + gap_end
+    print(f"dropped {dropped} of {forwarded} forwarded; {gaps} cycles between the reads")
+    assert -INFLIGHT - gaps <= dropped <= INFLIGHT + 0.002 * forwarded, (dropped, forwarded,
+                                                                         gaps)
     for reason in ("stale", "step", "far_from_hold", "joint_limit", "bad_payload"):
         n = delta(f"rejected_{reason}")
         if reason == "stale":

@@ -224,8 +224,8 @@ def test_a_pair_moves_the_robot_as_the_two_processes_do(procs, client):
     two, i = _swing(procs, client, (("driver", "sim", "--lockstep", "--heartbeat", "5"),
                                     ("generator",)))
     one, j = _swing(procs, client, (("pair", "sim", "--heartbeat", "5"),))
-    # matched by robot cycle from the first moving setpoint (a watcher on the bus may miss a
-    # state: the control path drops rather than blocks, and the pair runs five times faster)
+    # matched by robot cycle from the first moving setpoint (the lockstep states block rather
+    # than drop for a watcher that falls behind, but a match by cycle does not rely on it)
     runs = [{r.seq - run[k].seq: r for r in run[k:]} for run, k in ((two, i), (one, j))]
     common = sorted(set(runs[0]) & set(runs[1]) & set(range(1800)))
     assert len(common) > 1500, (len(two), len(one), len(common))

@@ -45,16 +45,29 @@ def cdmp(procs, *args: str, ok: bool = True) -> dict | str:
     return json.loads(done.stdout)
 
 
-@pytest.fixture
-def cell(procs, client, tmp_path):
+def _cell(procs, client, tmp_path, *, pair: bool) -> Cell:
     op = Cell.attach(bus=client, record=True, ready_timeout=None)
-    procs.start("driver", "driver", "sim", "--lockstep")
-    procs.start("generator", "generator")
+    if pair:  # the lockstep driver and the generator in one process (cdmp pair)
+        procs.start("pair", "pair", "sim")
+    else:
+        procs.start("driver", "driver", "sim", "--lockstep")
+        procs.start("generator", "generator")
     procs.start("library", "library", "serve", "--root", str(tmp_path / "library"))
     procs.start("supervisor", "supervisor")
     op.wait_ready()
     op.wait_mode(Mode.IDLE, timeout=30)
     return op
+
+
+@pytest.fixture
+def cell(procs, client, tmp_path):
+    return _cell(procs, client, tmp_path, pair=True)
+
+
+@pytest.fixture
+def cell_of_processes(procs, client, tmp_path):
+    """The driver and the generator as two processes (one of them is killed)."""
+    return _cell(procs, client, tmp_path, pair=False)
 
 
 def _swing(q_from: np.ndarray, q_to: np.ndarray) -> dict:
@@ -193,8 +206,9 @@ def test_after_a_collision_the_supervisor_waits_and_cdmp_resume_finishes_the_tas
     assert np.linalg.norm(np.array(op.state().tcp_pose[:3]) - demo_end) < 0.015
 
 
-def test_cdmp_ack_clears_the_fault_of_a_killed_generator_and_resume_finishes(cell, procs):
-    op = cell
+def test_cdmp_ack_clears_the_fault_of_a_killed_generator_and_resume_finishes(cell_of_processes,
+                                                                            procs):
+    op = cell_of_processes
     q0 = _start_out_and_back(op)
     _running(op, "out", below=0.6)
     procs.kill("generator", signal.SIGKILL)

@@ -20,8 +20,7 @@ pytestmark = pytest.mark.scenario
 def system(procs, client, tmp_path):
     lib = tmp_path / "library"
     op = Cell.attach(bus=client, record=True, ready_timeout=None)
-    procs.start("driver", "driver", "sim", "--lockstep")
-    procs.start("generator", "generator")
+    procs.start("pair", "pair", "sim")  # the lockstep driver and the generator, one process
     procs.start("library", "library", "serve", "--root", str(lib))
     procs.start("supervisor", "supervisor")
     op.wait_ready()
