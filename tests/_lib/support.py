@@ -97,3 +97,13 @@ def request_until_up(bus: Bus, key: str, message, timeout: float = 20.0) -> Repl
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.1)
+
+
+def next_generator_status(op):
+    """The first generator status a :class:`~cdmp.apps.cell.Cell` receives after now. The
+    generator puts one on a wall-clock period, so in a fast lockstep cell (``cdmp pair``) the
+    newest one received may be from well before, in robot time, the moment the test waited
+    for (e.g. a phase from within a pause's ramp)."""
+    seq = op.generator().seq
+    return op.wait(lambda: (g := op.generator()) is not None and g.seq > seq and g,
+                   timeout=30, what="a new generator status")

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from support import next_generator_status
 
 from cdmp.apps.cell import Cell
 from cdmp.protocol import GeneratorState, Mode
@@ -117,10 +118,10 @@ def test_goal_pause_and_resume_from_the_command_line_finish_the_task_at_the_new_
     assert answer["mode"] == Mode.HOLD.value, answer
     op.wait_generator(GeneratorState.PAUSED, timeout=30)
     op.wait_robot(RAMP_S)
-    paused = op.generator()
+    paused = next_generator_status(op)
     held_from = op.mark()
     op.wait_robot(0.5)
-    still = op.generator()
+    still = next_generator_status(op)
     assert still.state is GeneratorState.PAUSED and abs(still.phase - paused.phase) < 1e-9
     q_held = np.array([s.q_cmd for s in op.recorded(held_from).states])
     assert np.abs(q_held - q_held[0]).max() < 1e-6, "the setpoint moved while paused"

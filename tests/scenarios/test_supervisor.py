@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from support import next_generator_status
 
 from cdmp.apps.cell import Cell
 from cdmp.errors import SimError, SupervisorError
@@ -150,18 +151,18 @@ def test_robot_guidance_advances_only_under_force(system):
     p0 = np.array(op.state().tcp_pose[:3])
     op.mode(Mode.ROBOT_GUIDANCE, primitive="reach", space=Space.TASK)
     op.wait_robot(1.5)
-    g = op.generator()
+    g = next_generator_status(op)
     assert g.phase > 0.95, f"phase advanced to {g.phase} with no operator force"
     assert np.linalg.norm(np.array(op.state().tcp_pose[:3]) - p0) < 0.01
     # the operator pushes along the path: the primitive advances
     op.sim.guide(op.path_from_here([(0.0, 0.1, 0.0)], [2.0]), max_force=15.0)
-    g2 = op.generator()
+    g2 = next_generator_status(op)
     assert g2.phase < g.phase - 0.2, (g.phase, g2.phase)
     # let go: it stops advancing (saturated at zero, never reverses)
     op.wait_robot(0.3)
-    ph = op.generator().phase
+    ph = next_generator_status(op).phase
     op.wait_robot(1.0)
-    ph2 = op.generator().phase
+    ph2 = next_generator_status(op).phase
     assert ph2 <= ph + 1e-6 and ph - ph2 < 0.05
     op.mode(Mode.IDLE)
 
