@@ -579,22 +579,25 @@ INFLIGHT = 2
 the missed-commands test (lockstep: one command per cycle, so one at each end)."""
 
 
-def _snapshot(client, relay) -> tuple[dict, dict, int]:
-    """The driver's counters (read inside its loop: ``loop_stats``) just before the relay's
-    command counters, the relay's, and how many commands the driver took between its read
-    and a second one just after the relay's: the relay's count fell within those cycles. The
-    loop runs on while the test reads (lockstep does not wait for it), so the two counts are
-    never of one instant; a loaded machine widens the gap, and the test says by how much."""
-    def driver() -> dict:
-        return client.request(DRV.driver("loop_stats"), SimRequest(op="loop_stats"),
-                              timeout=10.0).data["counters"]
+def _driver_counters(client) -> dict:
+    """The driver's counters, read inside its loop (``loop_stats``)."""
+    return client.request(DRV.driver("loop_stats"), SimRequest(op="loop_stats"),
+                          timeout=10.0).data["counters"]
 
-    def taken(c: dict) -> int:
-        return c.get("accepted", 0) + c.get("rejected", 0) + c.get("superseded", 0)
 
-    before = driver()
+def _taken(c: dict) -> int:
+    """Commands the driver looked at: taken, refused or overwritten unread."""
+    return c.get("accepted", 0) + c.get("rejected", 0) + c.get("superseded", 0)
+
+
+def _snapshot(client, relay) -> tuple[dict, dict, dict]:
+    """The driver's counters just before the relay's command counters, the relay's, and the
+    driver's just after: the relay's count fell between the two. The loop runs on while the
+    test reads (lockstep does not wait for it), so the two counts are never of one instant;
+    a loaded machine widens the gap, and the test says by how much."""
+    before = _driver_counters(client)
     r = relay.request("stats")["cmd"]
-    return before, r, taken(driver()) - taken(before)
+    return before, r, _driver_counters(client)
 
 
 def _hiccup(v_peak: float) -> float:
@@ -625,7 +628,8 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
          primitive=_swing_primitive(q0, q0 + SWING).to_dict())
     _gen(client, GeneratorOp.LOAD, name="back",
          primitive=_swing_primitive(q0 + SWING, q0).to_dict())
-    c_start, r_start, gap_start = _snapshot(client, relay)
+    c_start, r_start, after_start = _snapshot(client, relay)
+    gap_start = _taken(after_start) - _taken(c_start)
     profiles = {}
     for miss in (0.0, 0.1):
         relay.request("set", direction="cmd", miss=miss)
@@ -643,13 +647,10 @@ def test_ten_percent_missed_commands_keep_the_motion_smooth(linked, client, extr
     _wait_commanding(drv_states)
     wait_for(lambda: (s := latest_state(drv_states)) and s.counters.get(
         "accepted", 0) > c_start.get("accepted", 0) + 100, 30, "more cycles")
-    c_mid, r_end, _ = _snapshot(client, relay)
+    c_mid, r_end, c_end = _snapshot(client, relay)
     # the end's counters from after the relay's read (the start's are from before it): what
     # the driver took over the window is counted whole, and up to the two gaps more
-    c_end = client.request(DRV.driver("loop_stats"), SimRequest(op="loop_stats"),
-                           timeout=10.0).data["counters"]
-    gap_end = sum(c_end.get(k, 0) - c_mid.get(k, 0) for k in ("accepted", "rejected",
-                                                                "superseded"))
+    gap_end = _taken(c_end) - _taken(c_mid)
     for name in ("out", "back"):
         base, lossy = profiles[(0.0, name)], profiles[(0.1, name)]
         hiccup = _hiccup(base["v_peak"])
