@@ -60,6 +60,15 @@ class HoldYield:
     away, nor may the estimate's noise); a push given way to ends only once the force has
     been back near its level for half a second.
 
+    A hold that starts while the gripper holds something, or whose gripper takes hold of
+    something while it holds (:attr:`grasping`), tares: the TCP force it judges is the force
+    vector less the one at its first tick (:attr:`tare`), so the load of what it holds on
+    purpose (a payload's weight, a plug pulled out of its socket and still on its slide, the
+    twist left on it) is no push, and a push on top of that load still is. Without it the
+    hold that followed 5.8's turn-and-pull gave way 0.33 rad to the 16 N of the plug it held
+    (``scripts/measure/burndy_run.py``); KUKA's controller is told its tool's load data for the
+    same reason.
+
     The level (:attr:`base`, and :attr:`tau_base` of the external torque) is a slow mean
     (:data:`BASE_TIME`) over the ticks with nothing pushing, learned afresh at each hold (the
     estimate's bias and model error depend on the pose); until it has :data:`BASE_SETTLE` of
@@ -91,6 +100,10 @@ class HoldYield:
         self._fin = np.zeros(n, dtype=bool)
         self._last = 0.0  # [rad] the last yield's move
         self._after_contact = False  # a contact's push may go on under the threshold
+        self.grasping = False  # the gripper holds something: a hold tares (set_grasping)
+        self.tare = np.zeros(3)  # [N] the TCP force at the hold's first tick, when tared
+        self._tared = False
+        self._tare_next = False  # tare at the next tick
         self._reset()
 
     def _reset(self) -> None:
@@ -103,11 +116,32 @@ class HoldYield:
         self._quiet = 0  # ticks of that mean
         self.tau_base.fill(0.0)
         self.monitor.impulse = 0.0
+        self._tared = False
+        self._tare_next = False
 
     @property
     def settled(self) -> bool:
         """The level with nothing pushing is known (:data:`BASE_SETTLE` of quiet ticks)."""
         return self._quiet >= self._settle
+
+    @property
+    def tared(self) -> bool:
+        """The hold judges the TCP force less :attr:`tare` (see the class docstring)."""
+        return self._tared
+
+    def set_grasping(self, grasping: bool) -> None:
+        """The gripper took hold of something (``True``) or let go: the hold learns its level
+        afresh, tared at its next tick when ``grasping`` (what it now holds, or no longer
+        holds, changed the force it reads); a hold that follows a contact keeps giving way to
+        that contact, untared."""
+        grasping = bool(grasping)
+        if grasping == self.grasping:
+            return
+        self.grasping = grasping
+        if self._after_contact:
+            return
+        self._reset()
+        self._tare_next = grasping
 
     @property
     def after_contact(self) -> bool:
@@ -137,11 +171,13 @@ class HoldYield:
             self._since = self._calm = 0  # the contact's push: not a new one, no level yet
         if carry is not None:
             self._yielded, self._continued, self._since, self._told = carry
+        self._tare_next = self.grasping and not contact
         if go_on:
             hold.start(q_cmd, self._tmp, to=self._tmp, stop=True)
 
     def step(self, dt: float, q_cmd: np.ndarray, q: np.ndarray, force: float,
-             away=None, tau_ext: np.ndarray | None = None) -> None:
+             away=None, tau_ext: np.ndarray | None = None,
+             wrench: np.ndarray | None = None) -> None:
         """One holding tick: the setpoint ``q_cmd`` [rad] (updated in place), the arm at
         ``q`` [rad], the TCP force [N], the external torque ``tau_ext`` [N m] (for its level
         with nothing pushing). ``away``: a callable returning the joint move [rad] away from
@@ -149,8 +185,18 @@ class HoldYield:
         :attr:`tau_base`; called only to give way), or None: the arm's deflection from the
         setpoint (``q - q_cmd``, ``backoff`` times beyond the arm) tells the direction, which
         holds only for an arm that was still: just after a release the arm lags a setpoint
-        already moved off the obstacle, and its deflection points back into it."""
+        already moved off the obstacle, and its deflection points back into it.
+        ``wrench``: the TCP wrench (force first) ``force`` is the norm of, for a tared hold
+        (without it the hold judges ``force`` as it is)."""
         rel, mon = self.release, self.monitor
+        if wrench is not None and (self._tared or self._tare_next):
+            tare = self.tare
+            if self._tare_next and math.isfinite(wrench[0] + wrench[1] + wrench[2]):
+                tare[0], tare[1], tare[2] = wrench[0], wrench[1], wrench[2]
+                self._tared, self._tare_next = True, False  # (a NaN tick: tare at the next)
+            if self._tared:
+                fx, fy, fz = wrench[0] - tare[0], wrench[1] - tare[1], wrench[2] - tare[2]
+                force = math.sqrt(fx * fx + fy * fy + fz * fz)
         self._since += 1
         if rel.active:
             rel.apply(dt, q_cmd, q_cmd)  # a release that stops: blend, then hold

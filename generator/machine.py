@@ -566,6 +566,8 @@ class GeneratorMachine:
         d = self._d.step(dt)
         wrench = st.wrench_tcp
         self._force = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+        if self._hold is not None and bool(st.grasped) != self._hold.grasping:
+            self._hold.set_grasping(st.grasped)  # what it holds is its load: it tares
         if self._follow is not None:
             q, k_override = self._follow.step(st.q, self._q_des, k)
             self._q_des[:] = q
@@ -586,7 +588,7 @@ class GeneratorMachine:
                 else:
                     self._away_st, self._away_k = st, k
                     self._hold.step(dt, self._q_des, st.q, self._force, self._away,
-                                    st.tau_ext)
+                                    st.tau_ext, wrench)
                 return Tick(self._q_des, k, d)
             before = self._away_buf  # (free until a yield: the last tick's setpoint)
             np.copyto(before, self._q_des)
@@ -608,7 +610,7 @@ class GeneratorMachine:
         ):
             self._away_st, self._away_k = st, k
             self._hold.step(dt, self._q_des, st.q, self._force, self._away,
-                                    st.tau_ext)
+                                    st.tau_ext, wrench)
         return Tick(self._q_des, k, d)
 
     def _step_runner(self, dt: float, st: DriverState) -> None:

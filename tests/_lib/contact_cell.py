@@ -95,7 +95,8 @@ class ContactCell:
                            qd=s.qd, tau_measured=s.tau_measured, tau_ext=s.tau_ext,
                            wrench_tcp=s.wrench_tcp, tcp_pose=s.tcp_pose, q_cmd=self.q_cmd,
                            last_command_seq=self.seq, status=DriverStatus.COMMANDING,
-                           clock=ClockMode.LOCKSTEP, driver="sim")
+                           clock=ClockMode.LOCKSTEP, driver="sim",
+                           grasped=self.sim.grasped is not None)
 
     def start(self) -> None:
         p = self.policy

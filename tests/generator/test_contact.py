@@ -417,6 +417,108 @@ def test_a_load_that_stays_at_the_threshold_does_not_walk_a_holding_arm(seed):
         assert moved <= HOLD_YIELD_MAX + 2 * np.linalg.norm(step)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_hold_tares_the_load_of_what_it_grasped_and_still_gives_way_to_a_push(seed):
+    """A hold that holds something (the gripper's ``grasped``) judges the TCP force less the
+    force at its first tick: a seeded 12-20 N load from a seeded direction with the sensor's
+    noise is no push (it gave way 0.3 rad to 16 N of the plug 5.8 pulls out); a 10 N push
+    on top of it still is, and the same load untared is given way to, as it was."""
+    from generator.hold import HOLD_YIELD_MAX
+    rng = np.random.default_rng(seed)
+    way = rng.normal(size=3)
+    load = way / np.linalg.norm(way) * rng.uniform(12.0, 20.0)
+    push = np.cross(load, rng.normal(size=3))
+    push *= 10.0 / np.linalg.norm(push)
+    noise = rng.normal(0.0, 0.25, (4000, 3))
+    step = np.full(7, 0.003)
+    out = {}
+    for grasping in (True, False):
+        hold, counts = _hold_yield()
+        hold.set_grasping(grasping)
+        q_cmd = np.zeros(7)
+        hold.take_over(q_cmd, None)
+        for k in range(4000):  # 3 s of the load, then 1 s with the push on top
+            w = load + noise[k] + (push if k >= 3000 else 0.0)
+            hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(w)), lambda: step,
+                      wrench=w)
+            if k == 2999:
+                out[grasping] = (counts.get("hold_yields", 0), float(np.linalg.norm(q_cmd)))
+        out[grasping] += (counts.get("hold_yields", 0),)
+        assert hold.tared is grasping
+    print(f"load {np.linalg.norm(load):.1f} N (yields, moved [rad], yields with the push): "
+          f"tared {out[True]}, untared {out[False]}")
+    assert out[True][:2] == (0, 0.0) and out[True][2] >= 1  # the load held, the push given
+    assert out[False][0] >= 1 and out[False][1] <= HOLD_YIELD_MAX + 2 * np.linalg.norm(step)
+
+
+def test_a_grasp_while_holding_tares_again_and_a_hold_after_a_contact_does_not():
+    """The gripper taking hold of something while the arm holds tares at the next tick;
+    letting go ends the tare; a hold that follows a contact is never tared (what pushed it
+    may push on)."""
+    hold, counts = _hold_yield()
+    q_cmd = np.zeros(7)
+    hold.take_over(q_cmd, None)
+    w = np.array([0.3, -0.2, 0.5])
+    hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(w)), wrench=w)
+    assert not hold.tared
+    hold.set_grasping(True)
+    w = np.array([3.0, 2.0, -15.0])
+    hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(w)), wrench=w)
+    assert hold.tared and np.array_equal(hold.tare, w)
+    hold.step(1e-3, q_cmd, q_cmd.copy(), math.nan, wrench=np.full(3, math.nan))
+    assert hold.tared and np.array_equal(hold.tare, w)  # a NaN tick does not tare
+    hold.set_grasping(False)
+    hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(w)), wrench=w)
+    assert not hold.tared
+    hold.set_grasping(True)
+    hold.take_over(q_cmd, None, contact=True)
+    hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(w)), wrench=w)
+    assert not hold.tared
+
+
+def test_an_idle_arm_holding_a_payload_keeps_it_up_and_gives_way_to_a_push(kin, q0):
+    """The real sim and generator: a 2 kg payload (the block, welded to the gripper, 19.6 N
+    more on it) held in the idle hold, then a 15 N push on the TCP. Grasped, the hold's
+    setpoint stays where it was (the arm's compliance alone lets it sag) and gives way to
+    the push; the same load unexplained (pushed
+    onto the TCP, nothing grasped) is given way to, as before."""
+    c = _cases(kin, q0, 1, seed=3)[0]
+    out = {}
+    for grasp in (True, False):
+        cell = ContactCell(kin, c["prim"], space="joint")
+        for _ in range(200):
+            cell.step()
+        m, d = cell.sim.model, cell.sim.data
+        adr = m.jnt_qposadr[m.joint("block").id]
+        d.qpos[adr:adr + 3] = cell.sim.tcp_pose[:3]
+        d.qvel[m.jnt_dofadr[m.joint("block").id]:][:6] = 0.0
+        import mujoco
+        mujoco.mj_forward(m, d)
+        load = [0.0, 0.0, -19.6, 0.0, 0.0, 0.0]
+        if grasp:
+            cell.sim.grasp("block")
+            cell.sim.apply_wrench("block", load)
+        else:
+            cell.sim.apply_wrench("tcp", load)
+        for _ in range(500):  # the load settles on the hold
+            cell.step()
+        q_cmd0 = cell.q_cmd.copy()
+        yields0 = cell.machine.counters.get("hold_yields", 0)
+        for _ in range(3000):
+            cell.step()
+        walked = float(np.linalg.norm(cell.q_cmd - q_cmd0))  # the hold's setpoint [rad]
+        yields1 = cell.machine.counters.get("hold_yields", 0)
+        cell.sim.apply_wrench("tcp", [0.0, 15.0, 0.0, 0.0, 0.0, 0.0], duration=0.5)
+        for _ in range(800):
+            cell.step()
+        out[grasp] = (yields0, yields1, cell.machine.counters.get("hold_yields", 0), walked)
+    print(f"payload held (yields settling, after 3 s, after the push; the setpoint moved "
+          f"over the 3 s [rad]): grasped {out[True]}, unexplained {out[False]}")
+    y0, y1, y2, walked = out[True]
+    assert y0 == y1 == 0 and walked == 0.0 and y2 > y1
+    assert out[False][1] + out[False][0] >= 1  # untared, the load itself is given way to
+
+
 def test_a_holding_arm_gives_way_to_an_obstacle_moving_into_it(kin, q0):
     t, rest = [], {}
     for hold_contact in (True, False):
