@@ -412,10 +412,14 @@ class Cell:
 
         self.wait(passed, timeout=timeout, what=f"{seconds} s of robot time")
 
-    def wait_mode(self, *modes: Mode, timeout: float = 120.0) -> SupervisorStatus:
-        """Wait for the supervisor to publish one of ``modes``; returns that status."""
+    def wait_mode(self, *modes: Mode, timeout: float = 120.0,
+                  after: float | None = None) -> SupervisorStatus:
+        """Wait for the supervisor to publish one of ``modes``; returns that status.
+        ``after`` [s since epoch]: only a status stamped later counts (e.g. the time a
+        request's reply came: the newest status received may be from before the request
+        changed the mode, and a lockstep pair runs the robot clock ahead of it)."""
         return self.wait(lambda: (s := self._status_or_none()) is not None and s.mode in modes
-                         and s, timeout=timeout,
+                         and (after is None or s.stamp > after) and s, timeout=timeout,
                          what=f"mode {[m.value for m in modes]}")
 
     def wait_generator(self, *states: GeneratorState, timeout: float = 120.0) -> GeneratorStatus:

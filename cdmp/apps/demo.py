@@ -173,7 +173,11 @@ def run_task(cell: Cell, task: dict, *,
     marks = cell.mark()
     t0 = cell.robot_time()
     cell.run(task)
-    cell.wait_mode(Mode.AUTONOMOUS, Mode.RETREAT, Mode.HOLD, Mode.IDLE, timeout=30)
+    # a status from after the run's reply: the newest one received may still be the IDLE
+    # from before it, and the loop below took that for the task's end (5.8 failed a run "after
+    # 0 of 3 primitives" in a loaded suite)
+    cell.wait_mode(Mode.AUTONOMOUS, Mode.RETREAT, Mode.HOLD, Mode.IDLE, timeout=30,
+                   after=time.time())
     collision = None
     result_extra: dict = {}
     deadline = time.monotonic() + 600
