@@ -118,6 +118,29 @@ class SimControls:
         return self.request("obstacle", action="move", name=name, pos=_vector(pos, "pos"),
                             quat=None if quat is None else _vector(quat, "quat"), **extra)
 
+    def obstacle_cue(self, name: str, *, size: Sequence[float], near: Sequence[float],
+                     radius: float, starts, ends, speed: float, shape: str = "box",
+                     time_constant: float | None = None, force_limit: float | None = None,
+                     clearance: float = 0.0) -> dict:
+        """An obstacle that waits parked until the TCP is within ``radius`` [m] of ``near``
+        [m], then, in that physics step, appears at the first of ``starts`` ([x, y, z] each,
+        [m]) at least ``clearance`` [m] from the arm and glides to the matching one of
+        ``ends`` at ``speed`` [m/s] (pushing with at most ``force_limit`` [N]); see
+        :meth:`obstacle_cues` for what it did."""
+        extra = {k: v for k, v in (("time_constant", time_constant),
+                                   ("force_limit", force_limit)) if v is not None}
+        return self.request("obstacle", action="cue", name=name, shape=shape,
+                            size=_vector(size, "size"), near=_vector(near, "near"),
+                            radius=radius, starts=_vector(starts, "starts"),
+                            ends=_vector(ends, "ends"), speed=speed, clearance=clearance,
+                            **extra)
+
+    def obstacle_cues(self) -> dict[str, dict]:
+        """What each cued obstacle did, by name: ``state`` waiting, gliding (``start``
+        index, ``clearance`` [m], ``tcp`` [m] and robot ``time`` [s] it fired at), refused
+        (``why``) or dropped (a reset)."""
+        return self.request("obstacle", action="list").get("cues", {})
+
     def obstacle_remove(self, name: str) -> dict:
         """Remove obstacle ``name``."""
         return self.request("obstacle", action="remove", name=name)

@@ -50,6 +50,7 @@ _LEADS = {"fingertips": 0.012, "gripper": 0.03, "flange": LINK_RADIUS, "link7": 
           "link6": LINK_RADIUS}
 """Points of the hand end of the arm that may lead a motion, with the skin around each [m]."""
 CLEARANCE = 0.003  # a box is placed only this far from every link of the arm [m]
+CUE_RADIUS = 0.005  # a moving box's cue fires once the TCP is this near its point [m]
 _TABLE_MARGIN = 0.12  # the lowest TCP height a reach may go to [m]
 
 
@@ -237,14 +238,21 @@ class MovingBox:
     (the first of ``gaps`` [m] clear of the arm) beside the gripper's path (from above or
     the side, never from the table) at the point the gripper will reach, by the reference
     run's timing, just when the cube's face does; it glides at ``speed`` [m/s, robot time]
-    into the path and ``depth`` [m] beyond it, then stays (the simulator moves it a physics
-    step at a time: the glide does not depend on how often this is polled), pushing with at
-    most ``push`` [N] (``None``: a ram, whatever it meets): a hand that meets that much
-    resistance stops until the arm gives way."""
+    into the path and ``depth`` [m] beyond it, then stays, pushing with at most ``push`` [N]
+    (``None``: a ram, whatever it meets): a hand that meets that much resistance stops until
+    the arm gives way.
+
+    The simulator does it all in the physics step (a cue: :meth:`SimControls.obstacle_cue`):
+    the cube waits parked until the TCP comes within :data:`CUE_RADIUS` of the reference
+    path's point at ``fraction``, then appears at the first gap clear of the arm and glides,
+    so the case is the same every run. It used to be placed by this client once a poll saw
+    the TCP there: tens of milliseconds of robot time late, a different contact each run (the
+    same seed's task/phase/hand case: 1.11 s and 0.20 s of contact in two runs).
+    """
 
     def __init__(self, ref: PathRef, *, fraction: float, half: float, tc: float | None,
                  speed: float, rng: np.random.Generator,
-                 gaps: Sequence[float] = (0.06, 0.09, 0.12), depth: float = 0.02,
+                 gaps: Sequence[float] = (0.06, 0.09, 0.12, 0.15, 0.18), depth: float = 0.02,
                  name: str = "hand", push: float | None = None) -> None:
         self.ref, self.fraction, self.half, self.tc, self.speed = ref, fraction, half, tc, speed
         self.push = push
@@ -257,9 +265,7 @@ class MovingBox:
         self.refused = ""
         self.where: list[float] = []
         self.ends_at = math.nan  # robot time the glide ends [s]
-
-    def setup(self, cell: Cell) -> None:
-        self._cell = cell
+        self._cued = False
 
     def _pos(self, travel: float) -> np.ndarray:
         return self.target + self.side * (self.half + self.gap - travel)
@@ -276,28 +282,46 @@ class MovingBox:
         side[2] = abs(side[2])
         self.side = side / max(float(np.linalg.norm(side)), 1e-9)
 
-    def __call__(self) -> None:
-        cell = self._cell
-        state = cell.state()
-        if not self.placed:
-            tcp = np.array(state.tcp_pose[:3])
-            i = int(np.argmin(np.linalg.norm(self.ref.tcp - tcp, axis=1)))
-            if not self.fraction <= self.ref.arc[i] <= self.fraction + 0.25:
-                return  # not there yet, or refused (too close to the arm) all the way
-            for gap in self.gaps:
-                self.gap = gap
-                self._aim(i)
-                why = place(cell, self.name, self.half, self._pos(0.0), self.tc)
-                if not why:
-                    break
-                self.refused = why
-            else:
-                return
-            cell.sim.obstacle_move(self.name, self._pos(self.gap + self.depth).tolist(),
-                                   speed=self.speed, force_limit=self.push)
-            self.ends_at = cell.robot_time() + (self.gap + self.depth) / self.speed
+    def setup(self, cell: Cell) -> None:
+        """Cue the cube in the simulator (it waits there for the TCP)."""
+        self._cell = cell
+        ref = self.ref
+        self._i = i = int(min(np.searchsorted(ref.arc, self.fraction), ref.arc.size - 1))
+        self._starts, self._ends = [], []
+        for gap in self.gaps:
+            self.gap = gap
+            self._aim(i)
+            self._starts.append(self._pos(0.0))
+            self._ends.append(self._pos(self.gap + self.depth))
+        try:
+            cell.sim.obstacle_cue(self.name, size=[self.half] * 3, near=ref.tcp[i],
+                                  radius=CUE_RADIUS, starts=np.array(self._starts),
+                                  ends=np.array(self._ends), speed=self.speed,
+                                  time_constant=self.tc, force_limit=self.push,
+                                  clearance=CLEARANCE)
+            self._cued = True
+        except CdmpError as e:
+            self.refused = str(e)
+
+    def refresh(self) -> None:
+        """What the cue did, once it has: ``placed``, ``at``, ``where``, ``ends_at``,
+        ``refused``."""
+        if not self._cued or self.placed or self.refused:
+            return
+        report = self._cell.sim.obstacle_cues().get(self.name, {})
+        state = report.get("state", "waiting")
+        if state == "gliding":
+            k = int(report["start"])
+            self.gap = self.gaps[k]
             self.placed.append(self.name)
-            self.at, self.where = float(self.ref.arc[i]), self._pos(0.0).tolist()
+            self.at = float(self.ref.arc[self._i])
+            self.where = [float(v) for v in self._starts[k]]
+            self.ends_at = float(report["time"]) + (self.gap + self.depth) / self.speed
+        elif state != "waiting":
+            self.refused = str(report.get("why", state))
+
+    def __call__(self) -> None:
+        self.refresh()
 
 
 class SecondBox:

@@ -16,7 +16,11 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
 - ``obstacle``: ``{action: add|move|remove|list, name, shape: box|cylinder, size, pos, quat}``
   (``list``: the obstacles, and the names of those ``gliding``);
   a move with ``speed`` [m/s] glides there in robot time, with ``force_limit`` [N] pushing
-  with at most that force (:meth:`.obstacles.ObstacleSlots.move`);
+  with at most that force (:meth:`.obstacles.ObstacleSlots.move`); ``cue`` (add's shape, size,
+  time_constant, and ``near`` [x y z], ``radius``, ``starts`` and ``ends`` as flat lists of
+  [x y z] triples, ``speed``, ``force_limit``, ``clearance``) waits parked until the TCP is
+  near, then appears at the first start clear of the arm and glides to its end, in the physics
+  step (:meth:`.obstacles.ObstacleSlots.cue`; ``list`` then says what each cue did, ``cues``);
 - ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
   pose (HOLD), so the generator re-adopts it without a jump;
 - ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``; ``path``
@@ -258,7 +262,7 @@ class SimBackend:
         action = args.get("action", "add")
         if action == "list":
             return {"obstacles": {n: o._asdict() for n, o in sim.obstacles.items()},
-                    "gliding": sim.gliding_obstacles}
+                    "gliding": sim.gliding_obstacles, "cues": sim.obstacle_cues}
         name = _req(args, "name", str)
         if action == "add":  # placed only where it does not touch the arm, if asked
             return place_clear(sim, name, args.get("clearance"),
@@ -269,6 +273,16 @@ class SimBackend:
             o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"),
                                   speed=args.get("speed"), force_limit=args.get("force_limit"))
             return {"obstacle": o._asdict()}
+        if action == "cue":  # waits parked for the TCP, then appears clear and glides
+            o = sim.cue_obstacle(name, shape=args.get("shape", "box"),
+                                 size=_req(args, "size", list),
+                                 time_constant=args.get("time_constant"),
+                                 near=_req(args, "near", list), radius=args.get("radius"),
+                                 starts=_req(args, "starts", list), ends=_req(args, "ends", list),
+                                 speed=args.get("speed"),
+                                 force_limit=args.get("force_limit"),
+                                 clearance=args.get("clearance", 0.0))
+            return {"obstacle": o._asdict()}
         if action == "remove":
             sim.remove_obstacle(name)
             return {}
@@ -276,7 +290,7 @@ class SimBackend:
             dist, geom = sim.clearance(name)
             return {"clearance": dist, "geom": geom}
         raise SimError(f"unknown obstacle action {action!r}", value=action,
-                       allowed=["add", "move", "remove", "list", "clearance"])
+                       allowed=["add", "move", "cue", "remove", "list", "clearance"])
 
     def close(self) -> None:
         if self._viewer is not None:

@@ -6,6 +6,12 @@ parked out of the way and invisible. Adding an obstacle takes a free slot, resiz
 it parks the slot again. Changing the scene this way keeps the compiled model and the robot's
 dynamic state: no recompilation, no jump.
 
+A cued obstacle (:meth:`ObstacleSlots.cue`) waits parked until the TCP comes near a point,
+then appears at the first of its start positions clear of the arm and glides from there, all
+inside the physics step: where and when it meets the arm follows the robot's clock and motion,
+not how often a client polls (an obstacle placed by a polling client appeared tens of
+milliseconds of robot time late or early, a different contact each run).
+
 Frames and units: world frame, metres, quaternions ``w x y z``.
 """
 
@@ -23,7 +29,7 @@ from cdmp.robot import iiwa14
 
 from .inputs import as_unit_quat, as_vector
 
-__all__ = ["OBSTACLE_SHAPES", "Obstacle", "ObstacleSlots", "place_clear"]
+__all__ = ["OBSTACLE_SHAPES", "Obstacle", "ObstacleSlots", "place_clear", "CUE_STARTS_MAX"]
 
 OBSTACLE_SHAPES: tuple[str, ...] = ("box", "cylinder")
 _GEOM_TYPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER}
@@ -32,6 +38,18 @@ GLIDE_SPEED_MAX = 2.0
 """The fastest an obstacle may glide [m/s] (a hand's quick push is about 1 m/s)."""
 GLIDE_FORCE_MAX = 1000.0
 """The largest force limit [N] a glide may have."""
+CUE_STARTS_MAX = 8
+"""The most start positions a cue may try."""
+
+
+class _Cue(NamedTuple):
+    near: np.ndarray  # the point the TCP comes near [m]
+    radius: float  # [m]
+    starts: np.ndarray  # (k, 3) start positions, tried in order [m]
+    ends: np.ndarray  # (k, 3) where each glides to [m]
+    speed: float  # [m/s]
+    limit: float  # force limit [N] (inf: none)
+    clearance: float  # from the arm at a start [m]
 
 
 class Obstacle(NamedTuple):
@@ -112,6 +130,8 @@ class ObstacleSlots:
         # name: (target [m], speed [m/s], force limit [N] or inf)
         self._glides: dict[str, tuple[np.ndarray, float, float]] = {}
         self._delta = np.zeros(3)  # advance()'s work array
+        self._cues: dict[str, _Cue] = {}  # name: a parked obstacle waiting for the TCP
+        self.cue_report: dict[str, dict] = {}  # name: what its cue did (see cue())
         self._solref_default = model.geom_solref.copy()  # obstacles may be made softer per add
         self._robot_geoms = _robot_collision_geoms(model)
 
@@ -133,10 +153,14 @@ class ObstacleSlots:
         return obstacle
 
     def stop_glides(self) -> None:
-        """End every glide where its obstacle is now (before ``MjData`` is reset)."""
+        """End every glide where its obstacle is now (before ``MjData`` is reset); a cue
+        still waiting is dropped (its obstacle stays parked)."""
         for name in self._glides:
             self._sync(name)
         self._glides.clear()
+        for name in self._cues:
+            self.cue_report[name] = {"state": "dropped", "why": "the simulation was reset"}
+        self._cues.clear()
 
     @property
     def any_placed(self) -> bool:
@@ -311,19 +335,107 @@ class ObstacleSlots:
 
     @property
     def gliding(self) -> bool:
-        """Whether an obstacle is on its way somewhere (cheap: for a per-step check)."""
-        return bool(self._glides)
+        """Whether an obstacle is on its way somewhere or waits for the TCP (cheap: for a
+        per-step check)."""
+        return bool(self._glides) or bool(self._cues)
+
+    def cue(self, name: str, *, shape: str = "box", size: Any, time_constant: float | None = None,
+            near: Any, radius: float, starts: Any, ends: Any, speed: float,
+            force_limit: float | None = None, clearance: float = 0.0) -> Obstacle:
+        """Add an obstacle that waits, parked out of the scene, until the TCP is within
+        ``radius`` [m] of ``near`` [m]; then, in that physics step, it appears at the first of
+        ``starts`` [m] that is at least ``clearance`` [m] from the arm and glides to the
+        matching one of ``ends`` at ``speed`` [m/s] (pushing with at most ``force_limit``
+        [N], as :meth:`move`). If no start is clear it stays parked. :attr:`cue_report` says
+        what happened, by name: ``{"state": "waiting"}``, then ``"gliding"`` with the
+        ``start`` index, the ``clearance`` [m] and the ``tcp`` [m] it fired at, or
+        ``"refused"`` with ``why``; the simulator adds the robot ``time`` [s] it fired at.
+
+        Raises:
+            SimError: what :meth:`add` or :meth:`move` refuse, starts and ends of different
+                or bad shapes (1 to :data:`CUE_STARTS_MAX` of them), a bad radius or
+                clearance.
+        """
+        point = np.array(as_vector(near, 3, "near"))
+        try:
+            a = np.array(starts, dtype=float).reshape(-1, 3)
+            b = np.array(ends, dtype=float).reshape(-1, 3)
+        except (TypeError, ValueError):
+            a = b = np.zeros((0, 3))
+        if not (1 <= a.shape[0] <= CUE_STARTS_MAX and a.shape == b.shape
+                and np.isfinite(a).all() and np.isfinite(b).all()):
+            raise SimError(f"a cue needs 1 to {CUE_STARTS_MAX} finite [x, y, z] starts and as "
+                           f"many ends, got {starts!r} and {ends!r}", value=[starts, ends])
+        for what, v, hi in (("radius", radius, 1.0), ("clearance", clearance, 1.0)):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                0.0 <= v <= hi and (what != "radius" or v > 0.0)
+            ):  # NaN fails too
+                lo = "(" if what == "radius" else "["
+                raise SimError(f"cue {what} must be a distance in {lo}0, {hi:g}] m, got {v!r}",
+                               value=v, allowed=(0.0, hi))
+        self.add(name, shape=shape, size=size, pos=a[0], time_constant=time_constant)
+        try:
+            self.move(name, b[0], speed=speed, force_limit=force_limit)  # checks speed, limit
+        except SimError:
+            self.remove(name)
+            raise
+        _, limit = self._glides.pop(name)[1:]
+        obstacle, slot = self._placed[name]
+        self._park(slot)
+        self._placed[name] = (obstacle._replace(pos=tuple(slot.park)), slot)
+        self._cues[name] = _Cue(point, float(radius), a, b, float(speed), limit,
+                                float(clearance))
+        self.cue_report[name] = {"state": "waiting"}
+        self._on_change()
+        return self._placed[name][0]
+
+    def _fire(self, name: str, cue: _Cue, tcp: np.ndarray) -> None:
+        """The TCP has come near ``cue``'s point: place ``name`` at its first clear start."""
+        obstacle, slot = self._placed[name]
+        m, d = self._model, self._data
+        m.geom_rgba[slot.geom, 3] = 1.0
+        best = ""
+        for k in range(cue.starts.shape[0]):
+            d.mocap_pos[slot.mocap] = cue.starts[k]
+            mujoco.mj_kinematics(m, d)  # the slot's geom where it now is (qpos unchanged)
+            dist, geom = self.clearance(name)
+            if dist >= cue.clearance:
+                self._glides[name] = (cue.ends[k].copy(), cue.speed, cue.limit)
+                self._placed[name] = (obstacle._replace(pos=tuple(cue.starts[k].tolist())),
+                                      slot)
+                self.cue_report[name] = {"state": "gliding", "start": k, "clearance": dist,
+                                         "tcp": tcp.tolist()}
+                return
+            best = best or f"start {k} {dist:.4f} m from {geom}"
+        self._park(slot)
+        mujoco.mj_kinematics(m, d)
+        self.cue_report[name] = {"state": "refused", "why": f"no start {cue.clearance} m clear "
+                                 f"of the arm when the TCP came ({best}, ...)",
+                                 "tcp": tcp.tolist()}
 
     @property
     def gliding_names(self) -> list[str]:
         """The obstacles on their way somewhere (a force-limited one held at its limit too)."""
         return sorted(self._glides)
 
-    def advance(self, dt: float, force_of: Callable[[int], float] | None = None) -> None:
+    def advance(self, dt: float, force_of: Callable[[int], float] | None = None,
+                tcp: np.ndarray | None = None) -> list[str]:
         """Move every gliding obstacle on by ``dt`` [s] of its glide (the simulator calls this
         once per physics step, before the step's collision detection); ``force_of(geom)``:
         the true force [N] on an obstacle's geom in the step just made (a glide with a force
-        limit holds while it is at the limit)."""
+        limit holds while it is at the limit); ``tcp`` [m]: where the TCP is, for the cues
+        (:meth:`cue`). Returns the cues that fired in this step (mostly an empty list)."""
+        fired: list[str] = []
+        if self._cues and tcp is not None:
+            delta = self._delta
+            for name, cue in self._cues.items():
+                np.subtract(tcp, cue.near, out=delta)
+                if float(delta @ delta) <= cue.radius * cue.radius:
+                    fired.append(name)
+            for name in fired:
+                self._fire(name, self._cues.pop(name), tcp)
+        if not self._glides:
+            return fired
         arrived = None
         delta = self._delta
         for name, (target, speed, limit) in self._glides.items():
@@ -344,6 +456,7 @@ class ObstacleSlots:
             for name in arrived:
                 del self._glides[name]
                 self._sync(name)
+        return fired
 
     def remove(self, name: str) -> None:
         """Remove an obstacle and free its slot.
@@ -355,12 +468,16 @@ class ObstacleSlots:
         self._park(slot)
         del self._placed[name]
         self._glides.pop(name, None)
+        self._cues.pop(name, None)
+        self.cue_report.pop(name, None)
         self._free[slot.shape].append(slot)
         self._on_change()
 
     def clear(self) -> None:
         """Remove every obstacle (without calling ``on_change``: the caller recomputes)."""
         self._glides.clear()
+        self._cues.clear()
+        self.cue_report.clear()
         for name in list(self._placed):
             _, slot = self._placed.pop(name)
             self._park(slot)
@@ -371,6 +488,7 @@ class ObstacleSlots:
         flight ends there (a reset starts the scene again, at rest: the simulator calls
         :meth:`stop_glides` before it resets ``MjData``)."""
         self._glides.clear()
+        self._cues.clear()
         d = self._data
         for obstacle, slot in self._placed.values():
             d.mocap_pos[slot.mocap] = obstacle.pos

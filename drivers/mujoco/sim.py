@@ -351,8 +351,11 @@ class IiwaSim:
         ext -= self._actuator
         if self._sensing is not None:
             self._sensing.update(ext, out=self._tau_ext)
-        if self._obstacles.gliding:  # before the next step's collision detection
-            self._obstacles.advance(m.opt.timestep, self.contact_log.latest)
+        # before the next step's collision detection (a cue that fires is stamped)
+        if self._obstacles.gliding and self._obstacles.advance(
+            m.opt.timestep, self.contact_log.latest, d.site_xpos[self._tcp_id]
+        ):
+            self._stamp_cues(d.time)
         mujoco.mj_step1(m, d)
         self._tcp_fresh = False
 
@@ -470,6 +473,25 @@ class IiwaSim:
             SimError: unknown obstacle, bad pose or speed, or a glide with a new orientation.
         """
         return self._obstacles.move(name, pos, quat, speed=speed, force_limit=force_limit)
+
+    def cue_obstacle(self, name: str, **cue: Any) -> Obstacle:
+        """Add an obstacle that waits until the TCP comes near a point, then appears clear of
+        the arm and glides: see :meth:`.obstacles.ObstacleSlots.cue` for the arguments.
+
+        Raises:
+            SimError: what that refuses.
+        """
+        return self._obstacles.cue(name, **cue)
+
+    @property
+    def obstacle_cues(self) -> dict[str, dict]:
+        """What each cue did, by obstacle name (see :meth:`cue_obstacle`), copies."""
+        return {n: dict(r) for n, r in self._obstacles.cue_report.items()}
+
+    def _stamp_cues(self, t: float) -> None:
+        for report in self._obstacles.cue_report.values():
+            if report["state"] != "waiting" and "time" not in report:
+                report["time"] = float(t)
 
     def remove_obstacle(self, name: str) -> None:
         """Remove an obstacle and free its slot.

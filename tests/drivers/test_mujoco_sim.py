@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 import os
 import subprocess
 import sys
@@ -307,6 +308,99 @@ def test_a_gliding_obstacle_moves_at_its_speed_in_robot_time_and_stops_there(
     sim.reset()
     run(sim, sim.q, 20)
     np.testing.assert_allclose(sim.data.geom_xpos[geom], at, atol=1e-12)
+
+
+def _sweep(sim: IiwaSim, q0: np.ndarray, dq: np.ndarray, steps: int):
+    """Command the arm from ``q0`` to ``q0 + dq`` linearly over ``steps`` steps; yields the
+    step index after each step."""
+    for k in range(steps):
+        sim.step(q0 + dq * min(1.0, (k + 1) / steps), STIFF, 0.9)
+        yield k
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_cued_obstacle_appears_when_the_tcp_comes_near_and_glides_from_there(
+        sim: IiwaSim, seed: int) -> None:
+    """A cue fires in the physics step the TCP comes within its radius (the same step in a
+    run again from a reset: robot time, not a client's polling), at the first start clear
+    of the arm, and glides from there at its speed."""
+    rng = np.random.default_rng(seed)
+    q0 = sim.q.copy()
+    dq = rng.uniform(-0.3, 0.3, 7)
+    palm_id = sim.model.geom("palm_col").id
+    tcps, palms = [], []
+    for _ in _sweep(sim, q0, dq, 1500):
+        tcps.append(sim.tcp_pose[:3].copy())
+        palms.append(sim.data.geom_xpos[palm_id].copy())
+    k_near = int(rng.integers(400, 1100))
+    near = tcps[k_near]
+    away = rng.normal(size=3)
+    away /= np.linalg.norm(away)
+    fired = []
+    for _ in range(2):
+        sim.reset(q0)
+        run(sim, q0, 50)
+        starts = [palms[k_near], near + away * 0.25]  # the first on the palm: not clear
+        ends = [near + away * 0.2, near + away * 0.2]
+        sim.cue_obstacle("hand", size=[0.02] * 3, near=near, radius=0.005, starts=starts,
+                         ends=ends, speed=0.1, clearance=0.005)
+        geom = sim._obstacles.geom("hand")  # noqa: SLF001 - where the physics has it
+        parked = sim.data.geom_xpos[geom].copy()
+        assert sim.obstacle_cues["hand"]["state"] == "waiting"
+        t0, at = sim.time, None
+        for k in _sweep(sim, q0, dq, 1500):
+            report = sim.obstacle_cues["hand"]
+            if report["state"] != "waiting" and at is None:
+                at = k
+                assert report["state"] == "gliding" and report["start"] == 1
+                assert report["clearance"] >= 0.005
+                assert np.linalg.norm(np.asarray(report["tcp"]) - near) <= 0.005
+                assert report["time"] == pytest.approx(sim.time, abs=1.5 * sim.timestep)
+                start_t = report["time"]
+            elif at is None:
+                np.testing.assert_allclose(sim.data.geom_xpos[geom], parked)
+        assert at is not None and at <= k_near + 1
+        travelled = np.linalg.norm(sim.data.geom_xpos[geom] - starts[1])
+        assert travelled == pytest.approx(min(0.05, 0.1 * (sim.time - start_t)), abs=2e-4)
+        fired.append((at, sim.time - t0))
+        sim.remove_obstacle("hand")
+    assert fired[0] == fired[1]  # the same step, run again
+
+
+def test_a_cue_with_no_clear_start_stays_parked_and_a_reset_drops_one_waiting(
+        sim: IiwaSim) -> None:
+    tcp = sim.tcp_pose[:3].copy()
+    palm = sim.data.geom_xpos[sim.model.geom("palm_col").id].copy()
+    sim.cue_obstacle("hand", size=[0.03] * 3, near=tcp, radius=0.01, starts=[palm],
+                     ends=[palm], speed=0.1, clearance=0.001)
+    geom = sim._obstacles.geom("hand")  # noqa: SLF001
+    parked = sim.data.geom_xpos[geom].copy()
+    run(sim, sim.q, 5)
+    report = sim.obstacle_cues["hand"]
+    assert report["state"] == "refused" and "clear of the arm" in report["why"]
+    np.testing.assert_allclose(sim.data.geom_xpos[geom], parked)
+    assert np.abs(sim.tau_ext).max() < 1e-3  # it never touched the arm
+    sim.cue_obstacle("far", size=[0.03] * 3, near=tcp + 0.5, radius=0.01, starts=[tcp + 0.6],
+                     ends=[tcp + 0.7], speed=0.1)
+    run(sim, sim.q, 5)
+    assert sim.obstacle_cues["far"]["state"] == "waiting"
+    sim.reset()
+    run(sim, sim.q, 5)
+    assert sim.obstacle_cues["far"]["state"] == "dropped"
+
+
+@pytest.mark.parametrize("bad", [
+    {"radius": 0.0}, {"radius": math.nan}, {"radius": True}, {"clearance": -0.1},
+    {"starts": [[0.5, 0.0, 0.5]] * 2}, {"starts": []}, {"ends": [[0.5, 0.0, math.nan]]},
+    {"starts": [[0.5, 0.0, 0.5]] * 9, "ends": [[0.5, 0.0, 0.5]] * 9}, {"speed": 0.0},
+    {"speed": 5.0}, {"force_limit": -1.0}, {"near": [0.5, 0.0]},
+])
+def test_a_bad_cue_is_refused_and_leaves_no_obstacle(sim: IiwaSim, bad) -> None:
+    args = {"size": [0.02] * 3, "near": [0.5, 0.0, 0.5], "radius": 0.01,
+            "starts": [[0.5, 0.2, 0.5]], "ends": [[0.5, 0.1, 0.5]], "speed": 0.1} | bad
+    with pytest.raises(SimError):
+        sim.cue_obstacle("hand", **args)
+    assert "hand" not in sim.obstacles and "hand" not in sim.obstacle_cues
 
 
 def test_a_gliding_obstacle_pushes_into_the_arm(sim: IiwaSim) -> None:
