@@ -67,7 +67,10 @@ class HoldYield:
     twist left on it) is no push, and a push on top of that load still is. Without it the
     hold that followed 5.8's turn-and-pull gave way 0.33 rad to the 16 N of the plug it held
     (``scripts/measure/burndy_run.py``); KUKA's controller is told its tool's load data for the
-    same reason.
+    same reason. A hold that follows a contact, or takes over a release still in flight (a
+    contact being left), or whose gripper grasps while it gives way to a push, does not tare:
+    the force then is no load. So a grasped load under a collision's stopped hold is still
+    given way to, by at most :data:`HOLD_YIELD_MAX`.
 
     The level (:attr:`base`, and :attr:`tau_base` of the external torque) is a slow mean
     (:data:`BASE_TIME`) over the ticks with nothing pushing, learned afresh at each hold (the
@@ -140,8 +143,9 @@ class HoldYield:
         self.grasping = grasping
         if self._after_contact:
             return
+        yielding = self.release.active  # a push being given way to: its force is no load
         self._reset()
-        self._tare_next = grasping
+        self._tare_next = grasping and not yielding
 
     @property
     def after_contact(self) -> bool:
@@ -171,7 +175,8 @@ class HoldYield:
             self._since = self._calm = 0  # the contact's push: not a new one, no level yet
         if carry is not None:
             self._yielded, self._continued, self._since, self._told = carry
-        self._tare_next = self.grasping and not contact
+        # a release in flight is a contact being left: its force is no load (no tare)
+        self._tare_next = self.grasping and not contact and not go_on
         if go_on:
             hold.start(q_cmd, self._tmp, to=self._tmp, stop=True)
 
@@ -191,7 +196,9 @@ class HoldYield:
         rel, mon = self.release, self.monitor
         if wrench is not None and (self._tared or self._tare_next):
             tare = self.tare
-            if self._tare_next and math.isfinite(wrench[0] + wrench[1] + wrench[2]):
+            if self._tare_next and not rel.active and math.isfinite(
+                wrench[0] + wrench[1] + wrench[2]
+            ):  # (not while a release still moves the arm)
                 tare[0], tare[1], tare[2] = wrench[0], wrench[1], wrench[2]
                 self._tared, self._tare_next = True, False  # (a NaN tick: tare at the next)
             if self._tared:

@@ -584,7 +584,7 @@ class GeneratorMachine:
                     self._stopped_hold = True
                 if held:  # the driver holds: adopt its setpoint, as when idle
                     self._q_des[:] = st.q_cmd
-                    self._hold.take_over(self._q_des, None)
+                    self._hold.take_over(self._q_des, None, contact=self._hold.after_contact)
                 else:
                     self._away_st, self._away_k = st, k
                     self._hold.step(dt, self._q_des, st.q, self._force, self._away,

@@ -476,6 +476,46 @@ def test_a_grasp_while_holding_tares_again_and_a_hold_after_a_contact_does_not()
     assert not hold.tared
 
 
+def test_no_tare_is_taken_of_a_contact_being_left_or_a_push_being_given_way_to():
+    """A hold taking over a release still in flight (a STOP during a collision's retreat),
+    or whose gripper grasps while it gives way to a push, takes no tare: the force then is
+    the contact's, and tared it would read as a push once the contact has gone (the arm
+    walked 0.3 rad with nothing pushing)."""
+    step = np.full(7, 0.003)
+    # a release in flight handed over: untared
+    hold, counts = _hold_yield()
+    hold.set_grasping(True)
+    running = Release(ContactParams(), 7)
+    q_cmd = np.zeros(7)
+    running.start(q_cmd, q_cmd + 0.05, stop=True)
+    assert running.releasing
+    hold.take_over(q_cmd, running)
+    w = np.array([8.0, 0.0, -16.0])
+    for _ in range(50):
+        hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(w)), lambda: step, wrench=w)
+    assert not hold.tared
+    # the gripper grasps while the hold gives way to a push: untared
+    hold, counts = _hold_yield()
+    q_cmd = np.zeros(7)
+    hold.take_over(q_cmd, None)
+    quiet = np.array([0.3, 0.0, 0.2])
+    for _ in range(200):
+        hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(quiet)), lambda: step,
+                  wrench=quiet)
+    push = np.array([0.0, 12.0, 0.0])
+    for _ in range(30):
+        hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(push)), lambda: step,
+                  wrench=push)
+        if hold.release.active:
+            break
+    assert hold.release.active and counts.get("hold_yields", 0) >= 1
+    hold.set_grasping(True)
+    for _ in range(50):
+        hold.step(1e-3, q_cmd, q_cmd.copy(), float(np.linalg.norm(push)), lambda: step,
+                  wrench=push)
+    assert not hold.tared
+
+
 def test_an_idle_arm_holding_a_payload_keeps_it_up_and_gives_way_to_a_push(kin, q0):
     """The real sim and generator: a 2 kg payload (the block, welded to the gripper, 19.6 N
     more on it) held in the idle hold, then a 15 N push on the TCP. Grasped, the hold's
@@ -488,14 +528,14 @@ def test_an_idle_arm_holding_a_payload_keeps_it_up_and_gives_way_to_a_push(kin, 
         cell = ContactCell(kin, c["prim"], space="joint")
         for _ in range(200):
             cell.step()
-        m, d = cell.sim.model, cell.sim.data
-        adr = m.jnt_qposadr[m.joint("block").id]
-        d.qpos[adr:adr + 3] = cell.sim.tcp_pose[:3]
-        d.qvel[m.jnt_dofadr[m.joint("block").id]:][:6] = 0.0
-        import mujoco
-        mujoco.mj_forward(m, d)
         load = [0.0, 0.0, -19.6, 0.0, 0.0, 0.0]
-        if grasp:
+        if grasp:  # the block at the TCP, welded there (untared, it stays on the table)
+            m, d = cell.sim.model, cell.sim.data
+            adr = m.jnt_qposadr[m.joint("block").id]
+            d.qpos[adr:adr + 3] = cell.sim.tcp_pose[:3]
+            d.qvel[m.jnt_dofadr[m.joint("block").id]:][:6] = 0.0
+            import mujoco
+            mujoco.mj_forward(m, d)
             cell.sim.grasp("block")
             cell.sim.apply_wrench("block", load)
         else:
