@@ -264,7 +264,7 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
     # the arm left holding: HOLD_S, after a hand that still pushes has come to its stop (a
     # force-limited one may be held up: up to GLIDE_WAIT_S more, then it counts as left)
     if hasattr(scene, "refresh"):  # a cued hand: what the simulator did with it
-        scene.refresh()
+        scene.refresh(final=True)
     moving = getattr(scene, "ends_at", math.nan) - cell.robot_time()
     if moving > 0.0:
         cell.wait_robot(moving)

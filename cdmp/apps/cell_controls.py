@@ -136,7 +136,7 @@ class SimControls:
                             **extra)
 
     def obstacle_cues(self) -> dict[str, dict]:
-        """What each cued obstacle did, by name: ``state`` waiting, gliding (``start``
+        """What each cued obstacle did, by name: ``state`` waiting, placed (``start``
         index, ``clearance`` [m], ``tcp`` [m] and robot ``time`` [s] it fired at), refused
         (``why``) or dropped (a reset)."""
         return self.request("obstacle", action="list").get("cues", {})

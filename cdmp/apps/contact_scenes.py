@@ -25,6 +25,7 @@ Frames and units: world frame, metres, seconds of robot time.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -51,6 +52,7 @@ _LEADS = {"fingertips": 0.012, "gripper": 0.03, "flange": LINK_RADIUS, "link7": 
 """Points of the hand end of the arm that may lead a motion, with the skin around each [m]."""
 CLEARANCE = 0.003  # a box is placed only this far from every link of the arm [m]
 CUE_RADIUS = 0.005  # a moving box's cue fires once the TCP is this near its point [m]
+CUE_POLL_S = 0.05  # a cue's report is asked for at most this often, wall time [s]
 _TABLE_MARGIN = 0.12  # the lowest TCP height a reach may go to [m]
 
 
@@ -266,6 +268,7 @@ class MovingBox:
         self.where: list[float] = []
         self.ends_at = math.nan  # robot time the glide ends [s]
         self._cued = False
+        self._asked = -math.inf  # wall time the cue's report was last asked for [s]
 
     def _pos(self, travel: float) -> np.ndarray:
         return self.target + self.side * (self.half + self.gap - travel)
@@ -303,14 +306,24 @@ class MovingBox:
         except CdmpError as e:
             self.refused = str(e)
 
-    def refresh(self) -> None:
+    def refresh(self, *, final: bool = False) -> None:
         """What the cue did, once it has: ``placed``, ``at``, ``where``, ``ends_at``,
-        ``refused``."""
+        ``refused``; asked of the simulator at most every :data:`CUE_POLL_S` of wall time
+        (a request its loop serves), but when ``final`` (the run is over: a cue still
+        waiting never fired, and says so)."""
         if not self._cued or self.placed or self.refused:
             return
+        now = time.monotonic()
+        if not final and now - self._asked < CUE_POLL_S:
+            return
+        self._asked = now
         report = self._cell.sim.obstacle_cues().get(self.name, {})
         state = report.get("state", "waiting")
-        if state == "gliding":
+        if final and state == "waiting":
+            self.refused = (f"the TCP never came within {CUE_RADIUS * 1e3:.0f} mm of the "
+                            "reference path's point the cube waited for")
+            return
+        if state == "placed":
             k = int(report["start"])
             self.gap = self.gaps[k]
             self.placed.append(self.name)

@@ -18,6 +18,7 @@ Exits 0 only if both task runs succeeded.
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
 import sys
 import tempfile
@@ -168,6 +169,8 @@ def run_task(cell: Cell, task: dict, *,
     cell.wait_robot(0.3)
     if obstacle is not None and appears is None:
         cell.sim.obstacle_add(**obstacle)
+    if appears is not None:
+        appears.setup()
     name = None if obstacle is None else appears.name if appears else obstacle["name"]
     cell.events()
     marks = cell.mark()
@@ -186,6 +189,8 @@ def run_task(cell: Cell, task: dict, *,
         if pending:
             appears()
         st = cell.status()
+        if pending and st.mode in (Mode.RETREAT, Mode.HOLD, Mode.IDLE, Mode.FAULT):
+            appears(final=True)  # where it is, before the mode is judged
         if st.mode is Mode.RETREAT and "contacts" not in result_extra:
             result_extra["contacts"] = cell.sim.contacts()
         placed = obstacle is not None and (appears is None or appears.where is not None)
@@ -230,15 +235,19 @@ def run_task(cell: Cell, task: dict, *,
 
 
 OBSTACLE_SIZE = [0.04, 0.04, 0.04]  # the crate's half sizes [m]
+CUE_POINTS = 26  # the points of its window a path obstacle tries to appear at (2 % apart)
+CUE_RADIUS = 0.005  # ...once the TCP is this near one [m]
+CUE_POLL_S = 0.05  # what its cue did is asked for at most this often, wall time [s]
 
 
 class PathObstacle:
-    """An obstacle that appears in a path while the robot runs along it: call it on every
-    poll; once the TCP is ``window[0]`` along ``path`` (by arc length), it puts the obstacle
-    on the path ``lead`` ahead of the TCP, where the simulation finds it at least
-    ``clearance`` from every link (an obstacle overlapping the arm would press on it at once,
-    not be run into). A reach folds the arm back along its own forearm, so no point of its
-    path is clear of the arm standing at the start: the obstacle can only come mid-motion.
+    """An obstacle that appears in a path while the robot runs along it: :meth:`setup` before
+    the run, then call it on every poll; once the TCP is ``window[0]`` along ``path`` (by arc
+    length), the simulator puts the obstacle on the path ``lead`` ahead of the TCP, at the
+    first such point (up to ``window[1]``) where it finds it at least ``clearance`` from
+    every link (an obstacle overlapping the arm would press on it at once, not be run into).
+    A reach folds the arm back along its own forearm, so no point of its path is clear of the
+    arm standing at the start: the obstacle can only come mid-motion.
 
     After the run: ``where`` (``None`` if it never found a place), ``at`` (the TCP's arc
     fraction then) and ``refused`` (the first few refusals, why).
@@ -256,25 +265,52 @@ class PathObstacle:
         self.at = float("nan")
         self.refused: list[str] = []
 
-    def __call__(self) -> None:
-        if self.where is not None or len(self.path) < 2:
+    def setup(self) -> None:
+        """Cue the obstacle in the simulator before the run (:meth:`SimControls.obstacle_cue`):
+        it waits parked and, in the physics step the TCP reaches each of up to
+        :data:`CUE_POINTS` points of the window in turn, tries the path point ``lead`` ahead
+        of it. Placed by this client once a poll saw the TCP in the window, it appeared
+        tens of milliseconds of robot time late, somewhere else every run."""
+        self._cued, self._trigger = False, []
+        if len(self.path) < 2:
+            self.refused.append("no path to put the obstacle on")
             return
-        tcp = np.array(self.cell.state().tcp_pose[:3])
-        i = int(np.argmin(np.linalg.norm(self.path - tcp, axis=1)))
-        if not self.window[0] <= self.arc[i] <= self.window[1]:
+        lo, hi = np.searchsorted(self.arc, self.window)
+        nears, starts = [], []
+        for i in np.unique(np.linspace(lo, min(hi, len(self.path) - 1), CUE_POINTS).astype(int)):
+            ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - self.path[i], axis=1)
+                                   >= self.lead)
+            if ahead.size:
+                nears.append(self.path[i])
+                starts.append(self.path[i + int(ahead[0])])
+                self._trigger.append(float(self.arc[i]))
+        if not starts:
+            self.refused.append(f"no path point {self.lead} m ahead in the window")
             return
-        ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - tcp, axis=1) >= self.lead)
-        if not ahead.size:
-            return
-        where = self.path[i + int(ahead[0])]
         try:
-            self.cell.sim.obstacle_add(self.name, shape="box", size=self.size,
-                                       pos=where.tolist(), clearance=self.clearance)
+            self.cell.sim.obstacle_cue(self.name, size=self.size, near=np.array(nears),
+                                       radius=CUE_RADIUS, starts=np.array(starts),
+                                       ends=np.array(starts), speed=1.0,
+                                       clearance=self.clearance)
+            self._starts, self._cued = starts, True
         except CdmpError as e:
-            if len(self.refused) < 5:
-                self.refused.append(f"{self.arc[i]:.2f}: {e}")
+            self.refused.append(str(e))
+
+    def __call__(self, *, final: bool = False) -> None:
+        """What the cue did, once it has (``where``, ``at``, ``refused``); asked at most every
+        :data:`CUE_POLL_S`, but when ``final``."""
+        if self.where is not None or not getattr(self, "_cued", False) or self.refused:
             return
-        self.where, self.at = where, float(self.arc[i])
+        now = time.monotonic()
+        if not final and now - getattr(self, "_asked", -math.inf) < CUE_POLL_S:
+            return  # (a request the driver's loop serves: not on every 10 ms poll)
+        self._asked = now
+        report = self.cell.sim.obstacle_cues().get(self.name, {})
+        if report.get("state") == "placed":
+            k = int(report["start"])
+            self.where, self.at = np.asarray(self._starts[k]), self._trigger[k]
+        elif report.get("state", "waiting") != "waiting":
+            self.refused.append(str(report.get("why", report.get("state"))))
 
     def spec(self) -> dict:
         """The obstacle as the sim's ``obstacle add`` arguments (once placed)."""

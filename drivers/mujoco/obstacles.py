@@ -38,18 +38,25 @@ GLIDE_SPEED_MAX = 2.0
 """The fastest an obstacle may glide [m/s] (a hand's quick push is about 1 m/s)."""
 GLIDE_FORCE_MAX = 1000.0
 """The largest force limit [N] a glide may have."""
-CUE_STARTS_MAX = 8
+CUE_STARTS_MAX = 32
 """The most start positions a cue may try."""
 
 
-class _Cue(NamedTuple):
-    near: np.ndarray  # the point the TCP comes near [m]
-    radius: float  # [m]
-    starts: np.ndarray  # (k, 3) start positions, tried in order [m]
-    ends: np.ndarray  # (k, 3) where each glides to [m]
-    speed: float  # [m/s]
-    limit: float  # force limit [N] (inf: none)
-    clearance: float  # from the arm at a start [m]
+class _Cue:
+    """A parked obstacle waiting for the TCP (:meth:`ObstacleSlots.cue`): its candidates,
+    tried in order, and the next one to try."""
+
+    __slots__ = ("nears", "radius", "starts", "ends", "speed", "limit", "clearance", "next",
+                 "best", "solref")
+
+    def __init__(self, nears: np.ndarray, radius: float, starts: np.ndarray, ends: np.ndarray,
+                 speed: float, limit: float, clearance: float, solref: np.ndarray) -> None:
+        self.solref = solref  # its contact softness (parking resets the slot's)
+        self.nears, self.radius = nears, radius  # (k, 3) [m], [m]
+        self.starts, self.ends = starts, ends  # (k, 3) [m]
+        self.speed, self.limit, self.clearance = speed, limit, clearance  # [m/s], [N], [m]
+        self.next = 0  # the candidate whose point the TCP has not reached yet
+        self.best = ""  # why the first refused candidate was
 
 
 class Obstacle(NamedTuple):
@@ -298,6 +305,9 @@ class ObstacleSlots:
             SimError: unknown obstacle, bad pose or speed, or a glide with a new orientation.
         """
         obstacle, slot = self._lookup(name)
+        if name in self._cues:
+            raise SimError(f"obstacle {name!r} waits for the TCP (a cue): remove it to move it",
+                           value=name)
         if name in self._glides:
             obstacle = self._sync(name)
         position = np.array(as_vector(pos, 3, "pos"))  # (a copy: a glide keeps it)
@@ -342,30 +352,37 @@ class ObstacleSlots:
     def cue(self, name: str, *, shape: str = "box", size: Any, time_constant: float | None = None,
             near: Any, radius: float, starts: Any, ends: Any, speed: float,
             force_limit: float | None = None, clearance: float = 0.0) -> Obstacle:
-        """Add an obstacle that waits, parked out of the scene, until the TCP is within
-        ``radius`` [m] of ``near`` [m]; then, in that physics step, it appears at the first of
-        ``starts`` [m] that is at least ``clearance`` [m] from the arm and glides to the
-        matching one of ``ends`` at ``speed`` [m/s] (pushing with at most ``force_limit``
-        [N], as :meth:`move`). If no start is clear it stays parked. :attr:`cue_report` says
-        what happened, by name: ``{"state": "waiting"}``, then ``"gliding"`` with the
-        ``start`` index, the ``clearance`` [m] and the ``tcp`` [m] it fired at, or
-        ``"refused"`` with ``why``; the simulator adds the robot ``time`` [s] it fired at.
+        """Add an obstacle that waits, parked out of the scene, for the TCP. Its candidates
+        (``starts`` [m] and ``ends`` [m], one ``near`` point [m] for all or one each) are
+        tried in order: once the TCP is within ``radius`` [m] of a candidate's point, in that
+        physics step, the obstacle appears at its start if that is at least ``clearance`` [m]
+        from the arm, and glides to its end at ``speed`` [m/s] (pushing with at most
+        ``force_limit`` [N], as :meth:`move`; a start equal to its end: it just appears);
+        otherwise the next candidate is tried (at once if its point is as near). If none is
+        clear it stays parked. :attr:`cue_report` says what happened, by name:
+        ``{"state": "waiting"}``, then ``"placed"`` (gliding from there) with the ``start``
+        index, the ``clearance`` [m] and the ``tcp`` [m] it fired at, or ``"refused"`` with
+        ``why`` (the simulator adds the robot ``time`` [s] of either), or ``"dropped"`` by a
+        reset while it waited.
 
         Raises:
-            SimError: what :meth:`add` or :meth:`move` refuse, starts and ends of different
-                or bad shapes (1 to :data:`CUE_STARTS_MAX` of them), a bad radius or
-                clearance.
+            SimError: what :meth:`add` or :meth:`move` refuse, starts, ends and points of
+                different or bad shapes (1 to :data:`CUE_STARTS_MAX` candidates), a bad
+                radius or clearance.
         """
-        point = np.array(as_vector(near, 3, "near"))
         try:
             a = np.array(starts, dtype=float).reshape(-1, 3)
             b = np.array(ends, dtype=float).reshape(-1, 3)
+            c = np.array(near, dtype=float).reshape(-1, 3)
         except (TypeError, ValueError):
-            a = b = np.zeros((0, 3))
-        if not (1 <= a.shape[0] <= CUE_STARTS_MAX and a.shape == b.shape
-                and np.isfinite(a).all() and np.isfinite(b).all()):
-            raise SimError(f"a cue needs 1 to {CUE_STARTS_MAX} finite [x, y, z] starts and as "
-                           f"many ends, got {starts!r} and {ends!r}", value=[starts, ends])
+            a = b = c = np.zeros((0, 3))
+        if c.shape[0] == 1:
+            c = np.repeat(c, a.shape[0], axis=0)
+        if not (1 <= a.shape[0] <= CUE_STARTS_MAX and a.shape == b.shape == c.shape
+                and np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()):
+            raise SimError(f"a cue needs 1 to {CUE_STARTS_MAX} finite [x, y, z] starts, as "
+                           f"many ends and one near point or as many, got {starts!r}, "
+                           f"{ends!r} and {near!r}", value=[starts, ends, near])
         for what, v, hi in (("radius", radius, 1.0), ("clearance", clearance, 1.0)):
             if isinstance(v, bool) or not isinstance(v, int | float) or not (
                 0.0 <= v <= hi and (what != "radius" or v > 0.0)
@@ -373,45 +390,61 @@ class ObstacleSlots:
                 lo = "(" if what == "radius" else "["
                 raise SimError(f"cue {what} must be a distance in {lo}0, {hi:g}] m, got {v!r}",
                                value=v, allowed=(0.0, hi))
+        if speed is None:  # (move() would teleport)
+            raise SimError("a cue needs a glide speed [m/s]", value=speed,
+                           allowed=(0.0, GLIDE_SPEED_MAX))
         self.add(name, shape=shape, size=size, pos=a[0], time_constant=time_constant)
         try:
             self.move(name, b[0], speed=speed, force_limit=force_limit)  # checks speed, limit
-        except SimError:
+            _, limit = self._glides.pop(name)[1:]
+        except Exception:  # nothing of it stays in the scene
             self.remove(name)
             raise
-        _, limit = self._glides.pop(name)[1:]
         obstacle, slot = self._placed[name]
+        solref = self._model.geom_solref[slot.geom].copy()
         self._park(slot)
         self._placed[name] = (obstacle._replace(pos=tuple(slot.park)), slot)
-        self._cues[name] = _Cue(point, float(radius), a, b, float(speed), limit,
-                                float(clearance))
+        self._cues[name] = _Cue(c, float(radius), a, b, float(speed), limit, float(clearance),
+                                solref)
         self.cue_report[name] = {"state": "waiting"}
         self._on_change()
         return self._placed[name][0]
 
-    def _fire(self, name: str, cue: _Cue, tcp: np.ndarray) -> None:
-        """The TCP has come near ``cue``'s point: place ``name`` at its first clear start."""
+    def _try(self, name: str, cue: _Cue, tcp: np.ndarray) -> bool:
+        """The TCP is near ``cue``'s next candidate's point: try it, and the ones after whose
+        points are as near; True once the cue is done (placed, or every candidate refused)."""
         obstacle, slot = self._placed[name]
         m, d = self._model, self._data
-        m.geom_rgba[slot.geom, 3] = 1.0
-        best = ""
-        for k in range(cue.starts.shape[0]):
+        r2 = cue.radius * cue.radius
+        delta = self._delta
+        k = cue.next
+        while k < cue.starts.shape[0]:
+            np.subtract(tcp, cue.nears[k], out=delta)
+            if float(delta @ delta) > r2:
+                break  # wait for the TCP to come near this one
             d.mocap_pos[slot.mocap] = cue.starts[k]
             mujoco.mj_kinematics(m, d)  # the slot's geom where it now is (qpos unchanged)
             dist, geom = self.clearance(name)
             if dist >= cue.clearance:
+                m.geom_rgba[slot.geom, 3] = 1.0
+                m.geom_solref[slot.geom] = cue.solref
                 self._glides[name] = (cue.ends[k].copy(), cue.speed, cue.limit)
                 self._placed[name] = (obstacle._replace(pos=tuple(cue.starts[k].tolist())),
                                       slot)
-                self.cue_report[name] = {"state": "gliding", "start": k, "clearance": dist,
+                self.cue_report[name] = {"state": "placed", "start": k, "clearance": dist,
                                          "tcp": tcp.tolist()}
-                return
-            best = best or f"start {k} {dist:.4f} m from {geom}"
+                return True
+            cue.best = cue.best or f"start {k} {dist:.4f} m from {geom}"
+            k += 1
+        cue.next = k
         self._park(slot)
         mujoco.mj_kinematics(m, d)
+        if k < cue.starts.shape[0]:
+            return False
         self.cue_report[name] = {"state": "refused", "why": f"no start {cue.clearance} m clear "
-                                 f"of the arm when the TCP came ({best}, ...)",
+                                 f"of the arm when the TCP came ({cue.best}, ...)",
                                  "tcp": tcp.tolist()}
+        return True
 
     @property
     def gliding_names(self) -> list[str]:
@@ -419,21 +452,25 @@ class ObstacleSlots:
         return sorted(self._glides)
 
     def advance(self, dt: float, force_of: Callable[[int], float] | None = None,
-                tcp: np.ndarray | None = None) -> list[str]:
+                tcp: np.ndarray | None = None) -> tuple[str, ...] | list[str]:
         """Move every gliding obstacle on by ``dt`` [s] of its glide (the simulator calls this
         once per physics step, before the step's collision detection); ``force_of(geom)``:
         the true force [N] on an obstacle's geom in the step just made (a glide with a force
         limit holds while it is at the limit); ``tcp`` [m]: where the TCP is, for the cues
-        (:meth:`cue`). Returns the cues that fired in this step (mostly an empty list)."""
-        fired: list[str] = []
+        (:meth:`cue`). Returns the cues done in this step, placed or refused (mostly
+        none: an empty tuple)."""
+        fired: tuple[str, ...] | list[str] = ()
         if self._cues and tcp is not None:
             delta = self._delta
+            near = None
             for name, cue in self._cues.items():
-                np.subtract(tcp, cue.near, out=delta)
+                np.subtract(tcp, cue.nears[cue.next], out=delta)
                 if float(delta @ delta) <= cue.radius * cue.radius:
-                    fired.append(name)
-            for name in fired:
-                self._fire(name, self._cues.pop(name), tcp)
+                    near = [name] if near is None else [*near, name]
+            if near is not None:
+                fired = [name for name in near if self._try(name, self._cues[name], tcp)]
+                for name in fired:
+                    del self._cues[name]
         if not self._glides:
             return fired
         arrived = None

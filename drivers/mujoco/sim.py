@@ -108,6 +108,7 @@ class IiwaSim:
         check_arm_model(m)
 
         self._tcp_id = m.site(iiwa14.TCP_SITE).id
+        self._tcp_xpos = self._data.site_xpos[self._tcp_id]  # a view: where the TCP is now
         self._flange_id = m.site(iiwa14.FLANGE_SITE).id
         # Diagonal of the joint-space inertia in MjData.M (CSR rows, diagonal last in each row).
         self._mdiag_index = np.array((m.M_rowadr + m.M_rownnz - 1)[:_N])
@@ -352,10 +353,11 @@ class IiwaSim:
         if self._sensing is not None:
             self._sensing.update(ext, out=self._tau_ext)
         # before the next step's collision detection (a cue that fires is stamped)
-        if self._obstacles.gliding and self._obstacles.advance(
-            m.opt.timestep, self.contact_log.latest, d.site_xpos[self._tcp_id]
-        ):
-            self._stamp_cues(d.time)
+        if self._obstacles.gliding:
+            done = self._obstacles.advance(m.opt.timestep, self.contact_log.latest,
+                                           self._tcp_xpos)
+            if done:
+                self._stamp_cues(done, d.time)
         mujoco.mj_step1(m, d)
         self._tcp_fresh = False
 
@@ -488,10 +490,9 @@ class IiwaSim:
         """What each cue did, by obstacle name (see :meth:`cue_obstacle`), copies."""
         return {n: dict(r) for n, r in self._obstacles.cue_report.items()}
 
-    def _stamp_cues(self, t: float) -> None:
-        for report in self._obstacles.cue_report.values():
-            if report["state"] != "waiting" and "time" not in report:
-                report["time"] = float(t)
+    def _stamp_cues(self, names, t: float) -> None:
+        for name in names:
+            self._obstacles.cue_report[name]["time"] = float(t)
 
     def remove_obstacle(self, name: str) -> None:
         """Remove an obstacle and free its slot.

@@ -352,19 +352,48 @@ def test_a_cued_obstacle_appears_when_the_tcp_comes_near_and_glides_from_there(
             report = sim.obstacle_cues["hand"]
             if report["state"] != "waiting" and at is None:
                 at = k
-                assert report["state"] == "gliding" and report["start"] == 1
+                assert report["state"] == "placed" and report["start"] == 1
                 assert report["clearance"] >= 0.005
                 assert np.linalg.norm(np.asarray(report["tcp"]) - near) <= 0.005
                 assert report["time"] == pytest.approx(sim.time, abs=1.5 * sim.timestep)
                 start_t = report["time"]
             elif at is None:
                 np.testing.assert_allclose(sim.data.geom_xpos[geom], parked)
-        assert at is not None and at <= k_near + 1
+        first = next(k for k in range(1500) if np.linalg.norm(tcps[k] - near) <= 0.005)
+        assert at is not None and abs(at - first) <= 1  # the step the TCP came near
         travelled = np.linalg.norm(sim.data.geom_xpos[geom] - starts[1])
         assert travelled == pytest.approx(min(0.05, 0.1 * (sim.time - start_t)), abs=2e-4)
         fired.append((at, sim.time - t0))
         sim.remove_obstacle("hand")
     assert fired[0] == fired[1]  # the same step, run again
+
+
+def test_a_cue_tries_its_candidates_as_the_tcp_reaches_each_point(sim: IiwaSim) -> None:
+    """Candidates with points of their own along the TCP's way: one whose start is on the
+    arm is passed over, and the next fires when the TCP reaches its point, not before."""
+    q0 = sim.q.copy()
+    dq = np.array([0.3, -0.2, 0.2, 0.3, -0.2, 0.3, 0.1])
+    palm_id = sim.model.geom("palm_col").id
+    tcps, palms = [], []
+    for _ in _sweep(sim, q0, dq, 1200):
+        tcps.append(sim.tcp_pose[:3].copy())
+        palms.append(sim.data.geom_xpos[palm_id].copy())
+    sim.reset(q0)
+    run(sim, q0, 50)
+    up = np.array([0.0, 0.0, 0.3])
+    k1, k2 = 300, 800
+    sim.cue_obstacle("crate", size=[0.02] * 3, near=[tcps[k1], tcps[k2]], radius=0.003,
+                     starts=[palms[k1], tcps[k2] + up], ends=[palms[k1], tcps[k2] + up],
+                     speed=1.0, clearance=0.005)
+    at = None
+    for k in _sweep(sim, q0, dq, 1200):
+        if at is None and sim.obstacle_cues["crate"]["state"] != "waiting":
+            at = k
+    report = sim.obstacle_cues["crate"]
+    assert report["state"] == "placed" and report["start"] == 1
+    first = next(k for k in range(k1, 1200) if np.linalg.norm(tcps[k] - tcps[k2]) <= 0.003)
+    assert first > k1 + 100 and abs(at - first) <= 1  # when the TCP came near the 2nd point
+    np.testing.assert_allclose(sim.obstacles["crate"].pos, tcps[k2] + up, atol=1e-12)
 
 
 def test_a_cue_with_no_clear_start_stays_parked_and_a_reset_drops_one_waiting(
@@ -384,16 +413,31 @@ def test_a_cue_with_no_clear_start_stays_parked_and_a_reset_drops_one_waiting(
                      ends=[tcp + 0.7], speed=0.1)
     run(sim, sim.q, 5)
     assert sim.obstacle_cues["far"]["state"] == "waiting"
+    with pytest.raises(SimError, match="waits for the TCP"):  # parked: it cannot be moved
+        sim.move_obstacle("far", tcp + 0.6)
     sim.reset()
     run(sim, sim.q, 5)
-    assert sim.obstacle_cues["far"]["state"] == "dropped"
+    assert sim.obstacle_cues["far"] == {"state": "dropped", "why": "the simulation was reset"}
+
+
+def test_a_cued_obstacle_keeps_its_softness(sim: IiwaSim) -> None:
+    """A cue's time constant is the obstacle's once it appears (parking resets a slot's)."""
+    tcp = sim.tcp_pose[:3].copy()
+    start = tcp + np.array([0.0, 0.0, 0.3])
+    sim.cue_obstacle("soft", size=[0.02] * 3, near=tcp, radius=0.01, starts=[start],
+                     ends=[start], speed=0.1, time_constant=0.1)
+    geom = sim._obstacles.geom("soft")  # noqa: SLF001
+    run(sim, sim.q, 3)
+    assert sim.obstacle_cues["soft"]["state"] == "placed"
+    np.testing.assert_allclose(sim.model.geom_solref[geom], (0.1, 1.0))
 
 
 @pytest.mark.parametrize("bad", [
     {"radius": 0.0}, {"radius": math.nan}, {"radius": True}, {"clearance": -0.1},
     {"starts": [[0.5, 0.0, 0.5]] * 2}, {"starts": []}, {"ends": [[0.5, 0.0, math.nan]]},
-    {"starts": [[0.5, 0.0, 0.5]] * 9, "ends": [[0.5, 0.0, 0.5]] * 9}, {"speed": 0.0},
+    {"starts": [[0.5, 0.0, 0.5]] * 33, "ends": [[0.5, 0.0, 0.5]] * 33}, {"speed": 0.0},
     {"speed": 5.0}, {"force_limit": -1.0}, {"near": [0.5, 0.0]},
+    {"near": [[0.5, 0.0, 0.5]] * 2}, {"speed": None},
 ])
 def test_a_bad_cue_is_refused_and_leaves_no_obstacle(sim: IiwaSim, bad) -> None:
     args = {"size": [0.02] * 3, "near": [0.5, 0.0, 0.5], "radius": 0.01,
