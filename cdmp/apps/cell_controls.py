@@ -121,14 +121,18 @@ class SimControls:
     def obstacle_cue(self, name: str, *, size: Sequence[float], near: Sequence[float],
                      radius: float, starts, ends, speed: float, shape: str = "box",
                      time_constant: float | None = None, force_limit: float | None = None,
-                     clearance: float = 0.0) -> dict:
+                     clearance: float = 0.0, across=None) -> dict:
         """An obstacle that waits parked until the TCP is within ``radius`` [m] of ``near``
         [m], then, in that physics step, appears at the first of ``starts`` ([x, y, z] each,
         [m]) at least ``clearance`` [m] from the arm and glides to the matching one of
         ``ends`` at ``speed`` [m/s] (pushing with at most ``force_limit`` [N]); see
-        :meth:`obstacle_cues` for what it did."""
+        :meth:`obstacle_cues` for what it did. ``across``: [x, y, z] directions, one or one
+        per start: a point is reached only once the TCP is also past the plane through it
+        normal to that (a path's tangent)."""
         extra = {k: v for k, v in (("time_constant", time_constant),
                                    ("force_limit", force_limit)) if v is not None}
+        if across is not None:
+            extra["across"] = _vector(across, "across")
         return self.request("obstacle", action="cue", name=name, shape=shape,
                             size=_vector(size, "size"), near=_vector(near, "near"),
                             radius=radius, starts=_vector(starts, "starts"),

@@ -51,7 +51,7 @@ _LEADS = {"fingertips": 0.012, "gripper": 0.03, "flange": LINK_RADIUS, "link7": 
           "link6": LINK_RADIUS}
 """Points of the hand end of the arm that may lead a motion, with the skin around each [m]."""
 CLEARANCE = 0.003  # a box is placed only this far from every link of the arm [m]
-CUE_RADIUS = 0.005  # a moving box's cue fires once the TCP is this near its point [m]
+CUE_RADIUS = 0.02  # a moving box's cue fires once the TCP is this near its point, past it [m]
 CUE_POLL_S = 0.05  # a cue's report is asked for at most this often, wall time [s]
 _TABLE_MARGIN = 0.12  # the lowest TCP height a reach may go to [m]
 
@@ -245,8 +245,8 @@ class MovingBox:
     the arm gives way.
 
     The simulator does it all in the physics step (a cue: :meth:`SimControls.obstacle_cue`):
-    the cube waits parked until the TCP comes within :data:`CUE_RADIUS` of the reference
-    path's point at ``fraction``, then appears at the first gap clear of the arm and glides,
+    the cube waits parked until the TCP, within :data:`CUE_RADIUS` of the reference path's
+    point at ``fraction``, passes it, then appears at the first gap clear of the arm and glides,
     so the case is the same every run. It used to be placed by this client once a poll saw
     the TCP there: tens of milliseconds of robot time late, a different contact each run (the
     same seed's task/phase/hand case: 1.11 s and 0.20 s of contact in two runs).
@@ -301,7 +301,7 @@ class MovingBox:
                                   radius=CUE_RADIUS, starts=np.array(self._starts),
                                   ends=np.array(self._ends), speed=self.speed,
                                   time_constant=self.tc, force_limit=self.push,
-                                  clearance=CLEARANCE)
+                                  clearance=CLEARANCE, across=_tangent(ref.tcp, i))
             self._cued = True
         except CdmpError as e:
             self.refused = str(e)
@@ -320,7 +320,7 @@ class MovingBox:
         report = self._cell.sim.obstacle_cues().get(self.name, {})
         state = report.get("state", "waiting")
         if final and state == "waiting":
-            self.refused = (f"the TCP never came within {CUE_RADIUS * 1e3:.0f} mm of the "
+            self.refused = (f"the TCP never passed within {CUE_RADIUS * 1e3:.0f} mm of the "
                             "reference path's point the cube waited for")
             return
         if state == "placed":

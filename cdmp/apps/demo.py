@@ -236,7 +236,8 @@ def run_task(cell: Cell, task: dict, *,
 
 OBSTACLE_SIZE = [0.04, 0.04, 0.04]  # the crate's half sizes [m]
 CUE_POINTS = 26  # the points of its window a path obstacle tries to appear at (2 % apart)
-CUE_RADIUS = 0.005  # ...once the TCP is this near one [m]
+CUE_RADIUS = 0.05  # ...once the TCP is this near one and past it along the path [m] (the
+# path may be a plan the arm tracks centimetres off: 5.7's)
 CUE_POLL_S = 0.05  # what its cue did is asked for at most this often, wall time [s]
 
 
@@ -255,8 +256,9 @@ class PathObstacle:
 
     def __init__(self, cell: Cell, path: np.ndarray, *, name: str = "crate",
                  size=OBSTACLE_SIZE, window: tuple[float, float] = (0.3, 0.8),
-                 lead: float = 0.10, clearance: float = 0.01) -> None:
+                 lead: float = 0.10, clearance: float = 0.01, cue: bool = True) -> None:
         self.cell, self.name, self.size = cell, name, list(size)
+        self.cue = cue  # False: placed by this client when a poll sees the TCP (see __call__)
         self.window, self.lead, self.clearance = window, lead, clearance
         self.path = np.asarray(path, dtype=float).reshape(-1, 3)
         seg = np.linalg.norm(np.diff(self.path, axis=0), axis=1)
@@ -268,21 +270,27 @@ class PathObstacle:
     def setup(self) -> None:
         """Cue the obstacle in the simulator before the run (:meth:`SimControls.obstacle_cue`):
         it waits parked and, in the physics step the TCP reaches each of up to
-        :data:`CUE_POINTS` points of the window in turn, tries the path point ``lead`` ahead
-        of it. Placed by this client once a poll saw the TCP in the window, it appeared
-        tens of milliseconds of robot time late, somewhere else every run."""
+        :data:`CUE_POINTS` points of the window in turn (within :data:`CUE_RADIUS` and past
+        it along the path), tries the path point ``lead`` ahead of it. Placed by this client
+        once a poll saw the TCP in the window, it appeared tens of milliseconds of robot time
+        late, somewhere else every run."""
         self._cued, self._trigger = False, []
+        if not self.cue:
+            return
         if len(self.path) < 2:
             self.refused.append("no path to put the obstacle on")
             return
         lo, hi = np.searchsorted(self.arc, self.window)
-        nears, starts = [], []
-        for i in np.unique(np.linspace(lo, min(hi, len(self.path) - 1), CUE_POINTS).astype(int)):
+        nears, starts, across = [], [], []
+        last = len(self.path) - 1
+        for i in np.unique(np.linspace(lo, min(hi, last), CUE_POINTS).astype(int)):
             ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - self.path[i], axis=1)
                                    >= self.lead)
-            if ahead.size:
+            tangent = self.path[min(i + 1, last)] - self.path[max(i - 1, 0)]
+            if ahead.size and np.linalg.norm(tangent) > 1e-9:
                 nears.append(self.path[i])
                 starts.append(self.path[i + int(ahead[0])])
+                across.append(tangent)
                 self._trigger.append(float(self.arc[i]))
         if not starts:
             self.refused.append(f"no path point {self.lead} m ahead in the window")
@@ -291,15 +299,23 @@ class PathObstacle:
             self.cell.sim.obstacle_cue(self.name, size=self.size, near=np.array(nears),
                                        radius=CUE_RADIUS, starts=np.array(starts),
                                        ends=np.array(starts), speed=1.0,
-                                       clearance=self.clearance)
+                                       clearance=self.clearance, across=np.array(across))
             self._starts, self._cued = starts, True
         except CdmpError as e:
             self.refused.append(str(e))
 
     def __call__(self, *, final: bool = False) -> None:
         """What the cue did, once it has (``where``, ``at``, ``refused``); asked at most every
-        :data:`CUE_POLL_S`, but when ``final``."""
-        if self.where is not None or not getattr(self, "_cued", False) or self.refused:
+        :data:`CUE_POLL_S`, but when ``final``. Without ``cue``: placed here, once a poll
+        sees the TCP in the window, ``lead`` ahead of the measured TCP on the path (for a
+        path that is a plan the arm tracks centimetres off, where a cue on the plan's points
+        would fire elsewhere: 5.7's)."""
+        if not self.cue:
+            self._poll()
+            return
+        if not hasattr(self, "_cued"):  # not set up before the run: cue it now
+            self.setup()
+        if self.where is not None or not self._cued or self.refused:
             return
         now = time.monotonic()
         if not final and now - getattr(self, "_asked", -math.inf) < CUE_POLL_S:
@@ -311,6 +327,26 @@ class PathObstacle:
             self.where, self.at = np.asarray(self._starts[k]), self._trigger[k]
         elif report.get("state", "waiting") != "waiting":
             self.refused.append(str(report.get("why", report.get("state"))))
+
+    def _poll(self) -> None:
+        if self.where is not None or len(self.path) < 2:
+            return
+        tcp = np.array(self.cell.state().tcp_pose[:3])
+        i = int(np.argmin(np.linalg.norm(self.path - tcp, axis=1)))
+        if not self.window[0] <= self.arc[i] <= self.window[1]:
+            return
+        ahead = np.flatnonzero(np.linalg.norm(self.path[i:] - tcp, axis=1) >= self.lead)
+        if not ahead.size:
+            return
+        where = self.path[i + int(ahead[0])]
+        try:
+            self.cell.sim.obstacle_add(self.name, shape="box", size=self.size,
+                                       pos=where.tolist(), clearance=self.clearance)
+        except CdmpError as e:
+            if len(self.refused) < 5:
+                self.refused.append(f"{self.arc[i]:.2f}: {e}")
+            return
+        self.where, self.at = where, float(self.arc[i])
 
     def spec(self) -> dict:
         """The obstacle as the sim's ``obstacle add`` arguments (once placed)."""

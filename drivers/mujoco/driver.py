@@ -18,9 +18,10 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
   a move with ``speed`` [m/s] glides there in robot time, with ``force_limit`` [N] pushing
   with at most that force (:meth:`.obstacles.ObstacleSlots.move`); ``cue`` (add's shape, size,
   time_constant, and ``near`` [x y z], ``radius``, ``starts`` and ``ends`` as flat lists of
-  [x y z] triples, ``speed``, ``force_limit``, ``clearance``) waits parked until the TCP is
-  near, then appears at the first start clear of the arm and glides to its end, in the physics
-  step (:meth:`.obstacles.ObstacleSlots.cue`; ``list`` then says what each cue did, ``cues``);
+  [x y z] triples, ``speed``, ``force_limit``, ``clearance``, ``across``) waits parked until
+  the TCP is near, then appears at the first start clear of the arm and glides to its end, in
+  the physics step (:meth:`.obstacles.ObstacleSlots.cue`; ``list`` then says what each cue
+  did, ``cues``);
 - ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
   pose (HOLD), so the generator re-adopts it without a jump;
 - ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``; ``path``
@@ -281,7 +282,8 @@ class SimBackend:
                                  starts=_req(args, "starts", list), ends=_req(args, "ends", list),
                                  speed=args.get("speed"),
                                  force_limit=args.get("force_limit"),
-                                 clearance=args.get("clearance", 0.0))
+                                 clearance=args.get("clearance", 0.0),
+                                 across=args.get("across"))
             return {"obstacle": o._asdict()}
         if action == "remove":
             sim.remove_obstacle(name)

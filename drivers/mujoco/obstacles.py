@@ -47,16 +47,25 @@ class _Cue:
     tried in order, and the next one to try."""
 
     __slots__ = ("nears", "radius", "starts", "ends", "speed", "limit", "clearance", "next",
-                 "best", "solref")
+                 "best", "solref", "across")
 
     def __init__(self, nears: np.ndarray, radius: float, starts: np.ndarray, ends: np.ndarray,
-                 speed: float, limit: float, clearance: float, solref: np.ndarray) -> None:
+                 speed: float, limit: float, clearance: float, solref: np.ndarray,
+                 across: np.ndarray | None) -> None:
         self.solref = solref  # its contact softness (parking resets the slot's)
+        self.across = across  # (k, 3) unit normals of the planes to reach, or None
         self.nears, self.radius = nears, radius  # (k, 3) [m], [m]
         self.starts, self.ends = starts, ends  # (k, 3) [m]
         self.speed, self.limit, self.clearance = speed, limit, clearance  # [m/s], [N], [m]
         self.next = 0  # the candidate whose point the TCP has not reached yet
         self.best = ""  # why the first refused candidate was
+
+    def reached(self, k: int, tcp: np.ndarray, delta: np.ndarray) -> bool:
+        """Whether the TCP has reached candidate ``k``'s point (``delta``: a work array)."""
+        np.subtract(tcp, self.nears[k], out=delta)
+        if float(delta @ delta) > self.radius * self.radius:
+            return False
+        return self.across is None or float(delta @ self.across[k]) >= 0.0
 
 
 class Obstacle(NamedTuple):
@@ -351,17 +360,22 @@ class ObstacleSlots:
 
     def cue(self, name: str, *, shape: str = "box", size: Any, time_constant: float | None = None,
             near: Any, radius: float, starts: Any, ends: Any, speed: float,
-            force_limit: float | None = None, clearance: float = 0.0) -> Obstacle:
+            force_limit: float | None = None, clearance: float = 0.0,
+            across: Any = None) -> Obstacle:
         """Add an obstacle that waits, parked out of the scene, for the TCP. Its candidates
         (``starts`` [m] and ``ends`` [m], one ``near`` point [m] for all or one each) are
         tried in order: once the TCP is within ``radius`` [m] of a candidate's point, in that
         physics step, the obstacle appears at its start if that is at least ``clearance`` [m]
         from the arm, and glides to its end at ``speed`` [m/s] (pushing with at most
         ``force_limit`` [N], as :meth:`move`; a start equal to its end: it just appears);
-        otherwise the next candidate is tried (at once if its point is as near). If none is
-        clear it stays parked. :attr:`cue_report` says what happened, by name:
-        ``{"state": "waiting"}``, then ``"placed"`` (gliding from there) with the ``start``
-        index, the ``clearance`` [m] and the ``tcp`` [m] it fired at, or ``"refused"`` with
+        otherwise the next candidate is tried (at once if its point is as near). With
+        ``across`` (a direction, or one per candidate: the path's there), a point is reached
+        only once the TCP, within ``radius``, is also past the plane through it normal to that
+        direction: a TCP that tracks its path a few centimetres off still reaches it, at the
+        step it crosses. If none is clear it stays parked. :attr:`cue_report` says what
+        happened, by name: ``{"state": "waiting"}``, then ``"placed"`` (gliding from there)
+        with the ``start`` index, the ``clearance`` [m] and the ``tcp`` [m] it fired at, or
+        ``"refused"`` with
         ``why`` (the simulator adds the robot ``time`` [s] of either), or ``"dropped"`` by a
         reset while it waited.
 
@@ -378,6 +392,21 @@ class ObstacleSlots:
             a = b = c = np.zeros((0, 3))
         if c.shape[0] == 1:
             c = np.repeat(c, a.shape[0], axis=0)
+        normals = None
+        if across is not None:
+            try:
+                normals = np.array(across, dtype=float).reshape(-1, 3)
+            except (TypeError, ValueError):
+                normals = np.full((1, 3), math.nan)
+            if normals.shape[0] == 1:
+                normals = np.repeat(normals, a.shape[0], axis=0)
+            norm = np.linalg.norm(normals, axis=1, keepdims=True) if normals.size else normals
+            if normals.shape != a.shape or not np.isfinite(normals).all() or not (
+                norm > 1e-9
+            ).all():
+                raise SimError(f"cue across must be one non-zero finite [x, y, z] direction or "
+                               f"one per start, got {across!r}", value=across)
+            normals = normals / norm
         if not (1 <= a.shape[0] <= CUE_STARTS_MAX and a.shape == b.shape == c.shape
                 and np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()):
             raise SimError(f"a cue needs 1 to {CUE_STARTS_MAX} finite [x, y, z] starts, as "
@@ -405,7 +434,7 @@ class ObstacleSlots:
         self._park(slot)
         self._placed[name] = (obstacle._replace(pos=tuple(slot.park)), slot)
         self._cues[name] = _Cue(c, float(radius), a, b, float(speed), limit, float(clearance),
-                                solref)
+                                solref, normals)
         self.cue_report[name] = {"state": "waiting"}
         self._on_change()
         return self._placed[name][0]
@@ -415,13 +444,11 @@ class ObstacleSlots:
         points are as near; True once the cue is done (placed, or every candidate refused)."""
         obstacle, slot = self._placed[name]
         m, d = self._model, self._data
-        r2 = cue.radius * cue.radius
         delta = self._delta
         k = cue.next
         while k < cue.starts.shape[0]:
-            np.subtract(tcp, cue.nears[k], out=delta)
-            if float(delta @ delta) > r2:
-                break  # wait for the TCP to come near this one
+            if not cue.reached(k, tcp, delta):
+                break  # wait for the TCP to come to this one
             d.mocap_pos[slot.mocap] = cue.starts[k]
             mujoco.mj_kinematics(m, d)  # the slot's geom where it now is (qpos unchanged)
             dist, geom = self.clearance(name)
@@ -464,8 +491,7 @@ class ObstacleSlots:
             delta = self._delta
             near = None
             for name, cue in self._cues.items():
-                np.subtract(tcp, cue.nears[cue.next], out=delta)
-                if float(delta @ delta) <= cue.radius * cue.radius:
+                if cue.reached(cue.next, tcp, delta):
                     near = [name] if near is None else [*near, name]
             if near is not None:
                 fired = [name for name in near if self._try(name, self._cues[name], tcp)]

@@ -396,6 +396,34 @@ def test_a_cue_tries_its_candidates_as_the_tcp_reaches_each_point(sim: IiwaSim) 
     np.testing.assert_allclose(sim.obstacles["crate"].pos, tcps[k2] + up, atol=1e-12)
 
 
+def test_a_cue_across_a_path_fires_where_the_tcp_crosses_it_off_the_path(sim: IiwaSim) -> None:
+    """With ``across`` the point is reached where the TCP, within the radius, crosses the
+    plane through it normal to the direction: a TCP 2 cm off the planned path still
+    triggers it, at that step; without ``across`` a 5 cm radius would fire 5 cm early."""
+    q0 = sim.q.copy()
+    dq = np.array([0.4, 0.2, -0.2, 0.3, 0.2, -0.3, 0.1])
+    tcps = np.array([sim.tcp_pose[:3].copy() for _ in _sweep(sim, q0, dq, 1200)])
+    k = 700
+    tangent = tcps[k + 5] - tcps[k - 5]
+    tangent /= np.linalg.norm(tangent)
+    off = np.cross(tangent, [0.0, 0.0, 1.0])
+    off *= 0.02 / np.linalg.norm(off)
+    near = tcps[k] + off  # the plan, 2 cm beside where the arm goes
+    start = tcps[k] + np.array([0.0, 0.0, 0.3])
+    first = next(j for j in range(1200) if np.linalg.norm(tcps[j] - near) <= 0.05
+                 and (tcps[j] - near) @ tangent >= 0.0)
+    assert abs(first - k) <= 2
+    sim.reset(q0)
+    run(sim, q0, 50)
+    sim.cue_obstacle("box", size=[0.02] * 3, near=near, radius=0.05, starts=[start],
+                     ends=[start], speed=1.0, across=tangent)
+    at = None
+    for j in _sweep(sim, q0, dq, 1200):
+        if at is None and sim.obstacle_cues["box"]["state"] != "waiting":
+            at = j
+    assert sim.obstacle_cues["box"]["state"] == "placed" and abs(at - first) <= 1
+
+
 def test_a_cue_with_no_clear_start_stays_parked_and_a_reset_drops_one_waiting(
         sim: IiwaSim) -> None:
     tcp = sim.tcp_pose[:3].copy()
@@ -437,7 +465,8 @@ def test_a_cued_obstacle_keeps_its_softness(sim: IiwaSim) -> None:
     {"starts": [[0.5, 0.0, 0.5]] * 2}, {"starts": []}, {"ends": [[0.5, 0.0, math.nan]]},
     {"starts": [[0.5, 0.0, 0.5]] * 33, "ends": [[0.5, 0.0, 0.5]] * 33}, {"speed": 0.0},
     {"speed": 5.0}, {"force_limit": -1.0}, {"near": [0.5, 0.0]},
-    {"near": [[0.5, 0.0, 0.5]] * 2}, {"speed": None},
+    {"near": [[0.5, 0.0, 0.5]] * 2}, {"speed": None}, {"across": [0.0, 0.0, 0.0]},
+    {"across": [1.0, 0.0, math.nan]}, {"across": [[1.0, 0.0, 0.0]] * 2},
 ])
 def test_a_bad_cue_is_refused_and_leaves_no_obstacle(sim: IiwaSim, bad) -> None:
     args = {"size": [0.02] * 3, "near": [0.5, 0.0, 0.5], "radius": 0.01,

@@ -77,11 +77,13 @@ def retreat_along_path(tcp: np.ndarray, i_contact: int) -> dict:
 class _Hand(PathObstacle):
     """The operator's stopping hand of thesis 5.7: a box that appears in the path while the
     reach runs, ``LEAD`` ahead of the TCP once it is ``WINDOW[0]`` along, at least
-    ``CLEARANCE`` from every link (:class:`cdmp.apps.demo.PathObstacle`)."""
+    ``CLEARANCE`` from every link (:class:`cdmp.apps.demo.PathObstacle`). Placed when a poll
+    sees the TCP there, not cued: the path is the plan, which the arm tracks 6-7 cm off, and a
+    cue on the plan's points fired at 57 % of it (the phase retreat then backed 6.2 mm)."""
 
     def __init__(self, lab: Lab, path: np.ndarray) -> None:
         super().__init__(lab.cell, path, name="hand", size=BOX, window=WINDOW, lead=LEAD,
-                         clearance=CLEARANCE)
+                         clearance=CLEARANCE, cue=False)
 
 
 def _one(lab: Lab, policy: str, path: np.ndarray) -> dict:
