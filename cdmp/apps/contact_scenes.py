@@ -53,6 +53,10 @@ _LEADS = {"fingertips": 0.012, "gripper": 0.03, "flange": LINK_RADIUS, "link7": 
 CLEARANCE = 0.003  # a box is placed only this far from every link of the arm [m]
 CUE_RADIUS = 0.02  # a moving box's cue fires once the TCP is this near its point, past it [m]
 CUE_POLL_S = 0.05  # a cue's report is asked for at most this often, wall time [s]
+CUE_LATER = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25)
+"""A moving box's cue tries again with the TCP this much more of the path along [arc
+fraction] while no gap is clear of the arm (the client that placed it tried while the TCP was
+up to 25 % further)."""
 _TABLE_MARGIN = 0.12  # the lowest TCP height a reach may go to [m]
 
 
@@ -246,7 +250,8 @@ class MovingBox:
 
     The simulator does it all in the physics step (a cue: :meth:`SimControls.obstacle_cue`):
     the cube waits parked until the TCP, within :data:`CUE_RADIUS` of the reference path's
-    point at ``fraction``, passes it, then appears at the first gap clear of the arm and glides,
+    point at ``fraction``, passes it (and again further along, :data:`CUE_LATER`, while no gap
+    is clear), then appears at the first gap clear of the arm and glides,
     so the case is the same every run. It used to be placed by this client once a poll saw
     the TCP there: tens of milliseconds of robot time late, a different contact each run (the
     same seed's task/phase/hand case: 1.11 s and 0.20 s of contact in two runs).
@@ -289,19 +294,26 @@ class MovingBox:
         """Cue the cube in the simulator (it waits there for the TCP)."""
         self._cell = cell
         ref = self.ref
-        self._i = i = int(min(np.searchsorted(ref.arc, self.fraction), ref.arc.size - 1))
-        self._starts, self._ends = [], []
-        for gap in self.gaps:
-            self.gap = gap
-            self._aim(i)
-            self._starts.append(self._pos(0.0))
-            self._ends.append(self._pos(self.gap + self.depth))
+        self._starts, self._ends, self._cands = [], [], []  # (trigger index, gap) each
+        nears, across = [], []
+        for later in CUE_LATER:  # where the TCP is then, and again later if no gap is clear
+            i = int(min(np.searchsorted(ref.arc, self.fraction + later), ref.arc.size - 1))
+            if self._cands and i == self._cands[-1][0]:
+                break
+            for gap in self.gaps:
+                self.gap = gap
+                self._aim(i)
+                self._starts.append(self._pos(0.0))
+                self._ends.append(self._pos(self.gap + self.depth))
+                self._cands.append((i, gap))
+                nears.append(ref.tcp[i])
+                across.append(_tangent(ref.tcp, i))
         try:
-            cell.sim.obstacle_cue(self.name, size=[self.half] * 3, near=ref.tcp[i],
+            cell.sim.obstacle_cue(self.name, size=[self.half] * 3, near=np.array(nears),
                                   radius=CUE_RADIUS, starts=np.array(self._starts),
                                   ends=np.array(self._ends), speed=self.speed,
                                   time_constant=self.tc, force_limit=self.push,
-                                  clearance=CLEARANCE, across=_tangent(ref.tcp, i))
+                                  clearance=CLEARANCE, across=np.array(across))
             self._cued = True
         except CdmpError as e:
             self.refused = str(e)
@@ -325,9 +337,9 @@ class MovingBox:
             return
         if state == "placed":
             k = int(report["start"])
-            self.gap = self.gaps[k]
+            i, self.gap = self._cands[k]
             self.placed.append(self.name)
-            self.at = float(self.ref.arc[self._i])
+            self.at = float(self.ref.arc[i])
             self.where = [float(v) for v in self._starts[k]]
             self.ends_at = float(report["time"]) + (self.gap + self.depth) / self.speed
         elif state != "waiting":

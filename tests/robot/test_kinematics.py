@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import mujoco
@@ -265,18 +266,24 @@ def test_ik_step_rejects_bad_input(kin: Kinematics) -> None:
     assert "tcp" in err.value.allowed
 
 
+def _cpu_per_call(fn, n: int = 400, blocks: int = 5) -> float:
+    """The thread's CPU time per call [s], the best of ``blocks`` blocks of ``n`` calls: the
+    call's cost, not the machine's load (a wall-clock figure failed in a loaded CI run: 609
+    us against a bound of 500; the thread is not charged while it waits for a core)."""
+    best = math.inf
+    for _ in range(blocks):
+        start = time.thread_time()
+        for _ in range(n):
+            fn()
+        best = min(best, (time.thread_time() - start) / n)
+    return best
+
+
 def test_per_call_cost(kin: Kinematics) -> None:
     q = kin.q_home.copy()
     pos, quat = kin.fk(q)
     target = pos + [0.01, 0.0, 0.0]
-    n = 2000
-    start = time.perf_counter()
-    for _ in range(n):
-        kin.ik_step(q, target, quat, DT)
-    ik_cost = (time.perf_counter() - start) / n
-    start = time.perf_counter()
-    for _ in range(n):
-        kin.fk(q)
-    fk_cost = (time.perf_counter() - start) / n
-    print(f"ik_step {ik_cost * 1e6:.1f} us, fk {fk_cost * 1e6:.1f} us")
+    ik_cost = _cpu_per_call(lambda: kin.ik_step(q, target, quat, DT))
+    fk_cost = _cpu_per_call(lambda: kin.fk(q))
+    print(f"ik_step {ik_cost * 1e6:.1f} us, fk {fk_cost * 1e6:.1f} us (CPU)")
     assert ik_cost < 500e-6 and fk_cost < 100e-6

@@ -298,7 +298,11 @@ def test_fri_scripted_events_are_served_on_the_bus(client):
         def sim(op: str, **args) -> dict:
             return request_ok(client, client.keys.sim(op), SimRequest(op=op, args=args))
 
-        assert sim("fri_info")["session"] == "COMMANDING_ACTIVE"
+        # the first state can come before the session has reached COMMANDING_ACTIVE (the
+        # fake's session needs its cycles of good quality: wall time, long on a loaded VM)
+        wait_for(lambda: sim("fri_info")["session"] == "COMMANDING_ACTIVE", 20,
+                 "the FRI session COMMANDING_ACTIVE", every=0.05,
+                 show=lambda: sim("fri_info")["session"])
         sim("fri_stop_motion")
         stopped = wait_for(lambda: (s := latest_state(states))
                            and s.status is DriverStatus.FAULT and s, 5, "FAULT on stop_motion")
