@@ -253,8 +253,10 @@ class MovingBox:
     point at ``fraction``, passes it (and again further along, :data:`CUE_LATER`, while no gap
     is clear), then appears at the first gap clear of the arm and glides,
     so the case is the same every run. It used to be placed by this client once a poll saw
-    the TCP there: tens of milliseconds of robot time late, a different contact each run (the
-    same seed's task/phase/hand case: 1.11 s and 0.20 s of contact in two runs).
+    the TCP there: tens of milliseconds of robot time late, a different contact each run (seed
+    13's task/phase/hand: 1.111 s of contact in the bench, 0.855 s traced by
+    ``scripts/measure/contact_case.py``; cued, two runs of seed 13's hand and push cases agree
+    within 0.015 s but one, 0.078 and 0.046 s).
     """
 
     def __init__(self, ref: PathRef, *, fraction: float, half: float, tc: float | None,
