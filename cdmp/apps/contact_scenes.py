@@ -24,6 +24,7 @@ Frames and units: world frame, metres, seconds of robot time.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Sequence
@@ -336,6 +337,8 @@ class MovingBox:
         if final and state == "waiting":
             self.refused = (f"the TCP never passed within {CUE_RADIUS * 1e3:.0f} mm of the "
                             "reference path's point the cube waited for")
+            with contextlib.suppress(CdmpError):  # disarmed: it must not fire in the hold
+                self._cell.sim.obstacle_remove(self.name)
             return
         if state == "placed":
             k = int(report["start"])

@@ -207,6 +207,8 @@ def run_task(cell: Cell, task: dict, *,
         if st.mode in (Mode.IDLE, Mode.FAULT) and cell.robot_time() > t0 + 0.5:
             break
         time.sleep(0.01 if pending else 0.05)
+    if appears is not None and appears.cue and appears.where is None and not appears.refused:
+        appears.refused.append("the TCP never reached the window's points")
     events = cell.events()
     states, telem = cell.recorded(marks)
     burndy = cell.sim.burndy()
