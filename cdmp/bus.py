@@ -111,15 +111,23 @@ def _port_free(port: int) -> bool:
     return True
 
 
+_GIVEN: set[int] = set()  # base ports this process handed out (free_base_port)
+_GIVEN_LOCK = threading.Lock()
+
+
 def free_base_port() -> int:
-    """A base port whose role ports are all free on loopback (tests, benchmarks)."""
+    """A base port whose role ports are all free on loopback (tests, benchmarks), never one
+    this process handed out before: two cells launched at once from one process (threads)
+    each get their own range, although neither listens yet when the other asks."""
     span = max(ROLE_PORT_OFFSET.values()) + 1
-    for _ in range(200):
-        # below the kernel's ephemeral range (32768-60999): a port an outgoing connection
-        # holds cannot be listened on, and a restarted process must get its own port back
-        base = random.randrange(20000, 32760, 8)
-        if all(_port_free(base + i) for i in range(span)):
-            return base
+    with _GIVEN_LOCK:
+        for _ in range(200):
+            # below the kernel's ephemeral range (32768-60999): a port an outgoing connection
+            # holds cannot be listened on, and a restarted process must get its own port back
+            base = random.randrange(20000, 32760, 8)
+            if base not in _GIVEN and all(_port_free(base + i) for i in range(span)):
+                _GIVEN.add(base)
+                return base
     raise BusError("no free port range on loopback")
 
 

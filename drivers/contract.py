@@ -197,6 +197,11 @@ class DriverCore:
         self._fault = ""
         self._lo = limits.q_min + limits.margin
         self._hi = limits.q_max - limits.margin
+        # the same limits as Python floats, for the guard's per-command checks
+        self._lo_list = self._lo.tolist()
+        self._hi_list = self._hi.tolist()
+        self._step_rate_list = (limits.step_slack * np.asarray(limits.qd_max, float)).tolist()
+        self._tau_max_list = np.asarray(limits.tau_max, float).tolist()
         self.rejections: list[tuple[RejectReason, str]] = []  # since the last drain
         self.last_state_seq = -1  # the DriverState seq the last accepted command answered
         # extrapolation of a missing command (see the module doc)
@@ -204,6 +209,8 @@ class DriverCore:
         self._q_last = np.zeros(N_JOINTS)  # the last accepted command's q_des [rad]
         self._v_cycle = np.zeros(N_JOINTS)  # the command stream's velocity [rad / cycle]
         self._moving = False  # _v_cycle is not all zero
+        self._top_dt = math.nan  # the dt of _top, the largest extrapolation step per cycle
+        self._top = self._neg_top = np.zeros(N_JOINTS)
         self._fresh = False  # a command was accepted since the last update()
         self._cycles = 0  # update() calls since the last accepted command
         self._extrapolated = 0  # cycles extrapolated since the last accepted command
@@ -281,37 +288,45 @@ class DriverCore:
                 f"command {cmd.seq} is {time.time() - cmd.stamp:.3f} s old (max {lim.max_age})",
                 reason="stale", value=cmd.stamp,
             )
+        # The decoder let through only finite values within the message's declared ranges,
+        # so the checks below run on Python floats (7 of them): a numpy reduction costs more
+        # than the whole loop. A refusal names the first offending joint, as before.
         q = cmd.q_des
-        bad = (q < self._lo) | (q > self._hi)
-        if bad.any():
-            j = int(np.argmax(bad))
+        ql = q.tolist()
+        lo, hi = self._lo_list, self._hi_list
+        for j in range(N_JOINTS):
+            if not lo[j] <= ql[j] <= hi[j]:
+                raise CommandRejected(
+                    f"A{j + 1} = {ql[j]:.4f} rad outside [{lo[j]:.4f}, {hi[j]:.4f}] "
+                    f"(joint limits minus {lim.margin:.4f} rad margin)",
+                    reason="joint_limit", value=float(ql[j]), allowed=(lo[j], hi[j]),
+                )
+        k_max = max(cmd.stiffness.tolist())
+        if k_max > lim.stiffness_max:
             raise CommandRejected(
-                f"A{j + 1} = {q[j]:.4f} rad outside [{self._lo[j]:.4f}, {self._hi[j]:.4f}] "
-                f"(joint limits minus {lim.margin:.4f} rad margin)",
-                reason="joint_limit", value=float(q[j]), allowed=(self._lo[j], self._hi[j]),
+                f"stiffness {k_max:.1f} N m/rad above {lim.stiffness_max}",
+                reason="stiffness", value=float(k_max), allowed=(0.0, lim.stiffness_max),
             )
-        k = cmd.stiffness
-        if k.max() > lim.stiffness_max:
+        dl = cmd.damping_ratio.tolist()
+        d_min, d_max = min(dl), max(dl)
+        if d_min < lim.damping_min or d_max > lim.damping_max:
             raise CommandRejected(
-                f"stiffness {k.max():.1f} N m/rad above {lim.stiffness_max}",
-                reason="stiffness", value=float(k.max()), allowed=(0.0, lim.stiffness_max),
-            )
-        d = cmd.damping_ratio
-        if d.min() < lim.damping_min or d.max() > lim.damping_max:
-            raise CommandRejected(
-                f"damping ratio [{d.min():.3f}, {d.max():.3f}] outside "
+                f"damping ratio [{d_min:.3f}, {d_max:.3f}] outside "
                 f"[{lim.damping_min}, {lim.damping_max}]",
-                reason="damping", value=(float(d.min()), float(d.max())),
+                reason="damping", value=(float(d_min), float(d_max)),
                 allowed=(lim.damping_min, lim.damping_max),
             )
-        if cmd.tau_ff is not None and (np.abs(cmd.tau_ff) > lim.tau_max).any():
+        if cmd.tau_ff is not None and any(
+                abs(t) > m for t, m in zip(cmd.tau_ff.tolist(), self._tau_max_list, strict=True)):
             raise CommandRejected("feed-forward torque above the joint torque limits",
                                   reason="torque", allowed=lim.tau_max.tolist())
-        ref = self._q_hold if self.status is DriverStatus.HOLD else self._q_cmd
-        step = np.abs(q - ref)
-        if self.status is DriverStatus.HOLD:
-            if step.max() > lim.resume_tolerance:
-                j = int(np.argmax(step))
+        holding = self.status is DriverStatus.HOLD
+        ref = (self._q_hold if holding else self._q_cmd).tolist()
+        step = [abs(a - b) for a, b in zip(ql, ref, strict=True)]
+        if holding:
+            worst = max(step)
+            if worst > lim.resume_tolerance:
+                j = step.index(worst)
                 raise CommandRejected(
                     f"resume from HOLD needs a command within {lim.resume_tolerance} rad of the "
                     f"held pose; A{j + 1} is {step[j]:.4f} rad away",
@@ -328,10 +343,11 @@ class DriverCore:
                 )
             return
         elapsed = min(max(now - self._last_cmd_time, self.dt), self.command_timeout)
-        allowed = lim.step_slack * lim.qd_max * elapsed
-        over = step > allowed
-        if over.any():
-            j = int(np.argmax(step / allowed))
+        # allowed = (step_slack * qd_max) * elapsed, the same floats as the vector form
+        if any(st > r * elapsed for st, r in zip(step, self._step_rate_list, strict=True)):
+            allowed = lim.step_slack * lim.qd_max * elapsed
+            ratios = (np.asarray(step) / allowed).tolist()
+            j = ratios.index(max(ratios))
             raise CommandRejected(
                 f"A{j + 1} steps {step[j]:.4f} rad in {elapsed * 1e3:.1f} ms, above "
                 f"{allowed[j]:.4f} rad ({lim.qd_max[j]:.3f} rad/s max)",
@@ -342,11 +358,17 @@ class DriverCore:
         if self.status is DriverStatus.COMMANDING:
             # the stream's velocity per cycle: a loss run of k spans k + 1 cycles and steps
             # k + 1 commands; from IDLE or HOLD nothing is known (0)
-            np.subtract(cmd.q_des, self._q_last, out=self._v_cycle)
-            self._v_cycle /= max(self._cycles, 1)
-            top = self.limits.qd_max * self.dt
-            np.clip(self._v_cycle, -top, top, out=self._v_cycle)
-            self._moving = bool(self._v_cycle.any())
+            v = self._v_cycle
+            np.subtract(cmd.q_des, self._q_last, out=v)
+            if self._cycles > 1:
+                v /= self._cycles
+            if self._top_dt != self.dt:  # the cycle is known once the backend is open
+                self._top_dt = self.dt
+                self._top = self.limits.qd_max * self.dt
+                self._neg_top = -self._top
+            np.minimum(v, self._top, out=v)  # the clip as two ufuncs (no NaN: decoded)
+            np.maximum(v, self._neg_top, out=v)
+            self._moving = np.count_nonzero(v) > 0
         else:
             self._stop_extrapolating()
         self._q_last[:] = cmd.q_des

@@ -19,6 +19,8 @@ returns is its own array, overwritten by the next call. No I/O, no clock, not th
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from cdmp.errors import DriverError
@@ -101,7 +103,9 @@ class JointImpedanceLaw:
                                       self.tau, self._tmp)
         k[:] = stiffness
         zeta[:] = damping_ratio
-        if not self._gains.min() >= 0.0:  # also refuses NaN (the min of one is NaN)
+        gains = self._gains.tolist()  # 14 Python floats: cheaper than a numpy reduction
+        g_sum = sum(gains)
+        if not (min(gains) >= 0.0 and g_sum == g_sum):  # the sum is NaN if any one is
             raise DriverError(
                 f"stiffness and damping ratio must be >= 0, got {k.tolist()}, "
                 f"{zeta.tolist()}",
@@ -120,7 +124,8 @@ class JointImpedanceLaw:
             tau += tau_bias
         if tau_ff is not None:
             tau += tau_ff
-        if not np.isfinite(tau).all():
+        # the sum of 7 finite torques is finite; one inf or NaN makes it inf or NaN
+        if not math.isfinite(sum(tau.tolist())):
             raise DriverError(
                 "joint impedance command gives a non-finite torque (NaN/inf in q_des, "
                 "stiffness or tau_ff)",

@@ -90,6 +90,12 @@ class Tick(NamedTuple):
     tau_ff: np.ndarray | None = None  # [N m], the RUN's ``feedforward`` option
 
 
+def _clip_alpha(alpha: float) -> float:
+    """The phase rate as published: within +-1e3 (a NaN stays NaN, as np.clip's)."""
+    a = float(alpha)
+    return a if -1e3 <= a <= 1e3 or a != a else (1e3 if a > 0.0 else -1e3)
+
+
 class GeneratorMachine:
     """The generator's logic. Not thread-safe: drive it from the loop thread only.
 
@@ -653,8 +659,9 @@ class GeneratorMachine:
                 rel.apply(dt, q_next, self._q_des)
             else:
                 self._q_des[:] = q_next
-            self._goal_distance = float(np.linalg.norm(st.tcp_pose[:3] - self._goal[:3]))
-            self._error = float(np.linalg.norm(st.tcp_pose[:3] - y[:3]))
+            tcp = st.tcp_pose[:3].tolist()  # (math.dist on 3 floats: no numpy temporaries)
+            self._goal_distance = math.dist(tcp, self._goal[:3].tolist())
+            self._error = math.dist(tcp, y[:3].tolist())
         else:
             if releasing:
                 rel.apply(dt, y, self._q_des)
@@ -693,7 +700,7 @@ class GeneratorMachine:
             seq=seq, stamp=stamp, state=self.state,
             primitive=self._motion_name if r is not None else "",
             space=self._space.value, phase=float(r.phase) if r is not None else 0.0,
-            alpha=float(np.clip(r.alpha, -1e3, 1e3)) if r is not None else 0.0,
+            alpha=_clip_alpha(r.alpha) if r is not None else 0.0,
             rate_hz=self.rate_hz, tick_period_us_mean=stats.period_us_mean,
             jitter_us_p99=max(stats.jitter_us_p99, 0.0), overruns=stats.overruns,
             ticks=stats.ticks, driver_fresh=self.state is not GeneratorState.NO_DRIVER,
@@ -708,7 +715,7 @@ class GeneratorMachine:
         return GeneratorTelemetry(
             seq=seq, stamp=stamp, robot_time=st.robot_time if st else 0.0,
             state=self.state, phase=float(r.phase) if r is not None else 0.0,
-            alpha=float(np.clip(r.alpha, -1e3, 1e3)) if r is not None else 0.0,
+            alpha=_clip_alpha(r.alpha) if r is not None else 0.0,
             q_des=self._q_des, q=st.q if st is not None else self._q_des,
             y=self._y, force=self._force, error=self._error, manipulability=self._manip,
         )

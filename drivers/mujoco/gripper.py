@@ -45,6 +45,7 @@ class Gripper:
         self._finger_qpos = np.array(
             [m.jnt_qposadr[m.joint(f"finger_{s}_joint").id] for s in ("left", "right")]
         )
+        self._finger_a, self._finger_b = (int(i) for i in self._finger_qpos)
         self._welds = {
             name.removeprefix("grasp_"): i
             for i, name in enumerate(object_names(m, mujoco.mjtObj.mjOBJ_EQUALITY, m.neq))
@@ -57,7 +58,8 @@ class Gripper:
     @property
     def opening(self) -> float:
         """Distance between the finger pads [m] (0 closed, 0.08 fully open)."""
-        return float(self._data.qpos[self._finger_qpos].sum())
+        qpos = self._data.qpos  # two scalar reads: a fancy index and a sum cost 10x more
+        return float(qpos[self._finger_a] + qpos[self._finger_b])
 
     @property
     def grasped(self) -> str | None:

@@ -121,6 +121,8 @@ class IiwaSim:
         self._bias = d.qfrc_bias[:_N]
         self._passive = d.qfrc_passive[:_N]
         self._actuator = d.qfrc_actuator[:_N]
+        self._mass = d.M  # the joint-space inertia (CSR): a view taken once (a fresh one per
+        # step made the diagonal's gather 4 us instead of 1.3)
 
         # Preallocated work buffers.
         self._law = JointImpedanceLaw(np.array(iiwa14.TAU_MAX))
@@ -331,7 +333,7 @@ class IiwaSim:
                 (NaN/inf input); the simulation is then left untouched.
         """
         m, d = self._model, self._data
-        np.take(d.M, self._mdiag_index, out=self._mdiag)
+        self._mdiag[:] = self._mass[self._mdiag_index]
         # the law shared with the FRI driver (drivers.impedance), g(q) inside the clip
         tau = self._law.compute(q_des, stiffness, damping_ratio, self._q, self._qd,
                                 self._mdiag, tau_ff, tau_bias=self._g)

@@ -162,3 +162,37 @@ def test_5_4_open_loop_prediction_lags_a_moved_goal_more_the_further_it_moves():
     err = [r["err_x_T_mm"] for r in rows]
     assert err[0] > err[1] > err[2], err
     assert rows[0]["goal_x"] > rows[1]["goal_x"] and abs(rows[2]["goal_x"] - 0.7) < 1e-6
+
+
+def test_the_lab_runs_at_most_jobs_systems_at_once_and_checks_jobs(tmp_path):
+    """5.8's runs and the shared launch take a slot each: two holders meet (both slots held
+    at once), a third cannot take one until a holder lets go; jobs out of range are refused."""
+    import threading
+
+    import pytest
+
+    from cdmp.apps.experiments.common import MAX_JOBS, Lab, default_jobs
+    from cdmp.errors import ConfigError
+
+    lab = Lab(None, tmp_path, jobs=2)
+    both = threading.Barrier(2, timeout=10)
+    third: list[bool] = []
+
+    def hold() -> None:
+        with lab.slot():
+            both.wait()  # passes only with both slots held at once
+            if not third:
+                third.append(lab._slots.acquire(blocking=False))
+            both.wait()
+
+    threads = [threading.Thread(target=hold) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(15)
+    assert third == [False]
+    assert lab._slots.acquire(blocking=False) and lab._slots.acquire(blocking=False)
+    for bad in (0, MAX_JOBS + 1, 1.5, None):
+        with pytest.raises(ConfigError):
+            Lab(None, tmp_path, jobs=bad)
+    assert 1 <= default_jobs() <= MAX_JOBS

@@ -78,3 +78,14 @@ def test_closing_the_shared_bus_leaves_the_session_to_its_owner(monkeypatch):
         Bus("driver").share("tool")
     with pytest.raises(BusError, match="not open"):
         Bus("driver").share("generator")
+
+
+def test_free_base_ports_asked_from_threads_at_once_are_all_different():
+    """Two cells launched at once from one process (5.8's runs beside each other) each ask
+    for a port range before either listens: the ranges handed out never repeat."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(8) as pool:
+        bases = list(pool.map(lambda _: free_base_port(), range(100)))
+    assert len(set(bases)) == len(bases)
+    assert all(20000 <= b < 32760 and b % 8 == 0 for b in bases)

@@ -298,3 +298,80 @@ def test_extrapolate_cycles_is_checked(bad):
 
     with pytest.raises(ConfigError, match="extrapolate_cycles"):
         DriverCore(extrapolate_cycles=bad)
+
+
+def _vector_verdict(c: DriverCore, cmd: JointCommand, now: float) -> str:
+    """The guard's checks written with numpy vectors, as they were before the guard moved to
+    Python floats: the reference of the test below (first failing check, or "ok")."""
+    lim = c.limits
+    q = cmd.q_des
+    if ((q < c._lo) | (q > c._hi)).any():
+        return "joint_limit"
+    if cmd.stiffness.max() > lim.stiffness_max:
+        return "stiffness"
+    d = cmd.damping_ratio
+    if d.min() < lim.damping_min or d.max() > lim.damping_max:
+        return "damping"
+    if cmd.tau_ff is not None and (np.abs(cmd.tau_ff) > lim.tau_max).any():
+        return "torque"
+    if c.status is DriverStatus.HOLD:
+        return "far_from_hold" if np.abs(q - c._q_hold).max() > lim.resume_tolerance else "ok"
+    elapsed = min(max(now - c._last_cmd_time, c.dt), c.command_timeout)
+    return "step" if (np.abs(q - c._q_cmd) > lim.step_slack * lim.qd_max * elapsed).any() \
+        else "ok"
+
+
+def test_the_guard_judges_seeded_commands_at_its_bounds_as_the_vector_checks_do():
+    """2000 seeded random commands, each one value drawn on or about a bound (a joint limit,
+    the step allowance, the stiffness or damping range, the torque limit, the resume
+    tolerance) from a driver commanding or holding: the guard refuses exactly those the
+    vector form of its checks refuses, naming the same check and the same joint."""
+    rng = np.random.default_rng(20261218)
+    # a stiffness bound within the schema's range, so that both sides of it reach the guard
+    lim = IIWA14_LIMITS.__class__(**{**IIWA14_LIMITS.__dict__, "stiffness_max": 1000.0})
+    seen = {}
+    for i in range(2000):
+        c = DriverCore(lim, dt=0.001, command_timeout=0.02)
+        m = _measured()
+        c.start(m)
+        assert c.offer(_cmd(1, HOME), 0.0, m)
+        if i % 5 == 4:
+            c.hold(HOME, "test")
+        now = float(rng.choice([0.001, 0.004, 0.03]))
+        q = HOME + rng.uniform(-1e-4, 1e-4, 7)
+        k = np.full(7, 300.0)
+        d = np.full(7, 0.9)
+        tau_ff = None
+        j = int(rng.integers(7))
+        ulp = float(rng.choice([-1.0, 0.0, 1.0])) * float(rng.choice([1e-12, 1e-9, 1e-6]))
+        what = int(rng.integers(6))
+        if what == 0:  # a joint limit, either side
+            q[j] = (c._lo[j] if rng.random() < 0.5 else c._hi[j]) + ulp
+        elif what == 1:  # the step allowance (from the last command, HOME)
+            elapsed = min(max(now, c.dt), c.command_timeout)
+            q[j] = HOME[j] + float(rng.choice([-1, 1])) * (
+                lim.step_slack * lim.qd_max[j] * elapsed + ulp)
+        elif what == 2:
+            k[j] = lim.stiffness_max + ulp * 1e3
+        elif what == 3:
+            d[j] = (lim.damping_min if rng.random() < 0.5 else lim.damping_max) + ulp
+        elif what == 4:
+            tau_ff = np.zeros(7)
+            tau_ff[j] = float(rng.choice([-1, 1])) * (lim.tau_max[j] + ulp * 1e2)
+        else:  # the resume tolerance (from HOLD) or a plain small step
+            q[j] = HOME[j] + lim.resume_tolerance + ulp
+        try:
+            payload = encode(JointCommand(seq=2, stamp=time.time(), q_des=q, stiffness=k,
+                                          damping_ratio=d, tau_ff=tau_ff, state_seq=10**6))
+        except Exception:  # noqa: BLE001 - beyond the schema's range: the decoder's to refuse
+            continue
+        cmd = decode(payload, JointCommand)
+        want = _vector_verdict(c, cmd, now)
+        got = "ok" if c.offer(payload, now, m) else c.reason.split("(")[1].split(")")[0]
+        assert got == want, (i, what, j, ulp, c.reason)
+        if want != "ok" and want != "far_from_hold":
+            assert f"A{j + 1}" in c.reason or want in ("stiffness", "damping", "torque")
+        seen[want] = seen.get(want, 0) + 1
+    # every verdict was exercised on both sides of its bound
+    assert set(seen) >= {"ok", "joint_limit", "step", "stiffness", "damping", "torque",
+                         "far_from_hold"}, seen

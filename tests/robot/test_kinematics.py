@@ -191,7 +191,9 @@ def test_ik_step_respects_velocity_limits(kin: Kinematics) -> None:
         q_next, info = kin.ik_step(q, far_pos, far_quat, DT, velocity_scale=scale)
         step = np.abs(q_next - q)
         assert np.all(step <= kin.qd_max * DT * scale + 1e-12)
-        assert step.max() == pytest.approx((kin.qd_max * DT * scale)[np.argmax(step / kin.qd_max)])
+        # the whole step is scaled until the binding joint is at its limit: the largest
+        # share of a joint's limit is 1 (two joints may share it, to rounding)
+        assert (step / (kin.qd_max * DT * scale)).max() == pytest.approx(1.0, abs=1e-9)
         assert info.velocity_scale < 1.0
 
 

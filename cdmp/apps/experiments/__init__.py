@@ -26,12 +26,13 @@ import importlib
 import shutil
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from pathlib import Path
 
 from cdmp.apps.demo import launch_cell
-from cdmp.apps.experiments.common import Lab, Result, write_report
+from cdmp.apps.experiments.common import MAX_JOBS, Lab, Result, default_jobs, write_report
 from cdmp.errors import ConfigError
 
 __all__ = ["EXPERIMENTS", "main", "run_experiments"]
@@ -67,8 +68,14 @@ def _failed(key: str, err: BaseException):
 
 
 def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = False,
-                    runs: int = 10, seed: int = 0, say=_say) -> list:
-    """Run the chosen experiments; write the report; return their Results (in order)."""
+                    runs: int = 10, seed: int = 0, jobs: int | None = None,
+                    say=_say) -> list:
+    """Run the chosen experiments; write the report; return their Results (in order).
+
+    ``jobs``: launched systems at once (default :func:`~.common.default_jobs`). Above 1,
+    5.8's task runs (each in its own launch) start as soon as its primitives are taught,
+    beside the shared launch's experiments and beside each other; every system runs in
+    lockstep on its own robot clock, so the figures are those of one run after another."""
 
     keys = only if only else list(EXPERIMENTS)
     unknown = [k for k in keys if k not in EXPERIMENTS]
@@ -77,20 +84,49 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
                           allowed=list(EXPERIMENTS))
     out.mkdir(parents=True, exist_ok=True)
     libdir = Path(tempfile.mkdtemp(prefix="cdmp-exp-lib-"))
-    lab = Lab(None, out, quick=quick, runs=runs, seed=seed, say=say, libdir=libdir)
+    lab = Lab(None, out, quick=quick, runs=runs, seed=seed, say=say, libdir=libdir,
+              jobs=default_jobs() if jobs is None else jobs)
     results: dict[str, object] = {}
     t0 = time.monotonic()
     shared = [k for k in keys if k != "5.8"]
+    beside: threading.Thread | None = None  # 5.8's runs beside the shared launch
+
+    def run_58() -> None:
+        w0 = time.monotonic()
+        say(f"5.8: {lab.runs} task runs, connector randomised within +-5 cm (seed {seed}), "
+            f"up to {lab.jobs} launched systems at once")
+        try:
+            res = _module("5.8").run(lab)
+            res.wall = time.monotonic() - w0
+            if lab.jobs > 1:
+                res.text.append(f"The runs ran up to {lab.jobs} launched systems at once"
+                                + (", beside the other experiments' launch" if beside else "")
+                                + f"; the wall time ({res.wall:.0f} s) overlaps theirs.")
+            results["5.8"] = res
+            say(f"5.8: {res.headline} (thesis {res.thesis}) -> {res.verdict}")
+        except Exception as e:
+            results["5.8"] = _failed("5.8", e)
+            say(f"5.8: FAILED ({type(e).__name__}: {e})")
+
     try:
-        with launch_cell(library=libdir, say=say) as cell:
+        # the shared launch is one of the systems running at once: its slot is taken before
+        # 5.8's runs can take theirs
+        with launch_cell(library=libdir, say=say) as cell, lab.slot():
             lab.cell = cell
-            for key in shared + (["5.8"] if "5.8" in keys else []):
+            if "5.8" in keys:  # taught first, so that its runs can start beside the others
+                try:
+                    say("5.8: teaching the task's three primitives (nominal connector)")
+                    lab.attempt(_module("5.8").prepare)
+                    if lab.jobs > 1 and shared:
+                        beside = threading.Thread(target=run_58, name="e58")
+                        beside.start()
+                except Exception as e:  # its runs need the primitives: 5.8 failed
+                    results["5.8"] = _failed("5.8", e)
+                    say(f"5.8: FAILED ({type(e).__name__}: {e})")
+                    lab.reset()
+            for key in shared:
                 w0, r0 = time.monotonic(), cell.robot_time()
                 try:
-                    if key == "5.8":
-                        say("5.8: teaching the task's three primitives (nominal connector)")
-                        lab.attempt(_module(key).prepare)
-                        continue
                     say(f"{key}: {_title(_module(key))}")
                     res = lab.attempt(_module(key).run)
                     res.wall, res.robot = time.monotonic() - w0, cell.robot_time() - r0
@@ -106,18 +142,11 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
                     continue
                 results[key] = res
             lab.cell = None
-        if "5.8" in keys and "5.8" not in results:
-            w0 = time.monotonic()
-            say(f"5.8: {lab.runs} task runs, connector randomised within +-5 cm (seed {seed})")
-            try:
-                res = _module("5.8").run(lab)
-                res.wall = time.monotonic() - w0
-                results["5.8"] = res
-                say(f"5.8: {res.headline} (thesis {res.thesis}) -> {res.verdict}")
-            except Exception as e:
-                results["5.8"] = _failed("5.8", e)
-                say(f"5.8: FAILED ({type(e).__name__}: {e})")
+        if beside is None and "5.8" in keys and "5.8" not in results:
+            run_58()
     finally:
+        if beside is not None:  # its launches serve the library folder removed below
+            beside.join()
         shutil.rmtree(libdir, ignore_errors=True)
     ordered = [results[k] for k in keys if k in results]
 
@@ -142,12 +171,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", type=int, default=None,
                     help="5.8 task runs (default 10, --quick 2)")
     ap.add_argument("--seed", type=int, default=0, help="seed of 5.8's connector poses")
+    ap.add_argument("--jobs", type=int, default=None, metavar="N",
+                    help="launched systems at once: 5.8's runs beside the other experiments "
+                         f"and each other (1-{MAX_JOBS}; default one per core, here "
+                         f"{default_jobs()}); the figures do not depend on it")
     args = ap.parse_args(argv)
     only = [k.strip() for k in args.only.split(",") if k.strip()] or None
     runs = args.runs if args.runs is not None else (2 if args.quick else 10)
     if runs < 1:
         raise ConfigError("--runs must be at least 1", value=runs)
-    results = run_experiments(args.out, only=only, quick=args.quick, runs=runs, seed=args.seed)
+    results = run_experiments(args.out, only=only, quick=args.quick, runs=runs, seed=args.seed,
+                              jobs=args.jobs)
     return 0 if results and all(r.ok for r in results) else 1
 
 

@@ -18,6 +18,7 @@ controls is a run's duration over its demonstration's.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -88,23 +89,33 @@ def run(lab: Lab) -> Result:
     nominal = lab.cache["burndy_nominal"]
     rng = np.random.default_rng(lab.seed)
     n = lab.runs
-    runs = []
-    for i in range(n):
-        pos = nominal + rng.uniform(-SPREAD, SPREAD, 3)
-        w0 = time.monotonic()
-        for attempt in range(2):
-            r, fault = _task_run(lab, pos)
-            if r["ok"] or not fault or attempt:
-                break
-            lab.say(f"5.8 run {i + 1}: supervisor FAULT ({fault}) from the machine's load; "
-                    "running it again in a fresh launch")
+    poses = [nominal + rng.uniform(-SPREAD, SPREAD, 3) for _ in range(n)]
+
+    def one(i: int, pos: np.ndarray) -> dict:
+        with lab.slot():  # at most lab.jobs launched systems at a time
+            w0 = time.monotonic()
+            for attempt in range(2):
+                r, fault = _task_run(lab, pos)
+                if r["ok"] or not fault or attempt:
+                    break
+                lab.say(f"5.8 run {i + 1}: supervisor FAULT ({fault}) from the machine's load; "
+                        "running it again in a fresh launch")
+            wall = time.monotonic() - w0
         steps = {PRIMITIVES[j]: d for j, (_, d) in enumerate(r["steps"][:3])}
-        runs.append({"pos": pos, "ok": r["ok"], "duration": r["duration"], "steps": steps,
-                     "wall": time.monotonic() - w0, "states": r["states"],
-                     "events": r["events"], "fault": fault, "attempts": attempt + 1})
         lab.say(f"5.8 run {i + 1}/{n}: connector at {np.round(pos, 3).tolist()} -> "
                 f"{'SUCCESS' if r['ok'] else 'FAILED'} in {r['duration']:.1f} s robot time "
-                f"({time.monotonic() - w0:.0f} s wall)")
+                f"({wall:.0f} s wall)")
+        return {"pos": pos, "ok": r["ok"], "duration": r["duration"], "steps": steps,
+                "wall": wall, "states": r["states"], "events": r["events"], "fault": fault,
+                "attempts": attempt + 1}
+
+    # each run is its own launch in lockstep (robot time): runs beside each other give the
+    # same figures as one after the other, in less wall time on a machine with cores to spare
+    if lab.jobs > 1 and n > 1:
+        with ThreadPoolExecutor(min(lab.jobs, n), thread_name_prefix="e58") as pool:
+            runs = list(pool.map(one, range(n), poses))
+    else:
+        runs = [one(i, pos) for i, pos in enumerate(poses)]
     ok_runs = [r for r in runs if r["ok"]]
     first = [r for r in ok_runs if r["attempts"] == 1]
     retried = [i + 1 for i, r in enumerate(runs) if r["attempts"] > 1]

@@ -8,8 +8,11 @@ result: every figure reported next to them is measured at run time.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,14 +22,25 @@ import numpy as np
 from cdmp.apps.cell import Cell
 from cdmp.apps.demo import reach_waypoints, teach_one
 from cdmp.apps.report import table
-from cdmp.errors import SupervisorError
+from cdmp.errors import ConfigError, SupervisorError
 from cdmp.protocol import GeneratorState, Mode
 from cdmp.robot.kinematics import Kinematics
 from controller.policy import primitive_dict
 from generator import Primitive
 
 __all__ = ["THESIS", "Check", "Lab", "Result", "Track", "track", "fk_many", "rmse", "versus",
-           "REACH", "REACH_OFFSET", "RUNNING_STATES", "wait_generator", "write_report"]
+           "REACH", "REACH_OFFSET", "RUNNING_STATES", "MAX_JOBS", "default_jobs",
+           "wait_generator", "write_report"]
+
+MAX_JOBS = 8
+"""The most launched systems :class:`Lab` lets run at once."""
+
+
+def default_jobs() -> int:
+    """Launched systems to run at once by default: one per core this process may use (a
+    lockstep system keeps about one core busy), at most :data:`MAX_JOBS`."""
+    return max(1, min(MAX_JOBS, len(os.sched_getaffinity(0))))
+
 
 REACH = "exp-reach"
 """The primitive of experiments 5.3-5.7: a reach like the demo's reach-object-vicinity, taught
@@ -133,11 +147,18 @@ class Lab:
         runs: 5.8 repetitions.
         seed: seed of the randomised connector poses.
         say: progress printer.
+        jobs: how many launched systems may run at once (5.8's runs in fresh launches beside
+            each other and beside the shared launch: :meth:`slot`).
     """
 
     def __init__(self, cell: Cell | None, out: Path, *, quick: bool = False,
                  runs: int = 10, seed: int = 0, say: Callable[[str], None] = print,
-                 libdir: Path | None = None) -> None:
+                 libdir: Path | None = None, jobs: int = 1) -> None:
+        if not (isinstance(jobs, int) and 1 <= jobs <= MAX_JOBS):
+            raise ConfigError(f"jobs must be a whole number in [1, {MAX_JOBS}], got {jobs!r}",
+                              value=jobs, allowed=(1, MAX_JOBS))
+        self.jobs = jobs
+        self._slots = threading.BoundedSemaphore(jobs)
         self.cell = cell
         self.out = out
         self.quick = quick
@@ -149,6 +170,13 @@ class Lab:
         self.reach_report: dict | None = None
         self.home_q: np.ndarray | None = None
         self.cache: dict[str, Any] = {}
+
+    @contextlib.contextmanager
+    def slot(self) -> Iterator[None]:
+        """Hold one of the :attr:`jobs` slots while a launched system runs (blocks until one
+        is free): at most ``jobs`` systems share the machine's cores at a time."""
+        with self._slots:
+            yield
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
