@@ -176,7 +176,7 @@ class DriverCore:
                 not 0 <= extrapolate_cycles <= 20):
             raise ConfigError(f"extrapolate_cycles {extrapolate_cycles!r} must be a whole "
                               "number in [0, 20]", value=extrapolate_cycles, allowed=(0, 20))
-        self.limits = limits
+        self._limits = limits
         self.dt = dt
         self.command_timeout = command_timeout
         self.driver = driver
@@ -237,6 +237,11 @@ class DriverCore:
         """Leave FAULT into HOLD at the measured pose."""
         self._fault = ""
         self._enter_hold(measured.q, "fault cleared: holding")
+
+    @property
+    def limits(self) -> GuardLimits:
+        """What the guard accepts (fixed at construction: the guard caches it as floats)."""
+        return self._limits
 
     @property
     def setpoint(self) -> Setpoint:

@@ -124,8 +124,9 @@ class JointImpedanceLaw:
             tau += tau_bias
         if tau_ff is not None:
             tau += tau_ff
-        # the sum of 7 finite torques is finite; one inf or NaN makes it inf or NaN
-        if not math.isfinite(sum(tau.tolist())):
+        # the sum of 7 finite torques is finite (unless it overflows: then ask numpy); one
+        # inf or NaN makes it inf or NaN
+        if not math.isfinite(sum(tau.tolist())) and not np.isfinite(tau).all():
             raise DriverError(
                 "joint impedance command gives a non-finite torque (NaN/inf in q_des, "
                 "stiffness or tau_ff)",

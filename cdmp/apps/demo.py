@@ -22,6 +22,7 @@ import math
 import shutil
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -159,10 +160,15 @@ def task_for(poses: dict) -> dict:
 
 
 def run_task(cell: Cell, task: dict, *,
-             obstacle: dict | PathObstacle | None = None) -> dict:
+             obstacle: dict | PathObstacle | None = None,
+             stop: threading.Event | None = None) -> dict:
     """Run ``task`` from the start pose and wait for its end. ``obstacle``: the sim's
     ``obstacle add`` arguments (placed before the run) or a :class:`PathObstacle` (appears
-    while the robot moves); on the collision's HOLD the operator removes it and resumes."""
+    while the robot moves); on the collision's HOLD the operator removes it and resumes.
+
+    Raises:
+        CdmpError: ``stop`` was set while the task ran (the caller is being stopped).
+    """
     appears = obstacle if isinstance(obstacle, PathObstacle) else None
     cell.mode(Mode.IDLE)
     cell.sim.reset()
@@ -185,6 +191,8 @@ def run_task(cell: Cell, task: dict, *,
     result_extra: dict = {}
     deadline = time.monotonic() + 600
     while time.monotonic() < deadline:
+        if stop is not None and stop.is_set():
+            raise CdmpError("stopped while the task ran", value=task.get("name"))
         pending = appears is not None and appears.where is None
         if pending:
             appears()

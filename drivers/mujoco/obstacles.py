@@ -27,6 +27,7 @@ import numpy as np
 from cdmp.errors import DriverError, SimError
 from cdmp.robot import iiwa14
 
+from .cues import CUE_STARTS_MAX, Cue
 from .inputs import as_unit_quat, as_vector
 
 __all__ = ["OBSTACLE_SHAPES", "Obstacle", "ObstacleSlots", "place_clear", "CUE_STARTS_MAX"]
@@ -38,36 +39,6 @@ GLIDE_SPEED_MAX = 2.0
 """The fastest an obstacle may glide [m/s] (a hand's quick push is about 1 m/s)."""
 GLIDE_FORCE_MAX = 1000.0
 """The largest force limit [N] a glide may have."""
-CUE_STARTS_MAX = 32
-"""The most start positions a cue may try."""
-
-
-class _Cue:
-    """A parked obstacle waiting for the TCP (:meth:`ObstacleSlots.cue`): its candidates,
-    tried in order, and the next one to try."""
-
-    __slots__ = ("nears", "radius", "starts", "ends", "speed", "limit", "clearance", "next",
-                 "best", "solref", "across")
-
-    def __init__(self, nears: np.ndarray, radius: float, starts: np.ndarray, ends: np.ndarray,
-                 speed: float, limit: float, clearance: float, solref: np.ndarray,
-                 across: np.ndarray | None) -> None:
-        self.solref = solref  # its contact softness (parking resets the slot's)
-        self.across = across  # (k, 3) unit normals of the planes to reach, or None
-        self.nears, self.radius = nears, radius  # (k, 3) [m], [m]
-        self.starts, self.ends = starts, ends  # (k, 3) [m]
-        self.speed, self.limit, self.clearance = speed, limit, clearance  # [m/s], [N], [m]
-        self.next = 0  # the candidate whose point the TCP has not reached yet
-        self.best = ""  # why the first refused candidate was
-
-    def reached(self, k: int, tcp: np.ndarray, delta: np.ndarray) -> bool:
-        """Whether the TCP has reached candidate ``k``'s point (``delta``: a work array)."""
-        np.subtract(tcp, self.nears[k], out=delta)
-        if float(delta @ delta) > self.radius * self.radius:
-            return False
-        return self.across is None or float(delta @ self.across[k]) >= 0.0
-
-
 class Obstacle(NamedTuple):
     """A run-time obstacle.
 
@@ -146,7 +117,7 @@ class ObstacleSlots:
         # name: (target [m], speed [m/s], force limit [N] or inf)
         self._glides: dict[str, tuple[np.ndarray, float, float]] = {}
         self._delta = np.zeros(3)  # advance()'s work array
-        self._cues: dict[str, _Cue] = {}  # name: a parked obstacle waiting for the TCP
+        self._cues: dict[str, Cue] = {}  # name: a parked obstacle waiting for the TCP
         self.cue_report: dict[str, dict] = {}  # name: what its cue did (see cue())
         self._solref_default = model.geom_solref.copy()  # obstacles may be made softer per add
         self._robot_geoms = _robot_collision_geoms(model)
@@ -317,6 +288,10 @@ class ObstacleSlots:
         if name in self._cues:
             raise SimError(f"obstacle {name!r} waits for the TCP (a cue): remove it to move it",
                            value=name)
+        ended = self.cue_report.get(name, {}).get("state")
+        if ended in ("refused", "dropped"):  # parked: invisible, at the default softness
+            raise SimError(f"obstacle {name!r} is a cue that was {ended} and stays parked out "
+                           "of the scene: remove it, then add or cue it again", value=name)
         if name in self._glides:
             obstacle = self._sync(name)
         position = np.array(as_vector(pos, 3, "pos"))  # (a copy: a glide keeps it)
@@ -364,11 +339,12 @@ class ObstacleSlots:
             across: Any = None) -> Obstacle:
         """Add an obstacle that waits, parked out of the scene, for the TCP. Its candidates
         (``starts`` [m] and ``ends`` [m], one ``near`` point [m] for all or one each) are
-        tried in order: once the TCP is within ``radius`` [m] of a candidate's point, in that
-        physics step, the obstacle appears at its start if that is at least ``clearance`` [m]
-        from the arm, and glides to its end at ``speed`` [m/s] (pushing with at most
-        ``force_limit`` [N], as :meth:`move`; a start equal to its end: it just appears);
-        otherwise the next candidate is tried (at once if its point is as near). With
+        tried in order: once the TCP is within ``radius`` [m] of a candidate's point (the
+        first such from the last one tried on: a point it went by farther off is passed over),
+        in that physics step, the obstacle appears at its start if that is at least
+        ``clearance`` [m] from the arm, and glides to its end at ``speed`` [m/s] (pushing with
+        at most ``force_limit`` [N], as :meth:`move`; a start equal to its end: it just
+        appears); otherwise the next candidate is tried (at once if its point is as near). With
         ``across`` (a direction, or one per candidate: the path's there), a point is reached
         only once the TCP, within ``radius``, is also past the plane through it normal to that
         direction: a TCP that tracks its path a few centimetres off still reaches it, at the
@@ -377,7 +353,8 @@ class ObstacleSlots:
         with the ``start`` index, the ``clearance`` [m] and the ``tcp`` [m] it fired at, or
         ``"refused"`` with
         ``why`` (the simulator adds the robot ``time`` [s] of either), or ``"dropped"`` by a
-        reset while it waited.
+        reset while it waited. A refused or dropped cue's obstacle stays parked and cannot be
+        moved (it would enter the scene invisible, at the default softness): remove it.
 
         Raises:
             SimError: what :meth:`add` or :meth:`move` refuse, starts, ends and points of
@@ -433,15 +410,16 @@ class ObstacleSlots:
         solref = self._model.geom_solref[slot.geom].copy()
         self._park(slot)
         self._placed[name] = (obstacle._replace(pos=tuple(slot.park)), slot)
-        self._cues[name] = _Cue(c, float(radius), a, b, float(speed), limit, float(clearance),
+        self._cues[name] = Cue(c, float(radius), a, b, float(speed), limit, float(clearance),
                                 solref, normals)
         self.cue_report[name] = {"state": "waiting"}
         self._on_change()
         return self._placed[name][0]
 
-    def _try(self, name: str, cue: _Cue, tcp: np.ndarray) -> bool:
-        """The TCP is near ``cue``'s next candidate's point: try it, and the ones after whose
-        points are as near; True once the cue is done (placed, or every candidate refused)."""
+    def _try(self, name: str, cue: Cue, tcp: np.ndarray) -> bool:
+        """The TCP has reached ``cue``'s candidate :attr:`Cue.next`'s point: try it, and the
+        ones after it whose points it has reached too; True once the cue is done (placed, or
+        every candidate tried: refused)."""
         obstacle, slot = self._placed[name]
         m, d = self._model, self._data
         delta = self._delta
@@ -488,10 +466,11 @@ class ObstacleSlots:
         none: an empty tuple)."""
         fired: tuple[str, ...] | list[str] = ()
         if self._cues and tcp is not None:
-            delta = self._delta
             near = None
             for name, cue in self._cues.items():
-                if cue.reached(cue.next, tcp, delta):
+                k = cue.first_reached(tcp)
+                if k >= 0:
+                    cue.next = k  # the ones before it were passed over, not reached
                     near = [name] if near is None else [*near, name]
             if near is not None:
                 fired = [name for name in near if self._try(name, self._cues[name], tcp)]

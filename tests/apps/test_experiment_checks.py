@@ -180,9 +180,8 @@ def test_the_lab_runs_at_most_jobs_systems_at_once_and_checks_jobs(tmp_path):
 
     def hold() -> None:
         with lab.slot():
-            both.wait()  # passes only with both slots held at once
-            if not third:
-                third.append(lab._slots.acquire(blocking=False))
+            if both.wait() == 0:  # passes only with both slots held at once; one thread
+                third.append(lab._slots.acquire(blocking=False))  # then tries a third
             both.wait()
 
     threads = [threading.Thread(target=hold) for _ in range(2)]
@@ -192,7 +191,7 @@ def test_the_lab_runs_at_most_jobs_systems_at_once_and_checks_jobs(tmp_path):
         t.join(15)
     assert third == [False]
     assert lab._slots.acquire(blocking=False) and lab._slots.acquire(blocking=False)
-    for bad in (0, MAX_JOBS + 1, 1.5, None):
+    for bad in (0, MAX_JOBS + 1, 1.5, None, True):
         with pytest.raises(ConfigError):
             Lab(None, tmp_path, jobs=bad)
     assert 1 <= default_jobs() <= MAX_JOBS

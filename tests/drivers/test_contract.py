@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import msgpack
@@ -305,8 +306,9 @@ def _vector_verdict(c: DriverCore, cmd: JointCommand, now: float) -> str:
     Python floats: the reference of the test below (first failing check, or "ok")."""
     lim = c.limits
     q = cmd.q_des
-    if ((q < c._lo) | (q > c._hi)).any():
-        return "joint_limit"
+    bad = (q < c._lo) | (q > c._hi)
+    if bad.any():
+        return f"joint_limit A{int(np.argmax(bad)) + 1}"
     if cmd.stiffness.max() > lim.stiffness_max:
         return "stiffness"
     d = cmd.damping_ratio
@@ -315,10 +317,12 @@ def _vector_verdict(c: DriverCore, cmd: JointCommand, now: float) -> str:
     if cmd.tau_ff is not None and (np.abs(cmd.tau_ff) > lim.tau_max).any():
         return "torque"
     if c.status is DriverStatus.HOLD:
-        return "far_from_hold" if np.abs(q - c._q_hold).max() > lim.resume_tolerance else "ok"
+        step = np.abs(q - c._q_hold)
+        return f"far_from_hold A{int(np.argmax(step)) + 1}" \
+            if step.max() > lim.resume_tolerance else "ok"
     elapsed = min(max(now - c._last_cmd_time, c.dt), c.command_timeout)
-    return "step" if (np.abs(q - c._q_cmd) > lim.step_slack * lim.qd_max * elapsed).any() \
-        else "ok"
+    step, allowed = np.abs(q - c._q_cmd), lim.step_slack * lim.qd_max * elapsed
+    return f"step A{int(np.argmax(step / allowed)) + 1}" if (step > allowed).any() else "ok"
 
 
 def test_the_guard_judges_seeded_commands_at_its_bounds_as_the_vector_checks_do():
@@ -342,15 +346,18 @@ def test_the_guard_judges_seeded_commands_at_its_bounds_as_the_vector_checks_do(
         k = np.full(7, 300.0)
         d = np.full(7, 0.9)
         tau_ff = None
-        j = int(rng.integers(7))
+        j, j2 = (int(v) for v in rng.choice(7, 2, replace=False))  # two joints at a bound
         ulp = float(rng.choice([-1.0, 0.0, 1.0])) * float(rng.choice([1e-12, 1e-9, 1e-6]))
+        ulp2 = float(rng.choice([-1.0, 1.0])) * float(rng.choice([1e-12, 1e-9, 1e-6]))
         what = int(rng.integers(6))
-        if what == 0:  # a joint limit, either side
-            q[j] = (c._lo[j] if rng.random() < 0.5 else c._hi[j]) + ulp
-        elif what == 1:  # the step allowance (from the last command, HOME)
-            elapsed = min(max(now, c.dt), c.command_timeout)
-            q[j] = HOME[j] + float(rng.choice([-1, 1])) * (
-                lim.step_slack * lim.qd_max[j] * elapsed + ulp)
+        if what == 0:  # a joint limit, either side (which joint is named: the first over)
+            for jj, u in ((j, ulp), (j2, ulp2)):
+                q[jj] = (c._lo[jj] if rng.random() < 0.5 else c._hi[jj]) + u
+        elif what == 1:  # the step allowance (from the last command, HOME): the joint named
+            elapsed = min(max(now, c.dt), c.command_timeout)  # is the one most over it
+            for jj, u in ((j, ulp), (j2, ulp2 * rng.uniform(1, 1e3))):
+                q[jj] = HOME[jj] + float(rng.choice([-1, 1])) * (
+                    lim.step_slack * lim.qd_max[jj] * elapsed + u)
         elif what == 2:
             k[j] = lim.stiffness_max + ulp * 1e3
         elif what == 3:
@@ -358,8 +365,9 @@ def test_the_guard_judges_seeded_commands_at_its_bounds_as_the_vector_checks_do(
         elif what == 4:
             tau_ff = np.zeros(7)
             tau_ff[j] = float(rng.choice([-1, 1])) * (lim.tau_max[j] + ulp * 1e2)
-        else:  # the resume tolerance (from HOLD) or a plain small step
+        else:  # the resume tolerance (from HOLD: the joint named is the farthest)
             q[j] = HOME[j] + lim.resume_tolerance + ulp
+            q[j2] = HOME[j2] - lim.resume_tolerance - ulp2 * rng.uniform(1, 1e3)
         try:
             payload = encode(JointCommand(seq=2, stamp=time.time(), q_des=q, stiffness=k,
                                           damping_ratio=d, tau_ff=tau_ff, state_seq=10**6))
@@ -367,11 +375,12 @@ def test_the_guard_judges_seeded_commands_at_its_bounds_as_the_vector_checks_do(
             continue
         cmd = decode(payload, JointCommand)
         want = _vector_verdict(c, cmd, now)
-        got = "ok" if c.offer(payload, now, m) else c.reason.split("(")[1].split(")")[0]
-        assert got == want, (i, what, j, ulp, c.reason)
-        if want != "ok" and want != "far_from_hold":
-            assert f"A{j + 1}" in c.reason or want in ("stiffness", "damping", "torque")
-        seen[want] = seen.get(want, 0) + 1
+        accepted = c.offer(payload, now, m)
+        got = "ok" if accepted else c.reason.split("(")[1].split(")")[0]
+        assert got == want.split(" ")[0], (i, what, j, j2, ulp, c.reason)
+        if " A" in want:  # the same joint named
+            assert re.search(rf"\b{want.split(' ')[1]}\b", c.reason), (want, c.reason)
+        seen[want.split(" ")[0]] = seen.get(want.split(" ")[0], 0) + 1
     # every verdict was exercised on both sides of its bound
     assert set(seen) >= {"ok", "joint_limit", "step", "stiffness", "damping", "torque",
                          "far_from_hold"}, seen

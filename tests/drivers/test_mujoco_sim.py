@@ -318,6 +318,15 @@ def _sweep(sim: IiwaSim, q0: np.ndarray, dq: np.ndarray, steps: int):
         yield k
 
 
+def _fired_at(sim: IiwaSim, name: str, q0: np.ndarray, dq: np.ndarray, steps: int):
+    """Sweep the arm (:func:`_sweep`); the step at which cue ``name`` stopped waiting."""
+    at = None
+    for k in _sweep(sim, q0, dq, steps):
+        if at is None and sim.obstacle_cues[name]["state"] != "waiting":
+            at = k
+    return at
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_cued_obstacle_appears_when_the_tcp_comes_near_and_glides_from_there(
         sim: IiwaSim, seed: int) -> None:
@@ -385,14 +394,36 @@ def test_a_cue_tries_its_candidates_as_the_tcp_reaches_each_point(sim: IiwaSim) 
     sim.cue_obstacle("crate", size=[0.02] * 3, near=[tcps[k1], tcps[k2]], radius=0.003,
                      starts=[palms[k1], tcps[k2] + up], ends=[palms[k1], tcps[k2] + up],
                      speed=1.0, clearance=0.005)
-    at = None
-    for k in _sweep(sim, q0, dq, 1200):
-        if at is None and sim.obstacle_cues["crate"]["state"] != "waiting":
-            at = k
+    at = _fired_at(sim, "crate", q0, dq, 1200)
     report = sim.obstacle_cues["crate"]
     assert report["state"] == "placed" and report["start"] == 1
     first = next(k for k in range(k1, 1200) if np.linalg.norm(tcps[k] - tcps[k2]) <= 0.003)
     assert first > k1 + 100 and abs(at - first) <= 1  # when the TCP came near the 2nd point
+    np.testing.assert_allclose(sim.obstacles["crate"].pos, tcps[k2] + up, atol=1e-12)
+
+
+def test_a_cue_point_the_tcp_goes_by_does_not_hold_up_the_next(sim: IiwaSim) -> None:
+    """The first candidate's point lies 4 cm off the TCP's way (radius 1 cm: never reached);
+    the second, on the way further along, fires when the TCP reaches it, as if the first
+    had not been there (before, the cue waited for the first point for ever)."""
+    q0 = sim.q.copy()
+    dq = np.array([0.3, -0.2, 0.2, 0.3, -0.2, 0.3, 0.1])
+    tcps = np.array([sim.tcp_pose[:3].copy() for _ in _sweep(sim, q0, dq, 1200)])
+    k1, k2 = 300, 900
+    off = np.cross(tcps[k1 + 5] - tcps[k1 - 5], [0.0, 0.0, 1.0])
+    missed = tcps[k1] + 0.04 * off / np.linalg.norm(off)
+    assert np.linalg.norm(tcps - missed, axis=1).min() > 0.01  # the TCP never reaches it
+    up = np.array([0.0, 0.0, 0.3])
+    sim.reset(q0)
+    run(sim, q0, 50)
+    sim.cue_obstacle("crate", size=[0.02] * 3, near=[missed, tcps[k2]], radius=0.01,
+                     starts=[missed + up, tcps[k2] + up], ends=[missed + up, tcps[k2] + up],
+                     speed=1.0)
+    at = _fired_at(sim, "crate", q0, dq, 1200)
+    report = sim.obstacle_cues["crate"]
+    assert report["state"] == "placed" and report["start"] == 1
+    first = next(k for k in range(1200) if np.linalg.norm(tcps[k] - tcps[k2]) <= 0.01)
+    assert abs(at - first) <= 1
     np.testing.assert_allclose(sim.obstacles["crate"].pos, tcps[k2] + up, atol=1e-12)
 
 
@@ -437,6 +468,9 @@ def test_a_cue_with_no_clear_start_stays_parked_and_a_reset_drops_one_waiting(
     assert report["state"] == "refused" and "clear of the arm" in report["why"]
     np.testing.assert_allclose(sim.data.geom_xpos[geom], parked)
     assert np.abs(sim.tau_ext).max() < 1e-3  # it never touched the arm
+    with pytest.raises(SimError, match="was refused"):  # parked, invisible: not movable
+        sim.move_obstacle("hand", tcp + 0.3)
+    np.testing.assert_allclose(sim.data.geom_xpos[geom], parked)
     sim.cue_obstacle("far", size=[0.03] * 3, near=tcp + 0.5, radius=0.01, starts=[tcp + 0.6],
                      ends=[tcp + 0.7], speed=0.1)
     run(sim, sim.q, 5)
@@ -446,6 +480,11 @@ def test_a_cue_with_no_clear_start_stays_parked_and_a_reset_drops_one_waiting(
     sim.reset()
     run(sim, sim.q, 5)
     assert sim.obstacle_cues["far"] == {"state": "dropped", "why": "the simulation was reset"}
+    with pytest.raises(SimError, match="was dropped"):
+        sim.move_obstacle("far", tcp + 0.6, speed=0.1)
+    sim.remove_obstacle("far")  # then the name is free for a new one
+    sim.add_obstacle("far", size=[0.03] * 3, pos=tcp + 0.6)
+    assert sim.obstacles["far"].pos == pytest.approx(tuple(tcp + 0.6))
 
 
 def test_a_cued_obstacle_keeps_its_softness(sim: IiwaSim) -> None:

@@ -184,13 +184,27 @@ def test_5_8_burndy_task_succeeds_at_a_random_connector_pose(shared):
         pytest.skip("the shared system was closed")
     mod = _module("5.8")
     lab.attempt(mod.prepare)
-    shared.close()  # one system at a time on a 2-core machine
-    res = mod.run(lab)
-    assert res.data["runs"] == 1
-    assert res.data["successes"] == 1, res.text
-    steps = res.data["steps"][0]
-    assert set(steps) == {"reach-object-vicinity", "go-down-extended-pose", "turn-and-pull"}
-    assert all(0.5 < d < 60.0 for d in steps.values()), steps
+    shared.close()  # the two runs below are the machine's two systems
+    # two runs, each in its own launch, at once (cdmp experiments --jobs 2): the pool, the
+    # slots and the ports of two cells launched from one process at the same time
+    runs = Lab(None, lab.out, quick=True, runs=2, seed=3, say=print, libdir=lab.libdir,
+               jobs=2)
+    runs.cache = lab.cache
+    res = mod.run(runs)
+    assert res.data["runs"] == 2
+    assert res.data["successes"] == 2, res.text
+    for steps in res.data["steps"]:
+        assert set(steps) == {"reach-object-vicinity", "go-down-extended-pose",
+                              "turn-and-pull"}, steps
+        assert all(0.5 < d < 60.0 for d in steps.values()), steps
+    # in the order of the seeded poses, whichever ended first
+    rng = np.random.default_rng(3)
+    want = [lab.cache["burndy_nominal"] + rng.uniform(-0.05, 0.05, 3) for _ in range(2)]
+    rows = [line for line in res.tables[0].splitlines() if line.startswith("| 1 ")
+            or line.startswith("| 2 ")]
+    for line, pos in zip(rows, want, strict=True):
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        np.testing.assert_allclose([float(c) for c in cells[1:4]], pos * 1e3, atol=0.06)
     # the durations follow what was taught: the two free motions ran as long as their
     # demonstrations (measured 0.98x), turn-and-pull longer (measured 1.98x here, 2.05x and
     # 2.07x in two full runs; its cause is not established by this test)
@@ -200,7 +214,7 @@ def test_5_8_burndy_task_succeeds_at_a_random_connector_pose(shared):
                ), ratio
     assert 0.9 < ratio["turn-and-pull"] < 3.0, ratio
     # (a launch that faulted on the loaded machine and was relaunched is not a first launch)
-    assert res.data["first_launch"] in (0, 1) and res.data["successes"] == 1, res.data
+    assert res.data["first_launch"] in (0, 1, 2) and res.data["successes"] == 2, res.data
     assert res.data["feedforward"] is False
 
 

@@ -32,7 +32,14 @@ import traceback
 from pathlib import Path
 
 from cdmp.apps.demo import launch_cell
-from cdmp.apps.experiments.common import MAX_JOBS, Lab, Result, default_jobs, write_report
+from cdmp.apps.experiments.common import (
+    MAX_JOBS,
+    Lab,
+    Result,
+    check_jobs,
+    default_jobs,
+    write_report,
+)
 from cdmp.errors import ConfigError
 
 __all__ = ["EXPERIMENTS", "main", "run_experiments"]
@@ -82,13 +89,16 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
     if unknown:
         raise ConfigError(f"unknown experiment(s) {unknown}", value=unknown,
                           allowed=list(EXPERIMENTS))
+    jobs = default_jobs() if jobs is None else check_jobs(jobs)
     out.mkdir(parents=True, exist_ok=True)
     libdir = Path(tempfile.mkdtemp(prefix="cdmp-exp-lib-"))
-    lab = Lab(None, out, quick=quick, runs=runs, seed=seed, say=say, libdir=libdir,
-              jobs=default_jobs() if jobs is None else jobs)
+    lab = Lab(None, out, quick=quick, runs=runs, seed=seed, say=say, libdir=libdir, jobs=jobs)
     results: dict[str, object] = {}
     t0 = time.monotonic()
     shared = [k for k in keys if k != "5.8"]
+    # with more than one system at a time, 5.8's primitives are taught first so that its
+    # runs start beside 5.2-5.7; one at a time, the order is the thesis's (5.8 last)
+    early = "5.8" in keys and jobs > 1 and bool(shared)
     beside: threading.Thread | None = None  # 5.8's runs beside the shared launch
 
     def run_58() -> None:
@@ -100,30 +110,36 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
             res.wall = time.monotonic() - w0
             if lab.jobs > 1:
                 res.text.append(f"The runs ran up to {lab.jobs} launched systems at once"
-                                + (", beside the other experiments' launch" if beside else "")
+                                + (", beside the other experiments' launch" if early else "")
                                 + f"; the wall time ({res.wall:.0f} s) overlaps theirs.")
             results["5.8"] = res
             say(f"5.8: {res.headline} (thesis {res.thesis}) -> {res.verdict}")
-        except Exception as e:
+        except BaseException as e:  # (in its own thread: nothing above it to tell)
             results["5.8"] = _failed("5.8", e)
             say(f"5.8: FAILED ({type(e).__name__}: {e})")
+
+    def prepare_58() -> bool:
+        try:
+            say("5.8: teaching the task's three primitives (nominal connector)")
+            lab.attempt(_module("5.8").prepare)
+            return True
+        except Exception as e:  # its runs need the primitives: 5.8 failed
+            results["5.8"] = _failed("5.8", e)
+            say(f"5.8: FAILED ({type(e).__name__}: {e})")
+            try:
+                lab.reset()
+            except Exception as e2:  # noqa: BLE001
+                say(f"  reset after the failure failed too: {e2}")
+            return False
 
     try:
         # the shared launch is one of the systems running at once: its slot is taken before
         # 5.8's runs can take theirs
         with launch_cell(library=libdir, say=say) as cell, lab.slot():
             lab.cell = cell
-            if "5.8" in keys:  # taught first, so that its runs can start beside the others
-                try:
-                    say("5.8: teaching the task's three primitives (nominal connector)")
-                    lab.attempt(_module("5.8").prepare)
-                    if lab.jobs > 1 and shared:
-                        beside = threading.Thread(target=run_58, name="e58")
-                        beside.start()
-                except Exception as e:  # its runs need the primitives: 5.8 failed
-                    results["5.8"] = _failed("5.8", e)
-                    say(f"5.8: FAILED ({type(e).__name__}: {e})")
-                    lab.reset()
+            if early and prepare_58():
+                beside = threading.Thread(target=run_58, name="e58")
+                beside.start()
             for key in shared:
                 w0, r0 = time.monotonic(), cell.robot_time()
                 try:
@@ -141,9 +157,14 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
                         say(f"  reset after the failure failed too: {e2}")
                     continue
                 results[key] = res
+            if "5.8" in keys and not early:
+                prepare_58()
             lab.cell = None
         if beside is None and "5.8" in keys and "5.8" not in results:
             run_58()
+    except BaseException:  # Ctrl-C: no new launch, task runs give up
+        lab.stop.set()
+        raise
     finally:
         if beside is not None:  # its launches serve the library folder removed below
             beside.join()

@@ -24,7 +24,8 @@ import numpy as np
 
 from cdmp.apps.demo import PRIMITIVES, launch_cell, run_task, task_for, teach_all
 from cdmp.apps.experiments.common import THESIS, Check, Lab, Result
-from cdmp.apps.report import pyplot, table
+from cdmp.apps.report import table
+from cdmp.errors import CdmpError
 
 __all__ = ["prepare", "run", "checks", "success_verdict", "duration_verdict", "SPREAD",
            "FEEDFORWARD", "DURATION_TOL"]
@@ -93,6 +94,8 @@ def run(lab: Lab) -> Result:
 
     def one(i: int, pos: np.ndarray) -> dict:
         with lab.slot():  # at most lab.jobs launched systems at a time
+            if lab.stop.is_set():
+                raise CdmpError(f"5.8 run {i + 1} not started: the experiments are stopping")
             w0 = time.monotonic()
             for attempt in range(2):
                 r, fault = _task_run(lab, pos)
@@ -112,8 +115,15 @@ def run(lab: Lab) -> Result:
     # each run is its own launch in lockstep (robot time): runs beside each other give the
     # same figures as one after the other, in less wall time on a machine with cores to spare
     if lab.jobs > 1 and n > 1:
-        with ThreadPoolExecutor(min(lab.jobs, n), thread_name_prefix="e58") as pool:
+        pool = ThreadPoolExecutor(min(lab.jobs, n), thread_name_prefix="e58")
+        try:
             runs = list(pool.map(one, range(n), poses))
+        except BaseException:  # the runs not started yet are not started
+            lab.stop.set()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        finally:
+            pool.shutdown(wait=True)
     else:
         runs = [one(i, pos) for i, pos in enumerate(poses)]
     ok_runs = [r for r in runs if r["ok"]]
@@ -194,15 +204,18 @@ def _task_run(lab: Lab, pos: np.ndarray) -> tuple[dict, str]:
     """One task run in a fresh launch with the connector at ``pos``; (result, fault)."""
     with launch_cell(burndy=pos.tolist(), library=lab.libdir, say=lambda m: None) as cell:
         poses = cell.sim.burndy()
-        r = run_task(cell, task_for(poses))
+        r = run_task(cell, task_for(poses), stop=lab.stop)
         st = cell.status()
         faults = int(st.counters.get("faults", 0)) if st is not None else 0
         return r, (st.fault or "FAULT") if faults else ""
 
 
 def _figure(lab: Lab, runs: list[dict]) -> str:
-    plt = pyplot()
-    fig = plt.figure(figsize=(7, 6))
+    # a Figure of its own, not pyplot's: with --jobs it is drawn from the runs' thread while
+    # 5.2-5.7 may draw theirs through pyplot, whose figure registry is not thread-safe
+    from matplotlib.figure import Figure  # (no backend needed: savefig renders with Agg)
+
+    fig = Figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     for i, r in enumerate(runs):
         if not r["states"]:
@@ -217,5 +230,4 @@ def _figure(lab: Lab, runs: list[dict]) -> str:
     ax.set_title("5.8: TCP paths of the task runs, connector poses (cf. Fig. 5.41)")
     name = "e58_burndy_runs.png"
     fig.savefig(lab.figure(name), dpi=100, bbox_inches="tight")
-    plt.close(fig)
     return name

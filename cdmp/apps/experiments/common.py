@@ -29,11 +29,23 @@ from controller.policy import primitive_dict
 from generator import Primitive
 
 __all__ = ["THESIS", "Check", "Lab", "Result", "Track", "track", "fk_many", "rmse", "versus",
-           "REACH", "REACH_OFFSET", "RUNNING_STATES", "MAX_JOBS", "default_jobs",
+           "REACH", "REACH_OFFSET", "RUNNING_STATES", "MAX_JOBS", "check_jobs", "default_jobs",
            "wait_generator", "write_report"]
 
 MAX_JOBS = 8
 """The most launched systems :class:`Lab` lets run at once."""
+
+
+def check_jobs(jobs: Any) -> int:
+    """``jobs`` if it is a whole number in [1, :data:`MAX_JOBS`].
+
+    Raises:
+        ConfigError: anything else (a bool too).
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or not 1 <= jobs <= MAX_JOBS:
+        raise ConfigError(f"jobs must be a whole number in [1, {MAX_JOBS}], got {jobs!r}",
+                          value=jobs, allowed=(1, MAX_JOBS))
+    return jobs
 
 
 def default_jobs() -> int:
@@ -154,11 +166,11 @@ class Lab:
     def __init__(self, cell: Cell | None, out: Path, *, quick: bool = False,
                  runs: int = 10, seed: int = 0, say: Callable[[str], None] = print,
                  libdir: Path | None = None, jobs: int = 1) -> None:
-        if not (isinstance(jobs, int) and 1 <= jobs <= MAX_JOBS):
-            raise ConfigError(f"jobs must be a whole number in [1, {MAX_JOBS}], got {jobs!r}",
-                              value=jobs, allowed=(1, MAX_JOBS))
-        self.jobs = jobs
+        self.jobs = check_jobs(jobs)
         self._slots = threading.BoundedSemaphore(jobs)
+        self.stop = threading.Event()
+        """Set when the experiments are being stopped (Ctrl-C): no new launch, and a task run
+        waiting for its end gives up (:func:`cdmp.apps.demo.run_task`'s ``stop``)."""
         self.cell = cell
         self.out = out
         self.quick = quick

@@ -1,0 +1,67 @@
+"""A cue's candidates: where a parked obstacle waits for the TCP, and which candidate the TCP
+has reached (:meth:`drivers.mujoco.obstacles.ObstacleSlots.cue` places the obstacle; this is
+the per-physics-step test, on arrays made once).
+
+Frames and units: world frame, metres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["CUE_STARTS_MAX", "Cue"]
+
+CUE_STARTS_MAX = 32
+"""The most start positions a cue may try."""
+
+
+class Cue:
+    """A parked obstacle waiting for the TCP
+    (:meth:`~drivers.mujoco.obstacles.ObstacleSlots.cue`): its candidates, tried in order,
+    and the first not yet tried."""
+
+    __slots__ = ("nears", "radius", "starts", "ends", "speed", "limit", "clearance", "next",
+                 "best", "solref", "across", "_to", "_r2", "_side", "_centre", "_reach")
+
+    def __init__(self, nears: np.ndarray, radius: float, starts: np.ndarray, ends: np.ndarray,
+                 speed: float, limit: float, clearance: float, solref: np.ndarray,
+                 across: np.ndarray | None) -> None:
+        self.solref = solref  # its contact softness (parking resets the slot's)
+        self.across = across  # (k, 3) unit normals of the planes to reach, or None
+        self.nears, self.radius = nears, radius  # (k, 3) [m], [m]
+        self.starts, self.ends = starts, ends  # (k, 3) [m]
+        self.speed, self.limit, self.clearance = speed, limit, clearance  # [m/s], [N], [m]
+        self.next = 0  # the first candidate not yet tried (or passed over)
+        self.best = ""  # why the first refused candidate was
+        k = nears.shape[0]
+        self._to = np.empty((k, 3))  # work arrays of first_reached: no allocation per step
+        self._r2 = np.empty(k)
+        self._side = np.empty(k)
+        # a sphere around every point's radius: a TCP outside it has reached none (the usual
+        # case, tested on 3 floats)
+        centre = nears.mean(axis=0)
+        self._centre = centre.tolist()
+        self._reach = float(np.linalg.norm(nears - centre, axis=1).max()) + radius
+
+    def first_reached(self, tcp: np.ndarray) -> int:
+        """The first candidate from :attr:`next` on whose point the TCP has reached, or -1:
+        a point the TCP went by without reaching it (farther than the radius) does not hold
+        up the ones after it."""
+        if math.dist(tcp.tolist(), self._centre) > self._reach:
+            return -1
+        to = np.subtract(tcp, self.nears, out=self._to)
+        ok = np.einsum("ij,ij->i", to, to, out=self._r2) <= self.radius * self.radius
+        if self.across is not None:
+            ok &= np.einsum("ij,ij->i", to, self.across, out=self._side) >= 0.0
+        ok[:self.next] = False
+        hit = int(ok.argmax())
+        return hit if ok[hit] else -1
+
+    def reached(self, k: int, tcp: np.ndarray, delta: np.ndarray) -> bool:
+        """Whether the TCP has reached candidate ``k``'s point (``delta``: a work array)."""
+        np.subtract(tcp, self.nears[k], out=delta)
+        if float(delta @ delta) > self.radius * self.radius:
+            return False
+        return self.across is None or float(delta @ self.across[k]) >= 0.0
