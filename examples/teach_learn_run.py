@@ -22,7 +22,8 @@ def main() -> None:
         demo = cell.teach("reach", path)  # the hand guides the arm; the supervisor records
         print(f"taught 'reach': {demo['duration']:.2f} s, mean hand force "
               f"{demo['mean_tcp_force']:.1f} N")
-        taught_end = np.array(cell.state().tcp_pose[:3])
+        # where the demonstration ended, as recorded (the arm, let go, coasts on after it)
+        taught_end = np.array(cell.library.get("demo", "reach")["Y"][-1][7:10])
         learned = cell.learn("reach")
         print(f"learned 'reach' in {learned['learn_ms']:.1f} ms, "
               f"max RMSE {max(learned['rmse']):.1e}")

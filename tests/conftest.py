@@ -11,6 +11,7 @@ from collections.abc import Iterator
 import pytest
 from support import Procs, free_base_port
 
+import cdmp.robot  # noqa: F401 - before any test module imports MuJoCo: its headless default
 from cdmp.bus import Bus
 
 

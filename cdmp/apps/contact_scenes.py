@@ -252,8 +252,9 @@ class MovingBox:
     The simulator does it all in the physics step (a cue: :meth:`SimControls.obstacle_cue`):
     the cube waits parked until the TCP, within :data:`CUE_RADIUS` of the reference path's
     point at ``fraction``, passes it (and again further along, :data:`CUE_LATER`, while no gap
-    is clear), then appears at the first gap clear of the arm and glides,
-    so the case is the same every run. It used to be placed by this client once a poll saw
+    is clear, or when it went by that point farther than the radius), then appears at the
+    first gap clear of the arm and glides, so the case is the same every run (:attr:`at`:
+    where along the path it fired). It used to be placed by this client once a poll saw
     the TCP there: tens of milliseconds of robot time late, a different contact each run (seed
     13's task/phase/hand: 1.111 s of contact in the bench, 0.855 s traced by
     ``scripts/measure/contact_case.py``; cued, two runs of seed 13's hand and push cases agree

@@ -20,7 +20,7 @@ import os
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import mujoco
+import eigenpy
 import numpy as np
 import pinocchio as pin
 
@@ -106,8 +106,8 @@ class Kinematics:
             )
         self._model = model
         self._data = model.createData()
-        self._jjt = np.zeros((6, 6))  # the DLS step's J J^T + lam^2 I, factorised in place
-        self._dls = np.zeros(6)  # (J J^T + lam^2 I)^-1 e
+        self._jjt = np.zeros((6, 6))  # the DLS step's J J^T + lam^2 I
+        self._llt = eigenpy.LLT(6)  # its Cholesky factorisation, made once per instance
         self._frames: dict[str, int] = {}
         for i, frame in enumerate(model.frames):
             self._frames.setdefault(frame.name, i)
@@ -518,11 +518,11 @@ class Kinematics:
 
         a = np.matmul(jac, jac.T, out=self._jjt)
         a.flat[::7] += lam * lam
-        # J J^T + lam^2 I (lam >= 1e-4) is symmetric positive definite: MuJoCo's Cholesky
-        # and two triangular solves, 3x cheaper than numpy's general solve at 6x6
-        mujoco.mju_cholFactor(a, 1e-12)  # pivots are >= lam^2 >= 1e-8: none is clamped
-        mujoco.mju_cholSolve(self._dls, a, err)
-        dq = jac.T @ self._dls
+        # J J^T + lam^2 I (lam >= 1e-4) is symmetric positive definite: Eigen's Cholesky
+        # (eigenpy, Pinocchio's own binding), 5x cheaper than numpy's general solve at 6x6
+        llt = self._llt
+        llt.compute(a)
+        dq = jac.T @ llt.solve(err)
         if w2 > 1e-18:  # exact null-space motion (posture, limit avoidance)
             dq += kernel * (float(kernel @ null_dq) / w2)
         scale = 1.0

@@ -36,14 +36,14 @@ class Cue:
         self.next = 0  # the first candidate not yet tried (or passed over)
         self.best = ""  # why the first refused candidate was
         k = nears.shape[0]
-        self._to = np.empty((k, 3))  # work arrays of first_reached: no allocation per step
+        self._to = np.empty((k, 3))  # first_reached's work arrays (made once)
         self._r2 = np.empty(k)
         self._side = np.empty(k)
-        # a sphere around every point's radius: a TCP outside it has reached none (the usual
-        # case, tested on 3 floats)
+        # a sphere around every point's radius (and a nanometre for rounding): a TCP outside
+        # it has reached none (the usual case, tested on 3 floats)
         centre = nears.mean(axis=0)
         self._centre = centre.tolist()
-        self._reach = float(np.linalg.norm(nears - centre, axis=1).max()) + radius
+        self._reach = float(np.linalg.norm(nears - centre, axis=1).max()) + radius + 1e-9
 
     def first_reached(self, tcp: np.ndarray) -> int:
         """The first candidate from :attr:`next` on whose point the TCP has reached, or -1:
@@ -58,10 +58,3 @@ class Cue:
         ok[:self.next] = False
         hit = int(ok.argmax())
         return hit if ok[hit] else -1
-
-    def reached(self, k: int, tcp: np.ndarray, delta: np.ndarray) -> bool:
-        """Whether the TCP has reached candidate ``k``'s point (``delta``: a work array)."""
-        np.subtract(tcp, self.nears[k], out=delta)
-        if float(delta @ delta) > self.radius * self.radius:
-            return False
-        return self.across is None or float(delta @ self.across[k]) >= 0.0

@@ -422,11 +422,8 @@ class ObstacleSlots:
         every candidate tried: refused)."""
         obstacle, slot = self._placed[name]
         m, d = self._model, self._data
-        delta = self._delta
-        k = cue.next
-        while k < cue.starts.shape[0]:
-            if not cue.reached(k, tcp, delta):
-                break  # wait for the TCP to come to this one
+        k = cue.next  # reached (advance found it)
+        while k >= 0:
             d.mocap_pos[slot.mocap] = cue.starts[k]
             mujoco.mj_kinematics(m, d)  # the slot's geom where it now is (qpos unchanged)
             dist, geom = self.clearance(name)
@@ -440,8 +437,9 @@ class ObstacleSlots:
                                          "tcp": tcp.tolist()}
                 return True
             cue.best = cue.best or f"start {k} {dist:.4f} m from {geom}"
-            k += 1
-        cue.next = k
+            cue.next = k + 1
+            k = cue.first_reached(tcp)  # the next one the TCP has reached too, if any
+        k = cue.next
         self._park(slot)
         mujoco.mj_kinematics(m, d)
         if k < cue.starts.shape[0]:

@@ -10,7 +10,8 @@ best of ``--blocks`` blocks (the least disturbed), in microseconds:
 - ``law``: :meth:`drivers.impedance.JointImpedanceLaw.compute`;
 - ``sim_step``: :meth:`drivers.mujoco.sim.IiwaSim.step` holding the home pose (the default
   scene, the default sensor model);
-- ``measure``: the driver's measurement of the sim (:meth:`SimBackend.measure`);
+- ``measure``: the driver's measurement of the sim (:meth:`SimBackend.measure`), the TCP pose
+  and wrench computed afresh as after a step;
 - ``ik_step``: :meth:`cdmp.robot.kinematics.Kinematics.ik_step` towards a target 1 mm off;
 - ``cue_away`` / ``cue_inside``: a waiting cue's per-step test with the TCP far from its 26
   points and among them (trees that have it: ``drivers.mujoco.cues``).
@@ -52,7 +53,7 @@ def main() -> int:
     ap.add_argument("--tree", type=Path, default=None,
                     help="import the project from this checkout (not the installed one)")
     args = ap.parse_args()
-    if args.tree is not None:  # the editable install's finder would win over sys.path
+    if args.tree is not None:  # first on the path (and no editable install's finder)
         sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f)]
         sys.path.insert(0, str(args.tree.resolve()))
     from cdmp.protocol import JointCommand, encode
@@ -79,18 +80,26 @@ def main() -> int:
     clock = iter(range(total))
 
     def offer() -> None:
-        assert core.offer(next(it), next(clock) * 1e-3, m)
+        if not core.offer(next(it), next(clock) * 1e-3, m):
+            raise SystemExit(f"a command was refused: {core.reason}")
 
     out["offer"] = _best(offer, n, b)
-    law = sim._law  # noqa: SLF001 - the simulator's own law object
-    out["law"] = _best(lambda: law.compute(q, k, z, sim.q, sim.qd, np.ones(7), None), n, b)
+    # the simulator's own law object, with what its step passes it (SLF001: its internals)
+    law, qs, qds, g = sim._law, sim.q, sim.qd, sim._g  # noqa: SLF001
+    md = np.array(sim._mdiag)  # noqa: SLF001
+    out["law"] = _best(lambda: law.compute(q, k, z, qs, qds, md, None, tau_bias=g), n, b)
     out["sim_step"] = _best(lambda: sim.step(q, k, z, None), n, b)
-    out["measure"] = _best(backend.measure, n, b)
+
+    def measure() -> None:  # as after a step: the TCP pose and wrench computed again
+        sim._tcp_fresh = False  # noqa: SLF001
+        backend.measure()
+
+    out["measure"] = _best(measure, n, b)
 
     kin = Kinematics.from_mjcf()
     qk = kin.q_home + 0.1
     pos, quat = kin.fk(qk)
-    target = pos + 0.001
+    target = pos + np.array([0.001, 0.0, 0.0])  # 1 mm off
     out["ik_step"] = _best(lambda: kin.ik_step(qk, target, quat, 0.001), n, b)
 
     try:

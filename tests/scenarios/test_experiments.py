@@ -197,9 +197,12 @@ def test_5_8_burndy_task_succeeds_at_a_random_connector_pose(shared):
         assert set(steps) == {"reach-object-vicinity", "go-down-extended-pose",
                               "turn-and-pull"}, steps
         assert all(0.5 < d < 60.0 for d in steps.values()), steps
+    (a0, a1), (b0, b1) = res.data["spans"]  # [s]: both launched systems ran at once
+    assert max(a0, b0) < min(a1, b1), res.data["spans"]
     # in the order of the seeded poses, whichever ended first
     rng = np.random.default_rng(3)
-    want = [lab.cache["burndy_nominal"] + rng.uniform(-0.05, 0.05, 3) for _ in range(2)]
+    want = [lab.cache["burndy_nominal"] + rng.uniform(-mod.SPREAD, mod.SPREAD, 3)
+            for _ in range(2)]
     rows = [line for line in res.tables[0].splitlines() if line.startswith("| 1 ")
             or line.startswith("| 2 ")]
     for line, pos in zip(rows, want, strict=True):

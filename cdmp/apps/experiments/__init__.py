@@ -114,7 +114,7 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
                                 + f"; the wall time ({res.wall:.0f} s) overlaps theirs.")
             results["5.8"] = res
             say(f"5.8: {res.headline} (thesis {res.thesis}) -> {res.verdict}")
-        except BaseException as e:  # (in its own thread: nothing above it to tell)
+        except Exception as e:
             results["5.8"] = _failed("5.8", e)
             say(f"5.8: FAILED ({type(e).__name__}: {e})")
 
@@ -132,42 +132,57 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
                 say(f"  reset after the failure failed too: {e2}")
             return False
 
+    def beside_58() -> None:  # (the thread's target: nothing above it to tell)
+        try:
+            run_58()
+        except BaseException as e:  # noqa: BLE001
+            results["5.8"] = _failed("5.8", e)
+
     try:
         # the shared launch is one of the systems running at once: its slot is taken before
         # 5.8's runs can take theirs
         with launch_cell(library=libdir, say=say) as cell, lab.slot():
-            lab.cell = cell
-            if early and prepare_58():
-                beside = threading.Thread(target=run_58, name="e58")
-                beside.start()
-            for key in shared:
-                w0, r0 = time.monotonic(), cell.robot_time()
-                try:
-                    say(f"{key}: {_title(_module(key))}")
-                    res = lab.attempt(_module(key).run)
-                    res.wall, res.robot = time.monotonic() - w0, cell.robot_time() - r0
-                    say(f"{key}: {res.headline} (thesis {res.thesis}) -> {res.verdict} "
-                        f"[{res.wall:.0f} s wall]")
-                except Exception as e:  # one experiment's failure must not hide the others
-                    results[key] = _failed(key, e)
-                    say(f"{key}: FAILED ({type(e).__name__}: {e})")
+            try:
+                lab.cell = cell
+                if early and prepare_58():
+                    beside = threading.Thread(target=beside_58, name="e58")
+                    beside.start()
+                for key in shared:
                     try:
-                        lab.reset()
-                    except Exception as e2:  # noqa: BLE001
-                        say(f"  reset after the failure failed too: {e2}")
-                    continue
-                results[key] = res
-            if "5.8" in keys and not early:
-                prepare_58()
-            lab.cell = None
+                        w0, r0 = time.monotonic(), cell.robot_time()
+                        say(f"{key}: {_title(_module(key))}")
+                        res = lab.attempt(_module(key).run)
+                        res.wall, res.robot = time.monotonic() - w0, cell.robot_time() - r0
+                        say(f"{key}: {res.headline} (thesis {res.thesis}) -> {res.verdict} "
+                            f"[{res.wall:.0f} s wall]")
+                    except Exception as e:  # one experiment's failure must not hide others
+                        results[key] = _failed(key, e)
+                        say(f"{key}: FAILED ({type(e).__name__}: {e})")
+                        try:
+                            lab.reset()
+                        except Exception as e2:  # noqa: BLE001
+                            say(f"  reset after the failure failed too: {e2}")
+                        continue
+                    results[key] = res
+                if "5.8" in keys and not early:
+                    prepare_58()
+                lab.cell = None
+            except BaseException:  # Ctrl-C: set before the slot is let go (no new launch)
+                lab.stop.set()
+                raise
         if beside is None and "5.8" in keys and "5.8" not in results:
             run_58()
     except BaseException:  # Ctrl-C: no new launch, task runs give up
         lab.stop.set()
         raise
     finally:
-        if beside is not None:  # its launches serve the library folder removed below
-            beside.join()
+        if beside is not None and beside.ident is not None:
+            try:  # its launches serve the library folder removed below
+                beside.join()
+            except BaseException:  # Ctrl-C while waiting for 5.8's runs: stop them first
+                lab.stop.set()
+                beside.join()
+                raise
         shutil.rmtree(libdir, ignore_errors=True)
     ordered = [results[k] for k in keys if k in results]
 

@@ -17,6 +17,7 @@ controls is a run's duration over its demonstration's.
 
 from __future__ import annotations
 
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -92,24 +93,36 @@ def run(lab: Lab) -> Result:
     n = lab.runs
     poses = [nominal + rng.uniform(-SPREAD, SPREAD, 3) for _ in range(n)]
 
+    t0 = time.monotonic()
+
     def one(i: int, pos: np.ndarray) -> dict:
         with lab.slot():  # at most lab.jobs launched systems at a time
-            if lab.stop.is_set():
-                raise CdmpError(f"5.8 run {i + 1} not started: the experiments are stopping")
             w0 = time.monotonic()
+            error = ""
             for attempt in range(2):
-                r, fault = _task_run(lab, pos)
+                if lab.stop.is_set():
+                    raise CdmpError(f"5.8 run {i + 1} not launched: the experiments stop")
+                try:
+                    r, fault = _task_run(lab, pos)
+                except Exception as e:  # this run's failure, not the others'
+                    if lab.stop.is_set():
+                        raise
+                    error = f"{type(e).__name__}: {e}"
+                    r, fault = {"ok": False, "duration": math.nan, "steps": [], "states": [],
+                                "events": []}, ""
+                    break
                 if r["ok"] or not fault or attempt:
                     break
                 lab.say(f"5.8 run {i + 1}: supervisor FAULT ({fault}) from the machine's load; "
                         "running it again in a fresh launch")
-            wall = time.monotonic() - w0
+            w1 = time.monotonic()
         steps = {PRIMITIVES[j]: d for j, (_, d) in enumerate(r["steps"][:3])}
         lab.say(f"5.8 run {i + 1}/{n}: connector at {np.round(pos, 3).tolist()} -> "
                 f"{'SUCCESS' if r['ok'] else 'FAILED'} in {r['duration']:.1f} s robot time "
-                f"({wall:.0f} s wall)")
+                f"({w1 - w0:.0f} s wall){' ' + error if error else ''}")
         return {"pos": pos, "ok": r["ok"], "duration": r["duration"], "steps": steps,
-                "wall": wall, "states": r["states"], "events": r["events"], "fault": fault,
+                "wall": w1 - w0, "span": (w0 - t0, w1 - t0), "states": r["states"],
+                "events": r["events"], "fault": fault, "error": error,
                 "attempts": attempt + 1}
 
     # each run is its own launch in lockstep (robot time): runs beside each other give the
@@ -154,7 +167,9 @@ def run(lab: Lab) -> Result:
         text.append(f"Runs {retried} were launched again: the first launch ended in a "
                     "supervisor FAULT (named in the progress log).")
     for i, r in enumerate(runs):
-        if not r["ok"]:
+        if r["error"]:
+            text.append(f"Run {i + 1} failed: its launch raised {r['error'][:300]}.")
+        elif not r["ok"]:
             why = [e for e in r["events"] if any(w in e.kind for w in _WHY)][:3]
             why += r["events"][-1:]
             text.append(f"Run {i + 1} failed after {len(r['steps'])} of {len(PRIMITIVES)} "
@@ -196,6 +211,7 @@ def run(lab: Lab) -> Result:
                   data={"successes": len(ok_runs), "first_launch": len(first), "runs": n,
                         "durations": [r["duration"] for r in runs],
                         "steps": [r["steps"] for r in runs], "feedforward": FEEDFORWARD,
+                        "spans": [r["span"] for r in runs],  # [s] of wall from the first
                         "verdict_success": v_success, "verdict_durations": v_dur,
                         "demo_ratio": demo_ratio})
 
