@@ -82,7 +82,8 @@ def run_experiments(out: Path, *, only: list[str] | None = None, quick: bool = F
     ``jobs``: launched systems at once (default :func:`~.common.default_jobs`). Above 1,
     5.8's task runs (each in its own launch) start as soon as its primitives are taught,
     beside the shared launch's experiments and beside each other; every system runs in
-    lockstep on its own robot clock, so the figures are those of one run after another."""
+    lockstep on its own robot clock (the figures vary from one full run to the next as much
+    with one system at a time as with two)."""
 
     keys = only if only else list(EXPERIMENTS)
     unknown = [k for k in keys if k not in EXPERIMENTS]
@@ -210,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=None, metavar="N",
                     help="launched systems at once: 5.8's runs beside the other experiments "
                          f"and each other (1-{MAX_JOBS}; default one per core, here "
-                         f"{default_jobs()}); the figures do not depend on it")
+                         f"{default_jobs()}); each system runs on its own robot clock")
     args = ap.parse_args(argv)
     only = [k.strip() for k in args.only.split(",") if k.strip()] or None
     runs = args.runs if args.runs is not None else (2 if args.quick else 10)
