@@ -244,9 +244,13 @@ def test_fri_driver_faults_at_once_on_a_quality_drop_mid_motion(procs, client):
             info = fake.script("info")
             assert info["session"] == "MONITORING_WAIT"
             hold = np.array(info["q_ipo"])
-            # a pose on the way: not beyond the last command the driver accepted (which a
-            # loaded machine may have had no cycle left to send), the other joints unmoved
-            assert q0[0] + 0.1 < hold[0] <= faulted.q_cmd[0] + 1e-9
+            # a pose on the way: not beyond the farthest command the driver sent (its states'
+            # q_cmd up to the fault; a loaded machine may have had no cycle left to send the
+            # last). Not the last one: a command extrapolated over a late one (drivers.contract)
+            # can go out ahead of the next one accepted, which the stream computed earlier
+            # (CI: held 0.184 rad, the faulted state's q_cmd 0.1829), the other joints unmoved
+            sent = max(s.q_cmd[0] for s in seen if s.seq <= faulted.seq)
+            assert q0[0] + 0.1 < hold[0] <= sent + 1e-9, (hold[0], sent, faulted.q_cmd[0])
             assert np.max(np.abs(hold[1:] - q0[1:])) < 1e-6
             assert np.max(np.abs(np.array(settled.q) - hold)) < 3e-3
             assert settled.q[0] - q0[0] < 0.35
