@@ -23,6 +23,21 @@ from cdmp.apps.experiments import burndy_task
 from cdmp.apps.experiments.common import Lab
 
 
+def taught_poses(libdir: Path, seed: int, runs: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Teach 5.8's three primitives into ``libdir`` (as 5.8's ``prepare``, in a launch of its
+    own) and draw the connector poses of 5.8's first ``runs`` runs of ``seed``: ``(nominal,
+    poses)`` [m]."""
+    lab = Lab(None, libdir, libdir=libdir, say=lambda m: None)
+    with launch_cell(library=libdir, say=lambda m: None) as cell:
+        lab.cell = cell
+        burndy_task.prepare(lab)
+        lab.cell = None
+    nominal = lab.cache["burndy_nominal"]
+    rng = np.random.default_rng(seed)
+    return nominal, [nominal + rng.uniform(-burndy_task.SPREAD, burndy_task.SPREAD, 3)
+                     for _ in range(runs)]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=0)
@@ -31,16 +46,7 @@ def main() -> None:
     args = ap.parse_args()
     libdir = Path(tempfile.mkdtemp(prefix="cdmp-burndy-run-"))
     try:
-        lab = Lab(None, libdir, libdir=libdir, say=lambda m: None)
-        with launch_cell(library=libdir, say=lambda m: None) as cell:
-            lab.cell = cell
-            burndy_task.prepare(lab)
-            lab.cell = None
-        rng = np.random.default_rng(args.seed)
-        pos = None
-        for _ in range(args.run):
-            pos = lab.cache["burndy_nominal"] + rng.uniform(-burndy_task.SPREAD,
-                                                            burndy_task.SPREAD, 3)
+        pos = taught_poses(libdir, args.seed, args.run)[1][-1]
         print(f"connector at {np.round(pos, 4).tolist()} (seed {args.seed}, run {args.run})")
         for k in range(args.repeat):
             with launch_cell(burndy=pos.tolist(), library=libdir, say=lambda m: None) as cell:

@@ -16,10 +16,9 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from burndy_run import taught_poses  # (this folder: 5.8's primitives and poses)
 
 from cdmp.apps.demo import launch_cell, run_task, task_for
-from cdmp.apps.experiments import burndy_task
-from cdmp.apps.experiments.common import Lab
 
 
 def main() -> None:
@@ -29,14 +28,7 @@ def main() -> None:
     args = ap.parse_args()
     libdir = Path(tempfile.mkdtemp(prefix="cdmp-hold-after-"))
     try:
-        lab = Lab(None, libdir, libdir=libdir, say=lambda m: None)
-        with launch_cell(library=libdir, say=lambda m: None) as cell:
-            lab.cell = cell
-            burndy_task.prepare(lab)
-        rng = np.random.default_rng(0)
-        poses = [lab.cache["burndy_nominal"] + rng.uniform(-burndy_task.SPREAD,
-                                                           burndy_task.SPREAD, 3)
-                 for _ in range(max(args.runs))]
+        poses = taught_poses(libdir, 0, max(args.runs))[1]
         for k in args.runs:
             with launch_cell(burndy=poses[k - 1].tolist(), library=libdir,
                              say=lambda m: None) as cell:

@@ -20,11 +20,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from burndy_run import taught_poses  # (this folder: 5.8's primitives and poses)
 
 from cdmp.apps.cell import Cell
 from cdmp.apps.demo import run_task, task_for
-from cdmp.apps.experiments import burndy_task
-from cdmp.apps.experiments.common import Lab
 
 
 def _angle(qa, qb) -> float:
@@ -41,15 +40,8 @@ def main() -> None:
     libdir = Path(tempfile.mkdtemp(prefix="cdmp-turn-pull-"))
     quiet = {"say": lambda m: None}
     try:
-        lab = Lab(None, libdir, libdir=libdir, **quiet)
-        with Cell.launch(lockstep=True, pair=True, burndy=True, library=libdir, **quiet) as cell:
-            lab.cell = cell
-            burndy_task.prepare(lab)
-        pos = lab.cache["burndy_nominal"]
-        rng = np.random.default_rng(0)
-        for _ in range(args.run):
-            pos = lab.cache["burndy_nominal"] + rng.uniform(-burndy_task.SPREAD,
-                                                            burndy_task.SPREAD, 3)
+        nominal, poses = taught_poses(libdir, 0, args.run)
+        pos = poses[-1] if poses else nominal
         print(f"connector at {np.round(pos, 4).tolist()}")
         with Cell.launch(lockstep=True, pair=True, burndy=pos.tolist(), library=libdir,
                          record=True, ideal_sensing=not args.sensed, **quiet) as cell:
