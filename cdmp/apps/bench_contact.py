@@ -29,7 +29,9 @@ Per case, from the simulator's contact log (the TRUE robot-vs-obstacle normal fo
 (robot time the force is above the supervisor's collision threshold), 10 ms peak (maximum of
 the 10 ms moving average), impulse (integral of the force), the force left on the obstacles
 once the arm holds (mean over the last 0.2 s), the clearance at the end (smallest distance
-from the obstacles to the arm, > 0: clear) and the nearest link, the supervisor's end mode
+from the obstacles to the arm, > 0: clear; ``clearances``: each obstacle's, by name, so a
+``second`` case tells which of its two boxes the arm ended near) and the nearest link, the
+supervisor's end mode
 and the generator's state, and where along the path the arm met it (the TCP's arc fraction
 at the first contact, by the free run's timing); beside them the thesis's ~0.9 s (5.7).
 
@@ -294,6 +296,7 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
                mode=res.mode.value + (" (stuck)" if stuck else ""),
                generator=gen.state.value if gen else "",
                collided="collision" in kinds, step_done="step_done" in kinds,
+               clearances={n: (None if math.isnan(c) else float(c)) for (c, _), n in clear},
                rows=int(log.time.size), wall_s=time.monotonic() - started,
                thesis_contact_s=THESIS_CONTACT_S)
     if keep_log:

@@ -84,6 +84,8 @@ def test_a_tiny_bench_reports_the_figures_of_its_contact_log() -> None:
     assert box["impulse_ns"] > 0.0  # the arm ran into it
     assert box["clearance_m"] is not None and math.isfinite(box["clearance_m"])
     assert box["nearest"]
+    assert box["clearances"] == {"box": box["clearance_m"]}  # each obstacle's: the one box
+    assert free["clearances"] == {}
     # the worst figures are those of the cases with an obstacle
     assert r["worst_contact_s"] == box["contact_s"]
     assert r["worst_peak_10ms_n"] == box["peak_10ms_n"]
