@@ -678,9 +678,13 @@ def test_a_stall_of_the_fake_never_charges_a_prompt_client_with_missed_answers()
     close = [t for t in spacing if t < MIN_ANSWER_WINDOW * period - 2e-4]
     figures = (missed, slow[0] - slow_before, sorted(spacing)[:5])
     assert after["session"] == "COMMANDING_ACTIVE", after["events"][-3:]
-    assert missed <= slow[0] - slow_before, figures
     # protocol time: no message within MIN_ANSWER_WINDOW of a period of the last one, but
     # for one or two the kernel stamped late (its loopback delivery runs deferred under load;
     # without the fix about one stall in four ends so, within 1 ms)
     assert len(close) <= 2, figures
+    # ...and such a message reached the client late, so its answer may miss the fake's
+    # deadline while the client, judged from that late stamp, was prompt: a fresh-clone CI run
+    # had 1 missed, 0 slow and one message 0.61 ms after the last. Those are the kernel's
+    # misses, not the fake's; every other one the client was slow for
+    assert missed <= slow[0] - slow_before + len(close), figures
     assert after["timing"]["held_back"] > 0  # the fake did wake late, and waited
