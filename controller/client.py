@@ -139,6 +139,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--space", choices=("joint", "task"), default=None)
     p.add_argument("--goal", default=None, help="goal override, comma-separated")
     p.add_argument("--tau", type=float, default=None)
+    p.add_argument("--start-at", type=float, default=None, metavar="T",
+                   help="the first motion starts at robot time T [s] (held until then; a "
+                        "lockstep run that starts at a set time after a sim reset repeats)")
     p = sub.add_parser("goal", help="change the running primitive's goal online")
     p.add_argument("goal", help="comma-separated values (joint rad, or task x,y,z[,quat])")
     for name, text in (("pause", "pause the running task"), ("resume", "resume after a "
@@ -176,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             payload = {"task_body": load_task(path).to_dict()}
         else:
             payload = {"task": args.task}
-        for key in ("space", "tau"):
+        for key in ("space", "tau", "start_at"):
             if getattr(args, key) is not None:
                 payload[key] = getattr(args, key)
         if args.goal is not None:

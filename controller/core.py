@@ -163,6 +163,8 @@ class SupervisorCore(TaskSequencer, Operations):
         # the run's joint stiffness [N m / rad] and feed-forward option (operations.run)
         self._run_stiffness = self.policy.stiffness()
         self._run_feedforward = False
+        # the robot time [s] the run's first motion starts at (operations.run; None: at once)
+        self._run_start_at: float | None = None
         self._step: StepRun | None = None
         self._loaded: set[str] = set()
         self._events: list[Event] = []

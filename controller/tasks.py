@@ -90,6 +90,10 @@ class TaskSequencer:
             return
         step = task.steps[index]
         p = self.policy
+        # the run's start_at is its first step's (only a primitive's motion can wait for it)
+        start_at, self._run_start_at = self._run_start_at, None
+        if not isinstance(step, PrimitiveStep):
+            start_at = None
         self._step = run = StepRun(index, type(step).__name__, self._robot_time(), self.now,
                                    started_epoch=self.wall)
         if isinstance(step, PrimitiveStep):
@@ -107,7 +111,10 @@ class TaskSequencer:
                 options={"retreat": RetreatPolicy(step.retreat)} | (
                     {} if step.force_limit is None else {
                         "contact": {"force_limit": step.force_limit}}) | (
-                    {"feedforward": True} if self._run_feedforward else {}))
+                    {"feedforward": True} if self._run_feedforward else {}) | (
+                    {} if start_at is None else {"start_at": start_at}))
+            if start_at is not None:  # its time-out counts from the motion's start
+                run.started_robot_time = max(run.started_robot_time, start_at)
             # only statuses stamped after the generator took the RUN belong to this run: a
             # STOPPED left over from a retreat of the same primitive must not end the step
             run.started_epoch = self.wall

@@ -50,7 +50,7 @@ from .runner import Runner, RunnerState
 from .validate import check_start, check_vector, run_options, select_space
 
 __all__ = ["GeneratorMachine", "Tick", "DEFAULT_STIFFNESS", "DEFAULT_DAMPING",
-           "LOCKSTEP_STALE", "RETREAT_POLICIES", "AWAY_TCP", "HOLD_YIELD_MAX"]
+           "LOCKSTEP_STALE", "RETREAT_POLICIES", "AWAY_TCP", "HOLD_YIELD_MAX", "START_AHEAD_MAX"]
 
 DEFAULT_STIFFNESS = np.array(iiwa14.AUTONOMOUS_STIFFNESS)
 """The thesis's autonomous joint stiffness (Table 5.6) [N m / rad]."""
@@ -94,6 +94,11 @@ def _clip_alpha(alpha: float) -> float:
     """The phase rate as published: within +-1e3 (a NaN stays NaN, as np.clip's)."""
     a = float(alpha)
     return a if -1e3 <= a <= 1e3 or a != a else (1e3 if a > 0.0 else -1e3)
+
+
+START_AHEAD_MAX = 60.0
+"""A RUN's ``start_at`` may lie at most this far [s] after the robot time it arrives at (a
+start further ahead is taken for a mistake, and refused)."""
 
 
 class GeneratorMachine:
@@ -177,6 +182,8 @@ class GeneratorMachine:
         self._away_k = np.zeros(N_JOINTS)
         self._away_buf = np.zeros(N_JOINTS)
         self._away_tau = np.zeros(N_JOINTS)
+        self._start_at = -math.inf  # [s, robot time] the RUN's motion starts (its start_at)
+        self._pending_impedance: GeneratorControl | None = None  # its impedance, set then
         self._moved = math.inf  # [rad] the runner's setpoint moved last tick, at most a joint
         self._dt = 1.0 / rate_hz
 
@@ -372,7 +379,12 @@ class GeneratorMachine:
             coupling = Coupling(**(req.coupling or {}))
         except TypeError as e:
             raise DmpError(f"bad coupling parameters: {e}", value=req.coupling) from None
-        policy, feedforward, contact = run_options(req.options)
+        policy, feedforward, contact, start_at = run_options(req.options)
+        now = self._driver.robot_time if self._driver is not None else 0.0
+        if start_at is not None and start_at > now + START_AHEAD_MAX:
+            raise GeneratorError(f"start_at {start_at:.3f} s is more than {START_AHEAD_MAX} s "
+                                 f"after the robot time {now:.3f} s", value=start_at,
+                                 allowed=(0.0, now + START_AHEAD_MAX))
         goal = None if req.goal is None else np.asarray(req.goal, dtype=float)
         runner = prim.runner(start=start, goal=goal, tau=req.tau,
                              coupling=runner_coupling(coupling, contact))
@@ -387,9 +399,22 @@ class GeneratorMachine:
         self._y = np.array(runner.y, dtype=float)
         self._goal = np.array(runner.goal, dtype=float)
         self._follow = None
-        self._set_impedance(req)
+        self._start_at = -math.inf if start_at is None else start_at
+        # the impedance's blend starts with the motion: a RUN with a start_at is then the same
+        # motion however early it came (its blend began at its arrival, and its first run of a
+        # launch, which loads the primitive, came later than the next ones)
+        self._pending_impedance = req if now < self._start_at else None
+        if self._pending_impedance is None:
+            self._set_impedance(req)
         self.state = GeneratorState.RUNNING
         self.message = f"running {req.name!r} in {space} space"
+        if start_at is not None and now > start_at:  # (it starts at once: say how late)
+            self.bump("late_starts")
+            self.events.append(("start_late", f"{req.name}: the RUN came at robot time "
+                                f"{now:.3f} s, {now - start_at:.3f} s after its start_at: "
+                                "starting at once", Severity.WARNING))
+        elif start_at is not None:
+            self.message += f", from robot time {start_at:.3f} s"
         self.events.append(("motion_start", self.message, Severity.INFO))
         return self.summary()
 
@@ -457,6 +482,7 @@ class GeneratorMachine:
             self._hold.take_over(self._q_des, self._hold.release if holding else (
                 self._react.release), contact=holding and self._hold.after_contact)
         self._runner = self._ff = None
+        self._pending_impedance = None
         self._react.end()
         self._follow = None
         self._halting = ""
@@ -580,6 +606,13 @@ class GeneratorMachine:
             if k_override is not None:
                 k = k_override
         elif self._runner is not None and dt > 0.0:
+            if st.robot_time < self._start_at:  # a RUN with a start_at: held until then
+                if self._halting:  # (stopped before it began: nothing moves, idle at once)
+                    self._to_idle(self._halting)
+                return Tick(self._q_des, k, d)
+            if self._pending_impedance is not None:  # its start: the blend begins now
+                self._set_impedance(self._pending_impedance)
+                self._pending_impedance = None
             if self._hold is not None and self._motion_still():
                 # a retreat (or a second contact's release) has come to rest: the motion is
                 # over (a resume runs the step again from here), so the arm holds as when

@@ -3,6 +3,7 @@ offending value and what would have been accepted."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import NamedTuple
 
@@ -71,28 +72,41 @@ def check_start(start, start_now: np.ndarray) -> np.ndarray:
     return start
 
 
+_RUN_OPTIONS = ("retreat", "feedforward", "contact", "start_at")
+
+
 class RunOptions(NamedTuple):
     """A RUN's options."""
 
     retreat: RetreatPolicy  # how a collision backs out
     feedforward: bool  # send the commanded motion's model torque (generator.feedforward)
     contact: ContactParams | None  # the direct trigger, release and guard (None: thesis only)
+    start_at: float | None = None  # [s, robot time] the motion starts then (None: at once)
 
 
 def run_options(options: Mapping | None) -> RunOptions:
     """The RUN's ``options``: ``retreat``, one of :class:`RetreatPolicy` (default ``phase``),
-    ``feedforward``, a bool (default False), and ``contact``, the reaction beside the thesis's
+    ``feedforward``, a bool (default False), ``contact``, the reaction beside the thesis's
     coupling (:meth:`generator.contact.ContactParams.from_options`: default on, ``False`` =
-    the thesis's mechanism alone).
+    the thesis's mechanism alone), and ``start_at``, the robot time [s] the motion starts at
+    (the setpoint held until then; default at once: a lockstep run that starts at a set
+    robot time after a reset is the same run every time, whatever the wall clock did
+    meanwhile).
 
     Raises:
-        GeneratorError: an unknown option, retreat policy or a non-bool ``feedforward``.
+        GeneratorError: an unknown option, retreat policy, a non-bool ``feedforward``, or a
+            ``start_at`` that is no finite number >= 0.
     """
     options = dict(options or {})
-    unknown = set(options) - {"retreat", "feedforward", "contact"}
+    unknown = set(options) - set(_RUN_OPTIONS)
     if unknown:
         raise GeneratorError(f"unknown RUN options {sorted(unknown)}", value=sorted(unknown),
-                             allowed=["retreat", "feedforward", "contact"])
+                             allowed=list(_RUN_OPTIONS))
+    start_at = options.get("start_at")
+    if start_at is not None and (isinstance(start_at, bool) or not isinstance(
+            start_at, int | float) or not (math.isfinite(start_at) and start_at >= 0.0)):
+        raise GeneratorError(f"start_at must be a robot time >= 0 s, got {start_at!r}",
+                             value=start_at, allowed=">= 0")
     policy = options.get("retreat", RetreatPolicy.PHASE)
     if policy not in tuple(RetreatPolicy):
         raise GeneratorError(f"unknown retreat policy {policy!r}", value=policy,
@@ -102,4 +116,4 @@ def run_options(options: Mapping | None) -> RunOptions:
         raise GeneratorError(f"feedforward must be true or false, got {ff!r}", value=ff,
                              allowed=[True, False])
     return RunOptions(RetreatPolicy(policy), ff, ContactParams.from_options(
-        options.get("contact")))
+        options.get("contact")), None if start_at is None else float(start_at))

@@ -20,9 +20,14 @@ matrix: each reach x each retreat policy (``phase``, ``retrace``) x the obstacle
   (its cases draw their seeds apart: the other kinds' cases are what they were for a seed);
 
 cube half sizes 1-4 cm (2-8 cm across), hard ones at the scene's 0.02 s. Every case starts at
-home; the run ends when the supervisor is IDLE, HOLD or FAULT, and the arm is left holding
-for ``HOLD_S`` more (counted from the end of a hand's glide if it still pushes then; a hand
-held up by the arm is waited for up to ``GLIDE_WAIT_S``).
+home, reset, with the sensor noise from the case's seed, and its motion starts at
+``START_AT_S`` of robot time after that; the run ends when the supervisor is IDLE, HOLD or
+FAULT, and the arm is left holding for ``HOLD_S`` more (counted from the end of a hand's glide
+if it still pushes then; a hand held up by the arm is waited for up to ``GLIDE_WAIT_S``); the
+figures cover the robot time up to ``START_AT_S`` + the reach's duration + ``CASE_TAIL_S``.
+So a case replays exactly, run after run and launch after launch, but the ``second`` kind's
+(its second box is placed by this client's polling) and the clearance (read once the window
+has passed); ``late_starts`` and ``late_windows`` name the cases that did not.
 
 Per case, from the simulator's contact log (the TRUE robot-vs-obstacle normal force of every
 1 ms physics step, summed over the case's obstacles; not the driver's estimate): contact time
@@ -56,6 +61,7 @@ import numpy as np
 
 from cdmp.apps import contact_scenes as scenes
 from cdmp.apps.cell import Cell, RunRecord, launch_config
+from cdmp.apps.cell_controls import ContactLogRows
 from cdmp.apps.contact_scenes import MovingBox, PathBox, PathRef, Reach, SecondBox
 from cdmp.errors import CdmpError, SupervisorError
 from cdmp.protocol import Mode
@@ -83,6 +89,18 @@ HAND_PUSH = (10.0, 50.0)  # the most a hand pushes with [N]: a deliberate one-ha
 # 140 N quasi-static limit for the hand
 STEP_THRESHOLD = {"task": 0.005, "joint": 0.01}  # goal reached [m] / [rad]
 STUCK_S = 3.0  # robot time past a step's time-out after which a run is stuck [s]
+REFERENCE_SEED = 0  # the sensor noise's seed in the free run that records a reach's path
+CASE_TAIL_S = 3.5
+"""A case's figures cover the robot time from its reset to ``START_AT_S``, the reach's
+duration and this [s] (:func:`_window`): room for a collision at the goal, its retreat and
+the ``HOLD_S`` after it."""
+START_AT_S = 2.0
+"""Every run's motion starts at this robot time after its reset [s] (the RUN's ``start_at``),
+its sensor noise from the case's own seed (the reset's ``sensing_seed``): a case is the same
+run every time, whatever the wall clock did while the bench set it up (a motion that began
+when the supervisor's request arrived met its obstacle 25 ms of robot time apart in two runs
+of one case, under other noise, and left 0.00 N or 2.05 N on it). A RUN that arrives later
+starts at once, and its case says so (``start_late``)."""
 WALL_TIMEOUT_S = 300.0  # a run that has not ended after this much wall time is an error [s]
 RESULT_KEYS = ("cases", "worst_contact_s", "worst_peak_10ms_n", "worst_left_n",
                "worst_clearance_m", "false_collisions", "free_runs")
@@ -135,8 +153,9 @@ def figures(time_s: np.ndarray, force: np.ndarray, dt: float, threshold: float, 
 # ---------------------------------------------------------------------- the cell
 
 
-def _home(cell: Cell) -> None:
-    """Back to IDLE at home, no obstacles, no hand (acknowledging a fault first)."""
+def _home(cell: Cell, seed: int | None = None) -> None:
+    """Back to IDLE at home, no obstacles, no hand (acknowledging a fault first); the robot
+    clock starts again, and the sensor noise from ``seed`` (None: it carries on)."""
     st = cell.status()
     if st.mode is Mode.FAULT:
         cell.ack()
@@ -145,7 +164,7 @@ def _home(cell: Cell) -> None:
         cell.stop()
         cell.wait_mode(Mode.IDLE, timeout=60)
     cell.sim.hand_stop()
-    cell.sim.reset(clear_obstacles=True)
+    cell.sim.reset(clear_obstacles=True, sensing_seed=seed)
     cell.wait_robot(0.3)
 
 
@@ -158,7 +177,7 @@ def _run(cell: Cell, reach: Reach, *, retreat: str | None = None,
     marks = cell.mark()
     cell.events()
     cell.run(primitive=reach.name, space=reach.space, threshold=STEP_THRESHOLD[reach.space],
-             timeout=2.0 * reach.duration + 4.0, retreat=retreat)
+             timeout=2.0 * reach.duration + 4.0, retreat=retreat, start_at=START_AT_S)
     after = time.time()  # a status stamped later was made after the run began
 
     def ended():
@@ -183,26 +202,39 @@ def _learn(cell: Cell, reach: Reach) -> None:
 
 
 def _reference(cell: Cell, kin: Kinematics, reach: Reach, attempts: int = 2) -> PathRef:
-    """Run ``reach`` once free, recording its states: its path (TCP, links). A run that does
-    not reach its goal is tried again, ``attempts`` times in all.
+    """Run ``reach`` once free, recording its states: its path (TCP, links) over the same
+    robot time as a case's (from its start at ``START_AT_S`` to the end of its window,
+    :func:`_window`; its time 0 is the start), with the sensor noise from a set seed: the
+    same path every launch (recorded until the bench saw the run end, its arc fractions moved
+    with that: a hand cued 1.6 mm apart in two launches). A run that does not reach its goal
+    is tried again, ``attempts`` times in all.
 
     Raises:
         CdmpError: no attempt reached the goal (names the end mode and the last error).
     """
     say_error = ""
+    end = START_AT_S + reach.duration + CASE_TAIL_S
     for _ in range(attempts):
         cell.recording = True
         try:
-            _home(cell)
+            _home(cell, REFERENCE_SEED)
+            marks = cell.mark()
             res, stuck = _run(cell, reach)
+            if cell.robot_time() < end:
+                cell.wait_robot(end - cell.robot_time())
+            states = cell.recorded(marks).states
         except CdmpError as e:
-            res, stuck = RunRecord([], [], [], cell.status().mode), True
+            res, stuck, states = RunRecord([], [], [], cell.status().mode), True, []
             say_error = f"; {e}"  # tried again; named if every attempt fails
         finally:
             cell.recording = False
-        q = np.array([s.q for s in res.states])
+        t = np.array([s.robot_time for s in states])
+        keep = (t >= START_AT_S - 1e-9) & (t <= end + 1e-9)
+        q = np.array([s.q for s in states])[keep] if states else np.zeros((0, 7))
+        t, q = t[keep], q[:, :7]
         if not stuck and q.shape[0] >= 10 and "step_done" in [e.kind for e in res.events]:
-            return scenes.path_ref(kin, np.array([s.robot_time for s in res.states]), q)
+            n = _at_goal(kin, reach, q)
+            return scenes.path_ref(kin, t[:n], q[:n])
     raise CdmpError(f"the free run of {reach.name!r} did not reach its goal ({res.mode.value}, "
                     f"{q.shape[0]} states recorded, {attempts} attempts{say_error}): no "
                     "reference path", value=res.mode.value)
@@ -256,12 +288,12 @@ class _NoObstacle:
 
 def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: float,
           keep_log: bool = False) -> dict:
-    _home(cell)
+    _home(cell, spec.seed)
     scene = _scene(spec, ref, threshold)
-    t0 = cell.robot_time()
+    t0 = 0.0  # the reset's: the robot clock started again
     scene.setup(cell)
     started = time.monotonic()
-    t_cmd = cell.robot_time()  # the reference path's time 0
+    t_cmd = START_AT_S  # the reference path's time 0: the motion's start
     res, stuck = _run(cell, reach, retreat=spec.policy, during=scene)
     # the arm left holding: HOLD_S, after a hand that still pushes has come to its stop (a
     # force-limited one may be held up: up to GLIDE_WAIT_S more, then it counts as left)
@@ -275,7 +307,7 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
             break
         cell.wait_robot(0.1)
     cell.wait_robot(HOLD_S)
-    log = cell.sim.contact_log(since=t0)
+    log, window_late = _window(cell, START_AT_S + reach.duration + CASE_TAIL_S)
     force = log.total  # every obstacle in the scene: the case's (the reset cleared the rest)
     each = {n: {k: v for k, v in figures(log.time, f, log.dt, threshold).items()
                 if k in ("contact_s", "peak_10ms_n", "impulse_ns", "left_n")}
@@ -296,12 +328,47 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
                mode=res.mode.value + (" (stuck)" if stuck else ""),
                generator=gen.state.value if gen else "",
                collided="collision" in kinds, step_done="step_done" in kinds,
+               start_late="start_late" in kinds, window_late=window_late,
                clearances={n: (None if math.isnan(c) else float(c)) for (c, _), n in clear},
                rows=int(log.time.size), wall_s=time.monotonic() - started,
                thesis_contact_s=THESIS_CONTACT_S)
     if keep_log:
         out["log"] = {"t": (log.time - t0).tolist(), "force": force.tolist(), "dt": log.dt}
     return out
+
+
+def _at_goal(kin: Kinematics, reach: Reach, q: np.ndarray) -> int:
+    """How many of a free run's joint samples ``q`` [rad] (n, 7) lead up to the reach's goal:
+    to the first within the step's threshold of it (the TCP's distance in task space, each
+    joint's in joint space), before the supervisor saw the step done and held the motion
+    (at a robot time that follows the wall clock: the path after it differed by 0.09 mm
+    between two launches); all of them when none is."""
+    goal = np.asarray(reach.body["Y"], float)[-1]
+    thr = STEP_THRESHOLD[reach.space]
+    for i, qi in enumerate(q):
+        if reach.space == "task":
+            near = float(np.linalg.norm(kin.fk(qi)[0] - goal[7:10])) < thr
+        else:
+            near = float(np.abs(qi - goal[:7]).max()) < thr
+        if near:
+            return i + 1
+    return q.shape[0]
+
+
+def _window(cell: Cell, end: float) -> tuple[ContactLogRows, bool]:
+    """The contact log from the reset to robot time ``end`` [s], waited for (a case's figures
+    then cover the same robot time every run, however long the bench took to see the run
+    end); and whether the case ran past ``end`` (its log then ends where the bench stopped
+    watching, and is no replay)."""
+    late = cell.robot_time() > end
+    if not late:
+        cell.wait_robot(end - cell.robot_time())
+    log = cell.sim.contact_log(since=0.0)
+    if late:
+        return log, True
+    keep = log.time <= end + 1e-9
+    return ContactLogRows(log.time[keep], log.total[keep],
+                          {n: f[keep] for n, f in log.forces.items()}, log.dt), False
 
 
 class _Lab:
@@ -470,6 +537,8 @@ def _summary(cases, free, threshold, wall, seed, runs, ideal) -> dict:
         "not_placed": [c["case"] for c in cases if not c["placed"] and "error" not in c
                        and c["kind"] != "none"],
         "failed": [c["case"] for c in cases if "error" in c],
+        "late_starts": [c["case"] for c in cases if c.get("start_late")],
+        "late_windows": [c["case"] for c in cases if c.get("window_late")],
         "threshold_n": threshold, "thesis_contact_s": THESIS_CONTACT_S,
         "seed": seed, "runs": runs, "ideal_sensing": ideal, "wall_s": wall,
     }
@@ -518,6 +587,11 @@ def format_table(r: dict) -> str:
                  f"seed {r['seed']}, {r['wall_s']:.0f} s wall")
     if r["not_placed"]:
         lines.append(f"not placed (the arm was never clear of the spot): {r['not_placed']}")
+    if r.get("late_windows"):
+        lines.append(f"ran past their window (not a replay): {r['late_windows']}")
+    if r.get("late_starts"):
+        lines.append(f"started late (not at {START_AT_S} s of robot time: not a replay): "
+                     f"{r['late_starts']}")
     if r.get("failures"):
         lines.append(f"{len(r['failures'])} request(s) refused or unanswered, each tried again "
                      f"from home ({r.get('relaunches', 0)} cell relaunch(es)); the first: "

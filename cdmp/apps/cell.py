@@ -477,12 +477,14 @@ class Cell:
             primitive: str | None = None, space: Space | None = None, goal=None,
             tau: float | None = None, threshold: float | None = None,
             timeout: float | None = None, retreat: RetreatPolicy | None = None,
-            feedforward: bool | None = None) -> dict:
+            feedforward: bool | None = None, start_at: float | None = None) -> dict:
         """Start a task in AUTONOMOUS mode and return at once: ``task`` a library task name,
         a ``.toml`` file, a task body or a :class:`Task`; or one ``primitive`` with the step's
         ``space``, ``goal``, ``tau`` [s], ``threshold`` [m or rad], ``timeout`` [s] and
         ``retreat`` policy. ``feedforward``: the generator's model torque for every step
-        (the supervisor's default: off; needs the driver's ``torque``)."""
+        (the supervisor's default: off; needs the driver's ``torque``). ``start_at``: the
+        robot time [s] the first step's motion starts at (the generator holds until then;
+        a late RUN starts at once with a ``start_late`` event)."""
         if (task is None) == (primitive is None):
             raise ConfigError("run needs a task or a primitive, not both",
                               value={"task": task, "primitive": primitive})
@@ -491,14 +493,16 @@ class Cell:
                 "run", primitive=primitive, space=None if space is None else Space(space).value,
                 goal=None if goal is None else _floats(goal, "goal"), tau=tau,
                 threshold=threshold, timeout=timeout, feedforward=feedforward,
-                retreat=None if retreat is None else RetreatPolicy(retreat).value)
+                retreat=None if retreat is None else RetreatPolicy(retreat).value,
+                start_at=start_at)
         if isinstance(task, Path) or (isinstance(task, str) and task.endswith(".toml")):
             task = load_task(task)
         if isinstance(task, Task):
             task = task.to_dict()
         if isinstance(task, Mapping):
-            return self._supervisor("run", task_body=dict(task), feedforward=feedforward)
-        return self._supervisor("run", task=task, feedforward=feedforward)
+            return self._supervisor("run", task_body=dict(task), feedforward=feedforward,
+                                    start_at=start_at)
+        return self._supervisor("run", task=task, feedforward=feedforward, start_at=start_at)
 
     def run_primitive(self, name: str, *, timeout: float = 300.0,
                       during: Callable[[], object] | None = None, **step) -> RunRecord:

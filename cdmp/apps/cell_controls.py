@@ -162,11 +162,14 @@ class SimControls:
         """The obstacles still gliding (a move with ``speed``), by name."""
         return list(self.request("obstacle", action="list")["gliding"])
 
-    def reset(self, q: Sequence[float] | None = None, *, clear_obstacles: bool = False) -> dict:
+    def reset(self, q: Sequence[float] | None = None, *, clear_obstacles: bool = False,
+              sensing_seed: int | None = None) -> dict:
         """Put the robot at ``q`` [rad] (default: home) and hold it there; the robot clock
-        starts again."""
+        starts again. ``sensing_seed``: the sensor model's noise starts again from it (a
+        lockstep run started at a set robot time then replays)."""
         return self.request("reset", q=None if q is None else _vector(q, "q"),
-                            clear_obstacles=clear_obstacles or None)
+                            clear_obstacles=clear_obstacles or None,
+                            sensing_seed=sensing_seed)
 
     def burndy(self) -> dict:
         """The burndy scene: the connector's position, the task's poses (``approach``,

@@ -22,8 +22,8 @@ Control surface (``<ns>/sim/<op>``, each a SimRequest with ``args``):
   the TCP is near, then appears at the first start clear of the arm and glides to its end, in
   the physics step (:meth:`.obstacles.ObstacleSlots.cue`; ``list`` then says what each cue
   did, ``cues``);
-- ``reset``: ``{q: [7] | keyframe: name, clear_obstacles}`` — the driver then holds the new
-  pose (HOLD), so the generator re-adopts it without a jump;
+- ``reset``: ``{q: [7] | keyframe: name, clear_obstacles, sensing_seed}`` — the driver then
+  holds the new pose (HOLD), so the generator re-adopts it without a jump;
 - ``snapshot``: ``{camera, width, height, path}`` offscreen PNG (``MUJOCO_GL=egl``; ``path``
   a ``.png`` in an existing folder, no ``..``);
   returns the PNG bytes when no ``path`` is given;
@@ -185,7 +185,8 @@ class SimBackend:
                 raise SimError(f"keyframe must be a name, got {keyframe!r}", value=keyframe)
             q = None if args.get("q") is None else _req(args, "q", list)  # flat numbers only
             sim.reset(q, keyframe=keyframe,  # reset checks there are 7, within the limits
-                      clear_obstacles=bool(args.get("clear_obstacles", False)))
+                      clear_obstacles=bool(args.get("clear_obstacles", False)),
+                      sensing_seed=args.get("sensing_seed"))  # (checked there too)
             self.reset_pending = True
             return {"q": sim.q.tolist()}
         if op == "snapshot":

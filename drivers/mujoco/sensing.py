@@ -152,10 +152,17 @@ class TorqueSensing:
 
     # ------------------------------------------------------------------ stepping
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
         """Restart the filter at the next input (after a teleport of the simulated arm); the
-        bias, the drift and the random stream carry on, as the real sensors' would."""
+        bias, the drift and the random stream carry on, as the real sensors' would. With
+        ``seed`` (an int >= 0) the noise's random stream starts again from ``[config seed,
+        seed]`` and the drift is drawn from its stationary distribution again: what the
+        sensors read from here on no longer depends on how long the simulation ran before
+        (a lockstep case replays exactly); the bias and the model's mass errors stay."""
         self._fresh = True
+        if seed is not None:
+            self._rng = np.random.default_rng([self._config.seed, seed])
+            self._drift = self._rng.standard_normal(_N) * np.array(self._config.drift)
 
     def update(self, tau_ext_true: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """One step: the estimate of this step's external joint torque, from the state in the

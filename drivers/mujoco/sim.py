@@ -364,7 +364,8 @@ class IiwaSim:
         self._tcp_fresh = False
 
     def reset(
-        self, q: np.ndarray | None = None, *, keyframe: str = "home", clear_obstacles: bool = False
+        self, q: np.ndarray | None = None, *, keyframe: str = "home", clear_obstacles: bool = False,
+        sensing_seed: int | None = None,
     ) -> None:
         """Reset the simulation to a keyframe, optionally with other arm joint positions.
 
@@ -376,10 +377,17 @@ class IiwaSim:
                 keyframe's.
             keyframe: name of the keyframe to start from.
             clear_obstacles: also remove every obstacle.
+            sensing_seed: the sensor model's noise starts again from this seed (an int >= 0;
+                :meth:`~drivers.mujoco.sensing.TorqueSensing.reset`); default: it carries on.
 
         Raises:
-            SimError: unknown keyframe, or ``q`` malformed or outside the joint limits.
+            SimError: unknown keyframe, ``q`` malformed or outside the joint limits, or a
+                ``sensing_seed`` that is no int >= 0.
         """
+        if sensing_seed is not None and (isinstance(sensing_seed, bool) or not isinstance(
+                sensing_seed, int) or sensing_seed < 0):
+            raise SimError(f"sensing_seed must be an int >= 0, got {sensing_seed!r}",
+                           value=sensing_seed, allowed=">= 0")
         if keyframe not in self._keyframes:
             raise SimError(
                 f"unknown keyframe {keyframe!r}", value=keyframe, allowed=sorted(self._keyframes)
@@ -409,7 +417,7 @@ class IiwaSim:
         self._tau_ext_true[:] = 0.0
         self._tau_ext[:] = 0.0
         if self._sensing is not None:
-            self._sensing.reset()
+            self._sensing.reset(sensing_seed)
         self._tcp_fresh = False
 
     # ------------------------------------------------------------------ pushes

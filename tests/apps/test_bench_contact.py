@@ -108,3 +108,53 @@ def test_reaches_are_drawn_again_past_unreachable_goals() -> None:
             assert 0.2 <= reach.length <= 0.36 and 2.0 <= reach.duration <= 3.0
             q = np.asarray(reach.body["Y"])[:, :7]
             assert np.isfinite(q).all() and np.abs(np.diff(q, axis=0)).max() <= 0.01
+
+
+@pytest.mark.scenario
+def test_a_case_replays_whatever_the_wall_clock_did_before_its_start(monkeypatch) -> None:
+    """The same hand case twice in one launch over the real processes, the second with 0.2 s
+    of wall time lost between its reset and its run: the same figures, to the last digit (the
+    run starts at START_AT_S of robot time after its reset, with the sensor noise from the
+    case's seed, and is judged over a window of robot time); a start_at the supervisor
+    cannot take is refused by name."""
+    import time
+
+    from cdmp.apps import bench_contact as bc
+    from cdmp.apps.cell import launch_config
+    from cdmp.apps.contact_scenes import make_reach
+    from cdmp.errors import SupervisorError
+    from cdmp.robot.kinematics import Kinematics
+
+    kin = Kinematics.from_mjcf()
+    threshold = float(launch_config(None, lockstep=True).thresholds.collision_force)
+    monkeypatch.setattr(bc, "START_AT_S", 4.0)  # room for the lost wall time at any speed
+    with bc._Lab({}, lambda _: None) as lab:
+        reach = make_reach(kin, np.random.default_rng([7, 0]), name="joint-reach-0",
+                           space="joint")
+        lab.learn(reach)
+        ref = bc._reference(lab.cell, kin, reach)
+        spec = bc.CaseSpec("joint", "retrace", "hand", 424242)
+        first = bc._case(lab.cell, reach, ref, spec, threshold)
+        scene = bc._scene
+
+        def slower(*args):
+            s = scene(*args)
+            setup = s.setup
+
+            def late(cell) -> None:
+                time.sleep(0.2)
+                setup(cell)
+
+            s.setup = late
+            return s
+
+        monkeypatch.setattr(bc, "_scene", slower)
+        again = bc._case(lab.cell, reach, ref, spec, threshold)
+        with pytest.raises(SupervisorError, match="start_at"):
+            lab.cell.run(primitive=reach.name, space="joint", start_at=-1.0)
+    assert first["placed"] == ["hand"] and first["impulse_ns"] > 0.0  # it met the arm
+    assert not first["start_late"] and not again["start_late"]
+    assert not first["window_late"] and not again["window_late"]
+    for key in ("contact_s", "peak_10ms_n", "impulse_ns", "left_n", "first_s", "at",
+                "contact_at"):
+        assert again[key] == first[key], (key, first[key], again[key])

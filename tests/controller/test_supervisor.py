@@ -7,6 +7,8 @@ real service on a temporary store.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from supervisor_bench import Bench, store_primitive, swing_states
@@ -591,3 +593,34 @@ def test_status_message_carries_mode_task_and_counters(bench, prim):
     st = bench.core.status(7)
     assert (st.seq, st.mode, st.task, st.step, st.n_steps) == (7, Mode.AUTONOMOUS, "job", 0, 1)
     assert st.counters["op_run"] == 1
+
+
+def test_a_run_with_start_at_sends_it_to_its_first_motion_and_times_it_from_there(bench, prim):
+    """``start_at`` [s, robot time] goes to the first primitive step's RUN only (the generator
+    holds until then), and that step's time-out counts from it, not from the request; a bad
+    one is refused before anything runs."""
+    for bad in (-1.0, math.nan, True, "2"):
+        _refused(bench, "run", "start_at must be a robot time >= 0 s", primitive=prim,
+                 start_at=bad)
+    assert bench.mode == "IDLE"
+    start = bench.core._robot_time() + 0.5
+    rid = bench.ask("run", task_body={"name": "t", "steps": [
+        {"kind": "primitive", "primitive": prim, "timeout": 1.0},
+        {"kind": "primitive", "primitive": prim}]}, start_at=start)
+    while rid not in bench.replies:
+        bench.answer()
+    runs = [r.message for r in bench.sent if r.target is Target.GENERATOR
+            and r.message.op is GeneratorOp.RUN]
+    assert runs[0].options == {"retreat": "phase", "start_at": start}
+    bench.status(S.RUNNING, primitive=prim, phase=1.0, goal_distance=0.3)
+    bench.run_for(1.2)  # 1.2 s after the request, 0.7 s after the start: not timed out
+    assert bench.mode == "AUTONOMOUS" and "step_timeout" not in bench.kinds()
+    bench.run_for(0.4)
+    bench.answer(GeneratorOp.HOLD)
+    assert bench.mode == "HOLD" and "step_timeout" in bench.kinds()
+    rid = bench.ask("resume")
+    while rid not in bench.replies:
+        bench.answer()
+    runs = [r.message for r in bench.sent if r.target is Target.GENERATOR
+            and r.message.op is GeneratorOp.RUN]
+    assert len(runs) == 2 and "start_at" not in runs[1].options  # the first motion's only

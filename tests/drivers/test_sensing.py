@@ -211,3 +211,46 @@ def test_bad_sensing_values_are_config_errors_naming_the_key():
         with pytest.raises(ConfigError) as e:
             SensingConfig(**bad)
         assert str(e.value).startswith(key)
+
+
+def test_a_reset_with_a_seed_replays_the_noise_and_keeps_the_bias(model):
+    """After ``reset(seed)`` what the sensors read no longer depends on how long they ran
+    before (a lockstep case replays): two models that ran 300 and 1700 steps read the same
+    series after the same reset seed, another seed reads another, and the bias stays."""
+    cfg = SensingConfig(seed=11)
+    a = TorqueSensing(cfg, model, _at_rest(model))
+    b = TorqueSensing(cfg, model, _at_rest(model))
+    bias = a.bias
+    _series(a, 300)
+    _series(b, 1700)
+    a.reset(4)
+    b.reset(4)
+    ya, yb = _series(a, 500), _series(b, 500)
+    np.testing.assert_array_equal(ya, yb)
+    np.testing.assert_array_equal(a.bias, bias)
+    b.reset(5)
+    a.reset(4)
+    assert np.abs(_series(a, 500) - _series(b, 500)).max() > 1e-3
+    # no seed: the stream carries on from where it was (a: 500 draws after reset(4))
+    c = TorqueSensing(cfg, model, _at_rest(model))
+    c.reset(4)
+    _series(c, 500)
+    a.reset()
+    c.reset()
+    np.testing.assert_array_equal(_series(a, 200), _series(c, 200))
+    a.reset()
+    c.reset(4)  # ...unlike a seeded one
+    assert np.abs(_series(a, 200) - _series(c, 200)).max() > 1e-3
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "3"])
+def test_a_reset_refuses_a_bad_sensing_seed_and_leaves_the_sim_alone(bad):
+    from cdmp.errors import SimError
+    sim = IiwaSim.load(sensing=SensingConfig(seed=2))
+    sim.step(sim.q, K, np.full(7, 0.7))
+    t = sim.time
+    with pytest.raises(SimError, match="sensing_seed"):
+        sim.reset(sensing_seed=bad)
+    assert sim.time == t  # not reset
+    sim.reset(sensing_seed=3)
+    assert sim.time == 0.0

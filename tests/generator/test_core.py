@@ -409,9 +409,11 @@ def test_run_without_a_driver_state_is_refused(kin, reach):
     ({"name": "reach", "options": {"retreat": "teleport"}}, "unknown retreat policy",
      "teleport", ["phase", "retrace"]),
     ({"name": "reach", "options": {"speed": 2}}, r"unknown RUN options \['speed'\]",
-     ["speed"], ["retreat", "feedforward", "contact"]),
+     ["speed"], ["retreat", "feedforward", "contact", "start_at"]),
     ({"name": "reach", "options": {"feedforward": 1}}, "feedforward must be true or false",
      1, [True, False]),
+    ({"name": "reach", "options": {"start_at": -1.0}}, "start_at must be a robot time",
+     -1.0, ">= 0"),
     ({"name": "reach", "start": np.zeros(3)}, "start has 3 values, space has 7", 3, 7),
     ({"name": "reach", "start": Q0 + 0.1}, "more than 0.05 away", pytest.approx(0.1), 0.05),
 ])
