@@ -140,8 +140,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--goal", default=None, help="goal override, comma-separated")
     p.add_argument("--tau", type=float, default=None)
     p.add_argument("--start-at", type=float, default=None, metavar="T",
-                   help="the first motion starts at robot time T [s] (held until then; a "
-                        "lockstep run that starts at a set time after a sim reset repeats)")
+                   help="the first step, a primitive, starts at robot time T [s] (held "
+                        "until then; a lockstep run that starts at a set time after a sim "
+                        "reset repeats)")
     p = sub.add_parser("goal", help="change the running primitive's goal online")
     p.add_argument("goal", help="comma-separated values (joint rad, or task x,y,z[,quat])")
     for name, text in (("pause", "pause the running task"), ("resume", "resume after a "

@@ -10,6 +10,7 @@ operator (``resume``, ``skip``, ``abort``). Gripper and wait steps end on the ro
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -77,6 +78,9 @@ class TaskSequencer:
         task = self._task
         assert task is not None
         n = len(task.steps)
+        # the run's start_at is for its first step, if a primitive, when it first starts (a
+        # resume, or the step held for a lost library and started later, starts at once)
+        start_at, self._run_start_at = self._run_start_at, None
         if self._library_wait and index < n:
             self._to_fault(f"process lost: library (the task is held before step {index + 1})",
                            resume_at=index)
@@ -90,10 +94,6 @@ class TaskSequencer:
             return
         step = task.steps[index]
         p = self.policy
-        # the run's start_at is its first step's (only a primitive's motion can wait for it)
-        start_at, self._run_start_at = self._run_start_at, None
-        if not isinstance(step, PrimitiveStep):
-            start_at = None
         self._step = run = StepRun(index, type(step).__name__, self._robot_time(), self.now,
                                    started_epoch=self.wall)
         if isinstance(step, PrimitiveStep):
@@ -113,13 +113,13 @@ class TaskSequencer:
                         "contact": {"force_limit": step.force_limit}}) | (
                     {"feedforward": True} if self._run_feedforward else {}) | (
                     {} if start_at is None else {"start_at": start_at}))
-            if start_at is not None:  # its time-out counts from the motion's start
-                run.started_robot_time = max(run.started_robot_time, start_at)
             # only statuses stamped after the generator took the RUN belong to this run: a
             # STOPPED left over from a retreat of the same primitive must not end the step
             run.started_epoch = self.wall
+            # its time-out counts from the motion's start (a driver hold from the step's)
             run.data = {"threshold": step.threshold, "timeout": step.timeout,
-                        "primitive": step.primitive}
+                        "primitive": step.primitive,
+                        "motion_from": -math.inf if start_at is None else start_at}
             self.event("step_start", f"step {index + 1}/{n}: primitive "
                        f"{step.primitive!r} ({space} space)")
         elif isinstance(step, GripperStep):
@@ -138,7 +138,8 @@ class TaskSequencer:
         step, gen = self._step, self._gen
         if step is None or step.kind == "interrupted":
             return
-        elapsed = self._robot_time() - step.started_robot_time
+        elapsed = self._robot_time() - max(step.started_robot_time,
+                                           step.data.get("motion_from", -math.inf))
         if step.kind != "PrimitiveStep":
             if self._robot_time() >= step.data["until"]:
                 self._next_step(step.index + 1)

@@ -399,7 +399,8 @@ class GeneratorMachine:
         self._y = np.array(runner.y, dtype=float)
         self._goal = np.array(runner.goal, dtype=float)
         self._follow = None
-        self._start_at = -math.inf if start_at is None else start_at
+        self._halting = ""  # (a stop still ramping the motion this one replaces is over)
+        self._start_at = -math.inf if start_at is None or now >= start_at else start_at
         # the impedance's blend starts with the motion: a RUN with a start_at is then the same
         # motion however early it came (its blend began at its arrival, and its first run of a
         # launch, which loads the primitive, came later than the next ones)
@@ -426,6 +427,7 @@ class GeneratorMachine:
             raise GeneratorError(f"bad FOLLOW options {sorted(opts)}: {e}",
                                  value=sorted(opts)) from None
         self._runner = self._ff = None
+        self._pending_impedance, self._start_at = None, -math.inf
         self._stopped_hold = False
         self._follow = follow
         follow.reset(self._q_des)
@@ -482,7 +484,7 @@ class GeneratorMachine:
             self._hold.take_over(self._q_des, self._hold.release if holding else (
                 self._react.release), contact=holding and self._hold.after_contact)
         self._runner = self._ff = None
-        self._pending_impedance = None
+        self._pending_impedance, self._start_at = None, -math.inf
         self._react.end()
         self._follow = None
         self._halting = ""
@@ -497,8 +499,8 @@ class GeneratorMachine:
         brakes through its speed filter first
         (:meth:`~generator.reaction.ContactReaction.brake`), then goes idle."""
         runner = self._runner
-        if self._stopped_hold:  # at rest, holding (its runner is no longer stepped)
-            self._to_idle(why)
+        if self._stopped_hold or self._start_at > -math.inf:
+            self._to_idle(why)  # at rest, holding (its runner no longer stepped), or not begun
             return
         if runner is not None and self._react.gliding:
             self._react.brake()
@@ -516,6 +518,19 @@ class GeneratorMachine:
         self.state = GeneratorState.STOPPED
         self.message = f"{why}: stopping"
 
+    def _contact_before_start(self, why: str) -> None:
+        """A contact while a RUN waits for its ``start_at``: it never starts. The motion is
+        STOPPED where it is (nothing moved: the supervisor retreats and holds, a resume runs
+        the step again), and the arm then holds as a stopped motion does, giving way."""
+        self._start_at = -math.inf
+        self._pending_impedance = None
+        self._runner.stop()
+        self.state = GeneratorState.STOPPED
+        self.bump("start_contacts")
+        self.message = f"{self._motion_name!r}: contact before its start ({why})"
+        self.events.append(("runner_stopped", f"{self._motion_name}: contact before its "
+                            f"start ({why}): not started", Severity.WARNING))
+
     def _lose_driver(self, why: str) -> None:
         """No usable driver (stale, or a new instance): stop commanding and forget the sync."""
         if self.state is not GeneratorState.NO_DRIVER:
@@ -523,6 +538,7 @@ class GeneratorMachine:
             if self._runner is not None:
                 self._runner.stop()
         self._runner = self._ff = None
+        self._pending_impedance, self._start_at = None, -math.inf
         self._react.end()
         self._follow = None
         self._halting = ""
@@ -606,13 +622,16 @@ class GeneratorMachine:
             if k_override is not None:
                 k = k_override
         elif self._runner is not None and dt > 0.0:
-            if st.robot_time < self._start_at:  # a RUN with a start_at: held until then
-                if self._halting:  # (stopped before it began: nothing moves, idle at once)
-                    self._to_idle(self._halting)
-                return Tick(self._q_des, k, d)
-            if self._pending_impedance is not None:  # its start: the blend begins now
-                self._set_impedance(self._pending_impedance)
-                self._pending_impedance = None
+            if self._start_at > -math.inf:  # a RUN with a start_at, not begun yet
+                if st.robot_time < self._start_at:
+                    mon = self._react.monitor
+                    if mon is not None and mon.step(dt, self._force):
+                        self._contact_before_start(mon.why)  # (then it holds, giving way)
+                    return Tick(self._q_des, k, d)
+                self._start_at = -math.inf  # its start: the impedance's blend begins now
+                if self._pending_impedance is not None:
+                    self._set_impedance(self._pending_impedance)
+                    self._pending_impedance = None
             if self._hold is not None and self._motion_still():
                 # a retreat (or a second contact's release) has come to rest: the motion is
                 # over (a resume runs the step again from here), so the arm holds as when

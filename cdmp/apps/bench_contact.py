@@ -220,6 +220,8 @@ def _reference(cell: Cell, kin: Kinematics, reach: Reach, attempts: int = 2) -> 
             _home(cell, REFERENCE_SEED)
             marks = cell.mark()
             res, stuck = _run(cell, reach)
+            if "start_late" in [e.kind for e in res.events]:  # (a cold first run: again)
+                stuck, say_error = True, f"; it started after {START_AT_S} s of robot time"
             if cell.robot_time() < end:
                 cell.wait_robot(end - cell.robot_time())
             states = cell.recorded(marks).states

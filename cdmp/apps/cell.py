@@ -483,8 +483,9 @@ class Cell:
         ``space``, ``goal``, ``tau`` [s], ``threshold`` [m or rad], ``timeout`` [s] and
         ``retreat`` policy. ``feedforward``: the generator's model torque for every step
         (the supervisor's default: off; needs the driver's ``torque``). ``start_at``: the
-        robot time [s] the first step's motion starts at (the generator holds until then;
-        a late RUN starts at once with a ``start_late`` event)."""
+        robot time [s] the first step's motion starts at, if that step is a primitive (the
+        generator holds until then, and a contact meanwhile stops it unstarted; a late RUN
+        starts at once with a ``start_late`` event; a resume starts at once)."""
         if (task is None) == (primitive is None):
             raise ConfigError("run needs a task or a primitive, not both",
                               value={"task": task, "primitive": primitive})

@@ -53,7 +53,7 @@ def main() -> None:
 
 
 def _trace(cell, reach, ref, spec, threshold: float) -> None:
-    bc._home(cell)
+    bc._home(cell, spec.seed)  # (as the bench: the case's noise, its run at START_AT_S)
     scene = bc._scene(spec, ref, threshold)
     t0 = cell.robot_time()
     scene.setup(cell)

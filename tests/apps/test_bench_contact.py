@@ -127,7 +127,7 @@ def test_a_case_replays_whatever_the_wall_clock_did_before_its_start(monkeypatch
 
     kin = Kinematics.from_mjcf()
     threshold = float(launch_config(None, lockstep=True).thresholds.collision_force)
-    monkeypatch.setattr(bc, "START_AT_S", 4.0)  # room for the lost wall time at any speed
+    monkeypatch.setattr(bc, "START_AT_S", 6.0)  # room for the lost wall time up to ~20x
     with bc._Lab({}, lambda _: None) as lab:
         reach = make_reach(kin, np.random.default_rng([7, 0]), name="joint-reach-0",
                            space="joint")
@@ -152,7 +152,7 @@ def test_a_case_replays_whatever_the_wall_clock_did_before_its_start(monkeypatch
         again = bc._case(lab.cell, reach, ref, spec, threshold)
         with pytest.raises(SupervisorError, match="start_at"):
             lab.cell.run(primitive=reach.name, space="joint", start_at=-1.0)
-    assert first["placed"] == ["hand"] and first["impulse_ns"] > 0.0  # it met the arm
+    assert first["placed"] == ["hand"] and first["collided"]  # it met the arm, a collision
     assert not first["start_late"] and not again["start_late"]
     assert not first["window_late"] and not again["window_late"]
     for key in ("contact_s", "peak_10ms_n", "impulse_ns", "left_n", "first_s", "at",

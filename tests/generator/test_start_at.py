@@ -12,6 +12,7 @@ from contact_cell import ContactCell, reach
 
 from cdmp.errors import GeneratorError
 from cdmp.protocol import GeneratorControl, GeneratorOp
+from cdmp.robot import iiwa14
 from cdmp.robot.kinematics import Kinematics
 from drivers.mujoco.sim import IiwaSim
 
@@ -98,3 +99,42 @@ def test_a_bad_start_at_is_refused_and_nothing_runs(kin, prim, bad):
     assert cell.machine.state.value == "IDLE"
     q = _ticks(cell, 50)[:, :7]
     assert np.abs(q - q[0]).max() == 0.0
+
+
+def test_a_run_with_start_at_right_after_a_stop_still_starts(kin, prim):
+    """A STOP ramps the running motion's speed down; a RUN that comes while it does, with a
+    start_at, is a motion of its own: it starts then (it used to be taken for stopped before
+    it began, and idled)."""
+    cell = ContactCell(kin, prim, space="joint", options={})
+    cell.start()
+    _ticks(cell, 300)
+    cell.machine.handle(GeneratorControl(op=GeneratorOp.STOP), cell.time)
+    _ticks(cell, 20)  # (the stop's ramp is still going)
+    cell.options = {"start_at": cell.time + 0.2}
+    cell.start()
+    q = _ticks(cell, 600)[:, :7]
+    assert cell.machine.state.value == "RUNNING"
+    assert np.abs(q[150] - q[0]).max() < 0.02  # (the old motion's ramp only)
+    assert np.abs(q[-1] - q[250]).max() > 0.01  # it moved after its start (onwards to its goal)
+
+
+def test_a_contact_while_waiting_for_the_start_stops_it_unstarted_and_the_arm_gives_way(
+        kin, prim):
+    """A push on the arm while its RUN waits: the RUN never starts (STOPPED, a
+    ``runner_stopped`` event), and the arm holds as a stopped motion does, giving way to the
+    push, without a setpoint step the drivers refuse."""
+    from generator.contact import ContactParams  # noqa: F401  (the reaction is on by default)
+    cell = ContactCell(kin, prim, space="joint", options={"start_at": 1.0})
+    cell.start()
+    _ticks(cell, 100)
+    wrench = np.array([0.0, 25.0, 0.0, 0.0, 0.0, 0.0])
+    cell.sim.apply_wrench("link7", wrench, duration=0.3)
+    q = _ticks(cell, 1500)[:, :7]
+    assert cell.machine.state.value == "STOPPED"
+    assert cell.machine.counters.get("start_contacts") == 1
+    assert any(k == "runner_stopped" and "contact before its start" in m
+               for k, m, _ in cell.machine.events)
+    assert cell.machine.counters.get("hold_yields", 0) >= 1  # it gave way
+    steps = np.abs(np.diff(q, axis=0))
+    assert np.all(steps <= 1.5 * np.asarray(iiwa14.QD_MAX) * 1e-3 + 1e-9)
+    assert np.abs(q[-1] - q[0]).max() < 0.3  # no motion of the primitive's (a yield only)
