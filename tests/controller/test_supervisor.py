@@ -624,3 +624,21 @@ def test_a_run_with_start_at_sends_it_to_its_first_motion_and_times_it_from_ther
     runs = [r.message for r in bench.sent if r.target is Target.GENERATOR
             and r.message.op is GeneratorOp.RUN]
     assert len(runs) == 2 and "start_at" not in runs[1].options  # the first motion's only
+
+
+def test_a_driver_hold_while_the_first_motion_waits_for_its_start_holds_the_task(bench, prim):
+    """The driver holds the arm (its guard, a sim reset) while the RUN waits for a start_at
+    5 s ahead: the task holds for the operator then, not at the start or the time-out (the
+    driver-hold check counts from the step's real start, only the time-out from start_at)."""
+    rid = bench.ask("run", task_body={"name": "t", "steps": [
+        {"kind": "primitive", "primitive": prim}]}, start_at=bench.core._robot_time() + 5.0)
+    while rid not in bench.replies:
+        bench.answer()
+    bench.status(S.RUNNING, primitive=prim, phase=1.0, goal_distance=0.3)
+    bench.run_for(0.5)
+    assert bench.mode == "AUTONOMOUS"
+    bench.driver.update(status=DriverStatus.HOLD, reason="reset")
+    bench.step()
+    bench.answer(GeneratorOp.HOLD)
+    assert bench.mode == "HOLD" and "reset" in bench.core.message
+    assert bench.core.counters["driver_holds"] == 1
