@@ -26,14 +26,13 @@ before anything moves, naming the driver and the missing capability.
 
 from __future__ import annotations
 
-import math
 import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cdmp.errors import SupervisorError
-from cdmp.protocol import GeneratorOp, GeneratorState, Mode, Space
+from cdmp.protocol import GeneratorOp, GeneratorState, Mode, Space, checks
 from controller.needs import needs_of_mode, needs_of_task
 from controller.policy import primitive_dict
 from controller.ports import Job
@@ -194,11 +193,7 @@ class Operations:
         if not isinstance(feedforward, bool):
             raise SupervisorError(f"feedforward must be true or false, got {feedforward!r}",
                                   value=feedforward, allowed=[True, False])
-        start_at = args.get("start_at")
-        if start_at is not None and (isinstance(start_at, bool) or not isinstance(
-                start_at, int | float) or not (math.isfinite(start_at) and start_at >= 0.0)):
-            raise SupervisorError(f"start_at must be a robot time >= 0 s, got {start_at!r}",
-                                  value=start_at, allowed=">= 0")
+        checks.start_at(args.get("start_at"), SupervisorError)  # (refused before it runs)
         task = None  # a library task is read (and checked) in the job
         if args.get("task_body") is not None:
             task = Task.from_dict(args["task_body"], source="request")
@@ -234,8 +229,7 @@ class Operations:
         self._task = task
         self._task_name = name
         self._run_stiffness, self._run_feedforward = stiffness, feedforward
-        start_at = args.get("start_at")
-        self._run_start_at = None if start_at is None else float(start_at)
+        self._run_start_at = checks.start_at(args.get("start_at"), SupervisorError)
         self._go(Mode.AUTONOMOUS, f"running task {name!r}")
         yield from self._start_step(0)
         return self.summary()

@@ -427,7 +427,7 @@ class GeneratorMachine:
             raise GeneratorError(f"bad FOLLOW options {sorted(opts)}: {e}",
                                  value=sorted(opts)) from None
         self._runner = self._ff = None
-        self._pending_impedance, self._start_at = None, -math.inf
+        self._no_start()
         self._stopped_hold = False
         self._follow = follow
         follow.reset(self._q_des)
@@ -484,7 +484,7 @@ class GeneratorMachine:
             self._hold.take_over(self._q_des, self._hold.release if holding else (
                 self._react.release), contact=holding and self._hold.after_contact)
         self._runner = self._ff = None
-        self._pending_impedance, self._start_at = None, -math.inf
+        self._no_start()
         self._react.end()
         self._follow = None
         self._halting = ""
@@ -518,12 +518,15 @@ class GeneratorMachine:
         self.state = GeneratorState.STOPPED
         self.message = f"{why}: stopping"
 
+    def _no_start(self) -> None:
+        """No RUN waits for its ``start_at`` (nor its impedance for the start)."""
+        self._pending_impedance, self._start_at = None, -math.inf
+
     def _contact_before_start(self, why: str) -> None:
         """A contact while a RUN waits for its ``start_at``: it never starts. The motion is
         STOPPED where it is (nothing moved: the supervisor retreats and holds, a resume runs
         the step again), and the arm then holds as a stopped motion does, giving way."""
-        self._start_at = -math.inf
-        self._pending_impedance = None
+        self._no_start()
         self._runner.stop()
         self.state = GeneratorState.STOPPED
         self.bump("start_contacts")
@@ -538,7 +541,7 @@ class GeneratorMachine:
             if self._runner is not None:
                 self._runner.stop()
         self._runner = self._ff = None
-        self._pending_impedance, self._start_at = None, -math.inf
+        self._no_start()
         self._react.end()
         self._follow = None
         self._halting = ""

@@ -3,14 +3,13 @@ offending value and what would have been accepted."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import NamedTuple
 
 import numpy as np
 
 from cdmp.errors import GeneratorError
-from cdmp.protocol import RetreatPolicy, Space
+from cdmp.protocol import RetreatPolicy, Space, checks
 
 from .contact import ContactParams
 from .primitive import Primitive
@@ -102,11 +101,7 @@ def run_options(options: Mapping | None) -> RunOptions:
     if unknown:
         raise GeneratorError(f"unknown RUN options {sorted(unknown)}", value=sorted(unknown),
                              allowed=list(_RUN_OPTIONS))
-    start_at = options.get("start_at")
-    if start_at is not None and (isinstance(start_at, bool) or not isinstance(
-            start_at, int | float) or not (math.isfinite(start_at) and start_at >= 0.0)):
-        raise GeneratorError(f"start_at must be a robot time >= 0 s, got {start_at!r}",
-                             value=start_at, allowed=">= 0")
+    start_at = checks.start_at(options.get("start_at"), GeneratorError)
     policy = options.get("retreat", RetreatPolicy.PHASE)
     if policy not in tuple(RetreatPolicy):
         raise GeneratorError(f"unknown retreat policy {policy!r}", value=policy,
@@ -116,4 +111,4 @@ def run_options(options: Mapping | None) -> RunOptions:
         raise GeneratorError(f"feedforward must be true or false, got {ff!r}", value=ff,
                              allowed=[True, False])
     return RunOptions(RetreatPolicy(policy), ff, ContactParams.from_options(
-        options.get("contact")), None if start_at is None else float(start_at))
+        options.get("contact")), start_at)

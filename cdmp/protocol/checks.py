@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from cdmp.errors import ProtocolError
+from cdmp.errors import CdmpError, ProtocolError
 from cdmp.protocol.fields import _MAX_MAP_ITEMS, _Spec
 
 _BIG = sys.float_info.max
@@ -79,3 +79,16 @@ def check_array(cls_name: str, name: str, spec: _Spec, a: np.ndarray) -> None:
             value=a,
             allowed=(spec.lo, spec.hi),
         )
+
+
+def start_at(value: Any, error: type[CdmpError]) -> float | None:
+    """A RUN's ``start_at``, the robot time [s] its motion starts at: ``None`` (at once) or a
+    finite number >= 0, returned as a float; anything else raises ``error`` (the refusing
+    process's own: the supervisor's run request and the generator's RUN both check it)."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+            math.isfinite(value) and value >= 0.0):
+        raise error(f"start_at must be a robot time >= 0 s, got {value!r}", value=value,
+                    allowed=">= 0")
+    return float(value)
