@@ -62,6 +62,13 @@ import numpy as np
 from cdmp.apps import contact_scenes as scenes
 from cdmp.apps.cell import Cell, RunRecord, launch_config
 from cdmp.apps.cell_controls import ContactLogRows
+from cdmp.apps.contact_report import (
+    RESULT_KEYS,
+    THESIS_CONTACT_S,
+    figures,
+    format_table,
+    summary,
+)
 from cdmp.apps.contact_scenes import MovingBox, PathBox, PathRef, Reach, SecondBox
 from cdmp.errors import CdmpError, SupervisorError
 from cdmp.protocol import Mode
@@ -74,10 +81,7 @@ KINDS = ("early-hard", "late-soft", "link", "hand", "second", "push")
 ALL_KINDS = (*KINDS, "none")  # "none": the control case, the same run without an obstacle
 POLICIES = ("phase", "retrace")
 SPACES = ("task", "joint")
-THESIS_CONTACT_S = 0.9  # the thesis's contact duration in 5.7 [s]
 HOLD_S = 0.6  # robot time the arm is left holding after the run ended [s]
-LEFT_WINDOW_S = 0.2  # the force left: mean over this last part of the hold [s]
-PEAK_WINDOW_S = 0.01  # the peak: of the moving average over this [s]
 HARD = None  # the scene's default contact time constant (0.02 s)
 SOFT = (0.1, 0.3)  # soft obstacles' contact time constant [s]
 HALF = (0.01, 0.04)  # cube half sizes [m]
@@ -102,8 +106,6 @@ when the supervisor's request arrived met its obstacle 25 ms of robot time apart
 of one case, under other noise, and left 0.00 N or 2.05 N on it). A RUN that arrives later
 starts at once, and its case says so (``start_late``)."""
 WALL_TIMEOUT_S = 300.0  # a run that has not ended after this much wall time is an error [s]
-RESULT_KEYS = ("cases", "worst_contact_s", "worst_peak_10ms_n", "worst_left_n",
-               "worst_clearance_m", "false_collisions", "free_runs")
 
 
 class CaseSpec(NamedTuple):
@@ -118,36 +120,6 @@ class CaseSpec(NamedTuple):
     @property
     def name(self) -> str:
         return f"{self.space}/{self.policy}/{self.kind}"
-
-
-def figures(time_s: np.ndarray, force: np.ndarray, dt: float, threshold: float, *,
-            left_window: float = LEFT_WINDOW_S, peak_window: float = PEAK_WINDOW_S) -> dict:
-    """The contact figures of a force log (one row per physics step).
-
-    Args:
-        time_s: robot time of each row [s], shape (n,), every ``dt`` apart.
-        force: normal force on the obstacles [N], shape (n,).
-        dt: the physics step [s].
-        threshold: the force above which the arm is in contact [N].
-
-    Returns:
-        ``contact_s`` (time above ``threshold`` [s]), ``peak_n`` (largest step [N]),
-        ``peak_10ms_n`` (largest ``peak_window`` moving average [N]), ``impulse_ns`` (the
-        integral [N s]), ``left_n`` (mean over the last ``left_window`` [N]), ``first_s``
-        (robot time of the first contact above the threshold [s], ``None`` if none).
-    """
-    f = np.asarray(force, dtype=float)
-    if f.size == 0:
-        return {"contact_s": 0.0, "peak_n": 0.0, "peak_10ms_n": 0.0, "impulse_ns": 0.0,
-                "left_n": 0.0, "first_s": None}
-    above = f > threshold
-    width = max(1, int(round(peak_window / dt)))
-    avg = np.convolve(f, np.ones(width) / width, mode="valid") if f.size >= width else f
-    tail = max(1, int(round(left_window / dt)))
-    return {"contact_s": float(above.sum() * dt), "peak_n": float(f.max()),
-            "peak_10ms_n": float(avg.max()), "impulse_ns": float(f.sum() * dt),
-            "left_n": float(f[-tail:].mean()),
-            "first_s": float(time_s[int(np.argmax(above))]) if above.any() else None}
 
 
 # ---------------------------------------------------------------------- the cell
@@ -213,7 +185,7 @@ def _reference(cell: Cell, kin: Kinematics, reach: Reach, attempts: int = 2) -> 
         CdmpError: no attempt reached the goal (names the end mode and the last error).
     """
     say_error = ""
-    end = START_AT_S + reach.duration + CASE_TAIL_S
+    end = _case_end(reach)
     for _ in range(attempts):
         cell.recording = True
         try:
@@ -222,8 +194,7 @@ def _reference(cell: Cell, kin: Kinematics, reach: Reach, attempts: int = 2) -> 
             res, stuck = _run(cell, reach)
             if "start_late" in [e.kind for e in res.events]:  # (a cold first run: again)
                 stuck, say_error = True, f"; it started after {START_AT_S} s of robot time"
-            if cell.robot_time() < end:
-                cell.wait_robot(end - cell.robot_time())
+            _wait_until(cell, end)
             states = cell.recorded(marks).states
         except CdmpError as e:
             res, stuck, states = RunRecord([], [], [], cell.status().mode), True, []
@@ -233,7 +204,7 @@ def _reference(cell: Cell, kin: Kinematics, reach: Reach, attempts: int = 2) -> 
         t = np.array([s.robot_time for s in states])
         keep = (t >= START_AT_S - 1e-9) & (t <= end + 1e-9)
         q = np.array([s.q for s in states])[keep] if states else np.zeros((0, 7))
-        t, q = t[keep], q[:, :7]
+        t = t[keep]
         if not stuck and q.shape[0] >= 10 and "step_done" in [e.kind for e in res.events]:
             n = _at_goal(kin, reach, q)
             return scenes.path_ref(kin, t[:n], q[:n])
@@ -309,7 +280,7 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
             break
         cell.wait_robot(0.1)
     cell.wait_robot(HOLD_S)
-    log, window_late = _window(cell, START_AT_S + reach.duration + CASE_TAIL_S)
+    log, window_late = _window(cell, _case_end(reach))
     force = log.total  # every obstacle in the scene: the case's (the reset cleared the rest)
     each = {n: {k: v for k, v in figures(log.time, f, log.dt, threshold).items()
                 if k in ("contact_s", "peak_10ms_n", "impulse_ns", "left_n")}
@@ -357,14 +328,24 @@ def _at_goal(kin: Kinematics, reach: Reach, q: np.ndarray) -> int:
     return q.shape[0]
 
 
+def _case_end(reach: Reach) -> float:
+    """The robot time [s] after its reset that a case of ``reach`` is judged to (its window)."""
+    return START_AT_S + reach.duration + CASE_TAIL_S
+
+
+def _wait_until(cell: Cell, t: float) -> None:
+    """Let the robot clock reach ``t`` [s] (at once if it has)."""
+    if cell.robot_time() < t:
+        cell.wait_robot(t - cell.robot_time())
+
+
 def _window(cell: Cell, end: float) -> tuple[ContactLogRows, bool]:
     """The contact log from the reset to robot time ``end`` [s], waited for (a case's figures
     then cover the same robot time every run, however long the bench took to see the run
     end); and whether the case ran past ``end`` (its log then ends where the bench stopped
     watching, and is no replay)."""
     late = cell.robot_time() > end
-    if not late:
-        cell.wait_robot(end - cell.robot_time())
+    _wait_until(cell, end)
     log = cell.sim.contact_log(since=0.0)
     if late:
         return log, True
@@ -514,91 +495,10 @@ def run(*, runs: int = 1, seed: int = 0, free_runs: int = 50,
             done, errors = _free_runs(lab, reaches, free_runs, threshold, say)
             free += done
             failures += errors
-    out = _summary(cases, free, threshold, time.monotonic() - t_start, seed, runs,
-                   ideal_sensing)
+    out = summary(cases, free, threshold, time.monotonic() - t_start, seed, runs,
+                  ideal_sensing, START_AT_S)
     out["failures"], out["relaunches"] = failures, lab.relaunches
     return out
-
-
-def _worst(cases: list[dict], key: str, pick=max) -> float | None:
-    values = [c[key] for c in cases if c.get(key) is not None and c["placed"]]
-    return float(pick(values)) if values else None
-
-
-def _summary(cases, free, threshold, wall, seed, runs, ideal) -> dict:
-    return {
-        "cases": cases,
-        "worst_contact_s": _worst(cases, "contact_s"),
-        "worst_peak_10ms_n": _worst(cases, "peak_10ms_n"),
-        "worst_left_n": _worst(cases, "left_n"),
-        "worst_clearance_m": _worst(cases, "clearance_m", min),
-        "false_collisions": sum(1 for f in free if f["collided"]),
-        "free_runs": len(free),
-        "free_runs_done": sum(1 for f in free if f["step_done"]),
-        "free_contact_s": max((f["contact_s"] for f in free), default=0.0),
-        "not_placed": [c["case"] for c in cases if not c["placed"] and "error" not in c
-                       and c["kind"] != "none"],
-        "failed": [c["case"] for c in cases if "error" in c],
-        "late_starts": [c["case"] for c in cases if c.get("start_late")],
-        "late_windows": [c["case"] for c in cases if c.get("window_late")],
-        "threshold_n": threshold, "thesis_contact_s": THESIS_CONTACT_S,
-        "seed": seed, "runs": runs, "ideal_sensing": ideal, "wall_s": wall,
-    }
-
-
-# ---------------------------------------------------------------------- output
-
-
-def _num(v, fmt: str) -> str:
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
-
-
-def format_table(r: dict) -> str:
-    """The human-readable table of :func:`run`'s result."""
-    head = (f"{'case':28} {'contact s':>9} {'thesis':>6} {'peak10ms N':>10} {'impulse Ns':>10} "
-            f"{'left N':>7} {'clear mm':>8} {'nearest':>16} {'met at':>6}  end "
-            f"(supervisor/generator)")
-    lines = [head, "-" * len(head)]
-    for c in r["cases"]:
-        name = c["case"] + (f" #{c['run']}" if r["runs"] > 1 else "")
-        if "error" in c:
-            lines.append(f"{name:28} failed: {c['error'][:90]}")
-            continue
-        if not c["placed"] and c["kind"] != "none":
-            lines.append(f"{name:28} not placed: {c.get('refused', '')[:90]}")
-            continue
-        clear = None if c["clearance_m"] is None else c["clearance_m"] * 1e3
-        extra = "" if c["kind"] != "second" or len(c["placed"]) > 1 else " (1 box)"
-        lines.append(
-            f"{name:28} {_num(c['contact_s'], '.3f'):>9} {c['thesis_contact_s']:>6.1f} "
-            f"{_num(c['peak_10ms_n'], '.1f'):>10} {_num(c['impulse_ns'], '.2f'):>10} "
-            f"{_num(c['left_n'], '.2f'):>7} {_num(clear, '.1f'):>8} {c['nearest'][:16]:>16} "
-            f"{_num(c['contact_at'], '.2f'):>6}  {c['mode']}/{c['generator']}{extra}")
-    lines.append("-" * len(head))
-    clear = r["worst_clearance_m"]
-    lines.append(
-        f"worst: contact {_num(r['worst_contact_s'], '.3f')} s (thesis ~{THESIS_CONTACT_S} s), "
-        f"10 ms peak {_num(r['worst_peak_10ms_n'], '.1f')} N, left "
-        f"{_num(r['worst_left_n'], '.2f')} N, clearance "
-        f"{_num(None if clear is None else clear * 1e3, '.1f')} mm; threshold "
-        f"{r['threshold_n']:g} N")
-    lines.append(f"free runs: {r['false_collisions']} false collisions in {r['free_runs']} "
-                 f"({r['free_runs_done']} reached the goal, longest contact "
-                 f"{r['free_contact_s']:.3f} s); sensing "
-                 f"{'ideal' if r['ideal_sensing'] else 'noisy (the sim sensor model)'}; "
-                 f"seed {r['seed']}, {r['wall_s']:.0f} s wall")
-    if r["not_placed"]:
-        lines.append(f"not placed (the arm was never clear of the spot): {r['not_placed']}")
-    if r.get("late_windows"):
-        lines.append(f"ran past their window (not a replay): {r['late_windows']}")
-    if r.get("late_starts"):
-        lines.append(f"started late (not at {START_AT_S} s of robot time: not a replay): "
-                     f"{r['late_starts']}")
-    if r.get("failures"):
-        lines.append(f"{len(r['failures'])} request(s) refused or unanswered, each tried again "
-                     f"from home ({r.get('relaunches', 0)} cell relaunch(es)); the first: "
-                     f"{r['failures'][0][:120]}")
-    return "\n".join(lines)
 
 
 def _names(text: str, allowed: Sequence[str], what: str) -> list[str]:
