@@ -14,7 +14,7 @@ matrix: each reach x each retreat policy (``phase``, ``retrace``) x the obstacle
 - ``hand``: a soft cube that comes in from beside the path ahead of the TCP (an obstacle
   moving into the arm) at 0.05-0.15 m/s and goes on 2 cm past it, whatever it meets;
 - ``second``: a cube on the path 40-70 % along, then a second one on the path behind the arm
-  once the generator reports the collision (the retreat runs into it);
+  once the arm presses the first above the threshold (the retreat runs into it);
 - ``push``: the ``hand``'s cube as the operator's hand, pushing with at most 10-50 N
   (``HAND_PUSH``): it stops while the arm resists with that much, until the arm gives way
   (its cases draw their seeds apart: the other kinds' cases are what they were for a seed);
@@ -25,9 +25,9 @@ home, reset, with the sensor noise from the case's seed, and its motion starts a
 FAULT, and the arm is left holding for ``HOLD_S`` more (counted from the end of a hand's glide
 if it still pushes then; a hand held up by the arm is waited for up to ``GLIDE_WAIT_S``); the
 figures cover the robot time up to ``START_AT_S`` + the reach's duration + ``CASE_TAIL_S``.
-So a case replays exactly, run after run and launch after launch, but the ``second`` kind's
-(its second box is placed by this client's polling) and the clearance (read once the window
-has passed); ``late_starts`` and ``late_windows`` name the cases that did not.
+The moving and the second boxes are cues the simulator fires in the physics step. So a case
+replays exactly, run after run and launch after launch, but the clearance (read once the
+window has passed); ``late_starts`` and ``late_windows`` name the cases that did not.
 
 Per case, from the simulator's contact log (the TRUE robot-vs-obstacle normal force of every
 1 ms physics step, summed over the case's obstacles; not the driver's estimate): contact time
@@ -270,7 +270,7 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
     res, stuck = _run(cell, reach, retreat=spec.policy, during=scene)
     # the arm left holding: HOLD_S, after a hand that still pushes has come to its stop (a
     # force-limited one may be held up: up to GLIDE_WAIT_S more, then it counts as left)
-    if hasattr(scene, "refresh"):  # a cued hand: what the simulator did with it
+    if hasattr(scene, "refresh"):  # a cued box: what the simulator did with it
         scene.refresh(final=True)
     moving = getattr(scene, "ends_at", math.nan) - cell.robot_time()
     if moving > 0.0:

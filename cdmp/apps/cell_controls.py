@@ -118,24 +118,29 @@ class SimControls:
         return self.request("obstacle", action="move", name=name, pos=_vector(pos, "pos"),
                             quat=None if quat is None else _vector(quat, "quat"), **extra)
 
-    def obstacle_cue(self, name: str, *, size: Sequence[float], near: Sequence[float],
-                     radius: float, starts, ends, speed: float, shape: str = "box",
-                     time_constant: float | None = None, force_limit: float | None = None,
-                     clearance: float = 0.0, across=None) -> dict:
+    def obstacle_cue(self, name: str, *, size: Sequence[float], starts, ends, speed: float,
+                     near: Sequence[float] | None = None, radius: float | None = None,
+                     shape: str = "box", time_constant: float | None = None,
+                     force_limit: float | None = None, clearance: float = 0.0, across=None,
+                     after: str | None = None, after_force: float | None = None) -> dict:
         """An obstacle that waits parked until the TCP is within ``radius`` [m] of ``near``
         [m], then, in that physics step, appears at the first of ``starts`` ([x, y, z] each,
         [m]) at least ``clearance`` [m] from the arm and glides to the matching one of
         ``ends`` at ``speed`` [m/s] (pushing with at most ``force_limit`` [N]); see
         :meth:`obstacle_cues` for what it did. ``across``: [x, y, z] directions, one or one
         per start: a point is reached only once the TCP is also past the plane through it
-        normal to that (a path's tangent)."""
+        normal to that (a path's tangent). ``after`` instead of ``near``: it waits for the
+        arm to press that obstacle with more than ``after_force`` [N] (true force)."""
         extra = {k: v for k, v in (("time_constant", time_constant),
-                                   ("force_limit", force_limit)) if v is not None}
+                                   ("force_limit", force_limit), ("radius", radius),
+                                   ("after", after), ("after_force", after_force))
+                 if v is not None}
         if across is not None:
             extra["across"] = _vector(across, "across")
+        if near is not None:
+            extra["near"] = _vector(near, "near")
         return self.request("obstacle", action="cue", name=name, shape=shape,
-                            size=_vector(size, "size"), near=_vector(near, "near"),
-                            radius=radius, starts=_vector(starts, "starts"),
+                            size=_vector(size, "size"), starts=_vector(starts, "starts"),
                             ends=_vector(ends, "ends"), speed=speed, clearance=clearance,
                             **extra)
 

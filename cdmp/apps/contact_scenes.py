@@ -16,8 +16,8 @@ free run) at a seeded fraction of its arc length:
 - :class:`MovingBox`: a box that appears beside the path ahead of the TCP once it is at the
   fraction and glides into the path at a set speed (the operator's hand), moved by the
   simulator a physics step at a time (robot time, whatever the polling);
-- :class:`SecondBox`: a first :class:`PathBox`, then, once the generator reports the
-  collision, a second box on the path behind the arm (what the retreat runs into).
+- :class:`SecondBox`: a first :class:`PathBox`, then, once the arm presses it, a second box
+  on the path behind the arm (what the retreat runs into), cued in the simulator too.
 
 Frames and units: world frame, metres, seconds of robot time.
 """
@@ -34,7 +34,6 @@ import numpy as np
 
 from cdmp.apps.cell import Cell
 from cdmp.errors import CdmpError, KinematicsError
-from cdmp.protocol import GeneratorState, Mode
 from cdmp.robot.kinematics import Kinematics
 from generator.orientation import make_continuous
 
@@ -356,11 +355,21 @@ class MovingBox:
 
 
 class SecondBox:
-    """A :class:`PathBox` on the gripper's path, then, once the arm is in contact with it (its
-    true force above ``touch`` [N], from the simulator's contact log) or the supervisor
-    retreats, a second cube behind the arm, on the line back from the palm against the way it
-    came: the first spot, from ``behind`` [m] back in 5 mm steps (up to 30 cm), clear of the
-    arm (the nearest box the retreat can run into)."""
+    """A :class:`PathBox` on the gripper's path, then, once the arm presses it (its true force
+    above ``touch`` [N]), a second cube behind the arm, on the line back from the palm against
+    the way it came: the first of 32 spots, from ``behind`` [m] back in 5 mm steps, clear of
+    the arm (the nearest box the retreat can run into).
+
+    The simulator does it in the physics step (a cue after a contact:
+    :meth:`SimControls.obstacle_cue`), so the case replays: the spots are taken from the
+    reference path where the arm meets the first box (its palm there, the path's direction
+    there). It used to be placed by this client once a poll saw the contact or the
+    generator's collision, tens of milliseconds of robot time late and never twice alike:
+    with the arm's palm where it was then (the reference's, shifted by the TCP's offset).
+    """
+
+    SPOTS = 32
+    STEP = 0.005  # [m]
 
     def __init__(self, ref: PathRef, *, fraction: float, half: float, tc: float | None,
                  half2: float, tc2: float | None, behind: float, touch: float = 5.0) -> None:
@@ -368,10 +377,12 @@ class SecondBox:
         self.ref, self.half2, self.tc2, self.behind = ref, half2, tc2, behind
         self.touch = touch
         self.placed = self.first.placed
-        self._seen = 0.0  # robot time of the newest contact-log row read [s]
         self.second_at = math.nan  # robot time the second box appeared [s]
         self.second_refused = ""
         self.where2: list[float] = []
+        self._spots: list[np.ndarray] = []
+        self._cued = False
+        self._asked = -math.inf  # wall time the cue's report was last asked for [s]
 
     @property
     def at(self) -> float:
@@ -385,46 +396,57 @@ class SecondBox:
     def where(self) -> list[float]:
         return self.first.where
 
+    def spots(self) -> list[np.ndarray]:
+        """Where the second box may go [m]: behind the palm where the reference path meets
+        the first box (at :attr:`at`), against the path's direction there."""
+        ref = self.ref
+        i = _index(ref.arc, self.first.at)
+        palm = ref.links["gripper"]
+        forward = _tangent(palm, i)  # the way the arm came: the retreat goes back along -it
+        return [palm[i] - forward * (self.behind + k * self.STEP + self.half2)
+                for k in range(self.SPOTS)]
+
     def setup(self, cell: Cell) -> None:
         self._cell = cell
         self.first.setup(cell)
-        self._seen = cell.robot_time()
+        if not self.first.placed:
+            return
+        self._spots = self.spots()
+        try:
+            cell.sim.obstacle_cue("second", size=[self.half2] * 3, starts=self._spots,
+                                  ends=self._spots, speed=1.0, time_constant=self.tc2,
+                                  clearance=CLEARANCE, after=self.first.name,
+                                  after_force=self.touch)
+            self._cued = True
+        except CdmpError as e:
+            self.second_refused = str(e)
 
-    def _touched(self) -> bool:
-        """Whether the first box is pressed above ``touch`` (rows since the last look)."""
-        rows = self._cell.sim.contact_log(since=self._seen)
-        if rows.time.size:
-            self._seen = float(rows.time[-1])
-        f = rows.forces.get(self.first.name)
-        return f is not None and bool(np.any(f > self.touch))
+    def refresh(self, *, final: bool = False) -> None:
+        """What the cue did, once it has (asked at most every :data:`CUE_POLL_S` of wall
+        time, but when ``final``)."""
+        if not self._cued or len(self.placed) > 1 or self.second_refused:
+            return
+        now = time.monotonic()
+        if not final and now - self._asked < CUE_POLL_S:
+            return
+        self._asked = now
+        report = self._cell.sim.obstacle_cues().get("second", {})
+        state = report.get("state", "waiting")
+        if state == "placed":
+            self.placed.append("second")
+            self.second_at = float(report["time"])
+            self.where2 = [float(v) for v in self._spots[int(report["start"])]]
+        elif state == "waiting":
+            if final:
+                self.second_refused = (f"the arm never pressed the first box above "
+                                       f"{self.touch:g} N")
+                with contextlib.suppress(CdmpError):  # disarmed: it must not fire in the hold
+                    self._cell.sim.obstacle_remove("second")
+        else:
+            self.second_refused = str(report.get("why", state))
 
     def __call__(self) -> None:
-        cell = self._cell
-        if len(self.placed) != 1 or self.second_refused:
-            return
-        gen = cell.generator()
-        if not self._touched() and cell.status().mode is not Mode.RETREAT and (
-                gen is None or gen.state not in (GeneratorState.COLLIDED,
-                                                 GeneratorState.RETREATING)):
-            return
-        state = cell.state()
-        tcp = np.array(state.tcp_pose[:3])
-        ref = self.ref
-        i = int(np.argmin(np.linalg.norm(ref.tcp - tcp, axis=1)))
-        palm = ref.links["gripper"]
-        forward = _tangent(palm, i)  # the way the arm came: the retreat goes back along -it
-        here = palm[i] + (tcp - ref.tcp[i])  # the palm now (the reference's, shifted)
-        back = self.behind
-        while back < self.behind + 0.3:
-            centre = here - forward * (back + self.half2)
-            why = place(cell, "second", self.half2, centre, self.tc2)
-            if not why:
-                self.placed.append("second")
-                self.second_at, self.where2 = state.robot_time, centre.tolist()
-                return
-            self.second_refused = why
-            back += 0.005
-        # refused all the way back: the case runs with the first box only (reported)
+        self.refresh()
 
 
 def describe(scene: Any) -> dict:

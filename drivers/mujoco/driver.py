@@ -275,11 +275,13 @@ class SimBackend:
             o = sim.move_obstacle(name, _req(args, "pos", list), args.get("quat"),
                                   speed=args.get("speed"), force_limit=args.get("force_limit"))
             return {"obstacle": o._asdict()}
-        if action == "cue":  # waits parked for the TCP, then appears clear and glides
+        if action == "cue":  # waits parked for the TCP (or a contact), appears clear, glides
             o = sim.cue_obstacle(name, shape=args.get("shape", "box"),
                                  size=_req(args, "size", list),
                                  time_constant=args.get("time_constant"),
-                                 near=_req(args, "near", list), radius=args.get("radius"),
+                                 near=args.get("near"), radius=args.get("radius"),
+                                 after=args.get("after"),
+                                 after_force=args.get("after_force", 0.0),
                                  starts=_req(args, "starts", list), ends=_req(args, "ends", list),
                                  speed=args.get("speed"),
                                  force_limit=args.get("force_limit"),

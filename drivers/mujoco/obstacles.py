@@ -334,9 +334,9 @@ class ObstacleSlots:
         return bool(self._glides) or bool(self._cues)
 
     def cue(self, name: str, *, shape: str = "box", size: Any, time_constant: float | None = None,
-            near: Any, radius: float, starts: Any, ends: Any, speed: float,
+            near: Any = None, radius: float | None = None, starts: Any, ends: Any, speed: float,
             force_limit: float | None = None, clearance: float = 0.0,
-            across: Any = None) -> Obstacle:
+            across: Any = None, after: str | None = None, after_force: float = 0.0) -> Obstacle:
         """Add an obstacle that waits, parked out of the scene, for the TCP. Its candidates
         (``starts`` [m] and ``ends`` [m], one ``near`` point [m] for all or one each) are
         tried in order: once the TCP is within ``radius`` [m] of a candidate's point (the
@@ -356,15 +356,23 @@ class ObstacleSlots:
         reset while it waited. A refused or dropped cue's obstacle stays parked and cannot be
         moved (it would enter the scene invisible, at the default softness): remove it.
 
+        With ``after`` (another obstacle's name) instead of ``near``, ``radius`` and
+        ``across``, it waits for the arm to press that obstacle: in the first physics step
+        whose true force on it is above ``after_force`` [N], its candidates are tried in order
+        (what falls or is pushed in behind an arm that runs into something). Removing that
+        obstacle first refuses the cue.
+
         Raises:
             SimError: what :meth:`add` or :meth:`move` refuse, starts, ends and points of
                 different or bad shapes (1 to :data:`CUE_STARTS_MAX` candidates), a bad
-                radius or clearance.
+                radius or clearance, both or neither of ``near`` and ``after``, an ``after``
+                that is not another obstacle in the scene, a bad ``after_force``.
         """
+        trigger = self._cue_trigger(name, near, radius, across, after, after_force)
         try:
             a = np.array(starts, dtype=float).reshape(-1, 3)
             b = np.array(ends, dtype=float).reshape(-1, 3)
-            c = np.array(near, dtype=float).reshape(-1, 3)
+            c = a if trigger is not None else np.array(near, dtype=float).reshape(-1, 3)
         except (TypeError, ValueError):
             a = b = c = np.zeros((0, 3))
         if c.shape[0] == 1:
@@ -389,7 +397,8 @@ class ObstacleSlots:
             raise SimError(f"a cue needs 1 to {CUE_STARTS_MAX} finite [x, y, z] starts, as "
                            f"many ends and one near point or as many, got {starts!r}, "
                            f"{ends!r} and {near!r}", value=[starts, ends, near])
-        for what, v, hi in (("radius", radius, 1.0), ("clearance", clearance, 1.0)):
+        for what, v, hi in (("radius", 1.0 if trigger is not None else radius, 1.0),
+                            ("clearance", clearance, 1.0)):
             if isinstance(v, bool) or not isinstance(v, int | float) or not (
                 0.0 <= v <= hi and (what != "radius" or v > 0.0)
             ):  # NaN fails too
@@ -410,11 +419,34 @@ class ObstacleSlots:
         solref = self._model.geom_solref[slot.geom].copy()
         self._park(slot)
         self._placed[name] = (obstacle._replace(pos=tuple(slot.park)), slot)
-        self._cues[name] = Cue(c, float(radius), a, b, float(speed), limit, float(clearance),
-                                solref, normals)
+        self._cues[name] = Cue(c, 1.0 if trigger is not None else float(radius), a, b,
+                               float(speed), limit, float(clearance), solref, normals,
+                               after=trigger, after_force=float(after_force))
         self.cue_report[name] = {"state": "waiting"}
         self._on_change()
         return self._placed[name][0]
+
+    def _cue_trigger(self, name: str, near: Any, radius: Any, across: Any, after: Any,
+                     after_force: Any) -> tuple[str, int] | None:
+        """A cue's trigger checked: ``None`` for the TCP's point (``near``), else the pressed
+        obstacle's ``(name, geom)``."""
+        if after is None:
+            if near is None:
+                raise SimError("a cue needs near (the TCP's point) or after (an obstacle the "
+                               "arm presses)", value=None)
+            return None
+        if near is not None or radius is not None or across is not None:
+            raise SimError("a cue waits for the TCP (near, radius, across) or for a contact "
+                           "(after), not both", value=after)
+        if not isinstance(after, str) or after == name or after not in self._placed:
+            raise SimError(f"cue after must name another obstacle in the scene, got {after!r}",
+                           value=after, allowed=sorted(n for n in self._placed if n != name))
+        if isinstance(after_force, bool) or not isinstance(after_force, int | float) or not (
+            0.0 <= after_force <= GLIDE_FORCE_MAX
+        ):  # NaN fails too
+            raise SimError(f"cue after_force must be a force in [0, {GLIDE_FORCE_MAX:g}] N, got "
+                           f"{after_force!r}", value=after_force, allowed=(0.0, GLIDE_FORCE_MAX))
+        return after, self._placed[after][1].geom
 
     def _try(self, name: str, cue: Cue, tcp: np.ndarray) -> bool:
         """The TCP has reached ``cue``'s candidate :attr:`Cue.next`'s point: try it, and the
@@ -466,6 +498,9 @@ class ObstacleSlots:
         if self._cues and tcp is not None:
             near = None
             for name, cue in self._cues.items():
+                if cue.after_geom >= 0:  # waits for the arm to press another obstacle
+                    cue.pressed = force_of is not None and force_of(
+                        cue.after_geom) > cue.after_force
                 k = cue.first_reached(tcp)
                 if k >= 0:
                     cue.next = k  # the ones before it were passed over, not reached
@@ -510,6 +545,10 @@ class ObstacleSlots:
         self._glides.pop(name, None)
         self._cues.pop(name, None)
         self.cue_report.pop(name, None)
+        for other in [n for n, cue in self._cues.items() if cue.after == name]:
+            del self._cues[other]  # it would wait for ever (or on the slot's next obstacle)
+            self.cue_report[other] = {"state": "refused",
+                                      "why": f"obstacle {name!r} it waited on was removed"}
         self._free[slot.shape].append(slot)
         self._on_change()
 

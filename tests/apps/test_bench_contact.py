@@ -112,11 +112,12 @@ def test_reaches_are_drawn_again_past_unreachable_goals() -> None:
 
 @pytest.mark.scenario
 def test_a_case_replays_whatever_the_wall_clock_did_before_its_start(monkeypatch) -> None:
-    """The same hand case twice in one launch over the real processes, the second with 0.2 s
-    of wall time lost between its reset and its run: the same figures, to the last digit (the
-    run starts at START_AT_S of robot time after its reset, with the sensor noise from the
-    case's seed, and is judged over a window of robot time); a start_at the supervisor
-    cannot take is refused by name."""
+    """The same hand case, and the same second-box case, twice in one launch over the real
+    processes, the second time with 0.2 s of wall time lost between its reset and its run: the
+    same figures, to the last digit (the run starts at START_AT_S of robot time after its
+    reset, with the sensor noise from the case's seed, and is judged over a window of robot
+    time; the moving box and the second box are cues the simulator fires); a start_at the
+    supervisor cannot take is refused by name."""
     import time
 
     from cdmp.apps import bench_contact as bc
@@ -128,33 +129,42 @@ def test_a_case_replays_whatever_the_wall_clock_did_before_its_start(monkeypatch
     kin = Kinematics.from_mjcf()
     threshold = float(launch_config(None, lockstep=True).thresholds.collision_force)
     monkeypatch.setattr(bc, "START_AT_S", 6.0)  # room for the lost wall time up to ~20x
+    scene = bc._scene
+
+    def slower(*args):
+        s = scene(*args)
+        setup = s.setup
+
+        def late(cell) -> None:
+            time.sleep(0.2)
+            setup(cell)
+
+        s.setup = late
+        return s
+
+    runs = []
     with bc._Lab({}, lambda _: None) as lab:
         reach = make_reach(kin, np.random.default_rng([7, 0]), name="joint-reach-0",
                            space="joint")
         lab.learn(reach)
         ref = bc._reference(lab.cell, kin, reach)
-        spec = bc.CaseSpec("joint", "retrace", "hand", 424242)
-        first = bc._case(lab.cell, reach, ref, spec, threshold)
-        scene = bc._scene
-
-        def slower(*args):
-            s = scene(*args)
-            setup = s.setup
-
-            def late(cell) -> None:
-                time.sleep(0.2)
-                setup(cell)
-
-            s.setup = late
-            return s
-
-        monkeypatch.setattr(bc, "_scene", slower)
-        again = bc._case(lab.cell, reach, ref, spec, threshold)
+        for spec in (bc.CaseSpec("joint", "retrace", "hand", 424242),
+                     bc.CaseSpec("joint", "phase", "second", 515151)):
+            monkeypatch.setattr(bc, "_scene", scene)
+            first = bc._case(lab.cell, reach, ref, spec, threshold)
+            monkeypatch.setattr(bc, "_scene", slower)
+            runs.append((first, bc._case(lab.cell, reach, ref, spec, threshold)))
         with pytest.raises(SupervisorError, match="start_at"):
             lab.cell.run(primitive=reach.name, space="joint", start_at=-1.0)
-    assert first["placed"] == ["hand"] and first["collided"]  # it met the arm, a collision
-    assert not first["start_late"] and not again["start_late"]
-    assert not first["window_late"] and not again["window_late"]
-    for key in ("contact_s", "peak_10ms_n", "impulse_ns", "left_n", "first_s", "at",
-                "contact_at"):
-        assert again[key] == first[key], (key, first[key], again[key])
+    (hand, hand_again), (second, second_again) = runs
+    assert hand["placed"] == ["hand"] and hand["collided"]  # it met the arm, a collision
+    assert second["placed"] == ["box", "second"] and second["collided"]
+    assert second["second_at"] is not None and second["second_at"] >= second["first_s"]
+    assert second["obstacles"]["second"]["impulse_ns"] > 0.0  # the retreat ran into it
+    for first, again in runs:
+        assert not first["start_late"] and not again["start_late"]
+        assert not first["window_late"] and not again["window_late"]
+        for key in ("contact_s", "peak_10ms_n", "impulse_ns", "left_n", "first_s", "at",
+                    "contact_at", "second_at", "obstacles"):
+            assert again.get(key) == first.get(key), (first["case"], key, first.get(key),
+                                                       again.get(key))

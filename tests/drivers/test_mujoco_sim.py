@@ -487,6 +487,96 @@ def test_a_cue_with_no_clear_start_stays_parked_and_a_reset_drops_one_waiting(
     assert sim.obstacles["far"].pos == pytest.approx(tuple(tcp + 0.6))
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_cue_after_a_contact_fires_in_the_step_the_arm_presses_the_other_obstacle(
+        sim: IiwaSim, seed: int) -> None:
+    """A cue ``after`` an obstacle fires in the physics step whose true force on that one
+    first exceeds ``after_force`` (the same step in a run again from a reset), at its first
+    start clear of the arm (one inside the pressed wall, on the arm, is passed over); parked
+    until then."""
+    rng = np.random.default_rng(seed)
+    q0 = sim.q.copy()
+    dq = np.array([0.5, 0.3, 0.0, 0.4, 0.0, 0.0, 0.0]) * rng.choice([-1.0, 1.0], 7) * rng.uniform(
+        0.8, 1.2, 7)
+    palm_id = sim.model.geom("palm_col").id
+    palms = [sim.data.geom_xpos[palm_id].copy() for _ in _sweep(sim, q0, dq, 1500)]
+    k_hit = int(rng.integers(700, 1100))
+    ahead = palms[k_hit + 20] - palms[k_hit - 20]
+    wall = palms[k_hit] + 0.06 * ahead / np.linalg.norm(ahead)
+    away = np.array([wall[0], wall[1], 0.0])
+    up = wall + 0.4 * away / np.linalg.norm(away) + np.array([0.0, 0.0, 0.2])  # off the arm
+    sim.reset(q0)
+    sim.add_obstacle("wall", size=[0.02] * 3, pos=wall, time_constant=0.3)  # a soft one: ramps
+    wall_geom = sim._obstacles.geom("wall")  # noqa: SLF001
+    force = np.array([sim.contact_log.latest(wall_geom) for _ in _sweep(sim, q0, dq, 1500)])
+    sim.remove_obstacle("wall")
+    first = int(np.argmax(force > 0.0))
+    assert force[first] > 0.0, "the sweep never met the wall"
+    # a level the force crosses some steps after the first touch: the cue must wait for it
+    touch = float(force[first] + rng.uniform(0.3, 0.7) * (force[first:first + 30].max()
+                                                           - force[first]))
+    fired = []
+    for _ in range(2):
+        sim.reset(q0)
+        sim.add_obstacle("wall", size=[0.02] * 3, pos=wall, time_constant=0.3)
+        sim.cue_obstacle("second", size=[0.03] * 3, starts=[wall, up], ends=[wall, up],
+                         speed=1.0, clearance=0.005, after="wall", after_force=touch)
+        geom, wall_geom = sim._obstacles.geom("second"), sim._obstacles.geom("wall")  # noqa: SLF001
+        parked = sim.data.geom_xpos[geom].copy()
+        pressed = at = None
+        for k in _sweep(sim, q0, dq, 1500):
+            if pressed is None and sim.contact_log.latest(wall_geom) > touch:
+                pressed = k
+            if at is None and sim.obstacle_cues["second"]["state"] != "waiting":
+                at = k
+            if at is None:
+                np.testing.assert_allclose(sim.data.geom_xpos[geom], parked)
+        report = sim.obstacle_cues["second"]
+        assert pressed is not None, "the sweep never pressed the wall"
+        assert at == pressed > first  # the very step, not the first touch
+        assert report["state"] == "placed" and report["start"] == 1, report
+        assert report["clearance"] >= 0.005
+        np.testing.assert_allclose(sim.obstacles["second"].pos, up, atol=1e-12)
+        fired.append((at, report["time"]))
+        sim.remove_obstacle("second")
+        sim.remove_obstacle("wall")
+    assert fired[0] == fired[1]
+
+
+def test_a_cue_after_a_contact_that_never_comes_waits_and_is_refused_when_that_goes(
+        sim: IiwaSim) -> None:
+    tcp = sim.tcp_pose[:3].copy()
+    sim.add_obstacle("wall", size=[0.02] * 3, pos=tcp + [0.0, 0.0, 0.5])
+    sim.cue_obstacle("second", size=[0.02] * 3, starts=[tcp + 0.4], ends=[tcp + 0.4],
+                     speed=1.0, after="wall", after_force=1.0)
+    run(sim, sim.q, 20)
+    assert sim.obstacle_cues["second"] == {"state": "waiting"}
+    sim.remove_obstacle("wall")
+    report = sim.obstacle_cues["second"]
+    assert report["state"] == "refused" and "'wall' it waited on was removed" in report["why"]
+    sim.add_obstacle("wall", size=[0.02] * 3, pos=tcp + [0.0, 0.0, 0.5])  # its slot again
+    run(sim, sim.q, 5)
+    assert sim.obstacle_cues["second"]["state"] == "refused"
+    with pytest.raises(SimError, match="was refused"):
+        sim.move_obstacle("second", tcp + 0.4)
+
+
+@pytest.mark.parametrize("bad", [
+    {"after": "nowhere"}, {"after": "second"}, {"after": 3}, {"after_force": -1.0},
+    {"after_force": math.nan}, {"after_force": True}, {"after_force": 1e5},
+    {"after_force": "5"}, {"near": [0.5, 0.0, 0.5]}, {"radius": 0.01},
+    {"across": [1.0, 0.0, 0.0]}, {"after": None},
+])
+def test_a_bad_cue_after_a_contact_is_refused_and_leaves_no_obstacle(sim: IiwaSim, bad) -> None:
+    sim.add_obstacle("wall", size=[0.02] * 3, pos=[0.5, 0.3, 0.6])
+    args = {"size": [0.02] * 3, "starts": [[0.5, 0.2, 0.5]], "ends": [[0.5, 0.2, 0.5]],
+            "speed": 0.1, "after": "wall", "after_force": 5.0} | bad
+    with pytest.raises(SimError):
+        sim.cue_obstacle("second", **args)
+    assert "second" not in sim.obstacles and "second" not in sim.obstacle_cues
+    assert list(sim.obstacles) == ["wall"]
+
+
 def test_a_cued_obstacle_keeps_its_softness(sim: IiwaSim) -> None:
     """A cue's time constant is the obstacle's once it appears (parking resets a slot's)."""
     tcp = sim.tcp_pose[:3].copy()
