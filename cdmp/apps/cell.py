@@ -58,6 +58,11 @@ from library.task import Task, load_task
 
 __all__ = ["Cell", "Mark", "Recording", "RunRecord", "PROCESSES", "launch_config"]
 
+FIRST_STATE_WAIT_S = 1.0
+"""How long :meth:`Cell.state` waits for a first driver state [s, wall]: the decimated feed
+it reads sends one every 20 ms of robot time, so a cell attached without waiting may ask
+before one came."""
+
 PROCESSES = ("driver", "generator", "library", "supervisor")
 """The processes of a cell, in start order."""
 
@@ -92,6 +97,12 @@ def _opened_bus(ns: str, port: int | None, zenoh_config: str | Path | None) -> B
     return Bus(None, ns=ns, config=zenoh_config, port=port).open()
 
 
+def _check_record(record: Any) -> None:
+    if not (record is True or record is False or record == "decimated"):
+        raise ConfigError(f"record must be True, False or 'decimated', got {record!r}",
+                          value=record, allowed=[True, False, "decimated"])
+
+
 def _floats(values: Any, what: str) -> list[float]:
     arr = np.asarray(values, dtype=float).reshape(-1)
     if not np.all(np.isfinite(arr)):
@@ -108,10 +119,16 @@ class Cell:
 
     Args:
         bus: an open tool session (role ``None``) on the cell's bus.
-        record: keep every DriverState and GeneratorTelemetry received (for figures).
+        record: keep every DriverState and GeneratorTelemetry received (for figures);
+            ``"decimated"``: those of the decimated feeds only (one every 20 ms of robot time:
+            enough for a path's plot, at a twentieth of what the processes send).
+
+    Raises:
+        ConfigError: another ``record``.
     """
 
-    def __init__(self, bus: Bus, *, record: bool = False) -> None:
+    def __init__(self, bus: Bus, *, record: bool | str = False) -> None:
+        _check_record(record)
         self.bus = bus
         self.keys = bus.keys
         self.recording = record
@@ -135,7 +152,7 @@ class Cell:
 
     # ------------------------------------------------------------------ life cycle
     @classmethod
-    def launch(cls, config: CellConfig | None = None, *, record: bool = False,
+    def launch(cls, config: CellConfig | None = None, *, record: bool | str = False,
                logdir: str | Path | None = None, env: Mapping[str, str] | None = None,
                ready_timeout: float = 90.0, grace: float = 5.0,
                say: Callable[[str], None] | None = None, **overrides: Any) -> Cell:
@@ -150,7 +167,8 @@ class Cell:
 
         Args:
             config: the cell (:func:`cdmp.config.load_cell`).
-            record: record states and telemetry (see :meth:`recorded`).
+            record: record states and telemetry (see :meth:`recorded`; ``"decimated"``: of
+                the decimated feeds).
             logdir: write each process's output to ``logdir/<name>.log`` (default: inherit).
             env: extra environment variables for the processes.
             ready_timeout: wall time allowed for every process to come up [s].
@@ -166,9 +184,10 @@ class Cell:
 
         Raises:
             ConfigError: an unknown override or a value the cell does not allow (names the
-                key), or a cell without the supervisor.
+                key), a cell without the supervisor, or a bad ``record``.
             BusError: the cell was not ready within ``ready_timeout``.
         """
+        _check_record(record)  # before anything starts
         cell = launch_config(config, **overrides)
         if not cell.supervisor.enabled:
             raise ConfigError("supervisor.enabled = false: a Cell acts through the supervisor",
@@ -231,7 +250,7 @@ class Cell:
     @classmethod
     def attach(cls, *, ns: str = "iiwa", port: int | None = None,
                zenoh_config: str | Path | None = None, bus: Bus | None = None,
-               record: bool = False, ready_timeout: float | None = 60.0) -> Cell:
+               record: bool | str = False, ready_timeout: float | None = 60.0) -> Cell:
         """A cell over a running one: its own tool session (``ns``, ``port``,
         ``zenoh_config``), or ``bus`` (an open tool session the cell uses and leaves open).
         Waits until every process answers, unless ``ready_timeout`` is ``None``."""
@@ -253,13 +272,20 @@ class Cell:
         """Subscribe to the driver state, generator and supervisor status, the events (and,
         when recording, every state and telemetry sample)."""
         bus, keys = self.bus, self.keys
-        self._state = bus.latest(keys.driver_state)
+        # the decimated feed unless recording every state: every state sent to a client that
+        # reads one now and then cost a lockstep pair ~10 % of its CPU per cycle (and this
+        # process one callback per state)
+        every = self.recording is True
+        state_key = keys.driver_state if every else keys.driver_state_slow
+        self._state = bus.latest(state_key)
         self._gen = bus.latest(keys.generator_status)
         self._sup = bus.latest(keys.supervisor_status)
         self._subs.append(bus.subscribe(keys.events, self._on_event))
         if self.recording:
-            self._subs += [bus.subscribe(keys.driver_state, self._on_state),
-                           bus.subscribe(keys.telemetry("generator"), self._on_telemetry)]
+            telemetry = keys.telemetry("generator") if every else keys.telemetry_slow(
+                "generator")
+            self._subs += [bus.subscribe(state_key, self._on_state),
+                           bus.subscribe(telemetry, self._on_telemetry)]
         return self
 
     def close(self) -> None:
@@ -293,8 +319,14 @@ class Cell:
 
     # ------------------------------------------------------------------ reading
     def state(self) -> DriverState:
-        """The newest driver state. Raises BusError if none arrived yet."""
+        """The newest driver state: of every state when recording, else of the driver's
+        decimated feed (one every 20 ms of robot time, and every lockstep heartbeat: at
+        most 20 ms of robot time old). Raises BusError if none arrived yet, after waiting up
+        to :data:`FIRST_STATE_WAIT_S` for the first (a cell attached without waiting)."""
         payload = self._state.peek() if self._state else None
+        if payload is None and self._state is not None and self._state.wait(
+                FIRST_STATE_WAIT_S):
+            payload = self._state.peek()
         if payload is None:
             raise BusError("no driver state received yet", value=self.keys.driver_state)
         return decode(payload, DriverState)

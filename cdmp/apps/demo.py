@@ -402,13 +402,13 @@ def _collision_picture(out: Path, run: dict, obstacle: dict, connector: dict) ->
 
 
 def launch_cell(*, burndy: list[float] | None = None, library: Path | None = None,
-                say: Callable[[str], None] = _say) -> Cell:
+                say: Callable[[str], None] = _say, record: bool | str = True) -> Cell:
     """The demo's cell: lockstep sim with the burndy scene (at ``burndy`` = ``[x, y, z(,
     yaw)]``, or nominal), the generator in the driver's process (:mod:`cdmp.apps.pair`),
-    recording, on a free loopback port; ``library``: its root (default a temporary folder
-    removed on close)."""
+    recording (``record``: :class:`Cell`'s), on a free loopback port; ``library``: its root
+    (default a temporary folder removed on close)."""
     return Cell.launch(lockstep=True, pair=True, burndy=True if burndy is None else burndy,
-                       library=library, record=True, say=say)
+                       library=library, record=record, say=say)
 
 
 def run_demo(out: Path, *, seed: int = 0, keep_library: bool = False) -> int:

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import threading
 
+import numpy as np
 import pytest
 from support import wait_for
 
 from cdmp.apps.cell import Cell
+from cdmp.errors import ConfigError
 from cdmp.protocol import DriverState, Mode, decode
 
 pytestmark = pytest.mark.scenario
@@ -41,3 +43,25 @@ def test_the_decimated_state_goes_on_through_a_reset_of_the_robot_clock():
         steps = [b - a for a, b in zip(after, after[1:], strict=False) if b > a]
         assert steps and max(steps) < 0.05, steps[:20]
         assert cell.status().mode is not Mode.FAULT
+
+
+def test_a_cell_reads_the_decimated_state_unless_it_records_every_one():
+    """A cell that does not record every state reads (and with ``record="decimated"`` keeps)
+    the decimated feed, one state per 20 ms of robot time, so the driver does not send it a
+    thousand per second; ``record=True`` keeps every state, 1 ms apart. A bad ``record`` is
+    refused before anything starts."""
+    with pytest.raises(ConfigError, match="record must be"):
+        Cell.launch(record="every")
+    with pytest.raises(ConfigError, match="record must be"):
+        Cell(None, record=1)  # type: ignore[arg-type]
+    for record, step in (("decimated", 0.02), (True, 0.001)):
+        with Cell.launch(record=record) as cell:
+            cell.wait_robot(0.2)
+            mark = cell.mark()
+            cell.wait_robot(1.0)
+            states = cell.recorded(mark).states
+            times = np.array([s.robot_time for s in states])
+            gaps = np.diff(times)
+            assert times[-1] - times[0] >= 0.9, times
+            assert np.median(gaps) == pytest.approx(step, abs=1e-4), (record, gaps[:20])
+            assert cell.state().robot_time >= times[-1]  # the newest of that feed

@@ -218,7 +218,10 @@ def run(lab: Lab) -> Result:
 
 def _task_run(lab: Lab, pos: np.ndarray) -> tuple[dict, str]:
     """One task run in a fresh launch with the connector at ``pos``; (result, fault)."""
-    with launch_cell(burndy=pos.tolist(), library=lab.libdir, say=lambda m: None) as cell:
+    # the decimated states are enough for the paths' figure: a run of every state sent the
+    # client 1000 states per second of robot time, for a plot
+    with launch_cell(burndy=pos.tolist(), library=lab.libdir, say=lambda m: None,
+                     record="decimated") as cell:
         poses = cell.sim.burndy()
         r = run_task(cell, task_for(poses), stop=lab.stop)
         st = cell.status()
