@@ -255,6 +255,7 @@ class Cell:
         ``zenoh_config``), or ``bus`` (an open tool session the cell uses and leaves open).
         Waits until every process answers, unless ``ready_timeout`` is ``None``."""
         own = bus is None
+        _check_record(record)  # before a session is opened
         bus = _opened_bus(ns, port, zenoh_config) if own else bus
         cell = cls(bus, record=record).open()
         cell.port = port
@@ -269,8 +270,9 @@ class Cell:
         return cell
 
     def open(self) -> Cell:
-        """Subscribe to the driver state, generator and supervisor status, the events (and,
-        when recording, every state and telemetry sample)."""
+        """Subscribe to the driver state (every state when recording every one, else the
+        decimated feed), generator and supervisor status, the events (and, when recording,
+        the states and telemetry samples of the feeds recorded)."""
         bus, keys = self.bus, self.keys
         # the decimated feed unless recording every state: every state sent to a client that
         # reads one now and then cost a lockstep pair ~10 % of its CPU per cycle (and this
@@ -319,16 +321,18 @@ class Cell:
 
     # ------------------------------------------------------------------ reading
     def state(self) -> DriverState:
-        """The newest driver state: of every state when recording, else of the driver's
-        decimated feed (one every 20 ms of robot time, and every lockstep heartbeat: at
-        most 20 ms of robot time old). Raises BusError if none arrived yet, after waiting up
-        to :data:`FIRST_STATE_WAIT_S` for the first (a cell attached without waiting)."""
+        """The newest driver state: of every state when recording every one
+        (``record=True``), else of the driver's decimated feed (one every 20 ms of robot time,
+        and every lockstep heartbeat: at most 20 ms of robot time old). Raises BusError if
+        none arrived yet, after waiting up to :data:`FIRST_STATE_WAIT_S` for the first (a
+        cell attached without waiting)."""
         payload = self._state.peek() if self._state else None
         if payload is None and self._state is not None and self._state.wait(
                 FIRST_STATE_WAIT_S):
             payload = self._state.peek()
         if payload is None:
-            raise BusError("no driver state received yet", value=self.keys.driver_state)
+            raise BusError("no driver state received yet", value=self.keys.driver_state if (
+                self.recording is True) else self.keys.driver_state_slow)
         return decode(payload, DriverState)
 
     def status(self) -> SupervisorStatus:

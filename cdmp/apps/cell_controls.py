@@ -130,7 +130,8 @@ class SimControls:
         :meth:`obstacle_cues` for what it did. ``across``: [x, y, z] directions, one or one
         per start: a point is reached only once the TCP is also past the plane through it
         normal to that (a path's tangent). ``after`` instead of ``near``: it waits for the
-        arm to press that obstacle with more than ``after_force`` [N] (true force)."""
+        arm to press that obstacle (placed, not a waiting cue) with more than ``after_force``
+        [N] of true force (default 0: any contact)."""
         extra = {k: v for k, v in (("time_constant", time_constant),
                                    ("force_limit", force_limit), ("radius", radius),
                                    ("after", after), ("after_force", after_force))

@@ -357,19 +357,21 @@ class MovingBox:
 class SecondBox:
     """A :class:`PathBox` on the gripper's path, then, once the arm presses it (its true force
     above ``touch`` [N]), a second cube behind the arm, on the line back from the palm against
-    the way it came: the first of 32 spots, from ``behind`` [m] back in 5 mm steps, clear of
-    the arm (the nearest box the retreat can run into).
+    the way it came: the first of :data:`SPOTS` spots clear of the arm, from ``behind`` [m]
+    back (5 mm apart up to 7.5 cm more, then 15 mm apart up to 31.5 cm: the nearest box the
+    retreat can run into).
 
     The simulator does it in the physics step (a cue after a contact:
     :meth:`SimControls.obstacle_cue`), so the case replays: the spots are taken from the
     reference path where the arm meets the first box (its palm there, the path's direction
     there). It used to be placed by this client once a poll saw the contact or the
     generator's collision, tens of milliseconds of robot time late and never twice alike:
-    with the arm's palm where it was then (the reference's, shifted by the TCP's offset).
+    with the arm's palm where it was then (the reference's, shifted by the TCP's offset), and
+    also when the generator reported the collision with the true force under ``touch``.
     """
 
-    SPOTS = 32
-    STEP = 0.005  # [m]
+    SPOTS = tuple(0.005 * k for k in range(16)) + tuple(0.09 + 0.015 * k for k in range(16))
+    """How far behind ``behind`` each spot is [m] (32: a cue's most)."""
 
     def __init__(self, ref: PathRef, *, fraction: float, half: float, tc: float | None,
                  half2: float, tc2: float | None, behind: float, touch: float = 5.0) -> None:
@@ -403,8 +405,7 @@ class SecondBox:
         i = _index(ref.arc, self.first.at)
         palm = ref.links["gripper"]
         forward = _tangent(palm, i)  # the way the arm came: the retreat goes back along -it
-        return [palm[i] - forward * (self.behind + k * self.STEP + self.half2)
-                for k in range(self.SPOTS)]
+        return [palm[i] - forward * (self.behind + back + self.half2) for back in self.SPOTS]
 
     def setup(self, cell: Cell) -> None:
         self._cell = cell
@@ -436,14 +437,13 @@ class SecondBox:
             self.placed.append("second")
             self.second_at = float(report["time"])
             self.where2 = [float(v) for v in self._spots[int(report["start"])]]
-        elif state == "waiting":
-            if final:
-                self.second_refused = (f"the arm never pressed the first box above "
-                                       f"{self.touch:g} N")
-                with contextlib.suppress(CdmpError):  # disarmed: it must not fire in the hold
-                    self._cell.sim.obstacle_remove("second")
-        else:
-            self.second_refused = str(report.get("why", state))
+            return
+        if state == "waiting" and not final:
+            return
+        self.second_refused = (f"the arm never pressed the first box above {self.touch:g} N"
+                               if state == "waiting" else str(report.get("why", state)))
+        with contextlib.suppress(CdmpError):  # disarmed, and out of the case's contact log
+            self._cell.sim.obstacle_remove("second")
 
     def __call__(self) -> None:
         self.refresh()
@@ -460,7 +460,7 @@ def describe(scene: Any) -> dict:
     if isinstance(scene, SecondBox):
         out["second_at"] = None if math.isnan(scene.second_at) else scene.second_at
         if len(scene.placed) < 2:
-            out["second_refused"] = scene.second_refused or "no collision reported"
+            out["second_refused"] = scene.second_refused or "the first box was not placed"
     return out
 
 

@@ -231,7 +231,7 @@ def run_task(cell: Cell, task: dict, *,
         result["obstacle"] = appears.spec()
         result["obstacle_at"] = appears.at  # the TCP's arc fraction when it appeared
         result["obstacle_refused"] = list(appears.refused)
-    if collision is not None:
+    if collision is not None and cell.recording is True:  # figures of 1 ms states
         force = np.array([np.linalg.norm(s.wrench_tcp[:3]) for s in states])
         t = np.array([s.robot_time for s in states])
         window = t <= t0 + collision["t"]  # from the start to the hold after the retreat

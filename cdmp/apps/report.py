@@ -114,7 +114,7 @@ def write_demo_report(out: Path, *, reports: dict, runs: dict, renders: list,
     for tag, run in runs.items():
         steps = "; ".join(f"{d:.2f} s" for _, d in run["steps"] if d is not None)
         extra = ""
-        if run.get("collision"):
+        if run.get("collision") and "peak_contact_force" in run:  # (of 1 ms states)
             extra = (f"peak {run['peak_contact_force']:.1f} N "
                      f"({run['peak_contact_force_10ms']:.1f} N over 10 ms), contact "
                      f"{run['contact_duration']:.3f} s")

@@ -281,7 +281,7 @@ class SimBackend:
                                  time_constant=args.get("time_constant"),
                                  near=args.get("near"), radius=args.get("radius"),
                                  after=args.get("after"),
-                                 after_force=args.get("after_force", 0.0),
+                                 after_force=args.get("after_force"),
                                  starts=_req(args, "starts", list), ends=_req(args, "ends", list),
                                  speed=args.get("speed"),
                                  force_limit=args.get("force_limit"),

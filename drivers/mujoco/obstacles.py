@@ -117,7 +117,7 @@ class ObstacleSlots:
         # name: (target [m], speed [m/s], force limit [N] or inf)
         self._glides: dict[str, tuple[np.ndarray, float, float]] = {}
         self._delta = np.zeros(3)  # advance()'s work array
-        self._cues: dict[str, Cue] = {}  # name: a parked obstacle waiting for the TCP
+        self._cues: dict[str, Cue] = {}  # name: a parked obstacle waiting (TCP, contact)
         self.cue_report: dict[str, dict] = {}  # name: what its cue did (see cue())
         self._solref_default = model.geom_solref.copy()  # obstacles may be made softer per add
         self._robot_geoms = _robot_collision_geoms(model)
@@ -286,7 +286,8 @@ class ObstacleSlots:
         """
         obstacle, slot = self._lookup(name)
         if name in self._cues:
-            raise SimError(f"obstacle {name!r} waits for the TCP (a cue): remove it to move it",
+            what = "a contact" if self._cues[name].after_geom >= 0 else "the TCP"
+            raise SimError(f"obstacle {name!r} waits for {what} (a cue): remove it to move it",
                            value=name)
         ended = self.cue_report.get(name, {}).get("state")
         if ended in ("refused", "dropped"):  # parked: invisible, at the default softness
@@ -329,14 +330,15 @@ class ObstacleSlots:
 
     @property
     def gliding(self) -> bool:
-        """Whether an obstacle is on its way somewhere or waits for the TCP (cheap: for a
+        """Whether an obstacle is on its way somewhere or waits (a cue) (cheap: for a
         per-step check)."""
         return bool(self._glides) or bool(self._cues)
 
     def cue(self, name: str, *, shape: str = "box", size: Any, time_constant: float | None = None,
             near: Any = None, radius: float | None = None, starts: Any, ends: Any, speed: float,
             force_limit: float | None = None, clearance: float = 0.0,
-            across: Any = None, after: str | None = None, after_force: float = 0.0) -> Obstacle:
+            across: Any = None, after: str | None = None,
+            after_force: float | None = None) -> Obstacle:
         """Add an obstacle that waits, parked out of the scene, for the TCP. Its candidates
         (``starts`` [m] and ``ends`` [m], one ``near`` point [m] for all or one each) are
         tried in order: once the TCP is within ``radius`` [m] of a candidate's point (the
@@ -358,7 +360,8 @@ class ObstacleSlots:
 
         With ``after`` (another obstacle's name) instead of ``near``, ``radius`` and
         ``across``, it waits for the arm to press that obstacle: in the first physics step
-        whose true force on it is above ``after_force`` [N], its candidates are tried in order
+        whose true force on it is above ``after_force`` [N] (default 0: any contact), its
+        candidates are tried in order
         (what falls or is pushed in behind an arm that runs into something). Removing that
         obstacle first refuses the cue.
 
@@ -366,7 +369,8 @@ class ObstacleSlots:
             SimError: what :meth:`add` or :meth:`move` refuse, starts, ends and points of
                 different or bad shapes (1 to :data:`CUE_STARTS_MAX` candidates), a bad
                 radius or clearance, both or neither of ``near`` and ``after``, an ``after``
-                that is not another obstacle in the scene, a bad ``after_force``.
+                that is not another obstacle in the scene (or is a cue not placed), a bad
+                ``after_force`` (or one without ``after``).
         """
         trigger = self._cue_trigger(name, near, radius, across, after, after_force)
         try:
@@ -421,19 +425,22 @@ class ObstacleSlots:
         self._placed[name] = (obstacle._replace(pos=tuple(slot.park)), slot)
         self._cues[name] = Cue(c, 1.0 if trigger is not None else float(radius), a, b,
                                float(speed), limit, float(clearance), solref, normals,
-                               after=trigger, after_force=float(after_force))
+                               after=trigger, after_force=float(after_force or 0.0))
         self.cue_report[name] = {"state": "waiting"}
         self._on_change()
         return self._placed[name][0]
 
     def _cue_trigger(self, name: str, near: Any, radius: Any, across: Any, after: Any,
                      after_force: Any) -> tuple[str, int] | None:
-        """A cue's trigger checked: ``None`` for the TCP's point (``near``), else the pressed
-        obstacle's ``(name, geom)``."""
+        """A cue's trigger checked (before anything of it enters the scene): ``None`` for the
+        TCP's point (``near``), else the pressed obstacle's ``(name, geom)``."""
         if after is None:
             if near is None:
                 raise SimError("a cue needs near (the TCP's point) or after (an obstacle the "
                                "arm presses)", value=None)
+            if after_force not in (None, 0.0) or isinstance(after_force, bool):
+                raise SimError(f"cue after_force needs after (the obstacle pressed), got "
+                               f"{after_force!r}", value=after_force)
             return None
         if near is not None or radius is not None or across is not None:
             raise SimError("a cue waits for the TCP (near, radius, across) or for a contact "
@@ -441,6 +448,12 @@ class ObstacleSlots:
         if not isinstance(after, str) or after == name or after not in self._placed:
             raise SimError(f"cue after must name another obstacle in the scene, got {after!r}",
                            value=after, allowed=sorted(n for n in self._placed if n != name))
+        state = self.cue_report.get(after, {}).get("state", "placed")
+        if state != "placed":  # parked: never pressed (and a chain of waits is not kept)
+            raise SimError(f"cue after names obstacle {after!r}, a cue that is {state} and out "
+                           "of the scene", value=after)
+        if after_force is None:
+            after_force = 0.0
         if isinstance(after_force, bool) or not isinstance(after_force, int | float) or not (
             0.0 <= after_force <= GLIDE_FORCE_MAX
         ):  # NaN fails too
@@ -477,7 +490,7 @@ class ObstacleSlots:
         if k < cue.starts.shape[0]:
             return False
         self.cue_report[name] = {"state": "refused", "why": f"no start {cue.clearance} m clear "
-                                 f"of the arm when the TCP came ({cue.best}, ...)",
+                                 f"of the arm when it fired ({cue.best}, ...)",
                                  "tcp": tcp.tolist()}
         return True
 
@@ -548,7 +561,8 @@ class ObstacleSlots:
         for other in [n for n, cue in self._cues.items() if cue.after == name]:
             del self._cues[other]  # it would wait for ever (or on the slot's next obstacle)
             self.cue_report[other] = {"state": "refused",
-                                      "why": f"obstacle {name!r} it waited on was removed"}
+                                      "why": f"obstacle {name!r} it waited on was removed",
+                                      "time": float(self._data.time)}
         self._free[slot.shape].append(slot)
         self._on_change()
 

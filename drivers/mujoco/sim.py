@@ -487,8 +487,9 @@ class IiwaSim:
         return self._obstacles.move(name, pos, quat, speed=speed, force_limit=force_limit)
 
     def cue_obstacle(self, name: str, **cue: Any) -> Obstacle:
-        """Add an obstacle that waits until the TCP comes near a point, then appears clear of
-        the arm and glides: see :meth:`.obstacles.ObstacleSlots.cue` for the arguments.
+        """Add an obstacle that waits until the TCP comes near a point (or the arm presses
+        another obstacle), then appears clear of the arm and glides: see
+        :meth:`.obstacles.ObstacleSlots.cue` for the arguments.
 
         Raises:
             SimError: what that refuses.

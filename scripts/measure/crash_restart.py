@@ -48,7 +48,7 @@ def kill_one(victim: str, rng, lockstep: bool) -> dict:
     launch = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     try:
-        with Cell.attach(port=port, ready_timeout=90) as cell:
+        with Cell.attach(port=port, ready_timeout=90, record=True) as cell:  # every state
             off = tuple(rng.uniform([0.04, -0.12, -0.10], [0.12, 0.12, -0.03]))
             dur = float(rng.uniform(2.5, 3.5))
             cell.mode(Mode.HAND_GUIDANCE)

@@ -24,7 +24,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ideal", action="store_true", help="exact force (no sensor model)")
     args = ap.parse_args()
-    with Cell.launch(lockstep=True, ideal_sensing=args.ideal) as cell:
+    with Cell.launch(lockstep=True, ideal_sensing=args.ideal, record=True) as cell:  # 1 ms
         cell.mode(Mode.HAND_GUIDANCE)
         path = cell.path_from_here([(0.06, 0.06, -0.04), (0.06, 0.06, -0.04)], [1.2, 1.2])
         demo = cell.teach("reach", path)

@@ -577,6 +577,18 @@ def test_a_bad_cue_after_a_contact_is_refused_and_leaves_no_obstacle(sim: IiwaSi
     assert list(sim.obstacles) == ["wall"]
 
 
+def test_a_cue_after_an_obstacle_that_is_itself_a_waiting_cue_is_refused(sim: IiwaSim) -> None:
+    """The pressed obstacle must be in the scene: a cue still parked (waiting, or refused) is
+    never pressed, so a cue after it would wait for ever."""
+    tcp = sim.tcp_pose[:3].copy()
+    sim.cue_obstacle("hand", size=[0.02] * 3, near=tcp + 0.5, radius=0.01, starts=[tcp + 0.6],
+                     ends=[tcp + 0.6], speed=0.1)
+    with pytest.raises(SimError, match="a cue that is waiting"):
+        sim.cue_obstacle("second", size=[0.02] * 3, starts=[tcp + 0.4], ends=[tcp + 0.4],
+                         speed=1.0, after="hand")
+    assert "second" not in sim.obstacles and "second" not in sim.obstacle_cues
+
+
 def test_a_cued_obstacle_keeps_its_softness(sim: IiwaSim) -> None:
     """A cue's time constant is the obstacle's once it appears (parking resets a slot's)."""
     tcp = sim.tcp_pose[:3].copy()
@@ -596,6 +608,7 @@ def test_a_cued_obstacle_keeps_its_softness(sim: IiwaSim) -> None:
     {"speed": 5.0}, {"force_limit": -1.0}, {"near": [0.5, 0.0]},
     {"near": [[0.5, 0.0, 0.5]] * 2}, {"speed": None}, {"across": [0.0, 0.0, 0.0]},
     {"across": [1.0, 0.0, math.nan]}, {"across": [[1.0, 0.0, 0.0]] * 2},
+    {"after_force": 5.0}, {"after_force": "x"}, {"after_force": True}, {"near": None},
 ])
 def test_a_bad_cue_is_refused_and_leaves_no_obstacle(sim: IiwaSim, bad) -> None:
     args = {"size": [0.02] * 3, "near": [0.5, 0.0, 0.5], "radius": 0.01,

@@ -6,6 +6,7 @@ stale driver)."""
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -48,7 +49,8 @@ def test_the_decimated_state_goes_on_through_a_reset_of_the_robot_clock():
 def test_a_cell_reads_the_decimated_state_unless_it_records_every_one():
     """A cell that does not record every state reads (and with ``record="decimated"`` keeps)
     the decimated feed, one state per 20 ms of robot time, so the driver does not send it a
-    thousand per second; ``record=True`` keeps every state, 1 ms apart. A bad ``record`` is
+    thousand per second; ``record=True`` keeps every state, 1 ms apart. Without recording,
+    what :meth:`Cell.state` reads moves on 20 ms of robot time at a time. A bad ``record`` is
     refused before anything starts."""
     with pytest.raises(ConfigError, match="record must be"):
         Cell.launch(record="every")
@@ -64,4 +66,12 @@ def test_a_cell_reads_the_decimated_state_unless_it_records_every_one():
             gaps = np.diff(times)
             assert times[-1] - times[0] >= 0.9, times
             assert np.median(gaps) == pytest.approx(step, abs=1e-4), (record, gaps[:20])
-            assert cell.state().robot_time >= times[-1]  # the newest of that feed
+    with Cell.launch() as cell:  # no recording: the decimated feed
+        seen = [cell.state().robot_time]
+        while seen[-1] < seen[0] + 1.0:  # polled far more often than every 20 ms of robot time
+            t = cell.state().robot_time
+            if t != seen[-1]:
+                seen.append(t)
+            time.sleep(0.001)
+        gaps = np.diff(seen)
+        assert len(gaps) >= 20 and gaps.min() >= 0.019, gaps
