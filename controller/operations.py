@@ -193,7 +193,8 @@ class Operations:
         if not isinstance(feedforward, bool):
             raise SupervisorError(f"feedforward must be true or false, got {feedforward!r}",
                                   value=feedforward, allowed=[True, False])
-        checks.start_at(args.get("start_at"), SupervisorError)  # (refused before it runs)
+        # refused before it runs, ahead of the robot clock by the generator's own bound
+        start_at = checks.start_at(args.get("start_at"), SupervisorError, self._robot_time())
         task = None  # a library task is read (and checked) in the job
         if args.get("task_body") is not None:
             task = Task.from_dict(args["task_body"], source="request")
@@ -207,7 +208,7 @@ class Operations:
         if self.modes.mode not in (Mode.IDLE, Mode.HOLD):
             raise SupervisorError(f"run needs IDLE or HOLD, mode is {self.modes.mode.value}",
                                   value=self.modes.mode.value, allowed=["IDLE", "HOLD"])
-        return self._run_job(args, task, stiffness, feedforward)
+        return self._run_job(args, task, stiffness, feedforward, start_at)
 
     def _refuse_task(self: SupervisorCore, task: Task, name: str, stiffness: np.ndarray,
                      feedforward: bool) -> None:
@@ -216,7 +217,7 @@ class Operations:
                                          profile=self.policy.autonomous_stiffness, name=name))
 
     def _run_job(self: SupervisorCore, args, task: Task | None, stiffness: np.ndarray,
-                 feedforward: bool) -> Job:
+                 feedforward: bool, start_at: float | None) -> Job:
         if task is None:
             name = args["task"]
             body = (yield from self._library("get", "task", name))["body"]
@@ -229,7 +230,7 @@ class Operations:
         self._task = task
         self._task_name = name
         self._run_stiffness, self._run_feedforward = stiffness, feedforward
-        self._run_start_at = checks.start_at(args.get("start_at"), SupervisorError)
+        self._run_start_at = start_at
         self._go(Mode.AUTONOMOUS, f"running task {name!r}")
         yield from self._start_step(0)
         return self.summary()

@@ -32,8 +32,10 @@ from cdmp.protocol import (
     RetreatPolicy,
     Severity,
     Space,
+    checks,
     decode,
 )
+from cdmp.protocol.checks import START_AHEAD_MAX
 from cdmp.rate import RateStats
 from cdmp.robot import iiwa14
 from cdmp.robot.kinematics import Kinematics
@@ -95,10 +97,6 @@ def _clip_alpha(alpha: float) -> float:
     a = float(alpha)
     return a if -1e3 <= a <= 1e3 or a != a else (1e3 if a > 0.0 else -1e3)
 
-
-START_AHEAD_MAX = 60.0
-"""A RUN's ``start_at`` may lie at most this far [s] after the robot time it arrives at (a
-start further ahead is taken for a mistake, and refused)."""
 
 
 class GeneratorMachine:
@@ -380,11 +378,8 @@ class GeneratorMachine:
         except TypeError as e:
             raise DmpError(f"bad coupling parameters: {e}", value=req.coupling) from None
         policy, feedforward, contact, start_at = run_options(req.options)
-        now = self._driver.robot_time if self._driver is not None else 0.0
-        if start_at is not None and start_at > now + START_AHEAD_MAX:
-            raise GeneratorError(f"start_at {start_at:.3f} s is more than {START_AHEAD_MAX} s "
-                                 f"after the robot time {now:.3f} s", value=start_at,
-                                 allowed=(0.0, now + START_AHEAD_MAX))
+        now = self._driver.robot_time  # (handle() takes a RUN only with a fresh driver state)
+        start_at = checks.start_at(start_at, GeneratorError, now)
         goal = None if req.goal is None else np.asarray(req.goal, dtype=float)
         runner = prim.runner(start=start, goal=goal, tau=req.tau,
                              coupling=runner_coupling(coupling, contact))

@@ -141,15 +141,17 @@ def _home(cell: Cell, seed: int | None = None) -> None:
 
 
 def _run(cell: Cell, reach: Reach, *, retreat: str | None = None,
-         during: Callable[[], object] | None = None) -> tuple[RunRecord, bool]:
+         during: Callable[[], object] | None = None,
+         start_at: float | None = None) -> tuple[RunRecord, bool]:
     """Run ``reach`` as one task step (goal threshold, a step time-out of twice its duration
-    and 4 s, robot time) and wait until the supervisor is IDLE, HOLD or FAULT again, calling
-    ``during`` on every poll meanwhile; and whether it was stuck instead (not ended
-    ``STUCK_S`` of robot time after its step time-out)."""
+    and 4 s, robot time; its motion at robot time ``start_at``, ``None``: at once) and wait
+    until the supervisor is IDLE, HOLD or FAULT again, calling ``during`` on every poll
+    meanwhile; and whether it was stuck instead (not ended ``STUCK_S`` of robot time after its
+    step time-out)."""
     marks = cell.mark()
     cell.events()
     cell.run(primitive=reach.name, space=reach.space, threshold=STEP_THRESHOLD[reach.space],
-             timeout=2.0 * reach.duration + 4.0, retreat=retreat, start_at=START_AT_S)
+             timeout=2.0 * reach.duration + 4.0, retreat=retreat, start_at=start_at)
     after = time.time()  # a status stamped later was made after the run began
 
     def ended():
@@ -191,7 +193,7 @@ def _reference(cell: Cell, kin: Kinematics, reach: Reach, attempts: int = 2) -> 
         try:
             _home(cell, REFERENCE_SEED)
             marks = cell.mark()
-            res, stuck = _run(cell, reach)
+            res, stuck = _run(cell, reach, start_at=START_AT_S)
             if "start_late" in [e.kind for e in res.events]:  # (a cold first run: again)
                 stuck, say_error = True, f"; it started after {START_AT_S} s of robot time"
             _wait_until(cell, end)
@@ -263,11 +265,10 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
           keep_log: bool = False) -> dict:
     _home(cell, spec.seed)
     scene = _scene(spec, ref, threshold)
-    t0 = 0.0  # the reset's: the robot clock started again
-    scene.setup(cell)
+    scene.setup(cell)  # (robot times from here on count from the reset's 0)
     started = time.monotonic()
     t_cmd = START_AT_S  # the reference path's time 0: the motion's start
-    res, stuck = _run(cell, reach, retreat=spec.policy, during=scene)
+    res, stuck = _run(cell, reach, retreat=spec.policy, during=scene, start_at=START_AT_S)
     # the arm left holding: HOLD_S, after a hand that still pushes has come to its stop (a
     # force-limited one may be held up: up to GLIDE_WAIT_S more, then it counts as left)
     if hasattr(scene, "refresh"):  # a cued box: what the simulator did with it
@@ -292,7 +293,6 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
     if out["first_s"] is not None:
         k = int(np.searchsorted(ref.time, out["first_s"] - t_cmd))
         out["contact_at"] = float(ref.arc[min(k, ref.arc.size - 1)])
-        out["first_s"] -= t0
     clear = [(cell.sim.obstacle_clearance(n), n) for n in scene.placed]
     (dist, geom), _ = min(clear) if clear else ((math.nan, ""), "")
     gen = cell.generator()
@@ -306,7 +306,7 @@ def _case(cell: Cell, reach: Reach, ref: PathRef, spec: CaseSpec, threshold: flo
                rows=int(log.time.size), wall_s=time.monotonic() - started,
                thesis_contact_s=THESIS_CONTACT_S)
     if keep_log:
-        out["log"] = {"t": (log.time - t0).tolist(), "force": force.tolist(), "dt": log.dt}
+        out["log"] = {"t": log.time.tolist(), "force": force.tolist(), "dt": log.dt}
     return out
 
 

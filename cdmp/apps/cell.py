@@ -22,19 +22,19 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shlex
 import shutil
 import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from cdmp.apps.cell_controls import LibraryAccess, SimControls
+from cdmp.apps.cell_launch import floats, launch_config, logged_argv
 from cdmp.apps.launch import ProcessGroup, Spec, _cdmp
 from cdmp.bus import Bus, free_base_port
 from cdmp.config import CellConfig, override
@@ -103,13 +103,6 @@ def _check_record(record: Any) -> None:
                           value=record, allowed=[True, False, "decimated"])
 
 
-def _floats(values: Any, what: str) -> list[float]:
-    arr = np.asarray(values, dtype=float).reshape(-1)
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(f"{what} must be finite numbers, got {values!r}", value=values)
-    return arr.tolist()
-
-
 class Cell:
     """An operator's handle on one robot cell (one namespace on one bus).
 
@@ -143,6 +136,7 @@ class Cell:
         self._subs: list[Any] = []
         self._closers: list[Callable[[], object]] = []
         self._state = self._gen = self._sup = None
+        self._state_key = self.keys.driver_state  # what open() subscribes to
         self.group: ProcessGroup | None = None
         """The launched processes (``None`` when attached)."""
         self.port: int | None = None
@@ -204,7 +198,7 @@ class Cell:
                 f.write(cell.to_toml())
         argvs = cell.process_argv(_cdmp(), cell_file=cell_file)
         nice = cell.niceness()
-        specs = [Spec(n, _logged(argv, logdir, n), nice[n]) for n, argv in argvs.items()]
+        specs = [Spec(n, logged_argv(argv, logdir, n), nice[n]) for n, argv in argvs.items()]
         child_env = {**os.environ, "PYTHONUNBUFFERED": "1",
                      "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **cell.environment(),
                      **(env or {})}
@@ -278,15 +272,15 @@ class Cell:
         # reads one now and then cost a lockstep pair ~10 % of its CPU per cycle (and this
         # process one callback per state)
         every = self.recording is True
-        state_key = keys.driver_state if every else keys.driver_state_slow
-        self._state = bus.latest(state_key)
+        self._state_key = keys.driver_state if every else keys.driver_state_slow
+        self._state = bus.latest(self._state_key)
         self._gen = bus.latest(keys.generator_status)
         self._sup = bus.latest(keys.supervisor_status)
         self._subs.append(bus.subscribe(keys.events, self._on_event))
         if self.recording:
             telemetry = keys.telemetry("generator") if every else keys.telemetry_slow(
                 "generator")
-            self._subs += [bus.subscribe(state_key, self._on_state),
+            self._subs += [bus.subscribe(self._state_key, self._on_state),
                            bus.subscribe(telemetry, self._on_telemetry)]
         return self
 
@@ -331,8 +325,7 @@ class Cell:
                 FIRST_STATE_WAIT_S):
             payload = self._state.peek()
         if payload is None:
-            raise BusError("no driver state received yet", value=self.keys.driver_state if (
-                self.recording is True) else self.keys.driver_state_slow)
+            raise BusError("no driver state received yet", value=self._state_key)
         return decode(payload, DriverState)
 
     def status(self) -> SupervisorStatus:
@@ -528,7 +521,7 @@ class Cell:
         if primitive is not None:
             return self._supervisor(
                 "run", primitive=primitive, space=None if space is None else Space(space).value,
-                goal=None if goal is None else _floats(goal, "goal"), tau=tau,
+                goal=None if goal is None else floats(goal, "goal"), tau=tau,
                 threshold=threshold, timeout=timeout, feedforward=feedforward,
                 retreat=None if retreat is None else RetreatPolicy(retreat).value,
                 start_at=start_at)
@@ -564,7 +557,7 @@ class Cell:
 
     def goal(self, values) -> dict:
         """Move the running primitive's goal (joint [rad], or task x, y, z [m] (+ quat))."""
-        return self._supervisor("goal", goal=_floats(values, "goal"))
+        return self._supervisor("goal", goal=floats(values, "goal"))
 
     def pause(self) -> dict:
         """Pause the running task (HOLD; :meth:`resume` continues it)."""
@@ -599,61 +592,3 @@ class Cell:
         if not reply.ok:
             raise GeneratorError(f"generator {op.value}: {reply.error}", value=reply.error)
         return reply.data or {}
-
-
-def launch_config(config: CellConfig | None = None, **overrides: Any) -> CellConfig:
-    """The cell :meth:`Cell.launch` starts for these arguments (before its port and library)."""
-    sim = overrides.get("driver") in (None, "sim")
-    given = next((overrides[k] for k in ("lockstep", "driver.sim.lockstep")
-                  if overrides.get(k) is not None), None)
-    lockstep = sim if given is None else bool(given)
-    # the default cell: a lockstep sim runs the generator in the driver's process (cdmp pair)
-    changes = {} if config is not None else {
-        "driver.sim.lockstep": sim, "driver.sim.pair": sim and lockstep}
-    cell = override(config or CellConfig(), {**changes, **_launch_changes(overrides)})
-    sim_only = [n for n in ("burndy", "scene") if overrides.get(n) not in (None, False, "")]
-    if cell.driver.kind == "fri" and sim_only:
-        raise ConfigError(f"{', '.join(sim_only)}: sim options, but driver.kind = \"fri\"",
-                          value=sim_only, allowed="driver.kind = \"sim\"")
-    return cell
-
-
-_LAUNCH_KEYS = {"driver": "driver.kind", "lockstep": "driver.sim.lockstep",
-                "pair": "driver.sim.pair",
-                "scene": "driver.sim.scene", "command_timeout": "driver.command_timeout",
-                "rate": "generator.rate", "library": "library.root", "ns": "namespace",
-                "port": "bus.port", "zenoh_config": "bus.zenoh_config",
-                "ideal_sensing": "sensing.ideal", "sensing_seed": "sensing.seed"}
-""":meth:`Cell.launch`'s short names of cell keys."""
-
-
-def _launch_changes(overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """:meth:`Cell.launch`'s keyword overrides as dotted cell keys (``None``: no change)."""
-    changes: dict[str, Any] = {}
-    for name, value in overrides.items():
-        if value is None:
-            continue
-        if name == "burndy":
-            if value is not False:
-                changes["driver.sim.burndy"] = True
-                if value is not True:
-                    changes["driver.sim.burndy_pose"] = tuple(_floats(value, "burndy"))
-            continue
-        if name not in _LAUNCH_KEYS and "." not in name and name not in {
-                f.name for f in fields(CellConfig)}:
-            raise ConfigError(f"Cell.launch: unknown option {name!r}", value=name,
-                              allowed=("burndy", *_LAUNCH_KEYS, "a dotted cell key"))
-        if isinstance(value, Path):
-            value = str(value)
-        changes[_LAUNCH_KEYS.get(name, name)] = value
-    return changes
-
-
-def _logged(argv: tuple[str, ...], logdir: str | Path | None, name: str) -> tuple[str, ...]:
-    """``argv`` with its output sent to ``logdir/<name>.log`` (the shell ``exec``s it: the
-    process keeps its pid and its exit code)."""
-    if logdir is None:
-        return argv
-    log = Path(logdir) / f"{name}.log"
-    log.parent.mkdir(parents=True, exist_ok=True)
-    return ("/bin/sh", "-c", f'exec "$0" "$@" > {shlex.quote(str(log))} 2>&1', *argv)

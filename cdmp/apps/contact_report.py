@@ -82,7 +82,7 @@ def _num(v, fmt: str) -> str:
 
 
 def format_table(r: dict) -> str:
-    """The human-readable table of :func:`run`'s result."""
+    """The human-readable table of :func:`cdmp.apps.bench_contact.run`'s result."""
     head = (f"{'case':28} {'contact s':>9} {'thesis':>6} {'peak10ms N':>10} {'impulse Ns':>10} "
             f"{'left N':>7} {'clear mm':>8} {'nearest':>16} {'met at':>6}  end "
             f"(supervisor/generator)")

@@ -239,6 +239,30 @@ class PathBox:
         return None
 
 
+class _CuePoll:
+    """Asks the simulator what a cue did, at most every :data:`CUE_POLL_S` of wall time (a
+    request its loop serves), but when ``final``."""
+
+    def __init__(self) -> None:
+        self._asked = -math.inf  # wall time the report was last asked for [s]
+
+    def report(self, cell: Cell, name: str, final: bool) -> dict | None:
+        """Cue ``name``'s report (``state`` always set) once it is done, or when ``final``
+        whatever it is; ``None`` before. A cue not placed by then is removed: disarmed (it
+        must not fire in the hold) and out of the case's contact log."""
+        now = time.monotonic()
+        if not final and now - self._asked < CUE_POLL_S:
+            return None
+        self._asked = now
+        report = {"state": "waiting", **cell.sim.obstacle_cues().get(name, {})}
+        if report["state"] == "waiting" and not final:
+            return None
+        if report["state"] != "placed":
+            with contextlib.suppress(CdmpError):
+                cell.sim.obstacle_remove(name)
+        return report
+
+
 class MovingBox:
     """A cube (the operator's hand) that appears once the TCP is ``fraction`` along, a gap
     (the first of ``gaps`` [m] clear of the arm) beside the gripper's path (from above or
@@ -276,7 +300,7 @@ class MovingBox:
         self.where: list[float] = []
         self.ends_at = math.nan  # robot time the glide ends [s]
         self._cued = False
-        self._asked = -math.inf  # wall time the cue's report was last asked for [s]
+        self._poll = _CuePoll()
 
     def _pos(self, travel: float) -> np.ndarray:
         return self.target + self.side * (self.half + self.gap - travel)
@@ -328,27 +352,21 @@ class MovingBox:
         waiting never fired, and says so)."""
         if not self._cued or self.placed or self.refused:
             return
-        now = time.monotonic()
-        if not final and now - self._asked < CUE_POLL_S:
+        report = self._poll.report(self._cell, self.name, final)
+        if report is None:
             return
-        self._asked = now
-        report = self._cell.sim.obstacle_cues().get(self.name, {})
-        state = report.get("state", "waiting")
-        if final and state == "waiting":
+        if report["state"] == "waiting":
             self.refused = (f"the TCP never passed within {CUE_RADIUS * 1e3:.0f} mm of the "
                             "reference path's point the cube waited for")
-            with contextlib.suppress(CdmpError):  # disarmed: it must not fire in the hold
-                self._cell.sim.obstacle_remove(self.name)
-            return
-        if state == "placed":
+        elif report["state"] == "placed":
             k = int(report["start"])
             i, self.gap = self._cands[k]
             self.placed.append(self.name)
             self.at = float(self.ref.arc[i])
             self.where = [float(v) for v in self._starts[k]]
             self.ends_at = float(report["time"]) + (self.gap + self.depth) / self.speed
-        elif state != "waiting":
-            self.refused = str(report.get("why", state))
+        else:
+            self.refused = str(report.get("why", report["state"]))
 
     def __call__(self) -> None:
         self.refresh()
@@ -384,7 +402,7 @@ class SecondBox:
         self.where2: list[float] = []
         self._spots: list[np.ndarray] = []
         self._cued = False
-        self._asked = -math.inf  # wall time the cue's report was last asked for [s]
+        self._poll = _CuePoll()
 
     @property
     def at(self) -> float:
@@ -427,23 +445,18 @@ class SecondBox:
         time, but when ``final``)."""
         if not self._cued or len(self.placed) > 1 or self.second_refused:
             return
-        now = time.monotonic()
-        if not final and now - self._asked < CUE_POLL_S:
+        report = self._poll.report(self._cell, "second", final)
+        if report is None:
             return
-        self._asked = now
-        report = self._cell.sim.obstacle_cues().get("second", {})
-        state = report.get("state", "waiting")
+        state = report["state"]
         if state == "placed":
             self.placed.append("second")
             self.second_at = float(report["time"])
             self.where2 = [float(v) for v in self._spots[int(report["start"])]]
-            return
-        if state == "waiting" and not final:
-            return
-        self.second_refused = (f"the arm never pressed the first box above {self.touch:g} N"
-                               if state == "waiting" else str(report.get("why", state)))
-        with contextlib.suppress(CdmpError):  # disarmed, and out of the case's contact log
-            self._cell.sim.obstacle_remove("second")
+        else:
+            self.second_refused = (f"the arm never pressed the first box above "
+                                   f"{self.touch:g} N" if state == "waiting"
+                                   else str(report.get("why", state)))
 
     def __call__(self) -> None:
         self.refresh()

@@ -81,14 +81,24 @@ def check_array(cls_name: str, name: str, spec: _Spec, a: np.ndarray) -> None:
         )
 
 
-def start_at(value: Any, error: type[CdmpError]) -> float | None:
+START_AHEAD_MAX = 60.0
+"""A RUN's ``start_at`` may lie at most this far [s] after the robot time it is asked at: a
+start that far off is a mistake (a wall time for a robot time), not a wait."""
+
+
+def start_at(value: Any, error: type[CdmpError], now: float | None = None) -> float | None:
     """A RUN's ``start_at``, the robot time [s] its motion starts at: ``None`` (at once) or a
-    finite number >= 0, returned as a float; anything else raises ``error`` (the refusing
-    process's own: the supervisor's run request and the generator's RUN both check it)."""
+    finite number >= 0, and with ``now`` (the robot time [s]) at most
+    :data:`START_AHEAD_MAX` after it, returned as a float; anything else raises ``error``
+    (the refusing process's own: the supervisor's run request and the generator's RUN both
+    check it)."""
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float) or not (
             math.isfinite(value) and value >= 0.0):
         raise error(f"start_at must be a robot time >= 0 s, got {value!r}", value=value,
                     allowed=">= 0")
+    if now is not None and value > now + START_AHEAD_MAX:
+        raise error(f"start_at {value:.3f} s is more than {START_AHEAD_MAX} s after the robot "
+                    f"time {now:.3f} s", value=value, allowed=(0.0, now + START_AHEAD_MAX))
     return float(value)

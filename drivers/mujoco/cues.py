@@ -12,7 +12,9 @@ import math
 
 import numpy as np
 
-__all__ = ["CUE_STARTS_MAX", "Cue"]
+from cdmp.errors import SimError
+
+__all__ = ["CUE_STARTS_MAX", "Cue", "candidates", "check_trigger"]
 
 CUE_STARTS_MAX = 32
 """The most start positions a cue may try."""
@@ -68,3 +70,79 @@ class Cue:
         ok[:self.next] = False
         hit = int(ok.argmax())
         return hit if ok[hit] else -1
+
+
+def candidates(starts, ends, near, across, radius, clearance, *, contact: bool):
+    """A cue's candidates checked: ``(starts, ends, nears, normals)``, arrays of shape
+    ``(k, 3)`` (one ``near`` or ``across`` for all repeated; ``normals`` unit, or ``None``).
+    A cue after a ``contact`` has no points: its ``nears`` are its starts, unused.
+
+    Raises:
+        SimError: starts, ends and points of different or bad shapes (1 to
+            :data:`CUE_STARTS_MAX` candidates), a bad ``across``, radius or clearance.
+    """
+    try:
+        a = np.array(starts, dtype=float).reshape(-1, 3)
+        b = np.array(ends, dtype=float).reshape(-1, 3)
+        c = a if contact else np.array(near, dtype=float).reshape(-1, 3)
+    except (TypeError, ValueError):
+        a = b = c = np.zeros((0, 3))
+    if c.shape[0] == 1:
+        c = np.repeat(c, a.shape[0], axis=0)
+    normals = None
+    if across is not None:
+        try:
+            normals = np.array(across, dtype=float).reshape(-1, 3)
+        except (TypeError, ValueError):
+            normals = np.full((1, 3), math.nan)
+        if normals.shape[0] == 1:
+            normals = np.repeat(normals, a.shape[0], axis=0)
+        norm = np.linalg.norm(normals, axis=1, keepdims=True) if normals.size else normals
+        if normals.shape != a.shape or not np.isfinite(normals).all() or not (
+            norm > 1e-9
+        ).all():
+            raise SimError(f"cue across must be one non-zero finite [x, y, z] direction or "
+                           f"one per start, got {across!r}", value=across)
+        normals = normals / norm
+    if not (1 <= a.shape[0] <= CUE_STARTS_MAX and a.shape == b.shape == c.shape
+            and np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()):
+        raise SimError(f"a cue needs 1 to {CUE_STARTS_MAX} finite [x, y, z] starts, as "
+                       f"many ends and one near point or as many, got {starts!r}, "
+                       f"{ends!r} and {near!r}", value=[starts, ends, near])
+    for what, v, hi in (("radius", 1.0 if contact else radius, 1.0),
+                        ("clearance", clearance, 1.0)):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (
+            0.0 <= v <= hi and (what != "radius" or v > 0.0)
+        ):  # NaN fails too
+            lo = "(" if what == "radius" else "["
+            raise SimError(f"cue {what} must be a distance in {lo}0, {hi:g}] m, got {v!r}",
+                           value=v, allowed=(0.0, hi))
+    return a, b, c, normals
+
+
+def check_trigger(near, radius, across, after, after_force, most: float) -> bool:
+    """What a cue waits for, checked as far as it goes without the scene: True for a contact
+    (``after``, whose ``after_force`` [N], ``None``: 0, must lie in [0, ``most``]), False for
+    the TCP (``near``).
+
+    Raises:
+        SimError: both or neither of ``near`` and ``after`` (``radius`` and ``across`` belong
+            to ``near``), an ``after_force`` without ``after``, a bool, non-number, NaN or
+            out of range one.
+    """
+    if after is None:
+        if near is None:
+            raise SimError("a cue needs near (the TCP's point) or after (an obstacle the "
+                           "arm presses)", value=None)
+        if after_force not in (None, 0.0) or isinstance(after_force, bool):
+            raise SimError(f"cue after_force needs after (the obstacle pressed), got "
+                           f"{after_force!r}", value=after_force)
+        return False
+    if near is not None or radius is not None or across is not None:
+        raise SimError("a cue waits for the TCP (near, radius, across) or for a contact "
+                       "(after), not both", value=after)
+    if after_force is not None and (isinstance(after_force, bool) or not isinstance(
+            after_force, int | float) or not 0.0 <= after_force <= most):  # NaN fails too
+        raise SimError(f"cue after_force must be a force in [0, {most:g}] N, got "
+                       f"{after_force!r}", value=after_force, allowed=(0.0, most))
+    return True

@@ -27,7 +27,7 @@ import numpy as np
 from cdmp.errors import DriverError, SimError
 from cdmp.robot import iiwa14
 
-from .cues import CUE_STARTS_MAX, Cue
+from .cues import CUE_STARTS_MAX, Cue, candidates, check_trigger
 from .inputs import as_unit_quat, as_vector
 
 __all__ = ["OBSTACLE_SHAPES", "Obstacle", "ObstacleSlots", "place_clear", "CUE_STARTS_MAX"]
@@ -353,62 +353,25 @@ class ObstacleSlots:
         step it crosses. If none is clear it stays parked. :attr:`cue_report` says what
         happened, by name: ``{"state": "waiting"}``, then ``"placed"`` (gliding from there)
         with the ``start`` index, the ``clearance`` [m] and the ``tcp`` [m] it fired at, or
-        ``"refused"`` with
-        ``why`` (the simulator adds the robot ``time`` [s] of either), or ``"dropped"`` by a
-        reset while it waited. A refused or dropped cue's obstacle stays parked and cannot be
-        moved (it would enter the scene invisible, at the default softness): remove it.
+        ``"refused"`` with ``why`` (the simulator adds the robot ``time`` [s] of either), or
+        ``"dropped"`` by a reset while it waited. A refused or dropped cue's obstacle stays
+        parked and cannot be moved (it would enter the scene invisible, at the default
+        softness): remove it.
 
         With ``after`` (another obstacle's name) instead of ``near``, ``radius`` and
         ``across``, it waits for the arm to press that obstacle: in the first physics step
         whose true force on it is above ``after_force`` [N] (default 0: any contact), its
-        candidates are tried in order
-        (what falls or is pushed in behind an arm that runs into something). Removing that
-        obstacle first refuses the cue.
+        candidates are tried in order. Removing that obstacle first refuses the cue.
 
         Raises:
-            SimError: what :meth:`add` or :meth:`move` refuse, starts, ends and points of
-                different or bad shapes (1 to :data:`CUE_STARTS_MAX` candidates), a bad
-                radius or clearance, both or neither of ``near`` and ``after``, an ``after``
-                that is not another obstacle in the scene (or is a cue not placed), a bad
-                ``after_force`` (or one without ``after``).
+            SimError: what :meth:`add`, :meth:`move` and :func:`.cues.candidates` refuse, both
+                or neither of ``near`` and ``after``, an ``after`` that is not another
+                obstacle in the scene (or is a cue not placed), a bad ``after_force`` (or one
+                without ``after``).
         """
         trigger = self._cue_trigger(name, near, radius, across, after, after_force)
-        try:
-            a = np.array(starts, dtype=float).reshape(-1, 3)
-            b = np.array(ends, dtype=float).reshape(-1, 3)
-            c = a if trigger is not None else np.array(near, dtype=float).reshape(-1, 3)
-        except (TypeError, ValueError):
-            a = b = c = np.zeros((0, 3))
-        if c.shape[0] == 1:
-            c = np.repeat(c, a.shape[0], axis=0)
-        normals = None
-        if across is not None:
-            try:
-                normals = np.array(across, dtype=float).reshape(-1, 3)
-            except (TypeError, ValueError):
-                normals = np.full((1, 3), math.nan)
-            if normals.shape[0] == 1:
-                normals = np.repeat(normals, a.shape[0], axis=0)
-            norm = np.linalg.norm(normals, axis=1, keepdims=True) if normals.size else normals
-            if normals.shape != a.shape or not np.isfinite(normals).all() or not (
-                norm > 1e-9
-            ).all():
-                raise SimError(f"cue across must be one non-zero finite [x, y, z] direction or "
-                               f"one per start, got {across!r}", value=across)
-            normals = normals / norm
-        if not (1 <= a.shape[0] <= CUE_STARTS_MAX and a.shape == b.shape == c.shape
-                and np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()):
-            raise SimError(f"a cue needs 1 to {CUE_STARTS_MAX} finite [x, y, z] starts, as "
-                           f"many ends and one near point or as many, got {starts!r}, "
-                           f"{ends!r} and {near!r}", value=[starts, ends, near])
-        for what, v, hi in (("radius", 1.0 if trigger is not None else radius, 1.0),
-                            ("clearance", clearance, 1.0)):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not (
-                0.0 <= v <= hi and (what != "radius" or v > 0.0)
-            ):  # NaN fails too
-                lo = "(" if what == "radius" else "["
-                raise SimError(f"cue {what} must be a distance in {lo}0, {hi:g}] m, got {v!r}",
-                               value=v, allowed=(0.0, hi))
+        a, b, c, normals = candidates(starts, ends, near, across, radius, clearance,
+                                      contact=trigger is not None)
         if speed is None:  # (move() would teleport)
             raise SimError("a cue needs a glide speed [m/s]", value=speed,
                            allowed=(0.0, GLIDE_SPEED_MAX))
@@ -434,17 +397,8 @@ class ObstacleSlots:
                      after_force: Any) -> tuple[str, int] | None:
         """A cue's trigger checked (before anything of it enters the scene): ``None`` for the
         TCP's point (``near``), else the pressed obstacle's ``(name, geom)``."""
-        if after is None:
-            if near is None:
-                raise SimError("a cue needs near (the TCP's point) or after (an obstacle the "
-                               "arm presses)", value=None)
-            if after_force not in (None, 0.0) or isinstance(after_force, bool):
-                raise SimError(f"cue after_force needs after (the obstacle pressed), got "
-                               f"{after_force!r}", value=after_force)
+        if not check_trigger(near, radius, across, after, after_force, GLIDE_FORCE_MAX):
             return None
-        if near is not None or radius is not None or across is not None:
-            raise SimError("a cue waits for the TCP (near, radius, across) or for a contact "
-                           "(after), not both", value=after)
         if not isinstance(after, str) or after == name or after not in self._placed:
             raise SimError(f"cue after must name another obstacle in the scene, got {after!r}",
                            value=after, allowed=sorted(n for n in self._placed if n != name))
@@ -452,13 +406,6 @@ class ObstacleSlots:
         if state != "placed":  # parked: never pressed (and a chain of waits is not kept)
             raise SimError(f"cue after names obstacle {after!r}, a cue that is {state} and out "
                            "of the scene", value=after)
-        if after_force is None:
-            after_force = 0.0
-        if isinstance(after_force, bool) or not isinstance(after_force, int | float) or not (
-            0.0 <= after_force <= GLIDE_FORCE_MAX
-        ):  # NaN fails too
-            raise SimError(f"cue after_force must be a force in [0, {GLIDE_FORCE_MAX:g}] N, got "
-                           f"{after_force!r}", value=after_force, allowed=(0.0, GLIDE_FORCE_MAX))
         return after, self._placed[after][1].geom
 
     def _try(self, name: str, cue: Cue, tcp: np.ndarray) -> bool:

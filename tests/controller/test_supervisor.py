@@ -24,6 +24,7 @@ from cdmp.protocol import (
     Mode,
     Space,
 )
+from cdmp.protocol.checks import START_AHEAD_MAX
 from controller.modes import ALLOWED
 from controller.policy import AUTONOMOUS_STIFFNESS
 from controller.ports import Reply, RequestTimeout, Target
@@ -602,6 +603,8 @@ def test_a_run_with_start_at_sends_it_to_its_first_motion_and_times_it_from_ther
     for bad in (-1.0, math.nan, True, "2"):
         _refused(bench, "run", "start_at must be a robot time >= 0 s", primitive=prim,
                  start_at=bad)
+    _refused(bench, "run", "start_at .* is more than", primitive=prim,  # the generator's bound
+             start_at=bench.core._robot_time() + START_AHEAD_MAX + 1.0)
     assert bench.mode == "IDLE"
     start = bench.core._robot_time() + 0.5
     rid = bench.ask("run", task_body={"name": "t", "steps": [

@@ -12,6 +12,7 @@ from contact_cell import ContactCell, reach
 
 from cdmp.errors import GeneratorError
 from cdmp.protocol import GeneratorControl, GeneratorOp
+from cdmp.protocol.checks import START_AHEAD_MAX
 from cdmp.robot import iiwa14
 from cdmp.robot.kinematics import Kinematics
 from drivers.mujoco.sim import IiwaSim
@@ -91,7 +92,7 @@ def test_a_stop_before_the_start_goes_idle_without_moving(kin, prim):
     assert cell.machine.state.value == "IDLE"
 
 
-@pytest.mark.parametrize("bad", [math.nan, -0.1, True, "1.0", 61.0])
+@pytest.mark.parametrize("bad", [math.nan, -0.1, True, "1.0", START_AHEAD_MAX + 1.0])
 def test_a_bad_start_at_is_refused_and_nothing_runs(kin, prim, bad):
     cell = ContactCell(kin, prim, space="joint", options={"start_at": bad})
     with pytest.raises(GeneratorError, match="start_at"):
@@ -123,7 +124,6 @@ def test_a_contact_while_waiting_for_the_start_stops_it_unstarted_and_the_arm_gi
     """A push on the arm while its RUN waits: the RUN never starts (STOPPED, a
     ``runner_stopped`` event), and the arm holds as a stopped motion does, giving way to the
     push, without a setpoint step the drivers refuse."""
-    from generator.contact import ContactParams  # noqa: F401  (the reaction is on by default)
     cell = ContactCell(kin, prim, space="joint", options={"start_at": 1.0})
     cell.start()
     _ticks(cell, 100)
