@@ -128,8 +128,13 @@ def test_goal_pause_and_resume_from_the_command_line_finish_the_task_at_the_new_
     assert op.status().mode is Mode.HOLD
     # resume: the same motion goes on from there (the phase keeps falling), the task ends
     assert cdmp(procs, "resume")["mode"] == Mode.AUTONOMOUS.value
-    op.wait(lambda: (g := op.generator()) is not None and g.phase < paused.phase - 0.05,
-            timeout=60, what="the phase moving on after resume")
+    # (the CLI's processes take wall time while the lockstep cell runs several times faster:
+    # the pause may land near the end of "out", so the phase falls by up to half what is left,
+    # or "out" ends; a fresh-clone CI run timed out waiting for 0.05 more)
+    drop = min(0.05, 0.5 * paused.phase)
+    op.wait(lambda: (g := op.generator()) is not None and (
+        g.primitive != "out" or g.phase < paused.phase - drop),
+        timeout=60, what="the phase moving on after resume")
     op.wait_mode(Mode.IDLE, timeout=180)
     events = op.events()
     assert "task_done" in _kinds(events) and "goal_change" in _kinds(events), _kinds(events)
